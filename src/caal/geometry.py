@@ -1,0 +1,111 @@
+"""Frames, SE(3), axis-angle, spherical<->Cartesian and projection (DESIGN.md conventions).
+
+Radar frame: x forward, y left, z up. Camera frame: OpenCV (x right, y down, z forward).
+``T_cam_radar`` maps radar points into the camera: ``p_cam = R @ p_radar + t``.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+
+def rvec_to_matrix(rvec: np.ndarray) -> np.ndarray:
+    """Axis-angle (3,) in rad -> rotation matrix (3, 3)."""
+    return Rotation.from_rotvec(np.asarray(rvec, dtype=float).reshape(3)).as_matrix()
+
+
+def matrix_to_rvec(rotation: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) -> axis-angle (3,) in rad."""
+    return Rotation.from_matrix(np.asarray(rotation, dtype=float)).as_rotvec()
+
+
+def make_transform(rotation: np.ndarray, translation_m: np.ndarray) -> np.ndarray:
+    """Build a 4x4 homogeneous transform from R (3, 3) or rvec (3,) and t (3,)."""
+    rotation = np.asarray(rotation, dtype=float)
+    if rotation.shape == (3,):
+        rotation = rvec_to_matrix(rotation)
+    transform = np.eye(4)
+    transform[:3, :3] = rotation
+    transform[:3, 3] = np.asarray(translation_m, dtype=float).reshape(3)
+    return transform
+
+
+def invert_transform(T_b_a: np.ndarray) -> np.ndarray:
+    """Invert a rigid transform (4, 4): returns ``T_a_b``."""
+    rotation = T_b_a[:3, :3]
+    T_a_b = np.eye(4)
+    T_a_b[:3, :3] = rotation.T
+    T_a_b[:3, 3] = -rotation.T @ T_b_a[:3, 3]
+    return T_a_b
+
+
+def transform_points(T_b_a: np.ndarray, points_a: np.ndarray) -> np.ndarray:
+    """Map points (N, 3) from frame a to frame b with ``T_b_a`` (4, 4)."""
+    points_a = np.asarray(points_a, dtype=float).reshape(-1, 3)
+    return points_a @ T_b_a[:3, :3].T + T_b_a[:3, 3]
+
+
+def quaternion_xyzw(rotation: np.ndarray) -> np.ndarray:
+    """Rotation matrix (3, 3) -> unit quaternion (4,) as x, y, z, w with w >= 0."""
+    quat = Rotation.from_matrix(rotation).as_quat()
+    return quat if quat[3] >= 0 else -quat
+
+
+def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
+    """Geodesic angle between two rotations (3, 3), in degrees."""
+    cos = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
+    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+
+
+def spherical_to_cartesian(range_m, azimuth_rad, elevation_rad) -> np.ndarray:
+    """Radar spherical -> Cartesian (N, 3); az = atan2(y, x), el = asin(z / r)."""
+    range_m = np.asarray(range_m, dtype=float)
+    azimuth_rad = np.asarray(azimuth_rad, dtype=float)
+    elevation_rad = np.asarray(elevation_rad, dtype=float)
+    cos_el = np.cos(elevation_rad)
+    return np.stack(
+        [range_m * cos_el * np.cos(azimuth_rad), range_m * cos_el * np.sin(azimuth_rad), range_m * np.sin(elevation_rad)],
+        axis=-1,
+    )
+
+
+def cartesian_to_spherical(points_m: np.ndarray) -> np.ndarray:
+    """Cartesian (N, 3) -> (N, 3) columns range_m, azimuth_rad, elevation_rad."""
+    points_m = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    range_m = np.linalg.norm(points_m, axis=1)
+    azimuth = np.arctan2(points_m[:, 1], points_m[:, 0])
+    elevation = np.arcsin(np.divide(points_m[:, 2], range_m, out=np.zeros_like(range_m), where=range_m > 0))
+    return np.stack([range_m, azimuth, elevation], axis=1)
+
+
+def project_points(
+    points_m: np.ndarray,
+    camera_matrix: np.ndarray,
+    dist_coeffs: np.ndarray,
+    T_cam_src: np.ndarray | None = None,
+) -> np.ndarray:
+    """Project points (N, 3) through OpenCV's pinhole + plumb_bob model to pixels (N, 2).
+
+    ``T_cam_src`` (4, 4) maps the points' frame into the camera frame; identity when omitted.
+    Points behind the camera give meaningless pixels: check depth with :func:`transform_points`.
+    """
+    points_m = np.asarray(points_m, dtype=float).reshape(-1, 3)
+    if len(points_m) == 0:
+        return np.zeros((0, 2))
+    if T_cam_src is None:
+        T_cam_src = np.eye(4)
+    rvec = matrix_to_rvec(T_cam_src[:3, :3])
+    pixels, _ = cv2.projectPoints(points_m, rvec, T_cam_src[:3, 3].copy(), camera_matrix, dist_coeffs)
+    return pixels.reshape(-1, 2)
+
+
+def undistort_pixels(pixels: np.ndarray, camera_matrix: np.ndarray, dist_coeffs: np.ndarray) -> np.ndarray:
+    """Distorted pixels (N, 2) -> normalised undistorted image coordinates (N, 2) (z = 1 plane)."""
+    pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)
+    if len(pixels) == 0:
+        return np.zeros((0, 2))
+    criteria = (cv2.TERM_CRITERIA_COUNT | cv2.TERM_CRITERIA_EPS, 40, 1e-10)
+    normalised = cv2.undistortPoints(pixels, camera_matrix, dist_coeffs, None, None, None, criteria)
+    return normalised.reshape(-1, 2)

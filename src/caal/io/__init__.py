@@ -1,0 +1,1 @@
+"""Readers (sessions, datasets, masks) and writers (extrinsics, labels, KITTI calib)."""

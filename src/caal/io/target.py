@@ -1,0 +1,84 @@
+"""target.yaml <-> :class:`TargetSpec`: the checkerboard + corner-reflector board."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from caal.errors import CaalError
+from caal.io.atomic import write_text_atomic
+from caal.io.yamlio import read_yaml_mapping, require
+
+
+@dataclass
+class TargetSpec:
+    """The calibration board.
+
+    Attributes
+    ----------
+    inner_corners : (cols, rows) inner chessboard corners, as OpenCV's ``patternSize``
+    square_size_m : edge of one square
+    board_size_m : (width, height) of the board
+    reflector_offset_m : apex distance behind the printed plane along the board normal
+    """
+
+    inner_corners: tuple[int, int] = (7, 4)
+    square_size_m: float = 0.03
+    board_size_m: tuple[float, float] = (0.297, 0.210)
+    reflector_offset_m: float = 0.0
+
+    def corner_grid_board_m(self) -> np.ndarray:
+        """Inner corners in the board frame (N, 3), N = cols * rows, row-major as OpenCV returns them.
+
+        Board frame: origin at the pattern centre, x along a row, y down the columns, z into the board
+        (away from the camera-facing print), so the reflector apex is at ``(0, 0, reflector_offset_m)``.
+        """
+        cols, rows = self.inner_corners
+        xs = (np.arange(cols) - (cols - 1) / 2.0) * self.square_size_m
+        ys = (np.arange(rows) - (rows - 1) / 2.0) * self.square_size_m
+        grid_x, grid_y = np.meshgrid(xs, ys)
+        return np.stack([grid_x.ravel(), grid_y.ravel(), np.zeros(cols * rows)], axis=1)
+
+
+def read_target(path: str | Path) -> TargetSpec:
+    data = read_yaml_mapping(path)
+    pattern = data.get("pattern", "checkerboard")
+    if pattern not in ("checkerboard", "chessboard"):
+        raise CaalError(f"pattern {pattern!r} is not supported (use checkerboard)", path)
+    try:
+        corners = tuple(int(v) for v in require(data, "inner_corners", path))
+        square = float(require(data, "square_size_m", path))
+        board = tuple(float(v) for v in data.get("board_size_m", (0.297, 0.210)))
+        offset = float(data.get("reflector_offset_m", 0.0))
+    except (TypeError, ValueError) as exc:
+        raise CaalError(f"target values are not numbers: {exc}", path) from exc
+    if len(corners) != 2 or min(corners) < 2:
+        raise CaalError(f"inner_corners must be [cols, rows] with both >= 2, got {list(corners)}", path)
+    if len(board) != 2:
+        raise CaalError("board_size_m must be [width, height]", path)
+    values = np.array([square, *board, offset])
+    if not np.all(np.isfinite(values)) or square <= 0 or min(board) <= 0:
+        raise CaalError("square_size_m and board_size_m must be finite and positive", path)
+    if (corners[0] + 1) * square > board[0] + 1e-9 or (corners[1] + 1) * square > board[1] + 1e-9:
+        raise CaalError("the checkerboard does not fit on the board (inner_corners+1) * square_size_m > board_size_m", path)
+    return TargetSpec(corners, square, board, offset)
+
+
+def target_text(target: TargetSpec) -> str:
+    return yaml.safe_dump(
+        {
+            "pattern": "checkerboard",
+            "inner_corners": [int(v) for v in target.inner_corners],
+            "square_size_m": float(target.square_size_m),
+            "board_size_m": [float(v) for v in target.board_size_m],
+            "reflector_offset_m": float(target.reflector_offset_m),
+        },
+        sort_keys=False,
+    )
+
+
+def write_target(path: str | Path, target: TargetSpec) -> None:
+    write_text_atomic(path, target_text(target))

@@ -1,0 +1,31 @@
+"""YAML reading with CaalError on every failure."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import yaml
+
+from caal.errors import CaalError
+
+
+def read_yaml_mapping(path: str | Path) -> dict:
+    """Read a YAML file that must hold a mapping."""
+    try:
+        with open(path, encoding="utf-8") as handle:
+            data = yaml.safe_load(handle)
+    except FileNotFoundError as exc:
+        raise CaalError("file not found", path) from exc
+    except OSError as exc:
+        raise CaalError(f"cannot read: {exc.strerror}", path) from exc
+    except (yaml.YAMLError, UnicodeDecodeError) as exc:
+        raise CaalError(f"malformed YAML: {str(exc).splitlines()[0]}", path) from exc
+    if not isinstance(data, dict):
+        raise CaalError("expected a YAML mapping at the top level", path)
+    return data
+
+
+def require(data: dict, key: str, path) -> object:
+    if key not in data:
+        raise CaalError(f"missing key {key!r}", path)
+    return data[key]

@@ -1,0 +1,166 @@
+"""Camera images of the calibration scene, rendered through the real lens model.
+
+Rays for every pixel come from OpenCV's undistortion of the simulated camera, so the board is drawn
+with exactly the distortion that camera.yaml states. The board is anti-aliased by 4x4 supersampling
+of the analytic checkerboard; the image then gets optical blur, vignetting, exposure changes, shot +
+read noise and 8-bit quantisation; the caller writes it as JPEG, adding compression artefacts.
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from caal.geometry import invert_transform, project_points, transform_points, undistort_pixels
+from caal.io.target import TargetSpec
+from caal.sim.rig import Rig
+from caal.sim.target_poses import TargetPlacement
+
+SUPERSAMPLE = 4
+PAPER_WHITE, PRINT_BLACK = 0.82, 0.05
+
+
+def _value_noise(shape: tuple[int, int], cells: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
+    """Smooth random field in [0, 1] (shape), from a coarse random grid upsampled with cubic interpolation."""
+    coarse = rng.uniform(0.0, 1.0, size=cells).astype(np.float32)
+    return np.clip(cv2.resize(coarse, (shape[1], shape[0]), interpolation=cv2.INTER_CUBIC), 0.0, 1.0)
+
+
+class SceneRenderer:
+    """Renders the static background once per session and composites a target for each pose."""
+
+    def __init__(self, rig: Rig, rng: np.random.Generator):
+        self.rig = rig
+        camera = rig.camera
+        height, width = camera.height_px, camera.width_px
+        grid_u, grid_v = np.meshgrid(np.arange(width, dtype=np.float64), np.arange(height, dtype=np.float64))
+        pixels = np.stack([grid_u.ravel(), grid_v.ravel()], axis=1)
+        #: (H, W, 2) float32 normalised undistorted coordinates of each pixel centre
+        self.rays = undistort_pixels(pixels, camera.camera_matrix, camera.dist_coeffs).reshape(height, width, 2).astype(np.float32)
+        radius2 = ((grid_u - width / 2) ** 2 + (grid_v - height / 2) ** 2) / (width / 2) ** 2
+        self.vignette = (1.0 - 0.25 * radius2).astype(np.float32)[..., None]
+        self.background = self._background(rng)
+
+    def _background(self, rng: np.random.Generator) -> np.ndarray:
+        """(H, W, 3) float32 linear BGR: sky with clouds, paved ground, building facades with windows."""
+        rig = self.rig
+        height, width = self.rays.shape[:2]
+        T_radar_cam = invert_transform(rig.T_cam_radar)
+        dirs_cam = np.concatenate([self.rays.reshape(-1, 2), np.ones((height * width, 1), np.float32)], axis=1)
+        dirs = dirs_cam @ T_radar_cam[:3, :3].T.astype(np.float32)  # ray directions in the radar frame
+        origin = T_radar_cam[:3, 3]
+        ground_z = -rig.radar.height_above_ground_m
+        image = np.zeros((height * width, 3), np.float32)
+
+        # sky: brighter towards the horizon, with clouds
+        elevation = np.arctan2(dirs[:, 2], np.hypot(dirs[:, 0], dirs[:, 1]))
+        clouds = _value_noise((height, width), (6, 12), rng).ravel() * _value_noise((height, width), (18, 36), rng).ravel()
+        sky_blue = np.array([0.85, 0.62, 0.45], np.float32)
+        sky = sky_blue + (1 - sky_blue) * np.exp(-np.clip(elevation, 0, None) / 0.25)[:, None] * 0.8
+        image[:] = np.clip(sky + clouds[:, None] * 0.6, 0, 1)
+        depth = np.full(height * width, np.inf, np.float32)
+
+        # ground: staggered paving bricks, contrast fading with distance (no aliasing far away)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            s_ground = (ground_z - origin[2]) / dirs[:, 2]
+        hit = (dirs[:, 2] < 0) & (s_ground > 0) & (s_ground < 200)
+        gx = origin[0] + s_ground[hit] * dirs[hit, 0]
+        gy = origin[1] + s_ground[hit] * dirs[hit, 1]
+        row = np.floor(gx / 0.1)
+        col = np.floor(gy / 0.2 + 0.5 * (row % 2))
+        fx_local = gx / 0.1 - row
+        fy_local = gy / 0.2 + 0.5 * (row % 2) - col
+        mortar = (np.minimum(fx_local, 1 - fx_local) < 0.08) | (np.minimum(fy_local, 1 - fy_local) < 0.04)
+        brick_shade = (np.sin(row * 12.9898 + col * 78.233) * 43758.5453) % 1.0
+        footprint = s_ground[hit] / rig.camera.camera_matrix[0, 0]
+        contrast = np.exp(-footprint / 0.01).astype(np.float32)
+        base = np.array([0.33, 0.36, 0.40], np.float32)
+        value = 1.0 + contrast * (0.25 * (brick_shade - 0.5) - 0.35 * mortar)
+        image[hit] = base * value[:, None].astype(np.float32)
+        depth[hit] = s_ground[hit]
+
+        # buildings: facades facing the radar, with a grid of dark windows
+        for _ in range(3):
+            facade_x = rng.uniform(22.0, 45.0)
+            y0 = rng.uniform(-35.0, 20.0)
+            y1 = y0 + rng.uniform(10.0, 25.0)
+            top = ground_z + rng.uniform(6.0, 15.0)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                s_wall = (facade_x - origin[0]) / dirs[:, 0]
+            wy = origin[1] + s_wall * dirs[:, 1]
+            wz = origin[2] + s_wall * dirs[:, 2]
+            hit = (s_wall > 0) & (s_wall < depth) & (wy > y0) & (wy < y1) & (wz > ground_z) & (wz < top)
+            colour = rng.uniform(0.25, 0.7, 3).astype(np.float32)
+            window = ((wy[hit] - y0) % 3.0 > 0.9) & ((wy[hit] - y0) % 3.0 < 2.1) & ((wz[hit] - ground_z) % 3.0 > 1.0) & (
+                (wz[hit] - ground_z) % 3.0 < 2.4
+            )
+            image[hit] = colour
+            image[np.flatnonzero(hit)[window]] = np.array([0.12, 0.10, 0.09], np.float32)
+            depth[hit] = s_wall[hit]
+        return image.reshape(height, width, 3)
+
+    def _draw_stand(self, image: np.ndarray, placement: TargetPlacement, target: TargetSpec) -> None:
+        """A dark pole from the board's lower edge to the ground."""
+        rig = self.rig
+        T_radar_board = invert_transform(rig.T_cam_radar) @ placement.T_cam_board
+        top_radar = transform_points(T_radar_board, np.array([[0.0, target.board_size_m[1] / 2, 0.03]]))[0]
+        ground_z = -rig.radar.height_above_ground_m
+        samples = np.array([[top_radar[0], top_radar[1], z] for z in np.linspace(top_radar[2], ground_z, 12)])
+        samples_cam = transform_points(rig.T_cam_radar, samples)
+        pixels = project_points(samples_cam, rig.camera.camera_matrix, rig.camera.dist_coeffs)
+        thickness = max(1, int(round(0.03 * rig.camera.camera_matrix[0, 0] / samples_cam[0, 2])))
+        cv2.polylines(image, [np.round(pixels * 16).astype(np.int32)], False, (0.1, 0.1, 0.12), thickness, cv2.LINE_AA, shift=4)
+
+    def _composite_board(self, image: np.ndarray, placement: TargetPlacement, target: TargetSpec, light: float) -> None:
+        """Draw the board with 4x4 supersampling of the analytic checkerboard."""
+        camera = self.rig.camera
+        half_w, half_h = target.board_size_m[0] / 2, target.board_size_m[1] / 2
+        edge = np.linspace(-1, 1, 9)
+        outline = np.concatenate(
+            [np.stack([edge * half_w, np.full(9, sy * half_h)], 1) for sy in (-1, 1)]
+            + [np.stack([np.full(9, sx * half_w), edge * half_h], 1) for sx in (-1, 1)]
+        )
+        outline_cam = transform_points(placement.T_cam_board, np.column_stack([outline, np.zeros(len(outline))]))
+        pixels = project_points(outline_cam, camera.camera_matrix, camera.dist_coeffs)
+        u0, v0 = np.maximum(np.floor(pixels.min(axis=0)).astype(int) - 2, 0)
+        u1, v1 = np.minimum(np.ceil(pixels.max(axis=0)).astype(int) + 3, [camera.width_px, camera.height_px])
+        offsets = (np.arange(SUPERSAMPLE) + 0.5) / SUPERSAMPLE - 0.5
+        sub_u = (np.arange(u0, u1)[:, None] + offsets[None]).ravel().astype(np.float32)
+        sub_v = (np.arange(v0, v1)[:, None] + offsets[None]).ravel().astype(np.float32)
+        map_u, map_v = np.meshgrid(sub_u, sub_v)
+        rays = cv2.remap(self.rays, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        dirs = np.concatenate([rays, np.ones(rays.shape[:2] + (1,), np.float32)], axis=2).astype(np.float64)
+        R_cam_board, center = placement.T_cam_board[:3, :3], placement.T_cam_board[:3, 3]
+        normal = R_cam_board[:, 2]
+        s = (normal @ center) / (dirs @ normal)
+        local = (dirs * s[..., None] - center) @ R_cam_board  # board-frame coordinates of the hit point
+        bx, by = local[..., 0], local[..., 1]
+        inside = (s > 0) & (np.abs(bx) <= half_w) & (np.abs(by) <= half_h)
+        cols, rows = target.inner_corners
+        sq = target.square_size_m
+        ix = np.floor((bx + (cols + 1) * sq / 2) / sq)
+        iy = np.floor((by + (rows + 1) * sq / 2) / sq)
+        in_pattern = (ix >= 0) & (ix <= cols) & (iy >= 0) & (iy <= rows)
+        black = in_pattern & ((ix + iy) % 2 == 0)
+        albedo = np.where(black, PRINT_BLACK, PAPER_WHITE) * inside
+        view_cos = abs(normal @ (center / np.linalg.norm(center)))
+        shade = light * (0.75 + 0.25 * view_cos)
+        h, w = v1 - v0, u1 - u0
+        coverage = inside.reshape(h, SUPERSAMPLE, w, SUPERSAMPLE).mean(axis=(1, 3)).astype(np.float32)
+        board = (albedo * shade).reshape(h, SUPERSAMPLE, w, SUPERSAMPLE).mean(axis=(1, 3)).astype(np.float32)
+        roi = image[v0:v1, u0:u1]
+        tint = np.array([1.0, 1.0, 0.97], np.float32)  # slightly warm white
+        roi[:] = roi * (1 - coverage[..., None]) + board[..., None] * tint
+
+    def render(self, placement: TargetPlacement, target: TargetSpec, rng: np.random.Generator) -> np.ndarray:
+        """One 8-bit BGR frame (H, W, 3) with the target at ``placement``."""
+        exposure = rng.uniform(0.65, 1.35)
+        image = self.background * exposure
+        self._draw_stand(image, placement, target)
+        self._composite_board(image, placement, target, light=exposure * rng.uniform(0.85, 1.15))
+        image = cv2.GaussianBlur(image, (0, 0), rng.uniform(0.5, 1.0)) * self.vignette
+        encoded = 255.0 * np.power(np.clip(image, 0, 1), 1 / 2.2)
+        gain = rng.uniform(0.3, 0.8)  # shot noise variance per grey level
+        noise = rng.standard_normal(encoded.shape, dtype=np.float32)
+        encoded += noise * np.sqrt(gain * encoded + 2.0**2)
+        return np.clip(encoded + 0.5, 0, 255).astype(np.uint8)
