@@ -32,7 +32,9 @@ from caal.errors import CaalError
 class CameraFeatureConfig:
     """Chessboard detection (Alg. 1)."""
 
-    #: image scales tried in order; the first that finds the board wins, corners are refined at scale 1
+    #: whole-image scale tried first (finds a board that fills the view in ~25 ms); 0 disables it
+    coarse_scale: float = 0.25
+    #: whole-image scales tried after the saddle-point crops; corners are refined at full resolution
     search_scales: tuple[float, ...] = (0.5, 1.0)
     #: largest half-window of the full-resolution cornerSubPix refinement, px
     subpix_half_window_px: int = 5

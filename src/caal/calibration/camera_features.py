@@ -31,18 +31,20 @@ class ChessboardDetection:
     detector: str
 
 
-def _find_at_scale(gray: np.ndarray, pattern: tuple[int, int], allow_classic: bool = True) -> tuple[np.ndarray | None, str]:
-    """findChessboardCornersSB, then the classic detector (on small images only: it can take seconds)."""
-    ok, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
-    if ok:
-        return corners.reshape(-1, 2).astype(np.float64), "sb"
-    if not allow_classic:
-        return None, ""
-    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_FAST_CHECK
-    ok, corners = cv2.findChessboardCorners(gray, pattern, flags=flags)
+def _find_at_scale(gray: np.ndarray, pattern: tuple[int, int], thorough: bool = False) -> tuple[np.ndarray | None, str]:
+    """findChessboardCornersSB; ``thorough`` tries the classic detector and SB's exhaustive search instead.
+
+    The thorough detectors can take seconds on a full noisy 1920x1080 frame, so they only run on crops
+    (a few hundred pixels a side: milliseconds).
+    """
+    if not thorough:
+        ok, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE)
+        return (corners.reshape(-1, 2).astype(np.float64), "sb") if ok else (None, "")
+    ok, corners = cv2.findChessboardCorners(gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
     if ok:
         return corners.reshape(-1, 2).astype(np.float64), "classic"
-    return None, ""
+    ok, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE)
+    return (corners.reshape(-1, 2).astype(np.float64), "sb") if ok else (None, "")
 
 
 def _corner_spacing_px(corners_px: np.ndarray, pattern: tuple[int, int]) -> float:
@@ -66,14 +68,17 @@ def saddle_candidates(gray: np.ndarray, max_candidates: int = 4) -> list[tuple[i
     list of (x0, y0, x1, y1, spacing_px) : crop boxes (full-resolution pixels) and the median distance
     between neighbouring saddles, best first.
     """
-    smooth = cv2.GaussianBlur(gray, (0, 0), 1.0).astype(np.float32)
+    smooth = cv2.GaussianBlur(gray, (0, 0), 1.0)
     ixx = cv2.Sobel(smooth, cv2.CV_32F, 2, 0, ksize=3)
     iyy = cv2.Sobel(smooth, cv2.CV_32F, 0, 2, ksize=3)
     ixy = cv2.Sobel(smooth, cv2.CV_32F, 1, 1, ksize=3)
-    saddle = np.maximum(ixy * ixy - ixx * iyy, 0.0)
-    threshold = max(float(np.percentile(saddle, 99.5)), 50.0**2)
-    peaks = (saddle > threshold) & (saddle >= cv2.dilate(saddle, np.ones((3, 3), np.uint8)))
-    density = cv2.boxFilter(peaks.astype(np.float32), -1, (41, 41), normalize=False)
+    saddle = cv2.max(cv2.subtract(cv2.multiply(ixy, ixy), cv2.multiply(ixx, iyy)), 0.0)  # OpenCV: no temporaries
+    sample = saddle[::4, ::4].ravel()  # a quantile of a subsample is as good and 16x cheaper
+    rank = int(0.995 * (sample.size - 1))
+    threshold = max(float(np.partition(sample, rank)[rank]), 50.0**2)
+    local_max = cv2.compare(saddle, cv2.dilate(saddle, np.ones((3, 3), np.uint8)), cv2.CMP_GE)
+    peaks = cv2.compare(saddle, threshold, cv2.CMP_GT) & local_max
+    density = cv2.boxFilter(peaks, cv2.CV_32F, (41, 41), normalize=False) / 255.0
     peak_yx = np.argwhere(peaks)
     height, width = gray.shape
     boxes = []
@@ -92,21 +97,31 @@ def saddle_candidates(gray: np.ndarray, max_candidates: int = 4) -> list[tuple[i
         margin = int(3 * spacing + 10)
         x0, y0 = max(int(near[:, 1].min()) - margin, 0), max(int(near[:, 0].min()) - margin, 0)
         x1, y1 = min(int(near[:, 1].max()) + margin + 1, width), min(int(near[:, 0].max()) + margin + 1, height)
-        boxes.append((x0, y0, x1, y1, spacing))
+        if not any(abs(x0 - b[0]) + abs(y0 - b[1]) + abs(x1 - b[2]) + abs(y1 - b[3]) < 4 * margin for b in boxes):
+            boxes.append((x0, y0, x1, y1, spacing))
     return boxes
 
 
-def _find_in_crop(gray: np.ndarray, box, pattern) -> tuple[np.ndarray | None, str]:
-    """Search a crop, upsampled so one square spans >= ~12 px; corners in full-resolution pixels."""
+def _find_in_crop(gray: np.ndarray, box, pattern, config: CameraFeatureConfig, thorough: bool) -> tuple[np.ndarray | None, str]:
+    """Search a crop at a few upsampling factors; corners in full-resolution pixels.
+
+    findChessboardCornersSB succeeds on different small boards at different scales (measured on
+    simulated 5-8 px squares: 1.5x finds 90 %, 1x/1.5x/3x/2x together 98 %), and each try on a crop
+    costs ~20 ms. Classic-detector corners are refined with cornerSubPix on the upsampled crop, where
+    the window can span most of a square.
+    """
     x0, y0, x1, y1, spacing = box
-    up = float(np.clip(np.ceil(12.0 / max(spacing, 1.0)), 1, 4))
     crop = gray[y0:y1, x0:x1]
-    if up > 1:
-        crop = cv2.resize(crop, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC)
-    corners, detector = _find_at_scale(crop, pattern)
-    if corners is None:
-        return None, ""
-    return (corners + 0.5) / up - 0.5 + np.array([x0, y0]), detector
+    for up in (1.5, 1.0, 3.0, 2.0):
+        image = cv2.resize(crop, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC) if up != 1 else crop
+        corners, detector = _find_at_scale(image, pattern, thorough)
+        if corners is not None:
+            if detector == "classic":
+                corners = _refine(image, corners, pattern, config)
+            return (corners + 0.5) / up - 0.5 + np.array([x0, y0]), detector
+        if thorough and up == 1.5:
+            break  # the thorough detectors are slow; one scale is enough
+    return None, ""
 
 
 def _refine(gray: np.ndarray, corners: np.ndarray, pattern, config: CameraFeatureConfig) -> np.ndarray:
@@ -120,14 +135,14 @@ def detect_chessboard(
 ) -> ChessboardDetection:
     """Find the chessboard's inner corners with sub-pixel accuracy.
 
-    Search order, cheapest first, stopping at the first success:
+    Search order, stopping at the first success (pixel centres map as x_full + 0.5 = (x_s + 0.5) / s):
 
-    1. the whole image at each of ``config.search_scales`` below 1 (a board that spans enough pixels
-       is found at half resolution in a few tens of milliseconds);
-    2. crops around the densest clusters of X-junctions (:func:`saddle_candidates`), upsampled so a
-       square spans ~12 px: a small A4 board several metres away costs tens of milliseconds instead of
+    0. the whole image at ``config.coarse_scale`` (a quarter: ~25 ms finds a board that fills the view);
+    1. crops around the densest clusters of X-junctions (:func:`saddle_candidates`), at a few upsampling factors: a small A4 board several metres away costs tens of milliseconds instead of
        the seconds a full-resolution search can take;
-    3. the whole image at full resolution (scale 1 in ``search_scales``).
+    2. the whole image at each of ``config.search_scales`` (default half, then full resolution): a
+       board too large for the saddle window is found at half resolution in a few tens of ms;
+    3. the crops again with the classic detector (+ cornerSubPix) and SB's exhaustive search.
 
     Corners found on a resized image or by the classic detector are refined with ``cornerSubPix`` at
     full resolution with a window that fits inside one square.
@@ -147,21 +162,28 @@ def detect_chessboard(
     for scale in config.search_scales:
         if scale <= 0 or scale > 1:
             raise ValueError(f"search scale {scale} must be in (0, 1]")
-    for scale in [s for s in config.search_scales if s < 1]:
-        small = cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
-        corners, detector = _find_at_scale(small, pattern, allow_classic=False)
+    if config.coarse_scale:
+        corners, detector = _find_at_scale(
+            cv2.resize(gray, None, fx=config.coarse_scale, fy=config.coarse_scale, interpolation=cv2.INTER_AREA), pattern
+        )
         if corners is not None:
-            corners = (corners + 0.5) / scale - 0.5  # pixel centres: x_full + 0.5 = (x_small + 0.5) / scale
-            corners = _refine(gray, corners, pattern, config)
-            return ChessboardDetection(corners, corners.mean(axis=0), float(scale), detector)
-    for box in saddle_candidates(gray):
-        corners, detector = _find_in_crop(gray, box, pattern)
+            corners = _refine(gray, (corners + 0.5) / config.coarse_scale - 0.5, pattern, config)
+            return ChessboardDetection(corners, corners.mean(axis=0), float(config.coarse_scale), detector)
+    boxes = saddle_candidates(gray)
+    for box in boxes:
+        corners, detector = _find_in_crop(gray, box, pattern, config, thorough=False)
         if corners is not None:
-            if detector == "classic" or box[4] >= 8:
-                corners = _refine(gray, corners, pattern, config)
             return ChessboardDetection(corners, corners.mean(axis=0), 1.0, f"{detector}-roi")
-    if 1.0 in config.search_scales:
-        corners, detector = _find_at_scale(gray, pattern, allow_classic=False)
+    for scale in config.search_scales:
+        image = gray if scale == 1 else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+        corners, detector = _find_at_scale(image, pattern)
         if corners is not None:
-            return ChessboardDetection(corners, corners.mean(axis=0), 1.0, detector)
+            if scale != 1:
+                corners = (corners + 0.5) / scale - 0.5
+                corners = _refine(gray, corners, pattern, config)
+            return ChessboardDetection(corners, corners.mean(axis=0), float(scale), detector)
+    for box in boxes:
+        corners, detector = _find_in_crop(gray, box, pattern, config, thorough=True)
+        if corners is not None:
+            return ChessboardDetection(corners, corners.mean(axis=0), 1.0, f"{detector}-roi")
     raise FeatureNotFound(f"chessboard with {pattern[0]}x{pattern[1]} inner corners not found")

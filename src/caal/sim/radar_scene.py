@@ -41,7 +41,7 @@ class SceneOptions:
     num_wall_points: int = 40
     parked_car: bool = True
     car_glint_probability: float = 0.15
-    car_glint_rcs_dbsm: tuple[float, float] = (11.0, 2.0)  # mean, sigma
+    car_glint_rcs_dbsm: tuple[float, float] = (10.0, 2.0)  # mean, sigma
     ghosts: bool = True
     num_pedestrians: int = 2
     num_moving_cars: int = 1

@@ -1,0 +1,5 @@
+import sys
+
+from caal.cli import main
+
+sys.exit(main())

@@ -1,0 +1,122 @@
+"""Report images and the printable target."""
+
+from __future__ import annotations
+
+import io
+from pathlib import Path
+
+import matplotlib
+
+matplotlib.use("Agg")
+import matplotlib.pyplot as plt  # noqa: E402
+import numpy as np  # noqa: E402
+from matplotlib.patches import Rectangle  # noqa: E402
+
+from caal.geometry import project_points, spherical_to_cartesian, transform_points  # noqa: E402
+from caal.io.atomic import write_bytes_atomic  # noqa: E402
+from caal.io.target import TargetSpec  # noqa: E402
+
+
+def _figure_bytes(fig, fmt: str = "png", dpi: int = 110) -> bytes:
+    buffer = io.BytesIO()
+    fig.savefig(buffer, format=fmt, dpi=dpi)
+    plt.close(fig)
+    return buffer.getvalue()
+
+
+def calibration_report_png(result) -> bytes:
+    """PNG bytes: residual per pose (bar chart, skipped poses marked) and radar points over one image.
+
+    ``result`` is a :class:`caal.calibration.pipeline.CalibrationResult`.
+    """
+    from caal.io.session import read_image_gray
+
+    observations = result.observations
+    used = result.used
+    camera = result.session.camera
+    fig, (ax_bar, ax_img) = plt.subplots(1, 2, figsize=(15, 5.2), gridspec_kw={"width_ratios": [1, 1.5]})
+    ids = [o.pose.pose_id for o in observations]
+    heights = [float(np.linalg.norm(o.residual_px)) if o.residual_px is not None else 0.0 for o in observations]
+    colours = ["tab:blue" if o.usable else "lightgrey" for o in observations]
+    ax_bar.bar(range(len(ids)), heights, color=colours)
+    for i, o in enumerate(observations):
+        if not o.usable:
+            ax_bar.text(i, 0, "skipped", rotation=90, ha="center", va="bottom", fontsize=7, color="dimgray")
+    ax_bar.axhline(result.mre_px, color="tab:orange", lw=1, label=f"MRE {result.mre_px:.2f} px")
+    ax_bar.axhline(result.rmse_px, color="tab:red", lw=1, ls="--", label=f"RMSE {result.rmse_px:.2f} px")
+    ax_bar.set_xticks(range(len(ids)), ids, rotation=90, fontsize=7)
+    ax_bar.set_ylabel("reprojection residual [px]")
+    ax_bar.set_title(f"{len(used)} of {len(observations)} poses used ({result.config.method})")
+    ax_bar.legend(loc="upper right")
+
+    # the used pose with the median residual: typical, not best-case
+    shown = sorted(used, key=lambda o: float(np.linalg.norm(o.residual_px)))[len(used) // 2]
+    image = read_image_gray(shown.image_path)
+    ax_img.imshow(image, cmap="gray", vmin=0, vmax=255)
+    frame = shown.radar_frame
+    points_radar = spherical_to_cartesian(frame[:, 0], frame[:, 1], frame[:, 2])
+    points_cam = transform_points(result.T_cam_radar, points_radar)
+    front = points_cam[:, 2] > 0.1
+    pixels = project_points(points_cam[front], camera.camera_matrix, camera.dist_coeffs)
+    inside = (pixels[:, 0] >= 0) & (pixels[:, 0] < camera.width_px) & (pixels[:, 1] >= 0) & (pixels[:, 1] < camera.height_px)
+    scatter = ax_img.scatter(
+        pixels[inside, 0], pixels[inside, 1], c=frame[front][inside, 4], s=10, cmap="plasma", vmin=-15, vmax=25
+    )
+    fig.colorbar(scatter, ax=ax_img, label="RCS [dBsm]", fraction=0.03)
+    detected = shown.chessboard.center_px
+    projected = project_points(shown.reflector.point_radar_m, camera.camera_matrix, camera.dist_coeffs, result.T_cam_radar)[0]
+    ax_img.plot(*shown.chessboard.corners_px.T, ".", color="lime", ms=2)
+    ax_img.plot(*detected, "+", color="lime", ms=14, mew=2, label="checkerboard centre")
+    ax_img.plot(*projected, "x", color="red", ms=12, mew=2, label="reflector, projected")
+    ax_img.set_title(f"pose {shown.pose.pose_id}: radar points projected with the estimate")
+    ax_img.legend(loc="lower right", fontsize=8)
+    ax_img.set_axis_off()
+    fig.tight_layout()
+    return _figure_bytes(fig)
+
+
+def target_pdf_bytes(target: TargetSpec) -> bytes:
+    """A printable board at exact scale on an A4 page (landscape), with a 10 cm scale bar.
+
+    Print at 100 % ("actual size"); measure the scale bar and write the measured square size into
+    target.yaml if the printer scaled it.
+    """
+    page_w_m, page_h_m = 0.297, 0.210
+    inch = 0.0254
+    fig = plt.figure(figsize=(page_w_m / inch, page_h_m / inch))
+    ax = fig.add_axes([0, 0, 1, 1])
+    ax.set_xlim(0, page_w_m)
+    ax.set_ylim(page_h_m, 0)
+    ax.set_axis_off()
+    cols, rows = target.inner_corners
+    sq = target.square_size_m
+    x0 = (page_w_m - (cols + 1) * sq) / 2
+    y0 = (page_h_m - (rows + 1) * sq) / 2
+    for j in range(rows + 1):
+        for i in range(cols + 1):
+            if (i + j) % 2 == 0:
+                ax.add_patch(Rectangle((x0 + i * sq, y0 + j * sq), sq, sq, color="black", lw=0))
+    bar_y = page_h_m - 0.006
+    ax.add_patch(Rectangle((0.01, bar_y - 0.002), 0.10, 0.002, color="black", lw=0))
+    for k in range(11):
+        ax.plot([0.01 + k * 0.01] * 2, [bar_y - 0.002, bar_y - (0.0045 if k % 5 == 0 else 0.0035)], color="black", lw=0.6)
+    ax.text(0.115, bar_y - 0.001, "10 cm", fontsize=7, va="center")
+    ax.text(
+        page_w_m - 0.01,
+        bar_y - 0.001,
+        f"caal target: {cols}x{rows} inner corners, {sq * 1000:.1f} mm squares; reflector apex behind the centre (+)",
+        fontsize=6,
+        ha="right",
+        va="center",
+    )
+    ax.plot(page_w_m / 2, page_h_m / 2, "+", color="red", ms=6, mew=0.5)
+    return _figure_bytes(fig, "pdf")
+
+
+def write_target_pdf(path: str | Path, target: TargetSpec) -> None:
+    if (target.inner_corners[0] + 1) * target.square_size_m > 0.287 or (target.inner_corners[1] + 1) * target.square_size_m > 0.190:
+        from caal.errors import CaalError
+
+        raise CaalError("the checkerboard does not fit on an A4 page with a 5 mm margin", path)
+    write_bytes_atomic(path, target_pdf_bytes(target))
+
