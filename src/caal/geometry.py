@@ -54,9 +54,8 @@ def quaternion_xyzw(rotation: np.ndarray) -> np.ndarray:
 
 
 def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
-    """Geodesic angle between two rotations (3, 3), in degrees."""
-    cos = (np.trace(R_a.T @ R_b) - 1.0) / 2.0
-    return float(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))))
+    """Geodesic angle between two rotations (3, 3), in degrees (precise near zero, unlike arccos)."""
+    return float(np.degrees(np.linalg.norm(Rotation.from_matrix(R_a.T @ R_b).as_rotvec())))
 
 
 def spherical_to_cartesian(range_m, azimuth_rad, elevation_rad) -> np.ndarray:

@@ -111,6 +111,8 @@ def calibrate_session(
 ) -> CalibrationResult:
     """Calibrate ``T_cam_radar`` from a session folder (DESIGN.md layout) with the paper's method.
 
+    ``progress`` shows a bar on an interactive terminal (never when stderr is not a TTY).
+
     Raises
     ------
     CaalError
@@ -121,10 +123,11 @@ def calibrate_session(
     start = time.perf_counter()
     session = read_session(session_dir, config.pairing.max_time_offset_s)
     timings["read"] = time.perf_counter() - start
-    observations = [
-        extract_pose(pose, session, config, timings)
-        for pose in tqdm(session.poses, desc="poses", unit="pose", disable=not progress, leave=False)
-    ]
+    observations = []
+    # leave=False + the context manager: an error clears the bar instead of sharing its line
+    with tqdm(session.poses, desc="poses", unit="pose", disable=None if progress else True, leave=False) as bar:
+        for pose in bar:
+            observations.append(extract_pose(pose, session, config, timings))
     used = [o for o in observations if o.usable]
     if len(used) < config.solver.min_poses:
         reasons = sorted({o.reason for o in observations if o.reason})
@@ -135,11 +138,7 @@ def calibrate_session(
             session.root,
         )
     start = time.perf_counter()
-    points = np.array([o.reflector.point_radar_m for o in used])
-    pixels = np.array([o.chessboard.center_px for o in used])
-    solution = solve_extrinsic(
-        points, pixels, session.camera.camera_matrix, session.camera.dist_coeffs, config.solver, str(session.root)
-    )
+    solution = solve_observations(used, session.camera, config, str(session.root))
     timings["solve"] = time.perf_counter() - start
     for obs, residual in zip(used, solution.residuals_px):
         obs.residual_px = residual
@@ -152,6 +151,14 @@ def calibrate_session(
         rms_reprojection_error(solution.residuals_px),
         timings,
     )
+
+
+def solve_observations(observations: list[PoseObservation], camera, config: CalibrationConfig, source: str | None = None):
+    """Solve ``T_cam_radar`` from usable observations; returns an :class:`ExtrinsicSolution`."""
+    usable = [o for o in observations if o.usable]
+    points = np.array([o.reflector.point_radar_m for o in usable]).reshape(-1, 3)
+    pixels = np.array([o.chessboard.center_px for o in usable]).reshape(-1, 2)
+    return solve_extrinsic(points, pixels, camera.camera_matrix, camera.dist_coeffs, config.solver, source)
 
 
 def reprojection_residuals(observations: list[PoseObservation], T_cam_radar: np.ndarray, camera) -> np.ndarray:

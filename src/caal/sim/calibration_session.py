@@ -80,7 +80,8 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
         radar_sources: dict[str, np.ndarray] = {}
         image_step = int(1e9 / spec.camera.frame_rate_hz)
         radar_step = int(1e9 / spec.radar.frame_rate_hz)
-        for index, placement in enumerate(tqdm(placements, desc="simulate", unit="pose", disable=not progress, leave=False)):
+        bar = tqdm(placements, desc="simulate", unit="pose", disable=None if progress else True, leave=False)
+        for index, placement in enumerate(bar):
             start = START_NS + index * POSE_SPACING_NS
             for k in range(spec.images_per_pose):
                 image = renderer.render(placement, spec.target, rng)
@@ -124,6 +125,9 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
+    finally:
+        if "bar" in locals():
+            bar.close()
     truth["T_cam_radar"] = rig.T_cam_radar
     return truth
 

@@ -127,7 +127,7 @@ def simulate_radar_frame(
         rcs_parts.append(np.broadcast_to(rcs, len(points_radar_m)).astype(float))
         source_parts.append(np.full(len(points_radar_m), source))
 
-    # corner reflector: the strongest detection at the apex cell (sometimes one cell off), weaker
+    # corner reflector: the strongest detection at the apex cell (sometimes a cell or two off), weaker
     # detections in neighbouring cells
     peak = _reflector_rcs(placement, rig, rng)
     apex_sph = cartesian_to_spherical(placement.apex_radar_m[None])[0]
@@ -135,7 +135,7 @@ def simulate_radar_frame(
     if rng.uniform() < radar.cell_swap_probability:
         axis = 1 + int(rng.integers(2))
         cell = radar.azimuth_resolution_rad if axis == 1 else radar.elevation_resolution_rad
-        strongest[axis] += rng.choice([-1.0, 1.0]) * cell * rng.uniform(0.5, 1.0)
+        strongest[axis] += rng.choice([-1.0, 1.0]) * cell * rng.uniform(0.7, 2.0)
     neighbours = apex_sph + _cell_offsets(radar, rng, int(rng.integers(3, 7)))
     reflector_sph = np.vstack([strongest, neighbours])
     reflector_rcs = np.concatenate([[peak], peak - rng.uniform(2.0, 8.0, len(neighbours))])

@@ -18,8 +18,8 @@ class RadarSpec:
     """A 4D imaging radar like the paper's Oculii EAGLE (Table I) and its measurement noise.
 
     Noise is per detection, in spherical coordinates; ``cell_swap_probability`` is the chance that the
-    reflector's strongest detection is reported one resolution cell off (a sidelobe or multipath peak
-    wins), which gives real radars their heavy-tailed angle errors.
+    reflector's strongest detection is reported one or two resolution cells off (a sidelobe or multipath
+    peak wins), which gives real radars their heavy-tailed angle errors.
     """
 
     azimuth_fov_rad: float = np.radians(110.0)
@@ -31,9 +31,9 @@ class RadarSpec:
     range_max_m: float = 200.0
     frame_rate_hz: float = 15.0
     range_sigma_m: float = 0.04
-    azimuth_sigma_rad: float = np.radians(0.2)
-    elevation_sigma_rad: float = np.radians(0.4)
-    cell_swap_probability: float = 0.12
+    azimuth_sigma_rad: float = np.radians(0.15)
+    elevation_sigma_rad: float = np.radians(0.3)
+    cell_swap_probability: float = 0.1
     height_above_ground_m: float = 0.75
 
 

@@ -1,0 +1,97 @@
+"""Calibration accuracy on simulated sessions against the simulator's truth.
+
+For each session (24 poses, default simulator: clutter, a parked car, ground ghosts, moving objects):
+calibrate with the paper's method on all poses and report rotation/translation error; then refit on a
+random 2/3 of the usable poses and report MRE/RMSE on the held-out third.
+
+    python benchmarks/calibration_accuracy.py --sessions 50 --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from caal.calibration.pipeline import calibrate_session, reprojection_residuals, solve_observations
+from caal.errors import CaalError
+from caal.geometry import rotation_angle_deg
+from caal.metrics import mean_reprojection_error, rms_reprojection_error
+from caal.sim.calibration_session import SessionSpec, read_truth, simulate_calibration_session
+
+
+def run_one(seed: int, workdir: str, spec: SessionSpec) -> dict:
+    session = Path(workdir) / f"session_{seed:04d}"
+    simulate_calibration_session(session, seed, spec, progress=False)
+    T_true = read_truth(session / "truth.yaml")
+    row = {"seed": seed}
+    try:
+        result = calibrate_session(session, progress=False)
+    except CaalError as exc:
+        shutil.rmtree(session, ignore_errors=True)
+        return {**row, "failed": str(exc)}
+    row["rotation_deg"] = rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3])
+    row["translation_m"] = float(np.linalg.norm(T_true[:3, 3] - result.T_cam_radar[:3, 3]))
+    row["mre_px"], row["rmse_px"], row["used"] = result.mre_px, result.rmse_px, len(result.used)
+    rng = np.random.default_rng(seed + 12345)
+    used = result.used
+    order = rng.permutation(len(used))
+    n_fit = int(round(len(used) * 2 / 3))
+    fit = [used[i] for i in order[:n_fit]]
+    held = [used[i] for i in order[n_fit:]]
+    try:
+        solution = solve_observations(fit, result.session.camera, result.config)
+        residuals = reprojection_residuals(held, solution.T_cam_radar, result.session.camera)
+        row["heldout_residuals"] = residuals
+    except CaalError as exc:
+        row["heldout_failed"] = str(exc)
+    shutil.rmtree(session, ignore_errors=True)
+    return row
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sessions", type=int, default=50)
+    parser.add_argument("--first-seed", type=int, default=1000)
+    parser.add_argument("--workers", type=int, default=2)
+    args = parser.parse_args()
+    spec = SessionSpec()
+    start = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="caal_bench_") as workdir, ProcessPoolExecutor(args.workers) as pool:
+        seeds = range(args.first_seed, args.first_seed + args.sessions)
+        rows = list(pool.map(run_one, seeds, [workdir] * args.sessions, [spec] * args.sessions))
+    ok = [r for r in rows if "rotation_deg" in r]
+    failed = [r for r in rows if "failed" in r]
+    rot = np.array([r["rotation_deg"] for r in ok])
+    trans = np.array([r["translation_m"] for r in ok]) * 100
+    held = np.vstack([r["heldout_residuals"] for r in ok if "heldout_residuals" in r])
+    print(f"{args.sessions} simulated sessions x {spec.num_poses} poses, method paper, {time.perf_counter() - start:.0f} s")
+    print(f"sessions calibrated: {len(ok)}, failed: {len(failed)}; mean poses used {np.mean([r['used'] for r in ok]):.1f}")
+    for r in failed:
+        print(f"  failed seed {r['seed']}: {r['failed']}")
+    print()
+    print("| metric | median | 95th pct | max |")
+    print("|---|---|---|---|")
+    print(f"| rotation error [deg] | {np.median(rot):.3f} | {np.percentile(rot, 95):.3f} | {rot.max():.3f} |")
+    print(f"| translation error [cm] | {np.median(trans):.2f} | {np.percentile(trans, 95):.2f} | {trans.max():.2f} |")
+    fit_mre = np.array([r["mre_px"] for r in ok])
+    fit_rmse = np.array([r["rmse_px"] for r in ok])
+    print(f"| MRE on fitted poses [px] (per session) | {np.median(fit_mre):.2f} | {np.percentile(fit_mre, 95):.2f} | {fit_mre.max():.2f} |")
+    print(f"| RMSE on fitted poses [px] (per session) | {np.median(fit_rmse):.2f} | {np.percentile(fit_rmse, 95):.2f} | {fit_rmse.max():.2f} |")
+    print()
+    print(f"held-out poses (fit on 2/3 of each session's usable poses, {len(held)} held-out poses pooled):")
+    print(f"  MRE {mean_reprojection_error(held):.2f} px, RMSE {rms_reprojection_error(held):.2f} px"
+          f"  (paper, real data: MRE 5.25 px, RMSE 8.76 px)")
+    worst = max(ok, key=lambda r: r["rotation_deg"])
+    print(f"worst session: seed {worst['seed']}, rotation {worst['rotation_deg']:.2f} deg, translation {worst['translation_m'] * 100:.1f} cm")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,82 @@
+import time
+
+import cv2
+import numpy as np
+import pytest
+import yaml
+
+from caal.calibration import FeatureNotFound
+from caal.calibration.camera_features import detect_chessboard
+from caal.geometry import project_points
+from caal.io.session import read_image_gray, read_session
+
+from conftest import shared_data
+
+
+def true_corners(session, pose_truth):
+    grid = session.target.corner_grid_board_m()
+    return project_points(grid, session.camera.camera_matrix, session.camera.dist_coeffs, np.array(pose_truth["T_cam_board"]))
+
+
+def test_simulated_corners_match_the_rendered_truth(small_session):
+    session = read_session(small_session)
+    truth = yaml.safe_load((small_session / "truth.yaml").read_text())
+    rms, centre_errors = [], []
+    for pose, pose_truth in zip(session.poses, truth["poses"]):
+        gray = read_image_gray(pose.image_paths[0])
+        detection = detect_chessboard(gray, session.target.inner_corners)
+        expected = true_corners(session, pose_truth)
+        corners = detection.corners_px
+        if np.linalg.norm(corners[0] - expected[0]) > np.linalg.norm(corners[0] - expected[-1]):
+            corners = corners[::-1]  # OpenCV may start from the opposite corner
+        rms.append(np.sqrt(np.mean(np.sum((corners - expected) ** 2, axis=1))))
+        centre_errors.append(np.linalg.norm(detection.center_px - expected.mean(axis=0)))
+    assert np.median(rms) < 0.4, rms
+    assert max(rms) < 1.5, rms
+    assert np.median(centre_errors) < 0.2, centre_errors
+
+
+def test_board_not_found_raises():
+    gray = np.full((1080, 1920), 128, np.uint8)
+    cv2.rectangle(gray, (500, 300), (700, 450), 30, -1)
+    with pytest.raises(FeatureNotFound, match="7x4 inner corners not found"):
+        detect_chessboard(gray, (7, 4))
+
+
+def test_small_board_is_not_slow(small_session):
+    session = read_session(small_session)
+    gray = read_image_gray(session.poses[0].image_paths[0])
+    detect_chessboard(gray, session.target.inner_corners)  # warm-up
+    start = time.perf_counter()
+    detect_chessboard(gray, session.target.inner_corners)
+    # a full-resolution classic search can take 5-17 s on these frames; ours is ~0.1 s. Generous bound
+    # for slow CI machines; the benchmark measures properly.
+    assert time.perf_counter() - start < 2.0
+
+
+@pytest.mark.parametrize("folder, pattern, minimum", [("checkerboard_tue", (14, 9), 3), ("checkerboard_pjlab", (15, 17), 6)])
+def test_real_photos(folder, pattern, minimum):
+    path = shared_data(folder)
+    images = sorted(p for p in path.iterdir() if p.suffix.lower() in (".png", ".jpg"))
+    found = 0
+    for image in images:
+        try:
+            detection = detect_chessboard(read_image_gray(image), pattern)
+        except FeatureNotFound:
+            continue
+        found += 1
+        assert detection.corners_px.shape == (pattern[0] * pattern[1], 2)
+    assert found >= minimum
+
+
+def test_pjlab_corner_accuracy_via_calibrate_camera():
+    path = shared_data("checkerboard_pjlab")
+    grid = np.zeros((15 * 17, 3), np.float32)
+    grid[:, :2] = np.mgrid[0:15, 0:17].T.reshape(-1, 2) * 0.05
+    image_points, size = [], None
+    for image in sorted(path.glob("*.png")):
+        gray = read_image_gray(image)
+        size = gray.shape[::-1]
+        image_points.append(detect_chessboard(gray, (15, 17)).corners_px.astype(np.float32))
+    rms, *_ = cv2.calibrateCamera([grid] * len(image_points), image_points, size, None, None)
+    assert rms < 0.5  # the data set's README: about 0.26 px with good corners

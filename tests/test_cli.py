@@ -1,0 +1,146 @@
+"""The CLI end to end, and the bad-input policy: one line naming the file, exit 2, no output files."""
+
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from caal.cli import main
+
+
+def run_cli(*args, capsys=None):
+    code = main([str(a) for a in args])
+    captured = capsys.readouterr() if capsys else None
+    return code, captured
+
+
+@pytest.fixture()
+def session_copy(small_session, tmp_path) -> Path:
+    target = tmp_path / "session"
+    shutil.copytree(small_session, target)
+    return target
+
+
+def assert_bad(capsys, out_dir: Path, args, *needles):
+    code, captured = run_cli(*args, capsys=capsys)
+    assert code == 2
+    lines = captured.err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("caal: error: "), captured.err
+    for needle in needles:
+        assert str(needle) in lines[0]
+    assert not out_dir.exists() or not any(out_dir.iterdir()), "no partial output"
+
+
+def test_calibrate_writes_outputs(small_session, tmp_path, capsys):
+    code, captured = run_cli("calibrate", small_session, "--out", tmp_path / "out", "--quiet", capsys=capsys)
+    assert code == 0
+    assert "ros2 run tf2_ros static_transform_publisher" in captured.out
+    for name in ("extrinsics.yaml", "calib_kitti.txt", "report.png"):
+        assert (tmp_path / "out" / name).stat().st_size > 0
+    assert not list((tmp_path / "out").glob(".*tmp*")), "no temporary files left"
+
+
+def test_missing_session(tmp_path, capsys):
+    assert_bad(capsys, tmp_path / "out", ["calibrate", tmp_path / "nope", "--out", tmp_path / "out"], tmp_path / "nope", "not found")
+
+
+def test_malformed_camera_yaml(session_copy, tmp_path, capsys):
+    (session_copy / "camera.yaml").write_text("image_width: 1920\ncamera_matrix: {data: [1, 2\n")
+    assert_bad(capsys, tmp_path / "out", ["calibrate", session_copy, "--out", tmp_path / "out"], "camera.yaml", "malformed YAML")
+
+
+def test_camera_yaml_missing_key(session_copy, tmp_path, capsys):
+    text = (session_copy / "camera.yaml").read_text().replace("camera_matrix", "kamera_matrix")
+    (session_copy / "camera.yaml").write_text(text)
+    assert_bad(capsys, tmp_path / "out", ["calibrate", session_copy, "--out", tmp_path / "out"], "camera.yaml", "camera_matrix")
+
+
+def test_nan_in_radar_csv(session_copy, tmp_path, capsys):
+    radar = sorted((session_copy / "radar").glob("*.csv"))[0]
+    lines = radar.read_text().splitlines()
+    lines[3] = "nan," + lines[3].split(",", 1)[1]
+    radar.write_text("\n".join(lines) + "\n")
+    assert_bad(capsys, tmp_path / "out", ["calibrate", session_copy, "--out", tmp_path / "out"], radar.name, "NaN or inf on line 4")
+
+
+def test_malformed_radar_csv(session_copy, tmp_path, capsys):
+    radar = sorted((session_copy / "radar").glob("*.csv"))[0]
+    radar.write_text("range_m,azimuth_rad,elevation_rad,velocity_mps,rcs_dbsm\n1,2,three,4,5\n")
+    assert_bad(capsys, tmp_path / "out", ["calibrate", session_copy, "--out", tmp_path / "out"], radar.name, "malformed CSV")
+
+
+def test_undecodable_image(session_copy, tmp_path, capsys):
+    image = sorted((session_copy / "images").glob("*.jpg"))[0]
+    image.write_bytes(b"not a jpeg at all")
+    assert_bad(capsys, tmp_path / "out", ["calibrate", session_copy, "--out", tmp_path / "out"], image.name, "cannot be decoded")
+
+
+def test_too_few_poses_lists_skip_reasons(session_copy, tmp_path, capsys):
+    # blank out all but three images: the chessboard is not found there
+    for image in sorted((session_copy / "images").glob("*.jpg"))[3:]:
+        import cv2
+
+        cv2.imwrite(str(image), np.full((1080, 1920, 3), 90, np.uint8))
+    assert_bad(
+        capsys, tmp_path / "out", ["calibrate", session_copy, "--out", tmp_path / "out"], session_copy, "at least 4 are needed", "not found"
+    )
+
+
+def test_degenerate_geometry(session_copy, tmp_path, capsys):
+    # keep only poses whose reflector lies on one line: rewrite every radar frame to one straight line
+    import yaml
+
+    truth = yaml.safe_load((session_copy / "truth.yaml").read_text())
+    frames = sorted((session_copy / "radar").glob("*.csv"))
+    header = "range_m,azimuth_rad,elevation_rad,velocity_mps,rcs_dbsm"
+    for k, frame in enumerate(frames):
+        r = 4.0 + 0.1 * k
+        rows = [f"{r + dr},{0.1},{0.05},0.0,{20.0 - i}" for i, dr in enumerate((0.0, 0.05, 0.1))]
+        frame.write_text(header + "\n" + "\n".join(rows) + "\n")
+    assert truth["poses"]
+    assert_bad(capsys, tmp_path / "out", ["calibrate", session_copy, "--out", tmp_path / "out"], "degenerate geometry")
+
+
+def test_unknown_config_key(small_session, tmp_path, capsys):
+    assert_bad(capsys, tmp_path / "out", ["calibrate", small_session, "--out", tmp_path / "out", "--set", "radar.eps=1"], "unknown config key")
+
+
+def test_simulate_refuses_non_empty_folder(tmp_path, capsys):
+    (tmp_path / "s").mkdir()
+    (tmp_path / "s" / "keep.txt").write_text("mine")
+    assert_bad(capsys, tmp_path / "nothing", ["simulate", "calibration", "--out", tmp_path / "s"], "not empty")
+    assert (tmp_path / "s" / "keep.txt").read_text() == "mine"
+
+
+def test_target_pdf_is_a4_at_exact_scale(tmp_path, capsys):
+    code, captured = run_cli("target", "--out", tmp_path / "t.pdf", capsys=capsys)
+    assert code == 0
+    data = (tmp_path / "t.pdf").read_bytes()
+    assert data.startswith(b"%PDF")
+    # A4 landscape in PostScript points: 297 mm x 210 mm = 841.89 x 595.28 pt
+    import re
+
+    box = [float(v) for v in re.search(rb"/MediaBox\s*\[\s*([\d.\s]+)\]", data).group(1).split()]
+    assert box[2] == pytest.approx(841.89, abs=0.5) and box[3] == pytest.approx(595.28, abs=0.5)
+
+
+def test_target_too_big_for_a4(tmp_path, capsys):
+    assert_bad(capsys, tmp_path / "x", ["target", "--out", tmp_path / "x" / "t.pdf", "--square-size-m", "0.05"], "does not fit")
+
+
+def test_demo_small(tmp_path):
+    """The installed console script, as a user runs it."""
+    proc = subprocess.run(
+        [sys.executable, "-m", "caal", "demo", str(tmp_path / "demo"), "--poses", "10", "--quiet", "--images-per-pose", "1"],
+        capture_output=True,
+        text=True,
+        timeout=600,
+    )
+    assert proc.returncode == 0, proc.stderr
+    assert "rotation error" in proc.stdout and "translation error" in proc.stdout
+    rotation = float(proc.stdout.split("rotation error")[1].split("deg")[0])
+    assert rotation < 3.0
+    assert (tmp_path / "demo" / "calibration" / "extrinsics.yaml").exists()

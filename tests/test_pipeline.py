@@ -1,0 +1,50 @@
+import numpy as np
+
+from caal.calibration.outputs import ros_static_transform_command, write_calibration_outputs
+from caal.calibration.pipeline import calibrate_session
+from caal.geometry import quaternion_xyzw, rotation_angle_deg
+from caal.sim.calibration_session import read_truth
+import yaml
+
+
+def test_calibration_is_close_to_the_truth(small_session, tmp_path):
+    result = calibrate_session(small_session, progress=False)
+    T_true = read_truth(small_session / "truth.yaml")
+    assert rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3]) < 2.0
+    assert np.linalg.norm(T_true[:3, 3] - result.T_cam_radar[:3, 3]) < 0.15
+    assert len(result.used) >= 8
+    assert 1.0 < result.mre_px < 20.0  # the simulator is noisy on purpose
+    assert result.rmse_px >= result.mre_px
+
+    written = write_calibration_outputs(result, tmp_path / "out")
+    assert sorted(p.name for p in written) == ["calib_kitti.txt", "extrinsics.yaml", "report.png"]
+    data = yaml.safe_load((tmp_path / "out" / "extrinsics.yaml").read_text())
+    for key in ("T_cam_radar", "rotation_rvec", "translation_m", "quaternion_xyzw", "mre_px", "rmse_px", "num_poses", "poses", "method"):
+        assert key in data
+    np.testing.assert_allclose(data["T_cam_radar"], result.T_cam_radar, atol=1e-9)
+    assert data["num_poses"] == len(result.used) and data["method"] == "paper"
+    assert len(data["poses"]) == 12
+    skipped = [p for p in data["poses"] if not p["used"]]
+    assert all(p["reason"] and p["residual_px"] is None for p in skipped)
+    residuals = [p["residual_px"] for p in data["poses"] if p["used"]]
+    assert abs(np.sqrt(np.mean(np.square(residuals))) - data["rmse_px"]) < 1e-6  # Eq. 14 over the used poses
+
+    # KITTI calib: Tr_velo_to_cam is T_cam_radar, P2 is K | 0
+    rows = {}
+    for line in (tmp_path / "out" / "calib_kitti.txt").read_text().splitlines():
+        key, values = line.split(":", 1)
+        rows[key] = np.array(values.split(), dtype=float)
+    np.testing.assert_allclose(rows["Tr_velo_to_cam"].reshape(3, 4), result.T_cam_radar[:3], atol=1e-9)
+    np.testing.assert_allclose(rows["P2"].reshape(3, 4)[:, :3], result.session.camera.camera_matrix, atol=1e-9)
+    assert set(rows) == {"P0", "P1", "P2", "P3", "R0_rect", "Tr_velo_to_cam", "Tr_imu_to_velo"}
+
+
+def test_ros_line_publishes_radar_pose_in_camera_frame():
+    from caal.geometry import make_transform
+
+    T_cam_radar = make_transform(np.array([0.0, 0.0, np.pi / 2]), [0.1, -0.2, 0.3])
+    line = ros_static_transform_command(T_cam_radar)
+    assert "--x 0.100000 --y -0.200000 --z 0.300000" in line
+    q = quaternion_xyzw(T_cam_radar[:3, :3])
+    assert f"--qz {q[2]:.8f} --qw {q[3]:.8f}" in line
+    assert line.endswith("--frame-id camera --child-frame-id radar")

@@ -1,0 +1,72 @@
+import glob
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from caal.calibration import FeatureNotFound
+from caal.calibration.radar_features import extract_reflector
+from caal.config import RadarFeatureConfig
+from caal.geometry import cartesian_to_spherical, spherical_to_cartesian
+from caal.io.session import read_radar_csv
+from caal.sim.radar_scene import SOURCE_REFLECTOR
+
+
+def frame_from(points_xyz, velocity, rcs):
+    sph = cartesian_to_spherical(np.asarray(points_xyz, dtype=float))
+    count = len(sph)
+    return np.column_stack([sph, np.broadcast_to(velocity, count), np.broadcast_to(rcs, count)])
+
+
+def test_hand_built_frame_picks_strongest_point_of_strongest_cluster():
+    reflector = [[6.0, 0.5, 0.2], [6.1, 0.5, 0.2], [6.0, 0.6, 0.25], [6.0, 0.45, 0.1]]
+    reflector_rcs = [18.0, 13.0, 14.0, 12.0]  # mean 14.25, strongest is the first point
+    wall = [[9.0, -2.0, 0.0], [9.1, -2.0, 0.1], [9.0, -2.1, 0.0], [9.05, -2.05, 0.2], [9.1, -2.1, 0.1]]
+    wall_rcs = [25.0, 11.0, 11.0, 11.0, 11.0]  # one brighter point but a lower mean (13.8)
+    moving = [[5.0, -1.0, 0.0], [5.1, -1.0, 0.0], [5.0, -1.1, 0.0]]  # strongest of all, but moving
+    far = [[20.0, 0.0, 0.0], [20.1, 0.0, 0.0], [20.0, 0.1, 0.0]]  # strong but beyond R_max
+    weak = [[4.0, 1.0, 0.0], [4.05, 1.0, 0.0], [4.0, 1.05, 0.0]]  # below rho_min
+    frame = np.vstack(
+        [
+            frame_from(reflector, 0.0, reflector_rcs),
+            frame_from(wall, 0.1, wall_rcs),
+            frame_from(moving, 2.0, 30.0),
+            frame_from(far, 0.0, 30.0),
+            frame_from(weak, 0.0, 5.0),
+        ]
+    )
+    detection = extract_reflector(frame[::-1].copy())  # order must not matter
+    np.testing.assert_allclose(detection.point_radar_m, reflector[0], atol=1e-9)
+    assert len(detection.cluster_points_radar_m) == 4
+    assert detection.num_clusters == 2  # reflector and wall survive the filter
+
+
+def test_no_cluster_raises_with_reason():
+    isolated = frame_from([[5, 0, 0], [7, 2, 0], [9, -2, 0]], 0.0, 20.0)
+    with pytest.raises(FeatureNotFound, match="cluster"):
+        extract_reflector(isolated)
+    with pytest.raises(FeatureNotFound, match="0 radar points pass"):
+        extract_reflector(frame_from([[5, 0, 0]], 0.0, 0.0))
+
+
+def test_thresholds_come_from_config():
+    frame = frame_from([[6.0, 0.5, 0.2], [6.1, 0.5, 0.2], [6.0, 0.6, 0.25]], 0.0, 12.0)
+    extract_reflector(frame, RadarFeatureConfig())
+    with pytest.raises(FeatureNotFound):
+        extract_reflector(frame, RadarFeatureConfig(rcs_min_dbsm=13.0))
+
+
+def test_simulated_frames_mostly_pick_the_reflector(small_session: Path):
+    sources = np.load(small_session / "truth_radar_sources.npz")
+    hits = total = 0
+    for path in sorted(glob.glob(str(small_session / "radar" / "*.csv"))):
+        frame = read_radar_csv(path)
+        total += 1
+        try:
+            detection = extract_reflector(frame)
+        except FeatureNotFound:
+            continue
+        xyz = spherical_to_cartesian(frame[:, 0], frame[:, 1], frame[:, 2])
+        nearest = np.argmin(np.linalg.norm(xyz - detection.point_radar_m, axis=1))
+        hits += sources[Path(path).stem][nearest] == SOURCE_REFLECTOR
+    assert hits / total >= 0.75
