@@ -37,7 +37,7 @@ class CameraFeatureConfig:
     #: whole-image scales tried after the saddle-point crops; corners are refined at full resolution
     search_scales: tuple[float, ...] = (0.5, 1.0)
     #: largest half-window of the full-resolution cornerSubPix refinement, px
-    subpix_half_window_px: int = 5
+    subpix_half_window_px: int = 11
 
 
 @dataclass

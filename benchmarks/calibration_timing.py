@@ -1,0 +1,96 @@
+"""Wall time of ``caal calibrate`` on a simulated 24-pose session, split into stages.
+
+Also times caal's chessboard search against the plain reference of the paper's Algorithm 1
+(findChessboardCorners on the full-resolution frame, then cornerSubPix) on the same frames.
+
+    python benchmarks/calibration_timing.py [--repeats 3] [--reference-images 6]
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from caal.calibration.camera_features import detect_chessboard
+from caal.calibration.outputs import write_calibration_outputs
+from caal.calibration.pipeline import calibrate_session
+from caal.io.session import read_image_gray, read_session
+from caal.sim.calibration_session import simulate_calibration_session
+
+
+def reference_detect(gray: np.ndarray, pattern) -> bool:
+    ok, corners = cv2.findChessboardCorners(gray, pattern)
+    if ok:
+        cv2.cornerSubPix(gray, corners, (5, 5), (-1, -1), (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 1e-3))
+    return bool(ok)
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--reference-images", type=int, default=6, help="frames for the slow reference search")
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    with tempfile.TemporaryDirectory(prefix="caal_timing_") as tmp:
+        session_dir = Path(tmp) / "session"
+        simulate_calibration_session(session_dir, args.seed, progress=False)
+        runs = []
+        for _ in range(args.repeats):
+            start = time.perf_counter()
+            result = calibrate_session(session_dir, progress=False)
+            compute = time.perf_counter() - start
+            start = time.perf_counter()
+            write_calibration_outputs(result, Path(tmp) / "out")
+            runs.append({**result.timings_s, "outputs": time.perf_counter() - start, "total": compute + time.perf_counter() - start})
+        stages = ["read", "decode", "corners", "radar", "solve", "outputs", "total"]
+        labels = {
+            "read": "read session (YAML, listing)",
+            "decode": "image + radar CSV decoding",
+            "corners": "chessboard corners",
+            "radar": "radar reflector extraction",
+            "solve": "PnP init + LM solve",
+            "outputs": "write outputs (incl. report.png)",
+            "total": "total",
+        }
+        poses = len(result.observations)
+        print(f"caal calibrate on a simulated {poses}-pose session (1920x1080 JPEG), best of {args.repeats}, {cv2.getNumThreads()} OpenCV threads")
+        print()
+        print("| stage | seconds | per pose [ms] |")
+        print("|---|---|---|")
+        for stage in stages:
+            best = min(r[stage] for r in runs)
+            print(f"| {labels[stage]} | {best:.3f} | {1000 * best / poses:.1f} |")
+
+        session = read_session(session_dir)
+        pattern = session.target.inner_corners
+        frames = [read_image_gray(p.image_paths[0]) for p in session.poses[: args.reference_images]]
+        ours, reference, found_ours, found_ref = [], [], 0, 0
+        for gray in frames:
+            start = time.perf_counter()
+            try:
+                detect_chessboard(gray, pattern)
+                found_ours += 1
+            except Exception:
+                pass
+            ours.append(time.perf_counter() - start)
+            start = time.perf_counter()
+            found_ref += reference_detect(gray, pattern)
+            reference.append(time.perf_counter() - start)
+        print()
+        print(f"chessboard search on {len(frames)} frames (A4 board, 3-5.5 m):")
+        print("| method | found | mean [s] | max [s] |")
+        print("|---|---|---|---|")
+        print(f"| reference: full-res findChessboardCorners + cornerSubPix | {found_ref}/{len(frames)} | {np.mean(reference):.3f} | {np.max(reference):.3f} |")
+        print(f"| caal: saddle-point crops + SB, coarse/half-res fallbacks | {found_ours}/{len(frames)} | {np.mean(ours):.3f} | {np.max(ours):.3f} |")
+        print(f"speed-up (mean): {np.mean(reference) / np.mean(ours):.1f}x")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
