@@ -21,9 +21,22 @@ import numpy as np
 
 from caal.calibration.pipeline import calibrate_session, reprojection_residuals, solve_observations
 from caal.errors import CaalError
-from caal.geometry import rotation_angle_deg
+from caal.geometry import rotation_angle_deg, spherical_to_cartesian
 from caal.metrics import mean_reprojection_error, rms_reprojection_error
 from caal.sim.calibration_session import SessionSpec, read_truth, simulate_calibration_session
+from caal.sim.radar_scene import SOURCE_REFLECTOR
+
+
+def count_wrong_clusters(session: Path, used) -> int:
+    """Used poses whose radar point was not made by the reflector (simulator truth), e.g. the parked car."""
+    sources = np.load(session / "truth_radar_sources.npz")
+    wrong = 0
+    for obs in used:
+        frame = obs.radar_frame
+        xyz = spherical_to_cartesian(frame[:, 0], frame[:, 1], frame[:, 2])
+        nearest = int(np.argmin(np.linalg.norm(xyz - obs.reflector.point_radar_m, axis=1)))
+        wrong += int(sources[obs.radar_path.stem][nearest] != SOURCE_REFLECTOR)
+    return wrong
 
 
 def run_one(seed: int, workdir: str, spec: SessionSpec) -> dict:
@@ -39,6 +52,7 @@ def run_one(seed: int, workdir: str, spec: SessionSpec) -> dict:
     row["rotation_deg"] = rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3])
     row["translation_m"] = float(np.linalg.norm(T_true[:3, 3] - result.T_cam_radar[:3, 3]))
     row["mre_px"], row["rmse_px"], row["used"] = result.mre_px, result.rmse_px, len(result.used)
+    row["wrong_cluster"] = count_wrong_clusters(session, result.used)
     rng = np.random.default_rng(seed + 12345)
     used = result.used
     order = rng.permutation(len(used))
@@ -68,28 +82,36 @@ def main() -> int:
         rows = list(pool.map(run_one, seeds, [workdir] * args.sessions, [spec] * args.sessions))
     ok = [r for r in rows if "rotation_deg" in r]
     failed = [r for r in rows if "failed" in r]
-    rot = np.array([r["rotation_deg"] for r in ok])
-    trans = np.array([r["translation_m"] for r in ok]) * 100
-    held = np.vstack([r["heldout_residuals"] for r in ok if "heldout_residuals" in r])
     print(f"{args.sessions} simulated sessions x {spec.num_poses} poses, method paper, {time.perf_counter() - start:.0f} s")
     print(f"sessions calibrated: {len(ok)}, failed: {len(failed)}; mean poses used {np.mean([r['used'] for r in ok]):.1f}")
     for r in failed:
         print(f"  failed seed {r['seed']}: {r['failed']}")
-    print()
-    print("| metric | median | 95th pct | max |")
-    print("|---|---|---|---|")
-    print(f"| rotation error [deg] | {np.median(rot):.3f} | {np.percentile(rot, 95):.3f} | {rot.max():.3f} |")
-    print(f"| translation error [cm] | {np.median(trans):.2f} | {np.percentile(trans, 95):.2f} | {trans.max():.2f} |")
-    fit_mre = np.array([r["mre_px"] for r in ok])
-    fit_rmse = np.array([r["rmse_px"] for r in ok])
-    print(f"| MRE on fitted poses [px] (per session) | {np.median(fit_mre):.2f} | {np.percentile(fit_mre, 95):.2f} | {fit_mre.max():.2f} |")
-    print(f"| RMSE on fitted poses [px] (per session) | {np.median(fit_rmse):.2f} | {np.percentile(fit_rmse, 95):.2f} | {fit_rmse.max():.2f} |")
-    print()
-    print(f"held-out poses (fit on 2/3 of each session's usable poses, {len(held)} held-out poses pooled):")
-    print(f"  MRE {mean_reprojection_error(held):.2f} px, RMSE {rms_reprojection_error(held):.2f} px"
-          f"  (paper, real data: MRE 5.25 px, RMSE 8.76 px)")
+    clean = [r for r in ok if r["wrong_cluster"] == 0]
+    wrong_poses = sum(r["wrong_cluster"] for r in ok)
+    print(f"used poses whose radar point was not the reflector (parked car / clutter won Eq. 6): {wrong_poses} "
+          f"of {sum(r['used'] for r in ok)}, in {len(ok) - len(clean)} of {len(ok)} sessions")
+    for title, subset in (("all sessions", ok), ("sessions where every used pose found the reflector", clean)):
+        if not subset:
+            continue
+        rot = np.array([r["rotation_deg"] for r in subset])
+        trans = np.array([r["translation_m"] for r in subset]) * 100
+        fit_mre = np.array([r["mre_px"] for r in subset])
+        fit_rmse = np.array([r["rmse_px"] for r in subset])
+        held = np.vstack([r["heldout_residuals"] for r in subset if "heldout_residuals" in r])
+        print()
+        print(f"{title} ({len(subset)}):")
+        print("| metric | median | 95th pct | max |")
+        print("|---|---|---|---|")
+        print(f"| rotation error [deg] | {np.median(rot):.3f} | {np.percentile(rot, 95):.3f} | {rot.max():.3f} |")
+        print(f"| translation error [cm] | {np.median(trans):.2f} | {np.percentile(trans, 95):.2f} | {trans.max():.2f} |")
+        print(f"| MRE on fitted poses [px] (per session) | {np.median(fit_mre):.2f} | {np.percentile(fit_mre, 95):.2f} | {fit_mre.max():.2f} |")
+        print(f"| RMSE on fitted poses [px] (per session) | {np.median(fit_rmse):.2f} | {np.percentile(fit_rmse, 95):.2f} | {fit_rmse.max():.2f} |")
+        print(f"held-out poses (fit on 2/3 of each session's usable poses; {len(held)} held-out poses pooled): "
+              f"MRE {mean_reprojection_error(held):.2f} px, RMSE {rms_reprojection_error(held):.2f} px "
+              "(paper, real data: MRE 5.25, RMSE 8.76)")
     worst = max(ok, key=lambda r: r["rotation_deg"])
-    print(f"worst session: seed {worst['seed']}, rotation {worst['rotation_deg']:.2f} deg, translation {worst['translation_m'] * 100:.1f} cm")
+    print(f"worst session: seed {worst['seed']}, rotation {worst['rotation_deg']:.2f} deg, "
+          f"translation {worst['translation_m'] * 100:.1f} cm, {worst['wrong_cluster']} wrong-cluster poses")
     return 0
 
 

@@ -17,6 +17,7 @@ from tqdm import tqdm
 from caal.errors import CaalError
 from caal.geometry import matrix_to_rvec
 from caal.io.camera_info import write_camera_info
+from caal.io.extrinsics import read_extrinsics_yaml
 from caal.io.target import TargetSpec, write_target
 from caal.sim.camera_render import SceneRenderer
 from caal.sim.radar_scene import SceneOptions, make_static_scene, simulate_radar_frame
@@ -134,6 +135,4 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
 
 def read_truth(path: str | Path) -> np.ndarray:
     """``T_cam_radar`` (4, 4) from a simulated session's truth.yaml."""
-    from caal.io.extrinsics import read_extrinsics_yaml
-
     return read_extrinsics_yaml(path)
