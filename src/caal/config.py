@@ -149,20 +149,114 @@ def parse_set_options(items: list[str]) -> dict:
     return nested
 
 
+def _read_yaml_config(path: str | Path) -> dict:
+    try:
+        with open(path, encoding="utf-8") as handle:
+            return yaml.safe_load(handle) or {}
+    except OSError as exc:
+        raise CaalError(f"cannot read config: {exc.strerror}", path) from exc
+    except yaml.YAMLError as exc:
+        raise CaalError(f"malformed YAML: {str(exc).splitlines()[0]}", path) from exc
+
+
 def load_calibration_config(path: str | Path | None = None, set_options: list[str] | None = None) -> CalibrationConfig:
     """Defaults, then the YAML file at ``path``, then ``--set`` strings."""
     config = CalibrationConfig()
     if path is not None:
-        try:
-            with open(path, encoding="utf-8") as handle:
-                data = yaml.safe_load(handle) or {}
-        except OSError as exc:
-            raise CaalError(f"cannot read config: {exc.strerror}", path) from exc
-        except yaml.YAMLError as exc:
-            raise CaalError(f"malformed YAML: {str(exc).splitlines()[0]}", path) from exc
-        config = apply_overrides(config, data, str(path))
+        config = apply_overrides(config, _read_yaml_config(path), str(path))
     if set_options:
         config = apply_overrides(config, parse_set_options(set_options), "--set")
     if config.method not in ("paper",):
         raise CaalError(f"unknown calibration method {config.method!r} (known: paper)")
+    return config
+
+
+# --- auto-labeling (paper Sec. III-C, Table III) ---------------------------------------------------
+#
+# =================  ==========================  ========
+# paper (Table III)  name                        default
+# =================  ==========================  ========
+# tau_d              ``tau_depth_m``             1.5 m
+# kappa_rho          ``kappa_rcs``               2.5
+# kappa_v            ``kappa_velocity``          2.0
+# v_static           ``velocity_static_mps``     0.3 m/s
+# sigma_v^min        ``sigma_velocity_min_mps``  0.2 m/s
+# r_search           ``search_radius_m``         2.0 m
+# sigma_pos          ``sigma_position_m``        0.8 m
+# tau_A              ``tau_affinity``            0.6
+# =================  ==========================  ========
+
+
+@dataclass
+class OutlierFilterConfig:
+    """Out-of-target point filtering, OTPF (Eqs. 22-25)."""
+
+    use_depth: bool = True
+    use_rcs: bool = True
+    use_velocity: bool = True
+    tau_depth_m: float = 1.5
+    kappa_rcs: float = 2.5
+    kappa_velocity: float = 2.0
+    velocity_static_mps: float = 0.3
+    sigma_velocity_min_mps: float = 0.2
+    #: clusters with fewer points keep them all (Alg. 3: "for each cluster with |C_j| >= n_min")
+    min_cluster_points: int = 3
+
+
+@dataclass
+class PointCompletionConfig:
+    """In-target point completion, ITPC (Eqs. 26-31)."""
+
+    enabled: bool = True
+    search_radius_m: float = 2.0
+    sigma_position_m: float = 0.8
+    tau_affinity: float = 0.6
+    #: floors for the cluster's velocity and RCS spread in Eq. 28 (a one-point cluster has sigma 0)
+    sigma_velocity_min_mps: float = 0.2
+    sigma_rcs_min_dbsm: float = 1.0
+
+
+@dataclass
+class LabelingConfig:
+    """Everything ``caal label`` needs besides the data."""
+
+    #: use the ego-motion-compensated radial velocity when the dataset has it (static world -> ~0 m/s)
+    use_compensated_velocity: bool = True
+    filter: OutlierFilterConfig = field(default_factory=OutlierFilterConfig)
+    completion: PointCompletionConfig = field(default_factory=PointCompletionConfig)
+
+    def to_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+
+#: the rows of the paper's Table IV
+PRESETS = {
+    "A0": {"filter": {"use_depth": False, "use_rcs": False, "use_velocity": False}, "completion": {"enabled": False}},
+    "A1": {"filter": {"use_depth": True, "use_rcs": False, "use_velocity": False}, "completion": {"enabled": False}},
+    "A2": {"filter": {"use_depth": False, "use_rcs": True, "use_velocity": False}, "completion": {"enabled": False}},
+    "A3": {"filter": {"use_depth": False, "use_rcs": False, "use_velocity": True}, "completion": {"enabled": False}},
+    "A4": {"filter": {"use_depth": True, "use_rcs": True, "use_velocity": True}, "completion": {"enabled": False}},
+    "A5": {"filter": {"use_depth": False, "use_rcs": False, "use_velocity": False}, "completion": {"enabled": True}},
+    "full": {"filter": {"use_depth": True, "use_rcs": True, "use_velocity": True}, "completion": {"enabled": True}},
+}
+PRESET_TITLES = {
+    "A0": "A0: Baseline",
+    "A1": "A1: + Depth",
+    "A2": "A2: + RCS",
+    "A3": "A3: + Velocity",
+    "A4": "A4: + All OTPF",
+    "A5": "A5: + All ITPC",
+    "full": "4D-CAAL (full)",
+}
+
+
+def load_labeling_config(preset: str = "full", path: str | Path | None = None, set_options: list[str] | None = None) -> LabelingConfig:
+    """Defaults, then a Table IV preset, then the YAML file at ``path``, then ``--set`` strings."""
+    if preset not in PRESETS:
+        raise CaalError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
+    config = apply_overrides(LabelingConfig(), PRESETS[preset], f"preset {preset}")
+    if path is not None:
+        config = apply_overrides(config, _read_yaml_config(path), str(path))
+    if set_options:
+        config = apply_overrides(config, parse_set_options(set_options), "--set")
     return config
