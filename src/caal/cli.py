@@ -72,9 +72,16 @@ def _session_spec(args):
 def cmd_simulate(args) -> int:
     from caal.sim.calibration_session import simulate_calibration_session
 
-    if args.what != "calibration":
-        raise CaalError(f"simulate {args.what!r} is not available yet (known: calibration)")
     start = time.perf_counter()
+    if args.what == "labeling":
+        from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+
+        if args.frames < 1:
+            raise CaalError("--frames must be at least 1")
+        simulate_labeling_dataset(args.out, args.seed, LabelingSceneSpec(num_frames=args.frames), progress=not args.quiet)
+        print(f"wrote {args.out} ({args.frames} frames, seed {args.seed}) in {time.perf_counter() - start:.1f} s: "
+              f"View-of-Delft layout + masks/ + per-point truth/")
+        return 0
     simulate_calibration_session(args.out, args.seed, _session_spec(args), progress=not args.quiet)
     print(f"wrote {args.out} ({args.poses} poses, seed {args.seed}) in {time.perf_counter() - start:.1f} s; truth in {Path(args.out) / 'truth.yaml'}")
     return 0
@@ -119,6 +126,83 @@ def cmd_target(args) -> int:
     return 0
 
 
+def _labeling_config(args):
+    from caal.config import load_labeling_config
+
+    return load_labeling_config(args.preset, args.config, args.set)
+
+
+def _report_failures(report, what: str) -> int:
+    for frame_id, reason in sorted(report.failed.items()):
+        print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
+    if report.failed:
+        print(f"caal: error: {len(report.failed)} of {len(report.done) + len(report.failed)} frames failed ({what} the rest)", file=sys.stderr)
+        return 2
+    return 0
+
+
+def cmd_label(args) -> int:
+    from caal.labeling.batch import label_dataset
+
+    config = _labeling_config(args)
+    start = time.perf_counter()
+    report = label_dataset(args.dataset, args.format, args.masks, args.out, config, args.workers, not args.quiet, args.boxes)
+    elapsed = time.perf_counter() - start
+    print(f"labeled {len(report.done)} frames in {elapsed:.1f} s ({len(report.done) / max(elapsed, 1e-9):.1f} frames/s), preset {args.preset} -> {args.out}")
+    return _report_failures(report, "labeled")
+
+
+def _print_scores(scores: dict) -> None:
+    print(f"PA {100 * scores['PA']:.2f} %  mIoU {100 * scores['mIoU']:.2f} %  precision {100 * scores['precision']:.2f} %  "
+          f"recall {100 * scores['recall']:.2f} %  ({scores['matched_instances']} matched of {scores['true_instances']} true instances)")
+
+
+def cmd_evaluate(args) -> int:
+    from caal.labeling.batch import evaluate_labels
+
+    scores, report = evaluate_labels(args.pred, args.dataset, args.format, args.truth, args.box_margin_m, args.boxes, args.masks)
+    truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
+    print(f"{len(report.done)} frames, truth: {truth}")
+    _print_scores(scores)
+    return _report_failures(report, "evaluated")
+
+
+def ablation_table(results: dict) -> str:
+    from caal.config import PRESET_TITLES
+
+    base = results.get("A0")
+    lines = ["| Configuration | PA (%) | mIoU (%) | precision (%) | recall (%) |", "|---|---|---|---|---|"]
+    for name, scores in results.items():
+        pa, miou = 100 * scores["PA"], 100 * scores["mIoU"]
+        if base is not None and name != "A0":
+            pa_text = f"{pa:.2f} ({pa - 100 * base['PA']:+.2f})"
+            miou_text = f"{miou:.2f} ({miou - 100 * base['mIoU']:+.2f})"
+        else:
+            pa_text, miou_text = f"{pa:.2f}", f"{miou:.2f}"
+        lines.append(f"| {PRESET_TITLES.get(name, name)} | {pa_text} | {miou_text} | {100 * scores['precision']:.2f} | {100 * scores['recall']:.2f} |")
+    return "\n".join(lines)
+
+
+def cmd_ablate(args) -> int:
+    from caal.config import load_labeling_config
+    from caal.labeling.batch import ablate
+
+    base = load_labeling_config("full", args.config, args.set)
+    results, report = ablate(args.dataset, args.format, args.masks, args.truth, base, None, args.box_margin_m, args.workers, not args.quiet, args.boxes)
+    truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
+    print(f"ablation (paper Table IV) on {len(report.done)} frames of {args.dataset}; truth: {truth}")
+    print(ablation_table(results))
+    return _report_failures(report, "scored")
+
+
+def _add_dataset_options(parser: argparse.ArgumentParser, masks: bool = True) -> None:
+    parser.add_argument("dataset", help="dataset folder (View-of-Delft: radar/training; Astyx: the folder with radar_6455/)")
+    parser.add_argument("--format", required=True, choices=["vod", "tj4d", "astyx"])
+    if masks:
+        parser.add_argument("--masks", required=True, help="folder of <frame_id>.json instance masks (COCO RLE) or .png + .json")
+    parser.add_argument("--boxes", help="folder of KITTI label_2 boxes when it is not beside the dataset (View-of-Delft)")
+
+
 def _add_sim_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--poses", type=int, default=24, help="target poses (default 24, as the paper)")
@@ -147,11 +231,40 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("simulate", help="write a simulated session with ground truth")
-    p.add_argument("what", choices=["calibration"], help="what to simulate")
-    p.add_argument("--out", required=True, help="session folder to create (must not exist or be empty)")
+    p.add_argument("what", choices=["calibration", "labeling"], help="a calibration session, or a labeling dataset")
+    p.add_argument("--out", required=True, help="folder to create (must not exist or be empty)")
     _add_sim_options(p)
+    p.add_argument("--frames", type=int, default=200, help="labeling: frames to simulate (default 200)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_simulate)
+
+    p = sub.add_parser("label", help="label every radar frame of a dataset from camera instance masks")
+    _add_dataset_options(p)
+    p.add_argument("--out", required=True, help="output folder for <frame_id>.label, <frame_id>.json and classes.json")
+    p.add_argument("--preset", default="full", choices=["A0", "A1", "A2", "A3", "A4", "A5", "full"], help="Table IV row (default full)")
+    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.add_argument("--config", metavar="YAML", help="YAML overriding the labeling defaults (sections: filter, completion)")
+    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[], help="e.g. --set filter.tau_depth_m=2")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_label)
+
+    p = sub.add_parser("evaluate", help="PA, mIoU, precision and recall of written labels")
+    _add_dataset_options(p, masks=False)
+    p.add_argument("--pred", required=True, help="folder of .label files written by caal label")
+    p.add_argument("--masks", help="masks folder: gives the image size for frames without an image")
+    p.add_argument("--truth", help="folder of per-point truth .label files (simulated data); default: the dataset's 3D boxes")
+    p.add_argument("--box-margin-m", type=float, default=0.25, help="box truth: grow boxes by this margin (default 0.25 m)")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("ablate", help="the paper's Table IV (A0-A5, full) for a dataset")
+    _add_dataset_options(p)
+    p.add_argument("--truth", help="folder of per-point truth .label files; default: the dataset's 3D boxes")
+    p.add_argument("--box-margin-m", type=float, default=0.25)
+    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--config", metavar="YAML")
+    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[])
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_ablate)
 
     p = sub.add_parser("target", help="write the printable calibration board (PDF, exact scale)")
     p.add_argument("--out", required=True, help="PDF path")

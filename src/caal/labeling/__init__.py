@@ -1,0 +1,1 @@
+"""Radar auto-labeling: projection/association, refinement (OTPF, ITPC), pipeline."""

@@ -1,0 +1,322 @@
+"""``caal simulate labeling``: road scenes with per-point truth, instance masks and a VoD-layout dataset.
+
+Each frame: cars, trucks, pedestrians and cyclists with class-typical size, RCS and Doppler
+(micro-Doppler spread for people and cyclists); radar returns on the box faces the radar sees (radar
+occlusion by nearer objects); ground clutter, building walls and poles behind the objects (which project
+into their masks); range-extended multipath ghosts and ground-bounce ghosts. Masks are the objects'
+projected silhouettes rendered with occlusion through the *true* extrinsic, then degraded: boundary
+dilation/erosion, missed and false instances, score noise. The calibration written for labeling is
+perturbed by a small error, as a real calibration would be.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from caal.errors import CaalError
+from caal.geometry import invert_transform, make_transform, project_points, rvec_to_matrix, transform_points
+from caal.io.boxes import Box3D
+from caal.io.masks import encode_masks_json
+from caal.sim.rig import R_CAM_RADAR_NOMINAL
+
+# class name (as a COCO-trained Mask2Former says it), size l w h [m], per-point RCS mean/sigma [dBsm],
+# expected returns at 10 m, probability of moving, speed range [m/s], Doppler spread sigma [m/s]
+CLASSES = {
+    "car": ((4.4, 1.8, 1.5), (6.0, 6.0), 20.0, 0.5, (3.0, 14.0), 0.15),
+    "truck": ((8.0, 2.5, 3.2), (9.0, 6.0), 36.0, 0.4, (3.0, 11.0), 0.15),
+    "person": ((0.6, 0.6, 1.75), (-4.0, 4.0), 6.0, 0.7, (0.8, 2.0), 0.6),
+    "bicycle": ((1.8, 0.6, 1.7), (-1.0, 5.0), 7.0, 0.9, (2.0, 7.0), 0.4),
+}
+CLASS_NAMES = list(CLASSES)
+CLASS_WEIGHTS = np.array([0.5, 0.12, 0.22, 0.16])
+
+
+@dataclass
+class LabelingSceneSpec:
+    num_frames: int = 200
+    image_size: tuple[int, int] = (1936, 1216)
+    focal_px: float = 1495.0
+    range_sigma_m: float = 0.10
+    azimuth_sigma_rad: float = np.radians(0.3)
+    elevation_sigma_rad: float = np.radians(0.8)
+    calibration_error_deg: float = 0.3
+    calibration_error_m: float = 0.03
+    missed_instance_probability: float = 0.06
+    false_instances_per_frame: float = 0.3
+    ghost_probability: float = 0.08
+
+
+@dataclass
+class SceneObject:
+    box: Box3D  # radar frame
+    velocity_radar_mps: np.ndarray  # (3,)
+    class_name: str
+    instance_id: int
+
+
+def _place_objects(rng: np.random.Generator, count: int) -> list[SceneObject]:
+    objects: list[SceneObject] = []
+    ground_z = -0.8
+    for _ in range(200):
+        if len(objects) == count:
+            break
+        name = CLASS_NAMES[rng.choice(len(CLASS_NAMES), p=CLASS_WEIGHTS)]
+        size, _, _, p_move, speeds, _ = CLASSES[name]
+        size = np.array(size) * rng.uniform(0.9, 1.1, 3)
+        x, y = rng.uniform(5.0, 45.0), rng.uniform(-10.0, 10.0)
+        if abs(np.arctan2(y, x)) > np.radians(40):
+            continue
+        heading = rng.choice([0.0, np.pi]) + rng.normal(0, 0.15) if rng.uniform() < 0.8 else rng.uniform(-np.pi, np.pi)
+        center = np.array([x, y, ground_z + size[2] / 2])
+        # no two objects overlap on the ground
+        if any(np.hypot(*(center[:2] - o.box.center_m[:2])) < (max(size[:2]) + max(o.box.size_m[:2])) / 2 + 0.3 for o in objects):
+            continue
+        rotation = rvec_to_matrix([0.0, 0.0, heading])
+        moving = rng.uniform() < p_move
+        speed = rng.uniform(*speeds) if moving else 0.0
+        velocity = rotation @ np.array([speed, 0.0, 0.0])
+        objects.append(SceneObject(Box3D(center, size, rotation, name), velocity, name, len(objects) + 1))
+    return objects
+
+
+def _ray_hits_box(origin_to_points: np.ndarray, box: Box3D) -> np.ndarray:
+    """For rays from the radar origin to points (P, 3): distance to the box entry, inf when missed (slab test)."""
+    local_dir = origin_to_points @ box.rotation  # box axes
+    local_origin = -box.center_m @ box.rotation
+    half = box.size_m / 2
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1 = (-half - local_origin) / local_dir
+        t2 = (half - local_origin) / local_dir
+    t_near = np.nanmax(np.minimum(t1, t2), axis=1)
+    t_far = np.nanmin(np.maximum(t1, t2), axis=1)
+    hit = (t_near <= t_far) & (t_far > 0)
+    return np.where(hit, np.maximum(t_near, 0.0), np.inf)
+
+
+def _surface_returns(obj: SceneObject, rng: np.random.Generator) -> np.ndarray:
+    """Points (P, 3) on the box faces that look at the radar, count ~ 1/range."""
+    box = obj.box
+    _, _, at_10m, _, _, _ = CLASSES[obj.class_name]
+    distance = np.linalg.norm(box.center_m)
+    count = rng.poisson(at_10m * min(10.0 / distance, 2.5))
+    if count == 0:
+        return np.zeros((0, 3))
+    faces = []
+    for axis in range(3):
+        for sign in (-1.0, 1.0):
+            normal = sign * box.rotation[:, axis]
+            face_center = box.center_m + normal * box.size_m[axis] / 2
+            facing = -(face_center @ normal) / np.linalg.norm(face_center)
+            if facing > 0.05 and axis != 2 or (axis == 2 and sign > 0 and facing > 0.05):
+                others = [a for a in range(3) if a != axis]
+                area = box.size_m[others[0]] * box.size_m[others[1]]
+                faces.append((axis, sign, others, area * facing))
+    if not faces:
+        return np.zeros((0, 3))
+    weights = np.array([f[3] for f in faces])
+    choice = rng.choice(len(faces), size=count, p=weights / weights.sum())
+    local = np.zeros((count, 3))
+    for k, (axis, sign, others, _) in enumerate(faces):
+        rows = choice == k
+        local[rows, axis] = sign * box.size_m[axis] / 2 * rng.uniform(0.85, 1.0, rows.sum())
+        for other in others:
+            local[rows, other] = rng.uniform(-0.48, 0.48, rows.sum()) * box.size_m[other]
+    return box.center_m + local @ box.rotation.T
+
+
+def simulate_frame(rng: np.random.Generator, spec: LabelingSceneSpec, T_cam_radar: np.ndarray, camera_matrix: np.ndarray):
+    """One frame: points (N, 7) VoD columns, truth instance (N,), truth class index (N,), objects, masks."""
+    ego_speed = rng.uniform(0.0, 12.0)
+    ego_velocity = np.array([ego_speed, 0.0, 0.0])
+    objects = _place_objects(rng, int(rng.integers(3, 11)))
+    parts, truth_inst = [], []
+
+    def add(points, velocity_world, rcs, instance):
+        points = np.asarray(points, dtype=float).reshape(-1, 3)
+        parts.append((points, np.broadcast_to(velocity_world, points.shape).astype(float), np.asarray(rcs, dtype=float)))
+        truth_inst.append(np.full(len(points), instance))
+
+    for obj in objects:
+        surface = _surface_returns(obj, rng)
+        if len(surface) == 0:
+            continue
+        # the radar cannot see through nearer objects
+        rays = surface
+        own = np.linalg.norm(rays, axis=1)
+        blocked = np.zeros(len(rays), dtype=bool)
+        for other in objects:
+            if other is not obj:
+                blocked |= _ray_hits_box(rays / own[:, None], other.box) < own - 0.3
+        surface = surface[~blocked]
+        _, (rcs_mean, rcs_sigma), _, _, _, spread = CLASSES[obj.class_name]
+        velocity = obj.velocity_radar_mps + rng.normal(0.0, spread, (len(surface), 3)) * (np.linalg.norm(obj.velocity_radar_mps) > 0)
+        add(surface, velocity, rng.normal(rcs_mean, rcs_sigma, len(surface)), obj.instance_id)
+        # multipath: returns reported further along the same ray (and a ground-bounce image)
+        ghosts = surface[rng.uniform(size=len(surface)) < spec.ghost_probability]
+        if len(ghosts):
+            extension = rng.uniform(1.5, 6.0, len(ghosts))
+            ghosts = ghosts * (1 + extension / np.linalg.norm(ghosts, axis=1))[:, None]
+            add(ghosts, obj.velocity_radar_mps, rng.normal(rcs_mean - 8.0, rcs_sigma, len(ghosts)), 0)
+    ground_z = -0.8
+    # static background: ground clutter, building walls, a facade across the far end, poles
+    n = int(rng.integers(80, 200))
+    r = np.sqrt(rng.uniform(3.0**2, 70.0**2, n))
+    az = rng.uniform(-np.radians(55), np.radians(55), n)
+    add(np.column_stack([r * np.cos(az), r * np.sin(az), ground_z + np.abs(rng.normal(0, 0.08, n))]), 0.0, rng.normal(-8.0, 6.0, n), 0)
+    for side in (-1.0, 1.0):
+        m = int(rng.integers(30, 80))
+        add(np.column_stack([rng.uniform(5, 70, m), side * rng.uniform(11, 14) + rng.normal(0, 0.2, m), ground_z + rng.uniform(0, 6, m)]), 0.0, rng.normal(2.0, 6.0, m), 0)
+    m = int(rng.integers(20, 60))
+    add(np.column_stack([rng.uniform(50, 65) + rng.normal(0, 0.3, m), rng.uniform(-15, 15, m), ground_z + rng.uniform(0, 8, m)]), 0.0, rng.normal(3.0, 6.0, m), 0)
+    poles = rng.uniform([5, -12], [60, 12], size=(int(rng.integers(3, 9)), 2))
+    for x, y in poles:
+        k = int(rng.integers(1, 4))
+        add(np.column_stack([np.full(k, x), np.full(k, y), ground_z + rng.uniform(0.3, 4, k)]), 0.0, rng.normal(8.0, 4.0, k), 0)
+
+    points = np.vstack([p[0] for p in parts])
+    velocity_world = np.vstack([p[1] for p in parts])
+    rcs = np.concatenate([p[2] for p in parts])
+    instance = np.concatenate(truth_inst)
+    # background behind objects is mostly hidden; ~15 % still comes back (under the vehicle body,
+    # around edges, via multipath) and projects into the object's mask
+    rng_m = np.linalg.norm(points, axis=1)
+    hidden = np.zeros(len(points), dtype=bool)
+    for obj in objects:
+        hidden |= (instance != obj.instance_id) & (_ray_hits_box(points / rng_m[:, None], obj.box) < rng_m - 0.3)
+    keep = ~hidden | (rng.uniform(size=len(points)) < 0.15)
+    points, velocity_world, rcs, instance, rng_m = points[keep], velocity_world[keep], rcs[keep], instance[keep], rng_m[keep]
+    line_of_sight = points / rng_m[:, None]
+    radial = np.sum((velocity_world - ego_velocity) * line_of_sight, axis=1) + rng.normal(0, 0.05, len(points))
+    compensated = np.sum(velocity_world * line_of_sight, axis=1) + rng.normal(0, 0.08, len(points))
+    # spherical measurement noise and the field of view (110 x 45 deg, 0.5-200 m)
+    az = np.arctan2(points[:, 1], points[:, 0]) + rng.normal(0, spec.azimuth_sigma_rad, len(points))
+    el = np.arcsin(points[:, 2] / rng_m) + rng.normal(0, spec.elevation_sigma_rad, len(points))
+    rr = rng_m + rng.normal(0, spec.range_sigma_m, len(points))
+    fov = (np.abs(az) < np.radians(55)) & (np.abs(el) < np.radians(22.5)) & (rr > 0.5) & (rr < 200)
+    measured = np.column_stack([rr * np.cos(el) * np.cos(az), rr * np.cos(el) * np.sin(az), rr * np.sin(el)])[fov]
+    columns = np.column_stack([measured, rcs[fov], radial[fov], compensated[fov], np.zeros(fov.sum())]).astype(np.float32)
+    instance = instance[fov]
+    order = rng.permutation(len(columns))
+    columns, instance = columns[order], instance[order]
+    class_index = np.zeros(len(instance), dtype=np.int64)
+    for obj in objects:
+        class_index[instance == obj.instance_id] = CLASS_NAMES.index(obj.class_name) + 1
+    masks = _render_masks(objects, T_cam_radar, camera_matrix, spec, rng)
+    return columns, instance, class_index, objects, masks
+
+
+def _render_masks(objects, T_cam_radar, camera_matrix, spec: LabelingSceneSpec, rng):
+    """Instance masks: silhouettes with occlusion (painter's order), then realistic segmentation errors."""
+    width, height = spec.image_size
+    id_map = np.zeros((height, width), np.int32)
+    order = sorted(objects, key=lambda o: -np.linalg.norm(o.box.center_m))  # far first, near paints over
+    for obj in order:
+        corners_cam = transform_points(T_cam_radar, obj.box.corners())
+        if np.any(corners_cam[:, 2] < 0.5):
+            continue
+        pixels = project_points(corners_cam, camera_matrix, np.zeros(5))
+        hull = cv2.convexHull(np.round(pixels * 4).astype(np.int32))
+        cv2.fillConvexPoly(id_map, hull, obj.instance_id, lineType=cv2.LINE_8, shift=2)
+    masks, ids, labels, scores = [], [], [], []
+    next_id = 1
+    for obj in objects:
+        mask = (id_map == obj.instance_id).astype(np.uint8)
+        area = int(mask.sum())
+        if area < 80 or rng.uniform() < spec.missed_instance_probability * (1 + 200.0 / max(area, 1) ** 0.5):
+            continue
+        # boundary error: dilate or erode by up to ~3 % of the object's size
+        radius = int(round(rng.normal(0.0, 0.02) * np.sqrt(area)))
+        if radius:
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(radius) + 1, 2 * abs(radius) + 1))
+            mask = cv2.dilate(mask, kernel) if radius > 0 else cv2.erode(mask, kernel)
+        if mask.sum() < 20:
+            continue
+        masks.append(mask)
+        ids.append(next_id)
+        labels.append(obj.class_name)
+        scores.append(float(np.clip(rng.normal(0.85, 0.08), 0.3, 0.999)))
+        next_id += 1
+    for _ in range(rng.poisson(spec.false_instances_per_frame)):
+        mask = np.zeros((height, width), np.uint8)
+        center = (int(rng.uniform(100, width - 100)), int(rng.uniform(height * 0.35, height * 0.7)))
+        axes = (int(rng.uniform(15, 120)), int(rng.uniform(20, 120)))
+        cv2.ellipse(mask, center, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        masks.append(mask)
+        ids.append(next_id)
+        labels.append(CLASS_NAMES[rng.integers(len(CLASS_NAMES))])
+        scores.append(float(rng.uniform(0.3, 0.7)))
+        next_id += 1
+    return encode_masks_json(masks, ids, labels, scores)
+
+
+def _kitti_calib_text(camera_matrix: np.ndarray, T_cam_radar: np.ndarray) -> str:
+    from caal.io.extrinsics import kitti_calib_text
+
+    return kitti_calib_text(camera_matrix, T_cam_radar)
+
+
+def _kitti_label_rows(objects: list[SceneObject], T_cam_radar: np.ndarray) -> str:
+    rows = []
+    for obj in objects:
+        box_cam = obj.box.transformed(T_cam_radar)
+        l, w, h = obj.box.size_m
+        bottom = box_cam.center_m + np.array([0.0, h / 2, 0.0])
+        heading_cam = box_cam.rotation[:, 0]
+        rotation_y = float(np.arctan2(-heading_cam[2], heading_cam[0]))
+        rows.append(f"{obj.class_name} 0 0 0 0 0 0 0 {h:.4f} {w:.4f} {l:.4f} {bottom[0]:.4f} {bottom[1]:.4f} {bottom[2]:.4f} {rotation_y:.6f}")
+    return "\n".join(rows) + ("\n" if rows else "")
+
+
+def simulate_labeling_dataset(out_dir: str | Path, seed: int = 0, spec: LabelingSceneSpec | None = None, progress: bool = True) -> Path:
+    """Write ``out_dir`` in the View-of-Delft layout plus ``masks/`` and per-point ``truth/``.
+
+    ``velodyne/<id>.bin`` (N x 7 float32), ``calib/<id>.txt`` (with the perturbed extrinsic),
+    ``label_2/<id>.txt`` (KITTI boxes, camera frame), ``masks/<id>.json``, ``truth/<id>.label`` and
+    ``truth/classes.json`` (per-point truth, SemanticKITTI layout, instance = object id).
+    """
+    spec = spec or LabelingSceneSpec()
+    out_dir = Path(out_dir)
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise CaalError("output folder exists and is not empty", out_dir)
+    rng = np.random.default_rng(seed)
+    T_true = make_transform(rvec_to_matrix(np.radians(rng.uniform(-2, 2, 3))) @ R_CAM_RADAR_NOMINAL, [0.05, 0.9, 1.4] + rng.uniform(-0.05, 0.05, 3))
+    error = make_transform(rvec_to_matrix(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(spec.calibration_error_deg)), rng.normal(0, 1, 3) / np.sqrt(3) * spec.calibration_error_m)
+    T_calibrated = error @ T_true
+    width, height = spec.image_size
+    camera_matrix = np.array([[spec.focal_px, 0, width / 2], [0, spec.focal_px, height / 2 + 20], [0, 0, 1.0]])
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        for sub in ("velodyne", "calib", "label_2", "masks", "truth"):
+            (staging / sub).mkdir()
+        calib_text = _kitti_calib_text(camera_matrix, T_calibrated)
+        for index in tqdm(range(spec.num_frames), desc="simulate", unit="frame", disable=None if progress else True, leave=False):
+            frame_id = f"{index:05d}"
+            columns, instance, class_index, objects, masks = simulate_frame(rng, spec, T_true, camera_matrix)
+            columns.astype("<f4").tofile(staging / "velodyne" / f"{frame_id}.bin")
+            (staging / "calib" / f"{frame_id}.txt").write_text(calib_text)
+            (staging / "label_2" / f"{frame_id}.txt").write_text(_kitti_label_rows(objects, T_true))
+            (staging / "masks" / f"{frame_id}.json").write_text(json.dumps(masks))
+            packed = (instance.astype(np.uint32) << 16) | class_index.astype(np.uint32)
+            packed.astype("<u4").tofile(staging / "truth" / f"{frame_id}.label")
+        classes = {"0": "unlabeled"} | {str(i + 1): name for i, name in enumerate(CLASS_NAMES)}
+        (staging / "truth" / "classes.json").write_text(json.dumps(classes, indent=2) + "\n")
+        (staging / "truth_calibration.json").write_text(
+            json.dumps({"T_cam_radar_true": T_true.tolist(), "T_cam_radar_written": T_calibrated.tolist(), "seed": seed}, indent=1)
+        )
+        if out_dir.exists():
+            out_dir.rmdir()
+        os.replace(staging, out_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+    return out_dir
