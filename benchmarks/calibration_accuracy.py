@@ -39,6 +39,24 @@ def count_wrong_clusters(session: Path, used) -> int:
     return wrong
 
 
+def feature_errors(session: Path, result) -> tuple[float, float]:
+    """Largest camera-centre error [px] and radar-point error [m] of the used poses, against the truth."""
+    import yaml
+
+    from caal.geometry import project_points
+
+    truth = {p["pose_id"]: p for p in yaml.safe_load((session / "truth.yaml").read_text())["poses"]}
+    camera = result.session.camera
+    grid = result.session.target.corner_grid_board_m()
+    worst_px = worst_m = 0.0
+    for obs in result.used:
+        pose = truth[obs.pose.pose_id]
+        centre = project_points(grid, camera.camera_matrix, camera.dist_coeffs, np.array(pose["T_cam_board"])).mean(axis=0)
+        worst_px = max(worst_px, float(np.linalg.norm(obs.chessboard.center_px - centre)))
+        worst_m = max(worst_m, float(np.linalg.norm(obs.reflector.point_radar_m - np.array(pose["apex_radar_m"]))))
+    return worst_px, worst_m
+
+
 def run_one(seed: int, workdir: str, spec: SessionSpec) -> dict:
     session = Path(workdir) / f"session_{seed:04d}"
     simulate_calibration_session(session, seed, spec, progress=False)
@@ -53,6 +71,7 @@ def run_one(seed: int, workdir: str, spec: SessionSpec) -> dict:
     row["translation_m"] = float(np.linalg.norm(T_true[:3, 3] - result.T_cam_radar[:3, 3]))
     row["mre_px"], row["rmse_px"], row["used"] = result.mre_px, result.rmse_px, len(result.used)
     row["wrong_cluster"] = count_wrong_clusters(session, result.used)
+    row["worst_camera_px"], row["worst_radar_m"] = feature_errors(session, result)
     rng = np.random.default_rng(seed + 12345)
     used = result.used
     order = rng.permutation(len(used))
@@ -109,6 +128,12 @@ def main() -> int:
         print(f"held-out poses (fit on 2/3 of each session's usable poses; {len(held)} held-out poses pooled): "
               f"MRE {mean_reprojection_error(held):.2f} px, RMSE {rms_reprojection_error(held):.2f} px "
               "(paper, real data: MRE 5.25, RMSE 8.76)")
+    print()
+    print("sessions with rotation error > 2 deg (largest feature errors among used poses, against the truth):")
+    for r in sorted(ok, key=lambda r: -r["rotation_deg"]):
+        if r["rotation_deg"] > 2:
+            print(f"  seed {r['seed']}: {r['rotation_deg']:.2f} deg, {r['translation_m'] * 100:.1f} cm; wrong-cluster poses "
+                  f"{r['wrong_cluster']}, worst camera centre error {r['worst_camera_px']:.1f} px, worst radar point error {r['worst_radar_m']:.2f} m")
     worst = max(ok, key=lambda r: r["rotation_deg"])
     print(f"worst session: seed {worst['seed']}, rotation {worst['rotation_deg']:.2f} deg, "
           f"translation {worst['translation_m'] * 100:.1f} cm, {worst['wrong_cluster']} wrong-cluster poses")

@@ -70,13 +70,14 @@ def _image_size(folder: Path, frame_id: str) -> tuple[int, int] | None:
 
 def _read_points_bin(path: Path, columns: int) -> np.ndarray:
     try:
-        data = np.fromfile(path, dtype="<f4")
+        raw = path.read_bytes()
     except FileNotFoundError as exc:
         raise CaalError("point file not found", path) from exc
     except OSError as exc:
         raise CaalError(f"cannot read: {exc.strerror}", path) from exc
-    if data.size % columns:
-        raise CaalError(f"file size {data.size * 4} bytes is not a whole number of {columns}-float points", path)
+    if len(raw) % (4 * columns):
+        raise CaalError(f"file size {len(raw)} bytes is not a whole number of {columns}-float points", path)
+    data = np.frombuffer(raw, dtype="<f4")
     points = data.reshape(-1, columns).astype(np.float64)
     if not np.all(np.isfinite(points)):
         row = int(np.argwhere(~np.isfinite(points))[0, 0])

@@ -1,0 +1,108 @@
+"""Labeling end to end on simulated and (when present) real data; bad frames are skipped, not fatal."""
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from caal.cli import main
+from caal.config import load_labeling_config
+from caal.io.datasets import open_dataset
+from caal.io.labels import read_label_file
+from caal.labeling.batch import ablate
+from caal.segmentation.box_masks import box_masks
+from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+
+from conftest import shared_data
+
+
+@pytest.fixture(scope="module")
+def sim_dataset(tmp_path_factory):
+    path = tmp_path_factory.mktemp("lab") / "dataset"
+    simulate_labeling_dataset(path, seed=3, spec=LabelingSceneSpec(num_frames=60), progress=False)
+    return path
+
+
+def test_label_and_evaluate(sim_dataset, tmp_path, capsys):
+    out = tmp_path / "labels"
+    assert main(["label", str(sim_dataset), "--format", "vod", "--masks", str(sim_dataset / "masks"), "--out", str(out), "--quiet", "--workers", "2"]) == 0
+    reader = open_dataset(sim_dataset, "vod")
+    classes = json.loads((out / "classes.json").read_text())
+    assert classes["0"] == "unlabeled" and set(classes.values()) <= {"unlabeled", "car", "truck", "person", "bicycle"}
+    for frame_id in reader.frame_ids()[:5]:
+        frame = reader.read(frame_id)
+        class_id, instance_id = read_label_file(out / f"{frame_id}.label", frame.num_points)
+        masks = json.loads((sim_dataset / "masks" / f"{frame_id}.json").read_text())
+        assert set(np.unique(instance_id)) <= {0} | {m["id"] for m in masks}  # instance id = the mask's id
+        for m in masks:  # class id follows the mask's label
+            assert set(np.unique(class_id[instance_id == m["id"]])) <= {int(k) for k, v in classes.items() if v == m["label"]}
+        assert ((class_id == 0) == (instance_id == 0)).all()
+        stats = json.loads((out / f"{frame_id}.json").read_text())
+        assert stats["points_labeled"] == int((instance_id > 0).sum())
+    capsys.readouterr()
+    assert main(["evaluate", str(sim_dataset), "--format", "vod", "--pred", str(out), "--truth", str(sim_dataset / "truth"), "--masks", str(sim_dataset / "masks")]) == 0
+    line = capsys.readouterr().out.splitlines()[-1]
+    pa = float(line.split("PA ")[1].split(" %")[0])
+    assert pa > 85.0
+
+
+def test_stage_effects_have_the_papers_sign(sim_dataset):
+    results, report = ablate(sim_dataset, "vod", sim_dataset / "masks", sim_dataset / "truth", progress=False)
+    assert not report.failed
+    a0, a1, a4, full = (results[k] for k in ("A0", "A1", "A4", "full"))
+    assert a1["PA"] > a0["PA"] and a1["precision"] > a0["precision"] + 0.05  # depth removes background
+    assert a4["PA"] > a0["PA"] and full["PA"] >= a4["PA"] - 1e-9
+    assert full["mIoU"] > a0["mIoU"]
+
+
+def test_bad_frames_are_skipped_and_reported(sim_dataset, tmp_path, capsys):
+    data = tmp_path / "data"
+    shutil.copytree(sim_dataset, data)
+    ids = open_dataset(data, "vod").frame_ids()
+    (data / "velodyne" / f"{ids[0]}.bin").write_bytes(b"\0" * 30)  # not a whole number of 7-float points
+    entries = json.loads((data / "masks" / f"{ids[1]}.json").read_text())
+    entries[0]["segmentation"]["counts"] = "0"
+    (data / "masks" / f"{ids[1]}.json").write_text(json.dumps(entries))
+    points = np.fromfile(data / "velodyne" / f"{ids[2]}.bin", dtype="<f4")
+    points[3] = np.nan
+    points.tofile(data / "velodyne" / f"{ids[2]}.bin")
+    calib = (data / "calib" / f"{ids[3]}.txt").read_text().replace("Tr_velo_to_cam", "Tr_velo_to_xyz")
+    (data / "calib" / f"{ids[3]}.txt").write_text(calib)
+    out = tmp_path / "labels"
+    code = main(["label", str(data), "--format", "vod", "--masks", str(data / "masks"), "--out", str(out), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2
+    assert "not a whole number of 7-float points" in err and "invalid RLE" in err and "NaN or inf" in err and "missing key Tr_velo_to_cam" in err
+    assert "4 of 60 frames failed" in err
+    for bad in ids[:4]:
+        assert not (out / f"{bad}.label").exists()
+    assert len(list(out.glob("*.label"))) == 56
+    assert not list(out.glob(".*tmp*"))
+
+
+def _real_ablation(root, fmt, tmp_path):
+    reader = open_dataset(root, fmt)
+    masks_dir = tmp_path / "masks"
+    masks_dir.mkdir()
+    for frame_id in reader.frame_ids():
+        (masks_dir / f"{frame_id}.json").write_text(json.dumps(box_masks(reader.read(frame_id))))
+    results, report = ablate(root, fmt, masks_dir, None, load_labeling_config(), progress=False)
+    assert not report.failed, report.failed
+    return results
+
+
+def test_real_vod_with_box_masks(tmp_path):
+    root = shared_data("vod") / "radar" / "training"
+    results = _real_ablation(root, "vod", tmp_path)
+    # box-hull masks hold much background (precision ~35 %): depth consistency must remove most of it
+    assert results["A0"]["recall"] > 0.6
+    assert results["A1"]["precision"] > results["A0"]["precision"] + 0.15
+    assert results["full"]["PA"] > results["A0"]["PA"] + 0.05
+
+
+def test_real_astyx_with_box_masks(tmp_path):
+    results = _real_ablation(shared_data("astyx"), "astyx", tmp_path)
+    assert results["A0"]["recall"] > 0.6
+    assert results["A1"]["precision"] > results["A0"]["precision"] + 0.15
+    assert results["full"]["PA"] > results["A0"]["PA"] + 0.03

@@ -1,0 +1,90 @@
+import json
+
+import cv2
+import numpy as np
+import pytest
+from pycocotools import mask as mask_utils
+
+from caal.errors import CaalError
+from caal.io.masks import encode_masks_json, read_frame_masks, read_masks_json, rle_string_to_counts
+
+
+def random_masks(rng, count, size=(1080, 1920)):
+    masks = []
+    for _ in range(count):
+        mask = np.zeros(size, np.uint8)
+        centre = (int(rng.integers(0, size[1])), int(rng.integers(0, size[0])))
+        cv2.ellipse(mask, centre, (int(rng.integers(3, 300)), int(rng.integers(3, 200))), float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        masks.append(mask)
+    masks.append(np.zeros(size, np.uint8))  # empty
+    masks.append(np.ones(size, np.uint8))  # full
+    return masks
+
+
+def test_rle_decoding_matches_pycocotools_and_lookup_matches_pixels(tmp_path):
+    rng = np.random.default_rng(0)
+    masks = random_masks(rng, 12)
+    entries = encode_masks_json(masks, range(1, len(masks) + 1), ["car"] * len(masks), np.linspace(0.1, 0.9, len(masks)))
+    for entry, mask in zip(entries, masks):
+        # run lengths of the column-major mask, starting with a (possibly empty) run of zeros
+        flat = mask.flatten(order="F")
+        edges = np.concatenate([[0], np.flatnonzero(np.diff(flat)) + 1, [flat.size]])
+        runs = np.diff(edges)
+        if flat[0] == 1:
+            runs = np.concatenate([[0], runs])
+        np.testing.assert_array_equal(rle_string_to_counts(entry["segmentation"]["counts"]), runs)
+        decoded = mask_utils.decode({"size": entry["segmentation"]["size"], "counts": entry["segmentation"]["counts"].encode()})
+        np.testing.assert_array_equal(decoded, mask)  # the reference encoder/decoder agree with the input
+    path = tmp_path / "f.json"
+    path.write_text(json.dumps(entries))
+    loaded = read_masks_json(path, (1920, 1080))
+    u = rng.integers(0, 1920, 5000)
+    v = rng.integers(0, 1080, 5000)
+    expected = np.stack([m[v, u] for m in masks], axis=1).astype(bool)
+    np.testing.assert_array_equal(loaded.lookup(u, v), expected)
+    for j, mask in enumerate(masks):
+        np.testing.assert_array_equal(loaded.decode(j), mask)
+
+
+def write(tmp_path, entries):
+    path = tmp_path / "00001.json"
+    path.write_text(json.dumps(entries))
+    return path
+
+
+def one_entry(**changes):
+    mask = np.zeros((10, 20), np.uint8)
+    mask[2:5, 3:9] = 1
+    entry = encode_masks_json([mask], [1], ["car"], [0.9])[0]
+    entry.update(changes)
+    return entry
+
+
+@pytest.mark.parametrize(
+    "entries, message",
+    [
+        ([one_entry(), one_entry()], "ids repeat"),
+        ([one_entry(id=0)], "id must be an integer"),
+        ([one_entry(score=1.5)], "score must be in"),
+        ([one_entry(segmentation={"size": [10, 20], "counts": "0"})], "invalid RLE"),
+        ([one_entry(segmentation={"size": [10, 20], "counts": "\x7f\x7f"})], "invalid RLE"),
+        ([one_entry(segmentation={"size": [12, 20], "counts": one_entry()["segmentation"]["counts"]})], "differs from the image"),
+        ({"id": 1}, "expected a JSON list"),
+    ],
+)
+def test_bad_masks(tmp_path, entries, message):
+    with pytest.raises(CaalError, match=message):
+        read_masks_json(write(tmp_path, entries), (20, 10))
+
+
+def test_png_id_map(tmp_path):
+    id_map = np.zeros((10, 20), np.uint16)
+    id_map[1:4, 2:6] = 3
+    id_map[5:9, 10:15] = 7
+    cv2.imwrite(str(tmp_path / "f.png"), id_map)
+    (tmp_path / "f.json").write_text(json.dumps([{"id": 3, "label": "car", "score": 0.8}, {"id": 7, "label": "person", "score": 0.6}]))
+    masks = read_frame_masks(tmp_path, "f", (20, 10))
+    member = masks.lookup(np.array([3, 12, 0]), np.array([2, 6, 0]))
+    np.testing.assert_array_equal(member, [[True, False], [False, True], [False, False]])
+    with pytest.raises(CaalError, match="id map is 20x10"):
+        read_frame_masks(tmp_path, "f", (30, 10))
