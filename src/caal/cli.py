@@ -195,6 +195,15 @@ def cmd_ablate(args) -> int:
     return _report_failures(report, "scored")
 
 
+def cmd_segment(args) -> int:
+    from caal.segmentation.mask2former import segment_folder
+
+    start = time.perf_counter()
+    report = segment_folder(args.images, args.model, args.out, args.threshold, args.device, not args.quiet)
+    print(f"segmented {len(report.done)} images in {time.perf_counter() - start:.1f} s -> {args.out}")
+    return _report_failures(report, "segmented")
+
+
 def _add_dataset_options(parser: argparse.ArgumentParser, masks: bool = True) -> None:
     parser.add_argument("dataset", help="dataset folder (View-of-Delft: radar/training; Astyx: the folder with radar_6455/)")
     parser.add_argument("--format", required=True, choices=["vod", "tj4d", "astyx"])
@@ -265,6 +274,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[])
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_ablate)
+
+    p = sub.add_parser(
+        "segment",
+        help="instance masks with Mask2Former (optional extra: pip install 'caal[segment]')",
+        description="Runs a Mask2Former checkpoint from a local folder (never downloads). Get one on a machine with "
+        "network access, e.g. `huggingface-cli download facebook/mask2former-swin-large-coco-instance --local-dir M2F`.",
+    )
+    p.add_argument("images", help="folder of images (e.g. image_2/)")
+    p.add_argument("--model", required=True, help="local checkpoint folder (config.json, weights, preprocessor_config.json)")
+    p.add_argument("--out", required=True, help="masks folder to write <stem>.json into")
+    p.add_argument("--threshold", type=float, default=0.5, help="minimum instance score (default 0.5)")
+    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    p.add_argument("--quiet", action="store_true")
+    p.set_defaults(func=cmd_segment)
 
     p = sub.add_parser("target", help="write the printable calibration board (PDF, exact scale)")
     p.add_argument("--out", required=True, help="PDF path")

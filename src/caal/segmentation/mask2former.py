@@ -1,0 +1,89 @@
+"""Mask2Former instance segmentation through Hugging Face transformers (optional extra ``segment``).
+
+Weights are loaded from a local directory only (``local_files_only=True``, offline mode): caal never
+downloads a model. Get a COCO instance checkpoint once, e.g. ``facebook/mask2former-swin-large-coco-instance``
+(or the small ``facebook/mask2former-swin-tiny-coco-instance``) with ``huggingface-cli download`` on a
+machine with network access, and pass its folder (config.json, model.safetensors,
+preprocessor_config.json) as ``--model``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from pathlib import Path
+
+import cv2
+import numpy as np
+from tqdm import tqdm
+
+from caal.errors import CaalError
+from caal.io.atomic import write_text_atomic
+from caal.io.masks import encode_masks_json
+
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
+
+
+class Mask2FormerSegmenter:
+    """Loads a Mask2Former checkpoint from ``model_dir`` and turns images into caal masks entries."""
+
+    def __init__(self, model_dir: str | Path, device: str = "cpu", threshold: float = 0.5):
+        os.environ.setdefault("HF_HUB_OFFLINE", "1")
+        try:
+            import torch
+            from transformers import AutoImageProcessor, Mask2FormerForUniversalSegmentation
+        except ImportError as exc:
+            raise CaalError("caal segment needs the optional extra: pip install 'caal[segment]' (torch, transformers)") from exc
+        model_dir = Path(model_dir)
+        if not (model_dir / "config.json").exists():
+            raise CaalError("not a model folder (no config.json); download the checkpoint first, see caal segment --help", model_dir)
+        try:
+            self.processor = AutoImageProcessor.from_pretrained(model_dir, local_files_only=True)
+            self.model = Mask2FormerForUniversalSegmentation.from_pretrained(model_dir, local_files_only=True).to(device).eval()
+        except (OSError, ValueError) as exc:
+            raise CaalError(f"cannot load Mask2Former: {str(exc).splitlines()[0]}", model_dir) from exc
+        self.torch = torch
+        self.device = device
+        self.threshold = threshold
+        self.id2label = {int(k): v for k, v in self.model.config.id2label.items()}
+
+    def segment(self, image_rgb: np.ndarray) -> list[dict]:
+        """Masks JSON entries for one (H, W, 3) uint8 RGB image; ids 1..M in descending score."""
+        height, width = image_rgb.shape[:2]
+        inputs = self.processor(images=image_rgb, return_tensors="pt").to(self.device)
+        with self.torch.no_grad():
+            outputs = self.model(**inputs)
+        result = self.processor.post_process_instance_segmentation(outputs, threshold=self.threshold, target_sizes=[(height, width)])[0]
+        segmentation = result["segmentation"].cpu().numpy()
+        infos = sorted(result["segments_info"], key=lambda s: -float(s["score"]))
+        masks, labels, scores = [], [], []
+        for info in infos:
+            mask = (segmentation == info["id"]).astype(np.uint8)
+            if mask.any():
+                masks.append(mask)
+                labels.append(self.id2label.get(int(info["label_id"]), str(info["label_id"])))
+                scores.append(float(np.clip(info["score"], 0.0, 1.0)))
+        return encode_masks_json(masks, range(1, len(masks) + 1), labels, scores)
+
+
+def segment_folder(images_dir: str | Path, model_dir: str | Path, out_dir: str | Path, threshold: float = 0.5, device: str = "cpu", progress: bool = True):
+    """Segment every image of ``images_dir`` into ``out_dir/<stem>.json``; undecodable images are skipped."""
+    from caal.labeling.batch import BatchReport
+
+    images_dir, out_dir = Path(images_dir), Path(out_dir)
+    if not images_dir.is_dir():
+        raise CaalError("images folder not found", images_dir)
+    images = sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
+    if not images:
+        raise CaalError("no .jpg/.png images", images_dir)
+    segmenter = Mask2FormerSegmenter(model_dir, device, threshold)
+    report = BatchReport()
+    for path in tqdm(images, desc="segment", unit="image", disable=None if progress else True, leave=False):
+        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
+        if bgr is None:
+            report.failed[path.stem] = f"{path}: image cannot be decoded"
+            continue
+        entries = segmenter.segment(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        write_text_atomic(out_dir / f"{path.stem}.json", json.dumps(entries))
+        report.done.append(path.stem)
+    return report
