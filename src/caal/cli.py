@@ -99,20 +99,57 @@ def cmd_demo(args) -> int:
         if not (session_dir / "truth.yaml").exists():
             raise CaalError("exists and is not a caal demo session; choose another OUT", session_dir)
         shutil.rmtree(session_dir)  # a previous demo's simulated session
-    print(f"[1/3] simulating a {args.poses}-pose calibration session (seed {args.seed}) -> {session_dir}")
+    print(f"[1/4] simulating a {args.poses}-pose calibration session (seed {args.seed}) -> {session_dir}")
     simulate_calibration_session(session_dir, args.seed, _session_spec(args), progress=not args.quiet)
-    print(f"[2/3] calibrating -> {result_dir}")
+    print(f"[2/4] calibrating -> {result_dir}")
     result = calibrate_session(session_dir, progress=not args.quiet)
     written = write_calibration_outputs(result, result_dir)
     _print_calibration(result, result_dir, written)
     T_true = read_truth(session_dir / "truth.yaml")
     rotation_error = rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3])
     translation_error = float(np.linalg.norm(T_true[:3, 3] - result.T_cam_radar[:3, 3]))
-    print("[3/3] against the simulator's truth:")
+    print("[3/4] calibration against the simulator's truth:")
     print(f"  rotation error    {rotation_error:.3f} deg")
     print(f"  translation error {translation_error * 100:.2f} cm")
-    print("  (labeling demo: see issue 3; not part of this release)")
+    _demo_labeling(out, args, T_true, result.T_cam_radar)
     return 0
+
+
+def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
+    """Label simulated road scenes with the extrinsic error the calibration just made."""
+    from caal.config import load_labeling_config
+    from caal.io.atomic import write_bytes_atomic
+    from caal.io.datasets import open_dataset
+    from caal.io.labels import read_label_file
+    from caal.io.masks import read_frame_masks
+    from caal.labeling.batch import ablate, label_dataset
+    from caal.labeling.pipeline import label_frame
+    from caal.geometry import invert_transform
+    from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+    from caal.viz import labeling_report_png
+
+    scenes, labels_dir = out / "scenes", out / "labels"
+    if scenes.exists():
+        if not (scenes / "truth").is_dir():
+            raise CaalError("exists and is not a caal demo dataset; choose another OUT", scenes)
+        shutil.rmtree(scenes)
+    spec = LabelingSceneSpec(num_frames=args.frames, calibration_error=T_estimated @ invert_transform(T_true))
+    print(f"[4/4] labeling {args.frames} simulated road scenes with that extrinsic -> {labels_dir}")
+    simulate_labeling_dataset(scenes, args.seed, spec, progress=not args.quiet)
+    config = load_labeling_config("full")
+    report = label_dataset(scenes, "vod", scenes / "masks", labels_dir, config, 1, not args.quiet)
+    results, _ = ablate(scenes, "vod", scenes / "masks", scenes / "truth", None, ["A0", "full"], progress=False)
+    for name, title in (("A0", "projection only (A0)"), ("full", "4D-CAAL full")):
+        s = results[name]
+        print(f"  {title:22s} PA {100 * s['PA']:.1f} %  mIoU {100 * s['mIoU']:.1f} %  precision {100 * s['precision']:.1f} %  recall {100 * s['recall']:.1f} %")
+    reader = open_dataset(scenes, "vod")
+    frame_id = report.done[0]
+    frame = reader.read(frame_id)
+    masks = read_frame_masks(scenes / "masks", frame_id)
+    _, truth = read_label_file(scenes / "truth" / f"{frame_id}.label", frame.num_points)
+    picture = labeling_report_png(frame, masks, label_frame(frame, masks, config, {n: 1 for n in masks.labels}), truth.astype(int))
+    write_bytes_atomic(labels_dir / "report.png", picture)
+    print(f"wrote {len(report.done)} .label files, classes.json and {labels_dir / 'report.png'}")
 
 
 def cmd_target(args) -> int:
@@ -229,6 +266,7 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("demo", help="simulate a session, calibrate it, compare with the truth")
     p.add_argument("out", nargs="?", default="caal_demo", help="output folder (default ./caal_demo)")
     _add_sim_options(p)
+    p.add_argument("--frames", type=int, default=40, help="road scenes to label (default 40)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 

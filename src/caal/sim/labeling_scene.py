@@ -53,6 +53,9 @@ class LabelingSceneSpec:
     missed_instance_probability: float = 0.06
     false_instances_per_frame: float = 0.3
     ghost_probability: float = 0.08
+    #: (4, 4) error applied to the written extrinsic, T_written = error @ T_true; None draws one from
+    #: calibration_error_deg / calibration_error_m (the demo passes the error its calibration made)
+    calibration_error: np.ndarray | None = None
 
 
 @dataclass
@@ -290,6 +293,8 @@ def simulate_labeling_dataset(out_dir: str | Path, seed: int = 0, spec: Labeling
     rng = np.random.default_rng(seed)
     T_true = make_transform(rvec_to_matrix(np.radians(rng.uniform(-2, 2, 3))) @ R_CAM_RADAR_NOMINAL, [0.05, 0.9, 1.4] + rng.uniform(-0.05, 0.05, 3))
     error = make_transform(rvec_to_matrix(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(spec.calibration_error_deg)), rng.normal(0, 1, 3) / np.sqrt(3) * spec.calibration_error_m)
+    if spec.calibration_error is not None:
+        error = np.asarray(spec.calibration_error, dtype=float)
     T_calibrated = error @ T_true
     width, height = spec.image_size
     camera_matrix = np.array([[spec.focal_px, 0, width / 2], [0, spec.focal_px, height / 2 + 20], [0, 0, 1.0]])

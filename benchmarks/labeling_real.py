@@ -1,0 +1,64 @@
+"""Table IV on the real frames in ../shared/data (View-of-Delft, Astyx), with masks from their 3D boxes.
+
+The data sets ship no instance masks, so each frame's masks are the convex hulls of its projected
+ground-truth boxes, filled far-to-near (occlusion), score 1. Truth: radar points inside a box grown by
+``--margin`` (default 0.25 m). Also prints what limits the scores.
+
+    python benchmarks/labeling_real.py [--data ../shared/data] [--margin 0.25]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
+
+import numpy as np
+
+from caal.cli import ablation_table
+from caal.io.datasets import open_dataset
+from caal.labeling.association import project_to_image
+from caal.labeling.batch import ablate, boxes_truth
+from caal.segmentation.box_masks import box_masks
+
+SETS = {"vod": Path("vod") / "radar" / "training", "astyx": Path("astyx")}
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data"))
+    parser.add_argument("--margin", type=float, default=0.25)
+    args = parser.parse_args()
+    for fmt, sub in SETS.items():
+        root = Path(args.data) / sub
+        if not root.is_dir():
+            print(f"{fmt}: {root} missing, skipped")
+            continue
+        reader = open_dataset(root, fmt)
+        ids = reader.frame_ids()
+        points = in_image = boxed = boxed_in_image = 0
+        with tempfile.TemporaryDirectory() as masks_dir:
+            for frame_id in ids:
+                frame = reader.read(frame_id)
+                (Path(masks_dir) / f"{frame_id}.json").write_text(json.dumps(box_masks(frame)))
+                _, _, valid = project_to_image(frame.xyz_radar_m, frame.T_cam_radar, frame.camera_matrix, frame.dist_coeffs, frame.image_size)
+                truth = boxes_truth(frame, args.margin) > 0
+                points += frame.num_points
+                in_image += int(valid.sum())
+                boxed += int(truth.sum())
+                boxed_in_image += int((truth & valid).sum())
+            results, report = ablate(root, fmt, masks_dir, None, None, None, args.margin, 1, False)
+        print(f"## {fmt}: {len(ids)} frames ({', '.join(ids)}); masks = projected 3D-box hulls; truth = inside a box + {args.margin} m")
+        print(f"points {points}, in the image {in_image} ({100 * in_image / points:.0f} %), inside a box {boxed}, "
+              f"inside a box and in the image {boxed_in_image} ({100 * boxed_in_image / max(in_image, 1):.0f} % of in-image points)")
+        print(ablation_table(results))
+        if report.failed:
+            print("failed:", report.failed)
+        print()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
