@@ -80,3 +80,22 @@ def test_pjlab_corner_accuracy_via_calibrate_camera():
         image_points.append(detect_chessboard(gray, (15, 17)).corners_px.astype(np.float32))
     rms, *_ = cv2.calibrateCamera([grid] * len(image_points), image_points, size, None, None)
     assert rms < 0.5  # the data set's README: about 0.26 px with good corners
+
+
+def test_window_facade_is_not_a_checkerboard():
+    from caal.calibration.camera_features import looks_like_checkerboard
+
+    # a wall with a regular grid of dark windows: its window corners form a 7x4 grid, but squares do not alternate
+    wall = np.full((400, 600), 170, np.uint8)
+    for row in range(6):
+        for col in range(10):
+            cv2.rectangle(wall, (40 + col * 50, 40 + row * 50), (40 + col * 50 + 25, 40 + row * 50 + 25), 50, -1)
+    corners = np.array([[40 + c * 50 + 25, 40 + r * 50 + 25] for r in range(4) for c in range(7)], dtype=float)
+    assert not looks_like_checkerboard(wall, corners, (7, 4))
+    board = np.full((400, 600), 200, np.uint8)
+    for r in range(5):
+        for c in range(8):
+            if (r + c) % 2 == 0:
+                cv2.rectangle(board, (100 + c * 30, 100 + r * 30), (100 + c * 30 + 29, 100 + r * 30 + 29), 30, -1)
+    corners = np.array([[130 + c * 30 - 0.5, 130 + r * 30 - 0.5] for r in range(4) for c in range(7)], dtype=float)
+    assert looks_like_checkerboard(board, corners, (7, 4))

@@ -124,6 +124,34 @@ def _find_in_crop(gray: np.ndarray, box, pattern, config: CameraFeatureConfig, t
     return None, ""
 
 
+def looks_like_checkerboard(gray: np.ndarray, corners_px: np.ndarray, pattern: tuple[int, int], min_contrast: float = 4.0) -> bool:
+    """Reject grids of corners that are not a printed checkerboard (window facades, paving).
+
+    The corner grid is extended by one row/column on each side (linear extrapolation, so lens
+    distortion does not matter), and the image is sampled at the centre of each of the
+    (cols+1) x (rows+1) squares. A checkerboard alternates: the two colour classes must separate by
+    ``min_contrast`` pooled standard deviations, and every square must sit on its own class's side of
+    the midpoint.
+    """
+    cols, rows = pattern
+    grid = corners_px.reshape(rows, cols, 2)
+    grid = np.concatenate([2 * grid[:, :1] - grid[:, 1:2], grid, 2 * grid[:, -1:] - grid[:, -2:-1]], axis=1)
+    grid = np.concatenate([2 * grid[:1] - grid[1:2], grid, 2 * grid[-1:] - grid[-2:-1]], axis=0)
+    centres = (grid[:-1, :-1] + grid[1:, :-1] + grid[:-1, 1:] + grid[1:, 1:]) / 4  # (rows + 1, cols + 1, 2)
+    sigma = max(_corner_spacing_px(corners_px, pattern) / 6.0, 0.5)
+    smooth = cv2.GaussianBlur(gray, (0, 0), sigma).astype(np.float32)
+    map_xy = centres.reshape(1, -1, 2).astype(np.float32)
+    means = cv2.remap(smooth, map_xy[..., 0], map_xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(rows + 1, cols + 1)
+    parity = (np.add.outer(np.arange(rows + 1), np.arange(cols + 1)) % 2).astype(bool)
+    first, second = means[parity], means[~parity]
+    spread = np.sqrt((first.var() * first.size + second.var() * second.size) / means.size) + 1.0
+    if abs(first.mean() - second.mean()) < min_contrast * spread:
+        return False
+    midpoint = (first.mean() + second.mean()) / 2
+    sign = np.sign(first.mean() - second.mean())
+    return bool(np.all(sign * (first - midpoint) > 0) and np.all(sign * (second - midpoint) < 0))
+
+
 def _refine(gray: np.ndarray, corners: np.ndarray, pattern, config: CameraFeatureConfig) -> np.ndarray:
     half = int(np.clip(0.4 * _corner_spacing_px(corners, pattern), 2, config.subpix_half_window_px))
     refined = cv2.cornerSubPix(gray, corners.astype(np.float32).reshape(-1, 1, 2), (half, half), (-1, -1), _SUBPIX_CRITERIA)
@@ -143,6 +171,9 @@ def detect_chessboard(
     2. the whole image at each of ``config.search_scales`` (default half, then full resolution): a
        board too large for the saddle window is found at half resolution in a few tens of ms;
     3. the crops again with the classic detector (+ cornerSubPix) and SB's exhaustive search.
+
+    Every candidate must pass :func:`looks_like_checkerboard` (a facade of windows also yields a
+    regular grid of corners, and a wrong centre is far worse than a skipped pose).
 
     Corners found on a resized image or by the classic detector are refined with ``cornerSubPix`` at
     full resolution with a window that fits inside one square.
@@ -168,11 +199,12 @@ def detect_chessboard(
         )
         if corners is not None:
             corners = _refine(gray, (corners + 0.5) / config.coarse_scale - 0.5, pattern, config)
-            return ChessboardDetection(corners, corners.mean(axis=0), float(config.coarse_scale), detector)
+            if looks_like_checkerboard(gray, corners, pattern):
+                return ChessboardDetection(corners, corners.mean(axis=0), float(config.coarse_scale), detector)
     boxes = saddle_candidates(gray)
     for box in boxes:
         corners, detector = _find_in_crop(gray, box, pattern, config, thorough=False)
-        if corners is not None:
+        if corners is not None and looks_like_checkerboard(gray, corners, pattern):
             return ChessboardDetection(corners, corners.mean(axis=0), 1.0, f"{detector}-roi")
     for scale in config.search_scales:
         image = gray if scale == 1 else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
@@ -181,9 +213,10 @@ def detect_chessboard(
             if scale != 1:
                 corners = (corners + 0.5) / scale - 0.5
                 corners = _refine(gray, corners, pattern, config)
-            return ChessboardDetection(corners, corners.mean(axis=0), float(scale), detector)
+            if looks_like_checkerboard(gray, corners, pattern):
+                return ChessboardDetection(corners, corners.mean(axis=0), float(scale), detector)
     for box in boxes:
         corners, detector = _find_in_crop(gray, box, pattern, config, thorough=True)
-        if corners is not None:
+        if corners is not None and looks_like_checkerboard(gray, corners, pattern):
             return ChessboardDetection(corners, corners.mean(axis=0), 1.0, f"{detector}-roi")
     raise FeatureNotFound(f"chessboard with {pattern[0]}x{pattern[1]} inner corners not found")
