@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from caal.calibration.pipeline import calibrate_session, reprojection_residuals, solve_observations
+from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.geometry import rotation_angle_deg, spherical_to_cartesian
 from caal.metrics import mean_reprojection_error, rms_reprojection_error
@@ -57,13 +58,13 @@ def feature_errors(session: Path, result) -> tuple[float, float]:
     return worst_px, worst_m
 
 
-def run_one(seed: int, workdir: str, spec: SessionSpec) -> dict:
+def run_one(seed: int, workdir: str, spec: SessionSpec, method: str = "paper") -> dict:
     session = Path(workdir) / f"session_{seed:04d}"
     simulate_calibration_session(session, seed, spec, progress=False)
     T_true = read_truth(session / "truth.yaml")
     row = {"seed": seed}
     try:
-        result = calibrate_session(session, progress=False)
+        result = calibrate_session(session, CalibrationConfig(method=method), progress=False)
     except CaalError as exc:
         shutil.rmtree(session, ignore_errors=True)
         return {**row, "failed": str(exc)}
@@ -79,6 +80,7 @@ def run_one(seed: int, workdir: str, spec: SessionSpec) -> dict:
     fit = [used[i] for i in order[:n_fit]]
     held = [used[i] for i in order[n_fit:]]
     try:
+        # held-out check with the paper's objective on the method's own correspondences
         solution = solve_observations(fit, result.session.camera, result.config)
         residuals = reprojection_residuals(held, solution.T_cam_radar, result.session.camera)
         row["heldout_residuals"] = residuals
@@ -93,15 +95,16 @@ def main() -> int:
     parser.add_argument("--sessions", type=int, default=50)
     parser.add_argument("--first-seed", type=int, default=1000)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--method", default="paper", choices=["paper", "ml"])
     args = parser.parse_args()
     spec = SessionSpec()
     start = time.perf_counter()
     with tempfile.TemporaryDirectory(prefix="caal_bench_") as workdir, ProcessPoolExecutor(args.workers) as pool:
         seeds = range(args.first_seed, args.first_seed + args.sessions)
-        rows = list(pool.map(run_one, seeds, [workdir] * args.sessions, [spec] * args.sessions))
+        rows = list(pool.map(run_one, seeds, [workdir] * args.sessions, [spec] * args.sessions, [args.method] * args.sessions))
     ok = [r for r in rows if "rotation_deg" in r]
     failed = [r for r in rows if "failed" in r]
-    print(f"{args.sessions} simulated sessions x {spec.num_poses} poses, method paper, {time.perf_counter() - start:.0f} s")
+    print(f"{args.sessions} simulated sessions x {spec.num_poses} poses, method {args.method}, {time.perf_counter() - start:.0f} s")
     print(f"sessions calibrated: {len(ok)}, failed: {len(failed)}; mean poses used {np.mean([r['used'] for r in ok]):.1f}")
     for r in failed:
         print(f"  failed seed {r['seed']}: {r['failed']}")

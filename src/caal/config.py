@@ -72,14 +72,50 @@ class SolverConfig:
 
 
 @dataclass
+class NoiseConfig:
+    """Measurement noise of the maximum-likelihood method (``method: ml``).
+
+    The radar's spherical sigmas are per detection (one frame); with ``estimate_from_data`` they are
+    replaced by the scatter of the reflector across the frames of each static pose when the session has
+    enough of them (>= ``min_frames_for_estimate`` frames in total beyond one per pose).
+    """
+
+    range_sigma_m: float = 0.05
+    azimuth_sigma_deg: float = 0.2
+    elevation_sigma_deg: float = 0.4
+    #: chessboard corner noise per coordinate, px; 0 = estimate from the board-pose fits
+    corner_sigma_px: float = 0.0
+    estimate_from_data: bool = True
+    min_frames_for_estimate: int = 12
+
+
+@dataclass
+class RobustConfig:
+    """Outlier handling of the ML method: RANSAC over poses, then a Huber loss."""
+
+    ransac_iterations: int = 300
+    #: a pose is an outlier when its whitened radar residual exceeds this (per axis, in sigmas)
+    inlier_sigmas: float = 6.0
+    huber_sigmas: float = 2.5
+    #: frames of one pose whose reflector lies further than this from the pose's median are dropped
+    frame_consensus_m: float = 0.3
+    #: leave-one-pose-out refits (cheap, T only) for the per-pose held-out reprojection error
+    leave_one_out: bool = True
+
+
+@dataclass
 class CalibrationConfig:
     """Everything ``caal calibrate`` needs besides the session itself."""
 
-    method: str = "paper"
+    #: "ml" (default: all frames, board pose + reflector apex, noise-weighted, robust, with covariance)
+    #: or "paper" (the paper's single-frame centre-to-strongest-point method)
+    method: str = "ml"
     camera: CameraFeatureConfig = field(default_factory=CameraFeatureConfig)
     radar: RadarFeatureConfig = field(default_factory=RadarFeatureConfig)
     pairing: PairingConfig = field(default_factory=PairingConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
+    noise: NoiseConfig = field(default_factory=NoiseConfig)
+    robust: RobustConfig = field(default_factory=RobustConfig)
 
     def to_dict(self) -> dict:
         return dataclasses.asdict(self)
@@ -166,8 +202,8 @@ def load_calibration_config(path: str | Path | None = None, set_options: list[st
         config = apply_overrides(config, _read_yaml_config(path), str(path))
     if set_options:
         config = apply_overrides(config, parse_set_options(set_options), "--set")
-    if config.method not in ("paper",):
-        raise CaalError(f"unknown calibration method {config.method!r} (known: paper)")
+    if config.method not in ("ml", "paper"):
+        raise CaalError(f"unknown calibration method {config.method!r} (known: ml, paper)")
     return config
 
 

@@ -15,7 +15,8 @@ from caal.calibration.radar_features import ReflectorDetection, extract_reflecto
 from caal.calibration.solver import solve_extrinsic
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
-from caal.geometry import project_points
+from caal.calibration.ml import FusedPose, apex_in_camera, board_pose, fuse_corners, fuse_radar, leave_one_out_px, observability, solve_ml
+from caal.geometry import invert_transform, project_points, spherical_to_cartesian, transform_points
 from caal.io.extrinsics import ExtrinsicsRecord, PoseRecord
 from caal.io.session import PoseFrames, Session, read_image_gray, read_radar_csv, read_session
 from caal.metrics import mean_reprojection_error, rms_reprojection_error
@@ -33,10 +34,15 @@ class PoseObservation:
     radar_frame: np.ndarray | None = None
     reason: str | None = None
     residual_px: np.ndarray | None = None
+    #: the correspondence the solver used: image point (2,) px and radar point (3,) m
+    image_point_px: np.ndarray | None = None
+    radar_point_m: np.ndarray | None = None
+    #: all frames of the pose fused (method "ml")
+    fused: FusedPose | None = None
 
     @property
     def usable(self) -> bool:
-        return self.reason is None and self.chessboard is not None and self.reflector is not None
+        return self.reason is None and self.image_point_px is not None and self.radar_point_m is not None
 
 
 @dataclass
@@ -49,6 +55,8 @@ class CalibrationResult:
     rmse_px: float
     #: wall seconds per stage: read, decode, corners, radar, solve
     timings_s: dict = field(default_factory=dict)
+    covariance: np.ndarray | None = None
+    extra: dict = field(default_factory=dict)
 
     @property
     def used(self) -> list[PoseObservation]:
@@ -64,7 +72,7 @@ class CalibrationResult:
             )
             for o in self.observations
         ]
-        return ExtrinsicsRecord(self.T_cam_radar, self.mre_px, self.rmse_px, poses, self.config.method)
+        return ExtrinsicsRecord(self.T_cam_radar, self.mre_px, self.rmse_px, poses, self.config.method, self.covariance, self.extra)
 
 
 def _nearest_radar(pose: PoseFrames, stamp_ns: int) -> Path:
@@ -103,13 +111,68 @@ def extract_pose(pose: PoseFrames, session: Session, config: CalibrationConfig, 
     except FeatureNotFound as exc:
         timings["corners" if obs.chessboard is None else "radar"] += time.perf_counter() - start
         obs.reason = exc.reason
+        return obs
+    obs.image_point_px = obs.chessboard.center_px
+    obs.radar_point_m = obs.reflector.point_radar_m
+    return obs
+
+
+def extract_pose_all_frames(pose: PoseFrames, session: Session, config: CalibrationConfig, timings: dict) -> PoseObservation:
+    """Features of every image and radar frame of a pose, fused (method "ml")."""
+    obs = PoseObservation(pose)
+    if pose.problem:
+        obs.reason = pose.problem
+        return obs
+    expected = (session.camera.height_px, session.camera.width_px)
+    detections, reasons = [], []
+    for path in pose.image_paths:
+        start = time.perf_counter()
+        gray = read_image_gray(path)
+        timings["decode"] += time.perf_counter() - start
+        if gray.shape != expected:
+            raise CaalError(f"image is {gray.shape[1]}x{gray.shape[0]}, camera.yaml says {expected[1]}x{expected[0]}", path)
+        start = time.perf_counter()
+        try:
+            detection = detect_chessboard(gray, session.target.inner_corners, config.camera)
+            detections.append(detection)
+            if obs.chessboard is None:
+                obs.chessboard, obs.image_path = detection, path
+        except FeatureNotFound as exc:
+            reasons.append(exc.reason)
+        timings["corners"] += time.perf_counter() - start
+    points = []
+    for path in pose.radar_paths:
+        start = time.perf_counter()
+        frame = read_radar_csv(path)
+        timings["decode"] += time.perf_counter() - start
+        start = time.perf_counter()
+        try:
+            reflector = extract_reflector(frame, config.radar)
+            points.append(reflector.point_radar_m)
+            if obs.reflector is None:
+                obs.reflector, obs.radar_path, obs.radar_frame = reflector, path, frame
+        except FeatureNotFound as exc:
+            reasons.append(exc.reason)
+        timings["radar"] += time.perf_counter() - start
+    if not detections or not points:
+        obs.reason = reasons[0] if reasons else "no features"
+        return obs
+    camera = session.camera
+    corners = fuse_corners([d.corners_px for d in detections])
+    radar_spherical, frames = fuse_radar(np.array(points), config.robust.frame_consensus_m)
+    T_cam_board = board_pose(corners, session.target.corner_grid_board_m(), camera.camera_matrix, camera.dist_coeffs)
+    obs.fused = FusedPose(corners, len(detections), radar_spherical, frames, T_cam_board)
     return obs
 
 
 def calibrate_session(
     session_dir: str | Path, config: CalibrationConfig | None = None, progress: bool = True
 ) -> CalibrationResult:
-    """Calibrate ``T_cam_radar`` from a session folder (DESIGN.md layout) with the paper's method.
+    """Calibrate ``T_cam_radar`` from a session folder (DESIGN.md layout).
+
+    ``config.method`` "ml" (default) uses every frame, the board pose and the reflector apex, weights
+    by the measurement noise, rejects outlier poses and reports a covariance (:mod:`caal.calibration.ml`);
+    "paper" is the paper's method (first image, nearest radar frame, Eq. 12).
 
     ``progress`` shows a bar on an interactive terminal (never when stderr is not a TTY).
 
@@ -124,10 +187,13 @@ def calibrate_session(
     session = read_session(session_dir, config.pairing.max_time_offset_s)
     timings["read"] = time.perf_counter() - start
     observations = []
+    extract = extract_pose_all_frames if config.method == "ml" else extract_pose
     # leave=False + the context manager: an error clears the bar instead of sharing its line
     with tqdm(session.poses, desc="poses", unit="pose", disable=None if progress else True, leave=False) as bar:
         for pose in bar:
-            observations.append(extract_pose(pose, session, config, timings))
+            observations.append(extract(pose, session, config, timings))
+    if config.method == "ml":
+        return _solve_ml_session(session, config, observations, timings)
     used = [o for o in observations if o.usable]
     if len(used) < config.solver.min_poses:
         reasons = sorted({o.reason for o in observations if o.reason})
@@ -153,11 +219,65 @@ def calibrate_session(
     )
 
 
+def _solve_ml_session(session: Session, config: CalibrationConfig, observations: list[PoseObservation], timings: dict) -> CalibrationResult:
+    candidates = [o for o in observations if o.reason is None and o.fused is not None]
+    if len(candidates) < config.solver.min_poses:
+        reasons = sorted({o.reason for o in observations if o.reason})
+        detail = f"; skipped poses: {'; '.join(reasons)}" if reasons else ""
+        raise CaalError(
+            f"only {len(candidates)} of {len(observations)} poses have both features; at least {config.solver.min_poses} are needed{detail}",
+            session.root,
+        )
+    start = time.perf_counter()
+    fused = [o.fused for o in candidates]
+    solution = solve_ml(fused, session.camera, session.target, config, str(session.root))
+    camera = session.camera
+    offset = session.target.reflector_offset_m
+    for k, obs in enumerate(candidates):
+        apex = apex_in_camera(solution.T_cam_board[k], offset)
+        obs.image_point_px = project_points(apex, camera.camera_matrix, camera.dist_coeffs)[0]
+        obs.radar_point_m = spherical_to_cartesian(*obs.fused.radar_spherical)
+        if not solution.inliers[k]:
+            worst = float(np.abs(solution.whitened_radar_residuals[k]).max())
+            predicted = transform_points(invert_transform(solution.T_cam_radar), apex[None])[0]
+            obs.reason = (
+                f"outlier: the radar reflector is {np.linalg.norm(predicted - obs.radar_point_m):.2f} m from where the camera "
+                f"puts the apex ({worst:.0f} sigma); another object probably won the radar cluster"
+            )
+    used = [o for o in candidates if o.usable]
+    for obs in candidates:
+        obs.residual_px = obs.image_point_px - project_points(obs.radar_point_m, camera.camera_matrix, camera.dist_coeffs, solution.T_cam_radar)[0]
+    residuals = np.array([o.residual_px for o in used])
+    apex_cam = np.array([apex_in_camera(solution.T_cam_board[k], offset) for k in np.flatnonzero(solution.inliers)])
+    extra = {
+        "chi2_per_dof": solution.chi2_per_dof,
+        "board_scale": solution.extra["board_scale"],
+        "noise": {
+            "source": solution.noise_source,
+            "range_sigma_m": float(solution.sigma_spherical[0]),
+            "azimuth_sigma_deg": float(np.degrees(solution.sigma_spherical[1])),
+            "elevation_sigma_deg": float(np.degrees(solution.sigma_spherical[2])),
+            "corner_sigma_px": solution.sigma_corner_px,
+        },
+        "observability": observability(solution.covariance, apex_cam),
+    }
+    if config.robust.leave_one_out:
+        loo = leave_one_out_px(fused, solution, camera, session.target)
+        extra["leave_one_out_px"] = {o.pose.pose_id: float(v) for o, v in zip(candidates, loo) if np.isfinite(v)}
+        values = np.array(list(extra["leave_one_out_px"].values()))
+        extra["leave_one_out_mre_px"] = float(values.mean()) if len(values) else None
+    timings["solve"] = time.perf_counter() - start
+    return CalibrationResult(
+        session, config, solution.T_cam_radar, observations, mean_reprojection_error(residuals), rms_reprojection_error(residuals), timings,
+        solution.covariance, extra,
+    )
+
+
 def solve_observations(observations: list[PoseObservation], camera, config: CalibrationConfig, source: str | None = None):
-    """Solve ``T_cam_radar`` from usable observations; returns an :class:`ExtrinsicSolution`."""
+    """Solve ``T_cam_radar`` with the paper's objective (Eq. 12) from usable observations' correspondences."""
     usable = [o for o in observations if o.usable]
-    points = np.array([o.reflector.point_radar_m for o in usable]).reshape(-1, 3)
-    pixels = np.array([o.chessboard.center_px for o in usable]).reshape(-1, 2)
+    points = np.array([o.radar_point_m for o in usable]).reshape(-1, 3)
+    pixels = np.array([o.image_point_px for o in usable]).reshape(-1, 2)
     return solve_extrinsic(points, pixels, camera.camera_matrix, camera.dist_coeffs, config.solver, source)
 
 
@@ -166,6 +286,6 @@ def reprojection_residuals(observations: list[PoseObservation], T_cam_radar: np.
     usable = [o for o in observations if o.usable]
     if not usable:
         return np.zeros((0, 2))
-    points = np.array([o.reflector.point_radar_m for o in usable])
-    pixels = np.array([o.chessboard.center_px for o in usable])
+    points = np.array([o.radar_point_m for o in usable])
+    pixels = np.array([o.image_point_px for o in usable])
     return pixels - project_points(points, camera.camera_matrix, camera.dist_coeffs, T_cam_radar)

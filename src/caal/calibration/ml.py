@@ -1,0 +1,362 @@
+"""Beyond the paper: a maximum-likelihood extrinsic from every frame, the board pose and the reflector apex.
+
+Per static pose, every image's chessboard corners are fused (median) and every radar frame's
+reflector point is fused (frames that disagree with the pose's median are dropped). The estimate then
+minimises, over ``T_cam_radar`` and all board poses jointly,
+
+    sum_k || (corners_k - project(board_k)) / sigma_corner ||^2
+        + || (spherical(T_radar_cam @ apex_k) - radar_k) / sigma_spherical_k ||^2
+
+where ``apex_k`` lies ``reflector_offset_m`` behind the board centre along its normal: the camera side
+contributes the full board pose (planar PnP), the radar side its own spherical noise. Poses are first
+screened by RANSAC over 3-pose Kabsch fits, the refinement uses a Huber loss, and outlier poses are
+reported with their reason. The 6x6 covariance comes from the Jacobian at the optimum (rotation as a
+small rotation vector about the camera axes, then translation).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+
+from caal.config import CalibrationConfig
+from caal.errors import CaalError
+from caal.geometry import cartesian_to_spherical, make_transform, matrix_to_rvec, rvec_to_matrix, transform_points
+
+SPHERICAL_AXES = ("range", "azimuth", "elevation")
+
+
+def _rodrigues(rvec: np.ndarray) -> np.ndarray:
+    """Axis-angle -> matrix via OpenCV (several times cheaper than SciPy in the Jacobian loops)."""
+    return cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3, 1))[0]
+
+
+@dataclass
+class FusedPose:
+    """One pose's fused measurements.
+
+    Attributes
+    ----------
+    corners_px : (N, 2) median of the per-image corners; images : how many were fused
+    radar_spherical : (3,) mean range_m, azimuth_rad, elevation_rad of the consensus frames
+    radar_frames_spherical : (F, 3) the consensus frames' reflector points
+    T_cam_board : (4, 4) planar-PnP board pose
+    """
+
+    corners_px: np.ndarray
+    images: int
+    radar_spherical: np.ndarray
+    radar_frames_spherical: np.ndarray
+    T_cam_board: np.ndarray
+
+
+@dataclass
+class MLSolution:
+    T_cam_radar: np.ndarray
+    covariance: np.ndarray  # (6, 6) rotation about camera axes [rad], translation [m]
+    T_cam_board: list[np.ndarray]
+    inliers: np.ndarray  # (K,) bool
+    whitened_radar_residuals: np.ndarray  # (K, 3)
+    sigma_spherical: np.ndarray  # (3,) per frame: range m, az rad, el rad
+    sigma_corner_px: float
+    chi2_per_dof: float
+    noise_source: str
+    extra: dict = field(default_factory=dict)
+
+
+def fuse_corners(detections: list[np.ndarray]) -> np.ndarray:
+    """Median of per-image corner arrays (N, 2), each aligned to the first (OpenCV may reverse the order)."""
+    reference = detections[0]
+    aligned = [d if np.linalg.norm(d[0] - reference[0]) <= np.linalg.norm(d[-1] - reference[0]) else d[::-1] for d in detections]
+    return np.median(np.stack(aligned), axis=0)
+
+
+def fuse_radar(points_radar_m: np.ndarray, consensus_m: float) -> tuple[np.ndarray, np.ndarray]:
+    """Frames (F, 3) -> (mean spherical (3,), consensus frames' spherical (F', 3)).
+
+    Frames further than ``consensus_m`` from the median point (another cluster won Eq. 6 there) drop out.
+    """
+    median = np.median(points_radar_m, axis=0)
+    keep = np.linalg.norm(points_radar_m - median, axis=1) <= consensus_m
+    if not keep.any():
+        keep[:] = True
+    spherical = cartesian_to_spherical(points_radar_m[keep])
+    return spherical.mean(axis=0), spherical
+
+
+def board_pose(corners_px: np.ndarray, grid_board_m: np.ndarray, camera_matrix, dist_coeffs) -> np.ndarray:
+    """Planar PnP (IPPE, then iterative refinement) -> T_cam_board (4, 4)."""
+    ok, rvec, tvec = cv2.solvePnP(grid_board_m, corners_px, camera_matrix, dist_coeffs, flags=cv2.SOLVEPNP_IPPE)
+    if not ok:
+        raise CaalError("planar PnP failed on the chessboard corners")
+    rvec, tvec = cv2.solvePnPRefineLM(grid_board_m, corners_px, camera_matrix, dist_coeffs, rvec, tvec)
+    return make_transform(rvec.ravel(), tvec.ravel())
+
+
+def apex_in_camera(T_cam_board: np.ndarray, offset_m: float) -> np.ndarray:
+    return transform_points(T_cam_board, np.array([[0.0, 0.0, offset_m]]))[0]
+
+
+def kabsch(points_a: np.ndarray, points_b: np.ndarray) -> np.ndarray:
+    """T_b_a (4, 4) minimising sum ||T_b_a a - b||^2 (Kabsch/Umeyama without scale)."""
+    mean_a, mean_b = points_a.mean(axis=0), points_b.mean(axis=0)
+    u, _, vt = np.linalg.svd((points_a - mean_a).T @ (points_b - mean_b))
+    d = np.sign(np.linalg.det(vt.T @ u.T))
+    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
+    return make_transform(rotation, mean_b - rotation @ mean_a)
+
+
+def estimate_noise(poses: list[FusedPose], config: CalibrationConfig) -> tuple[np.ndarray, str]:
+    """Per-frame spherical sigmas (3,): from the scatter across frames of each pose, or the configured ones."""
+    noise = config.noise
+    configured = np.array([noise.range_sigma_m, np.radians(noise.azimuth_sigma_deg), np.radians(noise.elevation_sigma_deg)])
+    if not noise.estimate_from_data:
+        return configured, "configured"
+    deviations, dof = [], 0
+    for pose in poses:
+        frames = pose.radar_frames_spherical
+        if len(frames) >= 2:
+            deviations.append(((frames - frames.mean(axis=0)) ** 2).sum(axis=0))
+            dof += len(frames) - 1
+    if dof < noise.min_frames_for_estimate:
+        return configured, "configured"
+    estimated = np.sqrt(np.sum(deviations, axis=0) / dof)
+    # never trust a scatter below a tenth of the configured sigma (frames can repeat a detection exactly)
+    return np.maximum(estimated, configured * 0.1), f"estimated from {dof + len(deviations)} radar frames"
+
+
+class _Problem:
+    """Residuals of the joint problem.
+
+    Parameters x: [omega (3), t (3), log board scale (1), per pose rvec (3), tvec (3)]. ``omega`` is a
+    rotation about the camera axes applied to ``R0``; the board scale absorbs a printed board that is
+    not exactly ``square_size_m`` (printers scale by a few tenths of a percent) and the detector's own
+    grid-scale bias on small squares, which would otherwise bias the camera's depth; the radar's range
+    makes it observable.
+    """
+
+    NUM_GLOBAL = 7
+
+    def __init__(self, poses, grid, offset_m, camera, R0, sigma_spherical, sigma_corner):
+        self.poses, self.grid, self.offset = poses, grid, offset_m
+        self.camera, self.R0 = camera, R0
+        self.sigma_radar = np.array([sigma_spherical / np.sqrt(len(p.radar_frames_spherical)) for p in poses])  # (K, 3)
+        self.sigma_corner = sigma_corner
+        self.n_corner = 2 * len(grid)
+
+    def unpack(self, x):
+        R_cam_radar = _rodrigues(x[:3]) @ self.R0
+        return make_transform(R_cam_radar, x[3:6]), x[self.NUM_GLOBAL :].reshape(-1, 6)
+
+    def _radar_residual(self, T6: np.ndarray, board6: np.ndarray, pose: FusedPose, sigma: np.ndarray) -> np.ndarray:
+        R_cam_radar = _rodrigues(T6[:3]) @ self.R0
+        apex_cam = _rodrigues(board6[:3]) @ np.array([0.0, 0.0, self.offset]) + board6[3:]
+        predicted = cartesian_to_spherical((R_cam_radar.T @ (apex_cam - T6[3:6]))[None])[0]
+        difference = predicted - pose.radar_spherical
+        difference[1] = (difference[1] + np.pi) % (2 * np.pi) - np.pi
+        return difference / sigma
+
+    def residuals(self, x, split: bool = False):
+        boards = x[self.NUM_GLOBAL :].reshape(-1, 6)
+        grid = self.grid * np.exp(x[6])
+        corner_parts, radar_parts = [], []
+        for pose, board, sigma in zip(self.poses, boards, self.sigma_radar):
+            projected, _ = cv2.projectPoints(grid, board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
+            corner_parts.append(((projected.reshape(-1, 2) - pose.corners_px) / self.sigma_corner).ravel())
+            radar_parts.append(self._radar_residual(x[:6], board, pose, sigma))
+        if split:
+            return np.array(corner_parts), np.array(radar_parts)
+        return np.concatenate([np.concatenate([c, r]) for c, r in zip(corner_parts, radar_parts)])
+
+    def jacobian(self, x) -> np.ndarray:
+        """Dense Jacobian: OpenCV's analytic one for the corners, central differences for the 3 radar rows."""
+        g = self.NUM_GLOBAL
+        boards = x[g:].reshape(-1, 6)
+        scale = np.exp(x[6])
+        grid = self.grid * scale
+        rows_per_pose = self.n_corner + 3
+        J = np.zeros((len(self.poses) * rows_per_pose, len(x)))
+        step = 1e-6
+        for k, (pose, board, sigma) in enumerate(zip(self.poses, boards, self.sigma_radar)):
+            r0, c0 = k * rows_per_pose, g + 6 * k
+            _, jac = cv2.projectPoints(grid, board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
+            J[r0 : r0 + self.n_corner, c0 : c0 + 6] = jac[:, :6] / self.sigma_corner
+            # d(pixels)/d(log scale) = d(pixels)/d(grid point) . grid point; via a central difference
+            plus, _ = cv2.projectPoints(grid * (1 + step), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
+            minus, _ = cv2.projectPoints(grid * (1 - step), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
+            J[r0 : r0 + self.n_corner, 6] = ((plus - minus).ravel() / (2 * step)) / self.sigma_corner
+            params = np.concatenate([x[:6], board])
+            for j in range(12):
+                up, down = params.copy(), params.copy()
+                up[j] += step
+                down[j] -= step
+                derivative = (self._radar_residual(up[:6], up[6:], pose, sigma) - self._radar_residual(down[:6], down[6:], pose, sigma)) / (2 * step)
+                J[r0 + self.n_corner : r0 + rows_per_pose, j if j < 6 else c0 + j - 6] = derivative
+        return J
+
+
+def _radar_point(pose: FusedPose) -> np.ndarray:
+    from caal.geometry import spherical_to_cartesian
+
+    return spherical_to_cartesian(*pose.radar_spherical)
+
+
+def ransac_poses(poses: list[FusedPose], offset_m: float, sigma_spherical: np.ndarray, config: CalibrationConfig, rng) -> np.ndarray:
+    """Inlier mask (K,) from 3-pose Kabsch hypotheses scored by whitened radar residuals."""
+    radar = np.array([_radar_point(p) for p in poses])
+    camera = np.array([apex_in_camera(p.T_cam_board, offset_m) for p in poses])
+    # a camera apex is ~2-3 cm uncertain in depth; fold that into the radar range sigma for screening
+    sigma = np.array([np.hypot(sigma_spherical[0], 0.03), sigma_spherical[1], sigma_spherical[2]])
+    count = len(poses)
+    best, best_score = np.ones(count, dtype=bool), (-1, np.inf)
+    for _ in range(config.robust.ransac_iterations):
+        sample = rng.choice(count, 3, replace=False)
+        spread = np.linalg.svd(radar[sample] - radar[sample].mean(axis=0), compute_uv=False)
+        if spread[1] < 0.05:
+            continue
+        T_cam_radar = kabsch(radar[sample], camera[sample])
+        predicted = cartesian_to_spherical(transform_points(np.linalg.inv(T_cam_radar), camera))
+        whitened = np.abs(predicted - cartesian_to_spherical(radar)) / sigma
+        worst = whitened.max(axis=1)
+        inliers = worst < config.robust.inlier_sigmas
+        score = (int(inliers.sum()), float(np.sum(np.minimum(worst, config.robust.inlier_sigmas) ** 2)))
+        if score[0] > best_score[0] or (score[0] == best_score[0] and score[1] < best_score[1]):
+            best, best_score = inliers, score
+    return best
+
+
+def solve_ml(poses: list[FusedPose], camera, target, config: CalibrationConfig, source: str | None = None) -> MLSolution:
+    """Robust maximum-likelihood ``T_cam_radar`` with covariance (see the module docstring)."""
+    count = len(poses)
+    if count < config.solver.min_poses:
+        raise CaalError(f"only {count} usable poses; at least {config.solver.min_poses} are needed", source)
+    grid = target.corner_grid_board_m()
+    offset = target.reflector_offset_m
+    sigma_spherical, noise_source = estimate_noise(poses, config)
+    rng = np.random.default_rng(0)
+    inliers = ransac_poses(poses, offset, sigma_spherical, config, rng)
+    if inliers.sum() < config.solver.min_poses:
+        raise CaalError(f"only {int(inliers.sum())} of {count} poses agree on one extrinsic; check the radar clusters", source)
+    radar = np.array([_radar_point(p) for p in poses])
+    from caal.calibration.solver import check_geometry
+
+    check_geometry(radar[inliers], config.solver, source)
+    camera_apex = np.array([apex_in_camera(p.T_cam_board, offset) for p in poses])
+    T0 = kabsch(radar[inliers], camera_apex[inliers])
+    # corner noise: the board-pose fits' residual RMS per coordinate (dof-corrected)
+    if config.noise.corner_sigma_px > 0:
+        sigma_corner = config.noise.corner_sigma_px
+    else:
+        squares, dof = 0.0, 0
+        for p in poses:
+            rvec = matrix_to_rvec(p.T_cam_board[:3, :3])
+            projected, _ = cv2.projectPoints(grid, rvec, p.T_cam_board[:3, 3].copy(), camera.camera_matrix, camera.dist_coeffs)
+            squares += float(np.sum((projected.reshape(-1, 2) - p.corners_px) ** 2))
+            dof += 2 * len(grid) - 6
+        sigma_corner = max(np.sqrt(squares / max(dof, 1)), 0.02)
+
+    def run(selected, T_start, boards_start, loss):
+        chosen = [p for p, s in zip(poses, selected) if s]
+        problem = _Problem(chosen, grid, offset, camera, T_start[:3, :3], sigma_spherical, sigma_corner)
+        x0 = np.concatenate([np.zeros(3), T_start[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b, s in zip(boards_start, selected) if s])
+        fit = least_squares(problem.residuals, x0, jac=problem.jacobian, method="trf", loss=loss,
+                            f_scale=config.robust.huber_sigmas, x_scale="jac", max_nfev=100)
+        return problem, fit
+
+    boards0 = [p.T_cam_board for p in poses]
+    log_scale = 0.0
+    problem, fit = run(inliers, T0, boards0, "huber")
+    log_scale = float(fit.x[6])
+    T_cam_radar, boards = problem.unpack(fit.x)
+    # re-screen every pose against the refined estimate (RANSAC may have been strict or lenient)
+    full_boards = list(boards0)
+    for k, b in zip(np.flatnonzero(inliers), boards):
+        full_boards[k] = make_transform(b[:3], b[3:])
+    check = _Problem(poses, grid, offset, camera, T_cam_radar[:3, :3], sigma_spherical, sigma_corner)
+    x_all = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b in full_boards])
+    _, radar_white = check.residuals(x_all, split=True)
+    inliers = np.abs(radar_white).max(axis=1) < config.robust.inlier_sigmas
+    if inliers.sum() < config.solver.min_poses:
+        raise CaalError(f"only {int(inliers.sum())} of {count} poses agree on one extrinsic; check the radar clusters", source)
+    problem, fit = run(inliers, T_cam_radar, full_boards, "huber")
+    # covariance at the optimum, re-linearised with omega = 0 so its first block is about the camera axes
+    T_cam_radar, boards = problem.unpack(fit.x)
+    final = _Problem(problem.poses, grid, offset, camera, T_cam_radar[:3, :3], sigma_spherical, sigma_corner)
+    log_scale = float(fit.x[6])
+    x_final = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], fit.x[6:]])
+    J = final.jacobian(x_final)
+    r = final.residuals(x_final)
+    information = J.T @ J
+    try:
+        covariance_full = np.linalg.inv(information)
+    except np.linalg.LinAlgError as exc:
+        raise CaalError("the estimate is not observable from these poses (singular information matrix)", source) from exc
+    dof = max(len(r) - len(x_final), 1)
+    boards_out = list(full_boards)
+    for k, b in zip(np.flatnonzero(inliers), boards):
+        boards_out[k] = make_transform(b[:3], b[3:])
+    check = _Problem(poses, grid, offset, camera, T_cam_radar[:3, :3], sigma_spherical, sigma_corner)
+    x_all = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b in boards_out])
+    _, radar_white = check.residuals(x_all, split=True)
+    return MLSolution(T_cam_radar, covariance_full[:6, :6], boards_out, inliers, radar_white, sigma_spherical, float(sigma_corner),
+                      float(np.sum(r**2) / dof), noise_source, {"board_scale": float(np.exp(log_scale))})
+
+
+def observability(covariance: np.ndarray, apex_cam_m: np.ndarray) -> dict:
+    """Per-DoF 1-sigma and advice on where to place more poses for the weakest rotation axis.
+
+    Rotation about an axis is fixed by the spread of the reflector positions perpendicular to it, so
+    the advice names the direction (camera frame) in which the poses spread least among those two.
+    """
+    sigma = np.sqrt(np.diag(covariance))
+    rotation_deg, translation_m = np.degrees(sigma[:3]), sigma[3:]
+    spread = apex_cam_m.std(axis=0)  # x right, y down, z forward
+    words = {0: "further left and right", 1: "higher and lower", 2: "nearer and farther"}
+    axes = ("x (pitch)", "y (yaw)", "z (roll)")
+    weakest = int(np.argmax(rotation_deg))
+    perpendicular = [a for a in range(3) if a != weakest]
+    direction = min(perpendicular, key=lambda a: spread[a])
+    weakest_t = int(np.argmax(translation_m))
+    return {
+        "weakest_rotation_axis": axes[weakest],
+        "weakest_translation_axis": "xyz"[weakest_t],
+        "pose_spread_m": [float(v) for v in spread],
+        "advice": (
+            f"rotation about camera {axes[weakest]} is the least certain ({rotation_deg[weakest]:.3f} deg 1-sigma); "
+            f"the poses spread only {spread[direction]:.2f} m {words[direction].split(' and ')[0]}/{words[direction].split(' and ')[1]}: "
+            f"add poses {words[direction]}"
+        ),
+    }
+
+
+def leave_one_out_px(poses: list[FusedPose], solution: MLSolution, camera, target) -> np.ndarray:
+    """Held-out reprojection error (K,) px of each inlier pose: T refitted without it (board poses fixed)."""
+    offset = target.reflector_offset_m
+    index = np.flatnonzero(solution.inliers)
+    apex = np.array([apex_in_camera(solution.T_cam_board[k], offset) for k in index])
+    radar_sph = np.array([poses[k].radar_spherical for k in index])
+    sigma = np.array([solution.sigma_spherical / np.sqrt(len(poses[k].radar_frames_spherical)) for k in index])
+    R0, t0 = solution.T_cam_radar[:3, :3], solution.T_cam_radar[:3, 3]
+    from caal.geometry import spherical_to_cartesian
+
+    out = np.full(len(poses), np.nan)
+    for held in range(len(index)):
+        keep = np.arange(len(index)) != held
+
+        def residual(x):
+            R = rvec_to_matrix(x[:3]) @ R0
+            predicted = cartesian_to_spherical((apex[keep] - x[3:]) @ R)
+            difference = predicted - radar_sph[keep]
+            difference[:, 1] = (difference[:, 1] + np.pi) % (2 * np.pi) - np.pi
+            return (difference / sigma[keep]).ravel()
+
+        fit = least_squares(residual, np.concatenate([np.zeros(3), t0]), method="lm")
+        T = make_transform(rvec_to_matrix(fit.x[:3]) @ R0, fit.x[3:])
+        point = spherical_to_cartesian(*radar_sph[held])
+        projected = cv2.projectPoints(transform_points(T, point[None]), np.zeros(3), np.zeros(3), camera.camera_matrix, camera.dist_coeffs)[0].reshape(2)
+        observed = cv2.projectPoints(apex[held][None], np.zeros(3), np.zeros(3), camera.camera_matrix, camera.dist_coeffs)[0].reshape(2)
+        out[index[held]] = float(np.linalg.norm(projected - observed))
+    return out
