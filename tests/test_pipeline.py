@@ -1,14 +1,17 @@
 import numpy as np
+import pytest
 
 from caal.calibration.outputs import ros_static_transform_command, write_calibration_outputs
 from caal.calibration.pipeline import calibrate_session
+from caal.config import CalibrationConfig
 from caal.geometry import quaternion_xyzw, rotation_angle_deg
 from caal.sim.calibration_session import read_truth
 import yaml
 
 
-def test_calibration_is_close_to_the_truth(small_session, tmp_path):
-    result = calibrate_session(small_session, progress=False)
+@pytest.mark.parametrize("method", ["paper", "ml"])
+def test_calibration_is_close_to_the_truth(small_session, tmp_path, method):
+    result = calibrate_session(small_session, CalibrationConfig(method=method), progress=False)
     T_true = read_truth(small_session / "truth.yaml")
     assert rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3]) < 2.0
     assert np.linalg.norm(T_true[:3, 3] - result.T_cam_radar[:3, 3]) < 0.15
@@ -22,7 +25,10 @@ def test_calibration_is_close_to_the_truth(small_session, tmp_path):
     for key in ("T_cam_radar", "rotation_rvec", "translation_m", "quaternion_xyzw", "mre_px", "rmse_px", "num_poses", "poses", "method"):
         assert key in data
     np.testing.assert_allclose(data["T_cam_radar"], result.T_cam_radar, atol=1e-9)
-    assert data["num_poses"] == len(result.used) and data["method"] == "paper"
+    assert data["num_poses"] == len(result.used) and data["method"] == method
+    if method == "ml":
+        assert len(data["sigma_rotation_deg"]) == 3 and len(data["covariance"]) == 6
+        assert "advice" in data["observability"]
     assert len(data["poses"]) == 12
     skipped = [p for p in data["poses"] if not p["used"]]
     assert all(p["reason"] and p["residual_px"] is None for p in skipped)

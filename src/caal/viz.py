@@ -46,7 +46,12 @@ def calibration_report_png(result) -> bytes:
     ax_bar.axhline(result.rmse_px, color="tab:red", lw=1, ls="--", label=f"RMSE {result.rmse_px:.2f} px")
     ax_bar.set_xticks(range(len(ids)), ids, rotation=90, fontsize=7)
     ax_bar.set_ylabel("reprojection residual [px]")
-    ax_bar.set_title(f"{len(used)} of {len(observations)} poses used ({result.config.method})")
+    title = f"{len(used)} of {len(observations)} poses used ({result.config.method})"
+    if result.covariance is not None:
+        sigma = np.sqrt(np.diag(result.covariance))
+        rot = np.degrees(sigma[:3])
+        title += f"\n1-sigma rot x/y/z {rot[0]:.3f}/{rot[1]:.3f}/{rot[2]:.3f} deg, t {100 * sigma[3]:.1f}/{100 * sigma[4]:.1f}/{100 * sigma[5]:.1f} cm"
+    ax_bar.set_title(title, fontsize=10)
     ax_bar.legend(loc="upper right")
 
     # the used pose with the median residual: typical, not best-case

@@ -63,16 +63,19 @@ class CalibrationResult:
         return [o for o in self.observations if o.usable]
 
     def to_record(self) -> ExtrinsicsRecord:
+        loo = self.extra.get("leave_one_out_px", {})
         poses = [
             PoseRecord(
                 o.pose.pose_id,
                 o.usable,
                 o.reason,
-                None if o.residual_px is None else float(np.linalg.norm(o.residual_px)),
+                None if o.residual_px is None or not o.usable else float(np.linalg.norm(o.residual_px)),
+                loo.get(o.pose.pose_id),
             )
             for o in self.observations
         ]
-        return ExtrinsicsRecord(self.T_cam_radar, self.mre_px, self.rmse_px, poses, self.config.method, self.covariance, self.extra)
+        extra = {k: v for k, v in self.extra.items() if k != "leave_one_out_px"}
+        return ExtrinsicsRecord(self.T_cam_radar, self.mre_px, self.rmse_px, poses, self.config.method, self.covariance, extra)
 
 
 def _nearest_radar(pose: PoseFrames, stamp_ns: int) -> Path:

@@ -22,6 +22,8 @@ class PoseRecord:
     used: bool
     reason: str | None = None
     residual_px: float | None = None
+    #: reprojection error of this pose when the extrinsic is refitted without it (method "ml")
+    leave_one_out_px: float | None = None
 
 
 @dataclass
@@ -55,6 +57,7 @@ def extrinsics_yaml_text(record: ExtrinsicsRecord) -> str:
                 "used": bool(p.used),
                 "reason": p.reason,
                 "residual_px": None if p.residual_px is None else float(p.residual_px),
+                **({} if p.leave_one_out_px is None else {"leave_one_out_px": float(p.leave_one_out_px)}),
             }
             for p in record.poses
         ],

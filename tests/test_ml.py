@@ -1,0 +1,135 @@
+"""The maximum-likelihood calibration (method "ml"): exact recovery, apex offset, outliers, uncertainty."""
+
+import shutil
+
+import numpy as np
+import pytest
+import yaml
+
+from caal.calibration.ml import FusedPose, kabsch, observability, solve_ml
+from caal.calibration.pipeline import calibrate_session
+from caal.config import CalibrationConfig
+from caal.errors import CaalError
+from caal.geometry import cartesian_to_spherical, make_transform, project_points, rotation_angle_deg, rvec_to_matrix, transform_points
+from caal.io.camera_info import CameraModel
+from caal.io.target import TargetSpec
+from caal.sim.calibration_session import read_truth
+from caal.sim.rig import R_CAM_RADAR_NOMINAL
+
+CAMERA = CameraModel(np.array([[905.0, 0, 958], [0, 905.0, 541], [0, 0, 1]]), np.array([-0.12, 0.03, 3e-4, -2e-4, 0.0]), 1920, 1080)
+T_TRUE = make_transform(rvec_to_matrix(np.radians([1.0, -2.0, 0.5])) @ R_CAM_RADAR_NOMINAL, [0.1, 0.15, -0.05])
+
+
+def synthetic_poses(target: TargetSpec, apex_offset_m: float, rng, count=16, frames=3):
+    """Noise-free fused poses: boards tilted up to 30 deg, the apex ``apex_offset_m`` behind the print."""
+    grid = target.corner_grid_board_m()
+    poses = []
+    for _ in range(count):
+        centre = np.array([rng.uniform(-1.2, 1.2), rng.uniform(-0.5, 0.4), rng.uniform(3.2, 5.5)])
+        R = rvec_to_matrix(np.radians(rng.uniform(-30, 30, 3)))
+        T_cam_board = make_transform(R, centre)
+        corners = project_points(grid, CAMERA.camera_matrix, CAMERA.dist_coeffs, T_cam_board)
+        apex_cam = transform_points(T_cam_board, np.array([[0, 0, apex_offset_m]]))[0]
+        spherical = cartesian_to_spherical(transform_points(np.linalg.inv(T_TRUE), apex_cam[None]))[0]
+        poses.append(FusedPose(corners, 2, spherical, np.repeat(spherical[None], frames, axis=0), T_cam_board))
+    return poses
+
+
+def config_known_noise():
+    config = CalibrationConfig()
+    config.noise.estimate_from_data = False
+    config.noise.corner_sigma_px = 0.1
+    return config
+
+
+def test_kabsch_exact():
+    rng = np.random.default_rng(0)
+    a = rng.normal(size=(10, 3))
+    b = transform_points(T_TRUE, a)
+    np.testing.assert_allclose(kabsch(a, b), T_TRUE, atol=1e-12)
+
+
+def test_exact_recovery_with_apex_offset():
+    rng = np.random.default_rng(1)
+    target = TargetSpec(reflector_offset_m=0.05)
+    solution = solve_ml(synthetic_poses(target, 0.05, rng), CAMERA, target, config_known_noise())
+    assert rotation_angle_deg(solution.T_cam_radar[:3, :3], T_TRUE[:3, :3]) < 1e-5
+    np.testing.assert_allclose(solution.T_cam_radar[:3, 3], T_TRUE[:3, 3], atol=1e-6)
+    assert solution.inliers.all()
+    assert abs(solution.extra["board_scale"] - 1.0) < 1e-6
+
+
+def test_ignoring_the_offset_biases_the_result():
+    rng = np.random.default_rng(1)
+    poses = synthetic_poses(TargetSpec(reflector_offset_m=0.05), 0.05, rng)
+    wrong = solve_ml(poses, CAMERA, TargetSpec(reflector_offset_m=0.0), config_known_noise())
+    assert np.linalg.norm(wrong.T_cam_radar[:3, 3] - T_TRUE[:3, 3]) > 0.01  # the 5 cm lever arm shows up
+
+
+def test_outlier_pose_is_flagged_not_used():
+    rng = np.random.default_rng(2)
+    target = TargetSpec()
+    poses = synthetic_poses(target, 0.0, rng)
+    # the radar locked onto a parked car 4 m away in every frame of pose 5
+    car = cartesian_to_spherical(np.array([[8.0, -4.0, -0.2]]))[0]
+    poses[5] = FusedPose(poses[5].corners_px, 2, car, np.repeat(car[None], 3, axis=0), poses[5].T_cam_board)
+    solution = solve_ml(poses, CAMERA, target, config_known_noise())
+    assert not solution.inliers[5] and solution.inliers.sum() == len(poses) - 1
+    assert rotation_angle_deg(solution.T_cam_radar[:3, :3], T_TRUE[:3, :3]) < 1e-4
+
+
+def test_too_few_agreeing_poses():
+    rng = np.random.default_rng(3)
+    target = TargetSpec()
+    poses = synthetic_poses(target, 0.0, rng, count=4)
+    with pytest.raises(CaalError, match="at least 5"):
+        config = config_known_noise()
+        config.solver.min_poses = 5
+        solve_ml(poses, CAMERA, target, config)
+
+
+def test_observability_advice_names_the_missing_spread():
+    covariance = np.diag(np.concatenate([np.radians([0.5, 0.1, 0.1]) ** 2, [1e-4] * 3]))
+    # poses spread left-right and near-far but all at one height
+    apex = np.column_stack([np.linspace(-1, 1, 10), np.full(10, 0.2), np.linspace(3, 5, 10)])
+    advice = observability(covariance, apex)
+    assert advice["weakest_rotation_axis"] == "x (pitch)"
+    assert "higher and lower" in advice["advice"]
+
+
+def test_simulated_session_ml_beats_paper_and_reports_sigma(small_session):
+    T_true = read_truth(small_session / "truth.yaml")
+    ml = calibrate_session(small_session, CalibrationConfig(method="ml"), progress=False)
+    error_deg = rotation_angle_deg(T_true[:3, :3], ml.T_cam_radar[:3, :3])
+    error_m = np.linalg.norm(T_true[:3, 3] - ml.T_cam_radar[:3, 3])
+    assert error_deg < 1.0 and error_m < 0.06
+    sigma = np.sqrt(np.diag(ml.covariance))
+    assert np.all(sigma > 0) and np.all(np.linalg.eigvalsh(ml.covariance) > 0)
+    # the true error is within 4 reported sigma on every axis
+    from caal.geometry import matrix_to_rvec
+
+    error = np.concatenate([matrix_to_rvec(ml.T_cam_radar[:3, :3] @ T_true[:3, :3].T), ml.T_cam_radar[:3, 3] - T_true[:3, 3]])
+    assert np.all(np.abs(error) < 4 * sigma), (error, sigma)
+    record = ml.to_record()
+    assert record.method == "ml" and record.covariance is not None
+    assert all(p.leave_one_out_px is not None for p in record.poses if p.used)
+
+
+def test_parked_car_pose_in_a_session(small_session, tmp_path):
+    """Every radar frame of one pose replaced by a strong static cluster elsewhere: ml flags it."""
+    session = tmp_path / "s"
+    shutil.copytree(small_session, session)
+    truth = yaml.safe_load((session / "truth.yaml").read_text())
+    start, end = (int(v) for v in (session / "poses.csv").read_text().splitlines()[3].split(",")[1:])
+    header = "range_m,azimuth_rad,elevation_rad,velocity_mps,rcs_dbsm"
+    for frame in (session / "radar").glob("*.csv"):
+        if start <= int(frame.stem) <= end:
+            rows = [f"{9.0 + dr},{-0.45 + da},{0.0},0.0,{25.0 - i}" for i, (dr, da) in enumerate([(0, 0), (0.05, 0.004), (0.1, -0.004)])]
+            frame.write_text(header + "\n" + "\n".join(rows) + "\n")
+    T_true = read_truth(session / "truth.yaml")
+    ml = calibrate_session(session, CalibrationConfig(method="ml"), progress=False)
+    flagged = [o for o in ml.observations if o.reason and o.reason.startswith("outlier")]
+    assert [o.pose.pose_id for o in flagged] == [truth["poses"][2]["pose_id"]]
+    assert rotation_angle_deg(T_true[:3, :3], ml.T_cam_radar[:3, :3]) < 1.0
+    paper = calibrate_session(session, CalibrationConfig(method="paper"), progress=False)
+    assert rotation_angle_deg(T_true[:3, :3], paper.T_cam_radar[:3, :3]) > 2 * rotation_angle_deg(T_true[:3, :3], ml.T_cam_radar[:3, :3])
