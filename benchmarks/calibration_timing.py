@@ -20,6 +20,7 @@ import numpy as np
 from caal.calibration.camera_features import detect_chessboard
 from caal.calibration.outputs import write_calibration_outputs
 from caal.calibration.pipeline import calibrate_session
+from caal.config import CalibrationConfig
 from caal.io.session import read_image_gray, read_session
 from caal.sim.calibration_session import simulate_calibration_session
 
@@ -40,32 +41,36 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="caal_timing_") as tmp:
         session_dir = Path(tmp) / "session"
         simulate_calibration_session(session_dir, args.seed, progress=False)
-        runs = []
-        for _ in range(args.repeats):
-            start = time.perf_counter()
-            result = calibrate_session(session_dir, progress=False)
-            compute = time.perf_counter() - start
-            start = time.perf_counter()
-            write_calibration_outputs(result, Path(tmp) / "out")
-            runs.append({**result.timings_s, "outputs": time.perf_counter() - start, "total": compute + time.perf_counter() - start})
         stages = ["read", "decode", "corners", "radar", "solve", "outputs", "total"]
         labels = {
             "read": "read session (YAML, listing)",
             "decode": "image + radar CSV decoding",
             "corners": "chessboard corners",
             "radar": "radar reflector extraction",
-            "solve": "PnP init + LM solve",
+            "solve": "solve (paper: PnP + LM; ml: RANSAC + joint ML + covariance + leave-one-out)",
             "outputs": "write outputs (incl. report.png)",
             "total": "total",
         }
+        best = {}
+        for method in ("paper", "ml"):
+            runs = []
+            for _ in range(args.repeats):
+                start = time.perf_counter()
+                result = calibrate_session(session_dir, CalibrationConfig(method=method), progress=False)
+                compute = time.perf_counter() - start
+                start = time.perf_counter()
+                write_calibration_outputs(result, Path(tmp) / f"out_{method}")
+                runs.append({**result.timings_s, "outputs": time.perf_counter() - start, "total": compute + time.perf_counter() - start})
+            best[method] = {stage: min(r[stage] for r in runs) for stage in stages}
         poses = len(result.observations)
-        print(f"caal calibrate on a simulated {poses}-pose session (1920x1080 JPEG), best of {args.repeats}, {cv2.getNumThreads()} OpenCV threads")
+        print(f"caal calibrate on a simulated {poses}-pose session (1920x1080 JPEG, 2 images + 3 radar frames per pose), "
+              f"best of {args.repeats}, {cv2.getNumThreads()} OpenCV threads. paper uses 1 image + 1 radar frame per pose, ml all of them.")
         print()
-        print("| stage | seconds | per pose [ms] |")
+        print("| stage | paper [s] | ml [s] |")
         print("|---|---|---|")
         for stage in stages:
-            best = min(r[stage] for r in runs)
-            print(f"| {labels[stage]} | {best:.3f} | {1000 * best / poses:.1f} |")
+            print(f"| {labels[stage]} | {best['paper'][stage]:.3f} | {best['ml'][stage]:.3f} |")
+        print(f"ml / paper total wall time: {best['ml']['total'] / best['paper']['total']:.2f}x")
 
         session = read_session(session_dir)
         pattern = session.target.inner_corners

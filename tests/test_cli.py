@@ -147,3 +147,14 @@ def test_demo_small(tmp_path):
     assert len(list((tmp_path / "demo" / "labels").glob("*.label"))) == 8
     full_pa = float(proc.stdout.split("4D-CAAL full")[1].split("PA")[1].split("%")[0])
     assert full_pa > 80.0
+
+
+def test_calibrate_method_flag(small_session, tmp_path, capsys):
+    import yaml
+
+    assert main(["calibrate", str(small_session), "--out", str(tmp_path / "p"), "--method", "paper", "--quiet"]) == 0
+    assert yaml.safe_load((tmp_path / "p" / "extrinsics.yaml").read_text())["method"] == "paper"
+    assert main(["calibrate", str(small_session), "--out", str(tmp_path / "m"), "--quiet"]) == 0
+    data = yaml.safe_load((tmp_path / "m" / "extrinsics.yaml").read_text())
+    assert data["method"] == "ml" and len(data["sigma_translation_m"]) == 3
+    assert "1-sigma: rotation" in capsys.readouterr().out

@@ -19,7 +19,7 @@ from caal.errors import CaalError
 
 
 def _add_config_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="YAML", help="YAML file overriding the defaults (sections: camera, radar, pairing, solver)")
+    parser.add_argument("--config", metavar="YAML", help="YAML file overriding the defaults (sections: camera, radar, pairing, solver, noise, robust)")
     parser.add_argument(
         "--set",
         metavar="SECTION.KEY=VALUE",
@@ -40,6 +40,11 @@ def _print_calibration(result, out_dir: Path, written) -> None:
             print(f"  skipped pose {obs.pose.pose_id}: {obs.reason}")
     rvec = matrix_to_rvec(result.T_cam_radar[:3, :3])
     print(f"T_cam_radar: rotation_rvec {np.array2string(rvec, precision=5)} rad, translation {np.array2string(result.T_cam_radar[:3, 3], precision=4)} m")
+    if result.covariance is not None:
+        sigma = np.sqrt(np.diag(result.covariance))
+        print(f"1-sigma: rotation {np.array2string(np.degrees(sigma[:3]), precision=3)} deg about camera x/y/z, "
+              f"translation {np.array2string(100 * sigma[3:], precision=2)} cm")
+        print(f"observability: {result.extra['observability']['advice']}")
     print(f"ROS: {ros_static_transform_command(result.T_cam_radar)}")
     for path in written:
         print(f"wrote {path}")
@@ -50,7 +55,7 @@ def cmd_calibrate(args) -> int:
     from caal.calibration.pipeline import calibrate_session
     from caal.config import load_calibration_config
 
-    config = load_calibration_config(args.config, args.set)
+    config = load_calibration_config(args.config, args.set + ([f"method={args.method}"] if args.method else []))
     result = calibrate_session(args.session, config, progress=not args.quiet)
     written = write_calibration_outputs(result, args.out)
     _print_calibration(result, Path(args.out), written)
@@ -273,6 +278,12 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("calibrate", help="estimate T_cam_radar from a session folder")
     p.add_argument("session", help="session folder (camera.yaml, target.yaml, images/, radar/, poses.csv)")
     p.add_argument("--out", required=True, help="output folder for extrinsics.yaml, calib_kitti.txt, report.png")
+    p.add_argument(
+        "--method",
+        choices=["ml", "paper"],
+        help="ml (default): every frame, board pose + reflector apex, noise-weighted, robust, with covariance; "
+        "paper: the paper's single-frame centre-to-strongest-point method",
+    )
     _add_config_options(p)
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_calibrate)
