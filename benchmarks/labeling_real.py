@@ -15,8 +15,6 @@ import sys
 import tempfile
 from pathlib import Path
 
-import numpy as np
-
 from caal.cli import ablation_table
 from caal.io.datasets import open_dataset
 from caal.labeling.association import project_to_image

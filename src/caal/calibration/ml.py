@@ -266,41 +266,38 @@ def solve_ml(poses: list[FusedPose], camera, target, config: CalibrationConfig, 
                             f_scale=config.robust.huber_sigmas, x_scale="jac", max_nfev=100)
         return problem, fit
 
-    boards0 = [p.T_cam_board for p in poses]
+    def screen(T_cam_radar, selected, fitted_boards, boards_before, log_scale):
+        """All poses' boards (fitted ones replaced) and every pose's whitened radar residual (K, 3)."""
+        boards_all = list(boards_before)
+        for k, b in zip(np.flatnonzero(selected), fitted_boards):
+            boards_all[k] = make_transform(b[:3], b[3:])
+        check = _Problem(poses, grid, offset, camera, T_cam_radar[:3, :3], sigma_spherical, sigma_corner)
+        x_all = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b in boards_all])
+        return boards_all, check.residuals(x_all, split=True)[1]
+
     log_scale = 0.0
-    problem, fit = run(inliers, T0, boards0, "huber")
-    log_scale = float(fit.x[6])
+    problem, fit = run(inliers, T0, [p.T_cam_board for p in poses], "huber")
     T_cam_radar, boards = problem.unpack(fit.x)
     # re-screen every pose against the refined estimate (RANSAC may have been strict or lenient)
-    full_boards = list(boards0)
-    for k, b in zip(np.flatnonzero(inliers), boards):
-        full_boards[k] = make_transform(b[:3], b[3:])
-    check = _Problem(poses, grid, offset, camera, T_cam_radar[:3, :3], sigma_spherical, sigma_corner)
-    x_all = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b in full_boards])
-    _, radar_white = check.residuals(x_all, split=True)
+    full_boards, radar_white = screen(T_cam_radar, inliers, boards, [p.T_cam_board for p in poses], float(fit.x[6]))
     inliers = np.abs(radar_white).max(axis=1) < config.robust.inlier_sigmas
     if inliers.sum() < config.solver.min_poses:
         raise CaalError(f"only {int(inliers.sum())} of {count} poses agree on one extrinsic; check the radar clusters", source)
+    log_scale = float(fit.x[6])
     problem, fit = run(inliers, T_cam_radar, full_boards, "huber")
     # covariance at the optimum, re-linearised with omega = 0 so its first block is about the camera axes
     T_cam_radar, boards = problem.unpack(fit.x)
-    final = _Problem(problem.poses, grid, offset, camera, T_cam_radar[:3, :3], sigma_spherical, sigma_corner)
     log_scale = float(fit.x[6])
+    final = _Problem(problem.poses, grid, offset, camera, T_cam_radar[:3, :3], sigma_spherical, sigma_corner)
     x_final = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], fit.x[6:]])
     J = final.jacobian(x_final)
     r = final.residuals(x_final)
-    information = J.T @ J
     try:
-        covariance_full = np.linalg.inv(information)
+        covariance_full = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError as exc:
         raise CaalError("the estimate is not observable from these poses (singular information matrix)", source) from exc
     dof = max(len(r) - len(x_final), 1)
-    boards_out = list(full_boards)
-    for k, b in zip(np.flatnonzero(inliers), boards):
-        boards_out[k] = make_transform(b[:3], b[3:])
-    check = _Problem(poses, grid, offset, camera, T_cam_radar[:3, :3], sigma_spherical, sigma_corner)
-    x_all = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b in boards_out])
-    _, radar_white = check.residuals(x_all, split=True)
+    boards_out, radar_white = screen(T_cam_radar, inliers, boards, full_boards, log_scale)
     return MLSolution(T_cam_radar, covariance_full[:6, :6], boards_out, inliers, radar_white, sigma_spherical, float(sigma_corner),
                       float(np.sum(r**2) / dof), noise_source, {"board_scale": float(np.exp(log_scale))})
 

@@ -35,3 +35,42 @@ def write_text_atomic(path: str | os.PathLike, text: str) -> None:
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
     with atomic_path(path) as tmp:
         tmp.write_bytes(data)
+
+
+@contextlib.contextmanager
+def staging_folder(out_dir: str | os.PathLike):
+    """Yield a temporary folder beside ``out_dir``; it becomes ``out_dir`` only if the block succeeds.
+
+    ``out_dir`` must not exist or be empty (CaalError otherwise), so nothing of the user's is replaced.
+    """
+    import shutil
+
+    from caal.errors import CaalError
+
+    out_dir = Path(out_dir)
+    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
+        raise CaalError("output folder exists and is not empty", out_dir)
+    out_dir.parent.mkdir(parents=True, exist_ok=True)
+    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
+    try:
+        yield staging
+        if out_dir.exists():
+            out_dir.rmdir()
+        os.replace(staging, out_dir)
+    except BaseException:
+        shutil.rmtree(staging, ignore_errors=True)
+        raise
+
+
+def read_json(path: str | os.PathLike, what: str = "file"):
+    """Parse a JSON file; CaalError naming the file when it is missing or malformed."""
+    import json
+
+    from caal.errors import CaalError
+
+    try:
+        return json.loads(Path(path).read_text(encoding="utf-8"))
+    except FileNotFoundError as exc:
+        raise CaalError(f"{what} not found", path) from exc
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
+        raise CaalError(f"malformed JSON: {exc}", path) from exc

@@ -6,7 +6,6 @@ only the header) and never decode images.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -15,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from caal.errors import CaalError
 from caal.geometry import invert_transform
+from caal.io.atomic import read_json
 from caal.io.boxes import Box3D
 from caal.io.kitti import read_kitti_calib, require_matrix
 
@@ -164,15 +164,6 @@ class AstyxReader:
     def frame_ids(self) -> list[str]:
         return sorted(p.stem for p in (self.root / "radar_6455").glob("*.txt"))
 
-    @staticmethod
-    def _read_json(path: Path):
-        try:
-            return json.loads(path.read_text(encoding="utf-8"))
-        except FileNotFoundError as exc:
-            raise CaalError("file not found", path) from exc
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-            raise CaalError(f"malformed JSON: {exc}", path) from exc
-
     def read(self, frame_id: str) -> RadarFrame:
         path = self.root / "radar_6455" / f"{frame_id}.txt"
         try:
@@ -190,7 +181,7 @@ class AstyxReader:
         if not np.all(np.isfinite(points)):
             raise CaalError(f"NaN or inf in point {int(np.argwhere(~np.isfinite(points))[0, 0])}", path)
         calib_path = self.root / "calibration" / f"{frame_id}.json"
-        calib = self._read_json(calib_path)
+        calib = read_json(calib_path, "calibration")
         try:
             sensors = {s["sensor_uid"]: s["calib_data"] for s in calib["sensors"]}
             camera = sensors["camera_front"]
@@ -203,7 +194,7 @@ class AstyxReader:
         boxes = []
         truth_path = self.root / "groundtruth_obj3d" / f"{frame_id}.json"
         if truth_path.exists():
-            for obj in self._read_json(truth_path).get("objects", []):
+            for obj in read_json(truth_path, "ground truth").get("objects", []):
                 w, x, y, z = obj["orientation_quat"]
                 boxes.append(
                     Box3D(

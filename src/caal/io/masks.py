@@ -7,13 +7,13 @@ a full-resolution mask.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 
 from caal.errors import CaalError
+from caal.io.atomic import read_json
 
 
 def rle_string_to_counts(counts: str | bytes) -> np.ndarray:
@@ -133,12 +133,7 @@ def _validate_entries(entries, path) -> tuple[np.ndarray, list[str], np.ndarray]
 def read_masks_json(path: str | Path, image_size: tuple[int, int] | None = None) -> InstanceMasks:
     """Read ``<frame_id>.json`` (COCO RLE); ``image_size`` is (width, height) to check against."""
     path = Path(path)
-    try:
-        entries = json.loads(path.read_text(encoding="utf-8"))
-    except FileNotFoundError as exc:
-        raise CaalError("masks file not found", path) from exc
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CaalError(f"malformed JSON: {exc}", path) from exc
+    entries = read_json(path, "masks file")
     ids, labels, scores = _validate_entries(entries, path)
     size = None if image_size is None else (int(image_size[1]), int(image_size[0]))
     run_ends = []
@@ -177,12 +172,7 @@ def read_masks_png(png_path: str | Path, json_path: str | Path, image_size: tupl
         raise CaalError("instance-id PNG must have one channel", png_path)
     if image_size is not None and (id_map.shape[1], id_map.shape[0]) != tuple(image_size):
         raise CaalError(f"id map is {id_map.shape[1]}x{id_map.shape[0]}, the image {image_size[0]}x{image_size[1]}", png_path)
-    try:
-        entries = json.loads(json_path.read_text(encoding="utf-8"))
-    except FileNotFoundError as exc:
-        raise CaalError("instance list not found", json_path) from exc
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:
-        raise CaalError(f"malformed JSON: {exc}", json_path) from exc
+    entries = read_json(json_path, "instance list")
     ids, labels, scores = _validate_entries(entries, json_path)
     return InstanceMasks(ids, labels, scores, id_map.shape[:2], [], id_map.astype(np.int64), png_path)
 

@@ -3,9 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -14,8 +11,8 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from caal.errors import CaalError
 from caal.geometry import matrix_to_rvec
+from caal.io.atomic import staging_folder
 from caal.io.camera_info import write_camera_info
 from caal.io.extrinsics import read_extrinsics_yaml
 from caal.io.target import TargetSpec, write_target
@@ -61,18 +58,13 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
     leaves nothing behind. ``out_dir`` must not exist or be empty.
     """
     spec = spec or SessionSpec()
-    out_dir = Path(out_dir)
-    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise CaalError("output folder exists and is not empty", out_dir)
     rng = np.random.default_rng(seed)
     rig = make_rig(rng, spec.radar, spec.camera)
     placements = place_targets(rig, spec.target, spec.num_poses, rng, spec.range_m, spec.max_tilt_deg)
     scene = make_static_scene(rig, rng, spec.scene)
     renderer = SceneRenderer(rig, rng)
 
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
+    with staging_folder(out_dir) as staging:
         (staging / "images").mkdir()
         (staging / "radar").mkdir()
         write_camera_info(staging / "camera.yaml", rig.camera)
@@ -81,54 +73,45 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
         radar_sources: dict[str, np.ndarray] = {}
         image_step = int(1e9 / spec.camera.frame_rate_hz)
         radar_step = int(1e9 / spec.radar.frame_rate_hz)
-        bar = tqdm(placements, desc="simulate", unit="pose", disable=None if progress else True, leave=False)
-        for index, placement in enumerate(bar):
-            start = START_NS + index * POSE_SPACING_NS
-            for k in range(spec.images_per_pose):
-                image = renderer.render(placement, spec.target, rng)
-                ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, spec.jpeg_quality])
-                (staging / "images" / f"{start + 10_000_000 + k * image_step}.jpg").write_bytes(data.tobytes())
-            for k in range(spec.radar_frames_per_pose):
-                frame, source = simulate_radar_frame(rig, placement, scene, spec.scene, rng)
-                stamp = start + 25_000_000 + k * radar_step
-                _write_radar_csv(staging / "radar" / f"{stamp}.csv", frame)
-                radar_sources[str(stamp)] = source.astype(np.uint8)
-            pose_id = f"{index:03d}"
-            pose_rows.append(f"{pose_id},{start},{start + POSE_WINDOW_NS}")
-            pose_truth.append(
-                {
-                    "pose_id": pose_id,
-                    "apex_radar_m": _floats(placement.apex_radar_m),
-                    "T_cam_board": _floats(placement.T_cam_board),
-                }
-            )
-        (staging / "poses.csv").write_text("pose_id,start_ns,end_ns\n" + "\n".join(pose_rows) + "\n")
-        truth = {
-            "seed": int(seed),
-            "T_cam_radar": _floats(rig.T_cam_radar),
-            "rotation_rvec": _floats(matrix_to_rvec(rig.T_cam_radar[:3, :3])),
-            "translation_m": _floats(rig.T_cam_radar[:3, 3]),
-            "radar_noise": {
-                "range_sigma_m": float(spec.radar.range_sigma_m),
-                "azimuth_sigma_rad": float(spec.radar.azimuth_sigma_rad),
-                "elevation_sigma_rad": float(spec.radar.elevation_sigma_rad),
-                "cell_swap_probability": float(spec.radar.cell_swap_probability),
-            },
-            "scene": dataclasses.asdict(spec.scene),
-            "poses": pose_truth,
-        }
-        # per radar point: which scatterer made it (caal.sim.radar_scene.SOURCE_*), keyed by stamp
-        np.savez_compressed(staging / "truth_radar_sources.npz", **radar_sources)
-        (staging / "truth.yaml").write_text(yaml.safe_dump(truth, sort_keys=False, default_flow_style=None))
-        if out_dir.exists():
-            out_dir.rmdir()
-        os.replace(staging, out_dir)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
-    finally:
-        if "bar" in locals():
-            bar.close()
+        with tqdm(placements, desc="simulate", unit="pose", disable=None if progress else True, leave=False) as bar:
+            for index, placement in enumerate(bar):
+                start = START_NS + index * POSE_SPACING_NS
+                for k in range(spec.images_per_pose):
+                    image = renderer.render(placement, spec.target, rng)
+                    ok, data = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, spec.jpeg_quality])
+                    (staging / "images" / f"{start + 10_000_000 + k * image_step}.jpg").write_bytes(data.tobytes())
+                for k in range(spec.radar_frames_per_pose):
+                    frame, source = simulate_radar_frame(rig, placement, scene, spec.scene, rng)
+                    stamp = start + 25_000_000 + k * radar_step
+                    _write_radar_csv(staging / "radar" / f"{stamp}.csv", frame)
+                    radar_sources[str(stamp)] = source.astype(np.uint8)
+                pose_id = f"{index:03d}"
+                pose_rows.append(f"{pose_id},{start},{start + POSE_WINDOW_NS}")
+                pose_truth.append(
+                    {
+                        "pose_id": pose_id,
+                        "apex_radar_m": _floats(placement.apex_radar_m),
+                        "T_cam_board": _floats(placement.T_cam_board),
+                    }
+                )
+            (staging / "poses.csv").write_text("pose_id,start_ns,end_ns\n" + "\n".join(pose_rows) + "\n")
+            truth = {
+                "seed": int(seed),
+                "T_cam_radar": _floats(rig.T_cam_radar),
+                "rotation_rvec": _floats(matrix_to_rvec(rig.T_cam_radar[:3, :3])),
+                "translation_m": _floats(rig.T_cam_radar[:3, 3]),
+                "radar_noise": {
+                    "range_sigma_m": float(spec.radar.range_sigma_m),
+                    "azimuth_sigma_rad": float(spec.radar.azimuth_sigma_rad),
+                    "elevation_sigma_rad": float(spec.radar.elevation_sigma_rad),
+                    "cell_swap_probability": float(spec.radar.cell_swap_probability),
+                },
+                "scene": dataclasses.asdict(spec.scene),
+                "poses": pose_truth,
+            }
+            # per radar point: which scatterer made it (caal.sim.radar_scene.SOURCE_*), keyed by stamp
+            np.savez_compressed(staging / "truth_radar_sources.npz", **radar_sources)
+            (staging / "truth.yaml").write_text(yaml.safe_dump(truth, sort_keys=False, default_flow_style=None))
     truth["T_cam_radar"] = rig.T_cam_radar
     return truth
 

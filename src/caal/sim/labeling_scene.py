@@ -12,9 +12,6 @@ perturbed by a small error, as a real calibration would be.
 from __future__ import annotations
 
 import json
-import os
-import shutil
-import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -22,8 +19,8 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
-from caal.errors import CaalError
-from caal.geometry import invert_transform, make_transform, project_points, rvec_to_matrix, transform_points
+from caal.io.atomic import staging_folder
+from caal.geometry import make_transform, project_points, rvec_to_matrix, transform_points
 from caal.io.boxes import Box3D
 from caal.io.masks import encode_masks_json
 from caal.sim.rig import R_CAM_RADAR_NOMINAL
@@ -288,8 +285,6 @@ def simulate_labeling_dataset(out_dir: str | Path, seed: int = 0, spec: Labeling
     """
     spec = spec or LabelingSceneSpec()
     out_dir = Path(out_dir)
-    if out_dir.exists() and (not out_dir.is_dir() or any(out_dir.iterdir())):
-        raise CaalError("output folder exists and is not empty", out_dir)
     rng = np.random.default_rng(seed)
     T_true = make_transform(rvec_to_matrix(np.radians(rng.uniform(-2, 2, 3))) @ R_CAM_RADAR_NOMINAL, [0.05, 0.9, 1.4] + rng.uniform(-0.05, 0.05, 3))
     error = make_transform(rvec_to_matrix(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(spec.calibration_error_deg)), rng.normal(0, 1, 3) / np.sqrt(3) * spec.calibration_error_m)
@@ -298,9 +293,7 @@ def simulate_labeling_dataset(out_dir: str | Path, seed: int = 0, spec: Labeling
     T_calibrated = error @ T_true
     width, height = spec.image_size
     camera_matrix = np.array([[spec.focal_px, 0, width / 2], [0, spec.focal_px, height / 2 + 20], [0, 0, 1.0]])
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
+    with staging_folder(out_dir) as staging:
         for sub in ("velodyne", "calib", "label_2", "masks", "truth"):
             (staging / sub).mkdir()
         calib_text = _kitti_calib_text(camera_matrix, T_calibrated)
@@ -318,10 +311,4 @@ def simulate_labeling_dataset(out_dir: str | Path, seed: int = 0, spec: Labeling
         (staging / "truth_calibration.json").write_text(
             json.dumps({"T_cam_radar_true": T_true.tolist(), "T_cam_radar_written": T_calibrated.tolist(), "seed": seed}, indent=1)
         )
-        if out_dir.exists():
-            out_dir.rmdir()
-        os.replace(staging, out_dir)
-    except BaseException:
-        shutil.rmtree(staging, ignore_errors=True)
-        raise
     return out_dir
