@@ -1,4 +1,4 @@
-"""Command line: ``caal demo | calibrate | simulate | target``.
+"""Command line: ``caal demo | calibrate | simulate | label | evaluate | ablate | segment | target``.
 
 Thin by design: parse arguments, call the pipeline, print, and map :class:`CaalError` to one line on
 stderr and exit code 2.
@@ -29,7 +29,7 @@ def _add_config_options(parser: argparse.ArgumentParser) -> None:
     )
 
 
-def _print_calibration(result, out_dir: Path, written) -> None:
+def _print_calibration(result, written) -> None:
     from caal.calibration.outputs import ros_static_transform_command
     from caal.geometry import matrix_to_rvec
 
@@ -58,7 +58,7 @@ def cmd_calibrate(args) -> int:
     config = load_calibration_config(args.config, args.set + ([f"method={args.method}"] if args.method else []))
     result = calibrate_session(args.session, config, progress=not args.quiet)
     written = write_calibration_outputs(result, args.out)
-    _print_calibration(result, Path(args.out), written)
+    _print_calibration(result, written)
     return 0
 
 
@@ -109,7 +109,7 @@ def cmd_demo(args) -> int:
     print(f"[2/4] calibrating -> {result_dir}")
     result = calibrate_session(session_dir, progress=not args.quiet)
     written = write_calibration_outputs(result, result_dir)
-    _print_calibration(result, result_dir, written)
+    _print_calibration(result, written)
     T_true = read_truth(session_dir / "truth.yaml")
     rotation_error = rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3])
     translation_error = float(np.linalg.norm(T_true[:3, 3] - result.T_cam_radar[:3, 3]))
