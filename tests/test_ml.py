@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 import yaml
 
-from caal.calibration.ml import FusedPose, kabsch, observability, solve_ml
+from caal.calibration.ml import FusedPose, estimate_noise, kabsch, observability, reassociate_frames, solve_ml
 from caal.calibration.pipeline import calibrate_session
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
@@ -78,6 +78,81 @@ def test_outlier_pose_is_flagged_not_used():
     assert rotation_angle_deg(solution.T_cam_radar[:3, :3], T_TRUE[:3, :3]) < 1e-4
 
 
+SIGMA_TRUE = np.array([0.04, np.radians(0.15), np.radians(0.3)])
+
+
+def noisy_frames(poses, rng, frames=3, swap_probability=0.1):
+    """Poses whose radar frames carry Gaussian noise SIGMA_TRUE and, in ``swap_probability`` of frames, a
+    sidelobe peak 3-7 sigma off in azimuth or elevation (the simulator's heavy tail)."""
+    out = []
+    for pose in poses:
+        truth = pose.radar_spherical
+        measured = truth + rng.normal(size=(frames, 3)) * SIGMA_TRUE
+        for f in range(frames):
+            if rng.uniform() < swap_probability:
+                axis = 1 + int(rng.integers(2))
+                measured[f, axis] += rng.choice([-1, 1]) * rng.uniform(3, 7) * SIGMA_TRUE[axis]
+        out.append(FusedPose(pose.corners_px, pose.images, measured.mean(axis=0), measured, pose.T_cam_board))
+    return out
+
+
+def test_noise_estimate_resists_sidelobe_frames_and_mixed_clusters():
+    rng = np.random.default_rng(7)
+    poses = noisy_frames(synthetic_poses(TargetSpec(), 0.0, rng, count=200), rng)
+    # one pose mixes a frame of a car 3 m away with two frames of the reflector
+    frames = poses[0].radar_frames_spherical.copy()
+    frames[0] = cartesian_to_spherical(np.array([[8.0, -3.0, 0.0]]))[0]
+    poses[0] = FusedPose(poses[0].corners_px, 2, frames.mean(axis=0), frames, poses[0].T_cam_board)
+    sigma, source = estimate_noise(poses, CalibrationConfig())
+    assert "estimated" in source
+    np.testing.assert_allclose(sigma, SIGMA_TRUE, rtol=0.15)  # ~600 frame pairs: a few % sampling noise
+    # the plain scatter (what a non-robust estimate sees) is dominated by the one mixed pose
+    plain = np.sqrt(np.mean(np.concatenate([((p.radar_frames_spherical - p.radar_frames_spherical.mean(0)) ** 2) * 1.5 for p in poses]), axis=0))
+    assert np.all(plain[:2] > 3 * SIGMA_TRUE[:2])
+
+
+def test_reassociation_picks_the_reflector_peak_and_drops_sidelobes():
+    predicted = np.array([[5.0, 0.1, 0.02], [4.0, -0.2, 0.0], [6.0, 0.3, 0.05]])
+    az = SIGMA_TRUE[1]
+
+    def detections(*rows):
+        return np.array(rows, dtype=float)
+
+    car = [9.0, -0.4, 0.0, 25.0]  # stronger, but metres away
+    pose0 = [
+        detections([*(predicted[0] + [0.02, 0, 0]), 18.0], car),  # the reflector: counts although the car is stronger
+        detections([*(predicted[0] + [0, 5 * az, 0]), 18.0], [*(predicted[0] + [0.0, 0.5 * az, 0]), 9.0]),  # sidelobe peak: dropped
+        detections([*(predicted[0] + [-0.02, 0, 0]), 15.0], [*(predicted[0] + [0.12, 0, 0]), 8.0]),  # weaker neighbour cell ignored
+    ]
+    pose1 = [detections(car), detections(car)]  # no detection near the prediction: unchanged
+    poses = [
+        FusedPose(np.zeros((28, 2)), 2, np.full(3, np.nan), np.zeros((0, 3)), np.eye(4), pose0),
+        FusedPose(np.zeros((28, 2)), 2, np.array(car[:3]), np.array([car[:3]] * 2), np.eye(4), pose1),
+        # no stored detections: the reflector points are the only detections
+        FusedPose(np.zeros((28, 2)), 2, predicted[2], predicted[2] + np.array([[0, 0, 0], [0, 0, 6 * SIGMA_TRUE[2]]]), np.eye(4)),
+    ]
+    refined = reassociate_frames(poses, predicted, SIGMA_TRUE, 3.0)
+    np.testing.assert_allclose(refined[0].radar_frames_spherical, predicted[0] + np.array([[0.02, 0, 0], [-0.02, 0, 0]]))
+    np.testing.assert_allclose(refined[0].radar_spherical, predicted[0])
+    assert refined[0].has_radar and refined[1] is poses[1]
+    np.testing.assert_allclose(refined[2].radar_frames_spherical, predicted[2][None])
+
+
+def test_one_frame_of_another_object_does_not_cost_the_pose():
+    rng = np.random.default_rng(8)
+    target = TargetSpec()
+    poses = synthetic_poses(target, 0.0, rng, count=16, frames=2)
+    # pose 3: one of its two frames locked onto a car; the fused mean lies metres from either
+    frames = poses[3].radar_frames_spherical.copy()
+    frames[1] = cartesian_to_spherical(np.array([[7.0, 3.0, -0.3]]))[0]
+    poses[3] = FusedPose(poses[3].corners_px, 2, frames.mean(axis=0), frames, poses[3].T_cam_board)
+    solution = solve_ml(poses, CAMERA, target, config_known_noise())
+    assert solution.inliers.all()
+    assert len(solution.poses[3].radar_frames_spherical) == 1
+    assert solution.extra["radar_frames_used"] == 2 * 16 - 1 and solution.extra["radar_frames_available"] == 2 * 16
+    assert rotation_angle_deg(solution.T_cam_radar[:3, :3], T_TRUE[:3, :3]) < 1e-4
+
+
 def test_too_few_agreeing_poses():
     rng = np.random.default_rng(3)
     target = TargetSpec()
@@ -133,3 +208,24 @@ def test_parked_car_pose_in_a_session(small_session, tmp_path):
     assert rotation_angle_deg(T_true[:3, :3], ml.T_cam_radar[:3, :3]) < 1.0
     paper = calibrate_session(session, CalibrationConfig(method="paper"), progress=False)
     assert rotation_angle_deg(T_true[:3, :3], paper.T_cam_radar[:3, :3]) > 2 * rotation_angle_deg(T_true[:3, :3], ml.T_cam_radar[:3, :3])
+
+
+def test_weak_reflector_pose_is_rescued_by_the_camera(small_session, tmp_path):
+    """One pose's radar frames 20 dB weaker: no reflector cluster passes Eq. 4, but ml re-finds its peak."""
+    session = tmp_path / "s"
+    shutil.copytree(small_session, session)
+    truth = yaml.safe_load((session / "truth.yaml").read_text())
+    start, end = (int(v) for v in (session / "poses.csv").read_text().splitlines()[2].split(",")[1:])
+    for path in (session / "radar").glob("*.csv"):
+        if start <= int(path.stem) <= end:
+            lines = path.read_text().splitlines()
+            rows = [line.split(",") for line in lines[1:]]
+            path.write_text("\n".join([lines[0]] + [",".join(r[:4] + [str(float(r[4]) - 20.0)]) for r in rows]) + "\n")
+    pose_id = truth["poses"][1]["pose_id"]
+    paper = calibrate_session(session, CalibrationConfig(method="paper"), progress=False)
+    assert next(o for o in paper.observations if o.pose.pose_id == pose_id).reason.startswith("no reflector")
+    ml = calibrate_session(session, CalibrationConfig(method="ml"), progress=False)
+    rescued = next(o for o in ml.observations if o.pose.pose_id == pose_id)
+    assert rescued.usable and rescued.radar_problem.startswith("no reflector")
+    apex = np.array(truth["poses"][1]["apex_radar_m"])
+    assert np.linalg.norm(rescued.radar_point_m - apex) < 0.1  # the reflector, not clutter

@@ -97,6 +97,9 @@ class RobustConfig:
     #: a pose is an outlier when its whitened radar residual exceeds this (per axis, in sigmas)
     inlier_sigmas: float = 6.0
     huber_sigmas: float = 2.5
+    #: a radar frame counts when its strongest detection near the fit's prediction lies within this many
+    #: per-frame sigmas of it (every axis)
+    frame_gate_sigmas: float = 3.5
     #: frames of one pose whose reflector lies further than this from the pose's median are dropped
     frame_consensus_m: float = 0.3
     #: leave-one-pose-out refits (cheap, T only) for the per-pose held-out reprojection error

@@ -69,7 +69,7 @@ def calibration_report_png(result) -> bytes:
     )
     fig.colorbar(scatter, ax=ax_img, label="RCS [dBsm]", fraction=0.03)
     detected = shown.chessboard.center_px
-    projected = project_points(shown.reflector.point_radar_m, camera.camera_matrix, camera.dist_coeffs, result.T_cam_radar)[0]
+    projected = project_points(shown.radar_point_m, camera.camera_matrix, camera.dist_coeffs, result.T_cam_radar)[0]
     ax_img.plot(*shown.chessboard.corners_px.T, ".", color="lime", ms=2)
     ax_img.plot(*detected, "+", color="lime", ms=14, mew=2, label="checkerboard centre")
     ax_img.plot(*projected, "x", color="red", ms=12, mew=2, label="reflector, projected")

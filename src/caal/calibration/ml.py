@@ -1,8 +1,12 @@
 """Beyond the paper: a maximum-likelihood extrinsic from every frame, the board pose and the reflector apex.
 
 Per static pose, every image's chessboard corners are fused (median) and every radar frame's
-reflector point is fused (frames that disagree with the pose's median are dropped). The estimate then
-minimises, over ``T_cam_radar`` and all board poses jointly,
+reflector point is fused (frames that disagree with the pose's median are dropped). Once a first fit
+predicts where each apex is, every frame's reflector is re-picked there (the strongest static detection
+near the prediction, counted only when it lies within ``frame_gate_sigmas``): this recovers frames where
+another cluster won or the reflector was too weak to cluster, and drops sidelobe peaks one or two cells
+off, the radar's heavy tail. The noise is estimated robustly from the scatter across frames. The
+estimate minimises, over ``T_cam_radar`` and all board poses jointly,
 
     sum_k || (corners_k - project(board_k)) / sigma_corner ||^2
         + || (spherical(T_radar_cam @ apex_k) - radar_k) / sigma_spherical_k ||^2
@@ -16,11 +20,14 @@ small rotation vector about the camera axes, then translation).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+from scipy.stats import norm
+from threadpoolctl import threadpool_limits
 
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
@@ -41,9 +48,13 @@ class FusedPose:
     Attributes
     ----------
     corners_px : (N, 2) median of the per-image corners; images : how many were fused
-    radar_spherical : (3,) mean range_m, azimuth_rad, elevation_rad of the consensus frames
+    radar_spherical : (3,) mean range_m, azimuth_rad, elevation_rad of the consensus frames (NaN when no
+        frame had a reflector cluster)
     radar_frames_spherical : (F, 3) the consensus frames' reflector points
     T_cam_board : (4, 4) planar-PnP board pose
+    radar_detections : per radar frame, (M_f, 4) its static detections (range_m, azimuth_rad,
+        elevation_rad, rcs_dbsm), for re-associating the reflector once the camera predicts it; empty when
+        only the reflector points are known
     """
 
     corners_px: np.ndarray
@@ -51,6 +62,11 @@ class FusedPose:
     radar_spherical: np.ndarray
     radar_frames_spherical: np.ndarray
     T_cam_board: np.ndarray
+    radar_detections: list[np.ndarray] = field(default_factory=list)
+
+    @property
+    def has_radar(self) -> bool:
+        return bool(np.isfinite(self.radar_spherical).all())
 
 
 @dataclass
@@ -64,6 +80,7 @@ class MLSolution:
     sigma_corner_px: float
     chi2_per_dof: float
     noise_source: str
+    poses: list[FusedPose]  # the input poses after dropping radar frames that disagree with the fit
     extra: dict = field(default_factory=dict)
 
 
@@ -109,23 +126,86 @@ def kabsch(points_a: np.ndarray, points_b: np.ndarray) -> np.ndarray:
     return make_transform(rotation, mean_b - rotation @ mean_a)
 
 
-def estimate_noise(poses: list[FusedPose], config: CalibrationConfig) -> tuple[np.ndarray, str]:
-    """Per-frame spherical sigmas (3,): from the scatter across frames of each pose, or the configured ones."""
+#: frame pairs within this many (pair) sigmas of zero give the noise estimate
+_CLEAN_PAIR_SIGMAS = 2.5
+#: variance of a unit normal truncated at +-_CLEAN_PAIR_SIGMAS
+_TRUNCATED_VARIANCE = 1.0 - 2.0 * _CLEAN_PAIR_SIGMAS * norm.pdf(_CLEAN_PAIR_SIGMAS) / (2.0 * norm.cdf(_CLEAN_PAIR_SIGMAS) - 1.0)
+
+
+def _configured_sigma(config: CalibrationConfig) -> np.ndarray:
     noise = config.noise
-    configured = np.array([noise.range_sigma_m, np.radians(noise.azimuth_sigma_deg), np.radians(noise.elevation_sigma_deg)])
-    if not noise.estimate_from_data:
+    return np.array([noise.range_sigma_m, np.radians(noise.azimuth_sigma_deg), np.radians(noise.elevation_sigma_deg)])
+
+
+def estimate_noise(poses: list[FusedPose], config: CalibrationConfig) -> tuple[np.ndarray, str]:
+    """Per-frame spherical sigmas (3,), robustly from the scatter across frames of each pose, or the configured ones.
+
+    Real radars have heavy-tailed angle errors (a sidelobe wins the peak) and a pose can mix frames of
+    two clusters, so the scale is the median absolute difference between frames of the same pose
+    (pairs of one pose differ by N(0, 2 sigma^2) when both are clean), then the RMS of the pairs within
+    2.5 of those sigmas, corrected for the truncation.
+    """
+    configured = _configured_sigma(config)
+    if not config.noise.estimate_from_data:
         return configured, "configured"
-    deviations, dof = [], 0
+    differences, frames_used = [], 0
     for pose in poses:
         frames = pose.radar_frames_spherical
         if len(frames) >= 2:
-            deviations.append(((frames - frames.mean(axis=0)) ** 2).sum(axis=0))
-            dof += len(frames) - 1
-    if dof < noise.min_frames_for_estimate:
+            i, j = np.triu_indices(len(frames), 1)
+            differences.append(frames[i] - frames[j])
+            frames_used += len(frames)
+    if frames_used - len(differences) < config.noise.min_frames_for_estimate:
         return configured, "configured"
-    estimated = np.sqrt(np.sum(deviations, axis=0) / dof)
-    # never trust a scatter below a tenth of the configured sigma (frames can repeat a detection exactly)
-    return np.maximum(estimated, configured * 0.1), f"estimated from {dof + len(deviations)} radar frames"
+    differences = np.concatenate(differences)  # (P, 3)
+    differences[:, 1] = (differences[:, 1] + np.pi) % (2 * np.pi) - np.pi
+    robust = 1.4826 * np.median(np.abs(differences), axis=0) / np.sqrt(2.0)
+    robust = np.maximum(robust, configured * 0.1)  # frames can repeat a detection exactly
+    clean = np.all(np.abs(differences) < _CLEAN_PAIR_SIGMAS * np.sqrt(2.0) * robust, axis=1)
+    if clean.sum() >= config.noise.min_frames_for_estimate:
+        robust = np.sqrt(np.mean(differences[clean] ** 2, axis=0) / (2.0 * _TRUNCATED_VARIANCE))
+    return np.maximum(robust, configured * 0.1), f"estimated from {frames_used} radar frames"
+
+
+def reassociate_frames(
+    poses: list[FusedPose], predicted_spherical: np.ndarray, sigma_spherical: np.ndarray, gate_sigmas: float, window_sigmas: float = 8.0
+) -> list[FusedPose]:
+    """Re-pick each radar frame's reflector point where the fit predicts the apex.
+
+    Per frame, the strongest detection within ``window_sigmas`` (every axis, per-frame sigmas) of the
+    prediction is the reflector's peak; the frame counts only when that peak lies within ``gate_sigmas``.
+    This recovers frames where another cluster won Eq. 6 or the reflector was too weak to form a cluster,
+    and drops frames whose peak is a sidelobe one or two cells off (the strongest nearby detection, but
+    not at the apex). Poses without stored detections use their reflector points as the only detections.
+
+    Parameters
+    ----------
+    predicted_spherical : (K, 3) where the current extrinsic and board poses put each pose's apex
+    sigma_spherical : (3,) per-frame sigmas
+
+    Returns the poses with their radar mean over the frames that count; a pose where no frame counts is
+    returned unchanged (the pose-level screen judges it).
+    """
+    refined = []
+    for pose, predicted in zip(poses, predicted_spherical):
+        detections = pose.radar_detections or [np.append(f, 0.0)[None] for f in pose.radar_frames_spherical]
+        frames = []
+        for frame in detections:
+            difference = frame[:, :3] - predicted
+            difference[:, 1] = (difference[:, 1] + np.pi) % (2 * np.pi) - np.pi
+            whitened = np.abs(difference) / sigma_spherical
+            near = np.flatnonzero(np.all(whitened <= window_sigmas, axis=1))
+            if len(near) == 0:
+                continue
+            peak = near[np.argmax(frame[near, 3])]
+            if np.all(whitened[peak] <= gate_sigmas):
+                frames.append(frame[peak, :3])
+        if not frames:
+            refined.append(pose)
+            continue
+        frames = np.array(frames)
+        refined.append(replace(pose, radar_spherical=frames.mean(axis=0), radar_frames_spherical=frames))
+    return refined
 
 
 class _Problem:
@@ -143,7 +223,8 @@ class _Problem:
     def __init__(self, poses, grid, offset_m, camera, R0, sigma_spherical, sigma_corner):
         self.poses, self.grid, self.offset = poses, grid, offset_m
         self.camera, self.R0 = camera, R0
-        self.sigma_radar = np.array([sigma_spherical / np.sqrt(len(p.radar_frames_spherical)) for p in poses])  # (K, 3)
+        self.sigma_radar = np.array([sigma_spherical / np.sqrt(max(len(p.radar_frames_spherical), 1)) for p in poses]).reshape(-1, 3)
+        self.radar_spherical = np.array([p.radar_spherical for p in poses]).reshape(-1, 3)
         self.sigma_corner = sigma_corner
         self.n_corner = 2 * len(grid)
 
@@ -151,36 +232,39 @@ class _Problem:
         R_cam_radar = _rodrigues(x[:3]) @ self.R0
         return make_transform(R_cam_radar, x[3:6]), x[self.NUM_GLOBAL :].reshape(-1, 6)
 
-    def _radar_residual(self, T6: np.ndarray, board6: np.ndarray, pose: FusedPose, sigma: np.ndarray) -> np.ndarray:
+    def predicted_spherical(self, T6: np.ndarray, boards6: np.ndarray) -> np.ndarray:
+        """(K, 3) range, azimuth, elevation at which the radar should see the apex of each board (K, 6)."""
         R_cam_radar = _rodrigues(T6[:3]) @ self.R0
-        apex_cam = _rodrigues(board6[:3]) @ np.array([0.0, 0.0, self.offset]) + board6[3:]
-        predicted = cartesian_to_spherical((R_cam_radar.T @ (apex_cam - T6[3:6]))[None])[0]
-        difference = predicted - pose.radar_spherical
-        difference[1] = (difference[1] + np.pi) % (2 * np.pi) - np.pi
-        return difference / sigma
+        apex_cam = Rotation.from_rotvec(boards6[:, :3]).apply([0.0, 0.0, self.offset]) + boards6[:, 3:]
+        return cartesian_to_spherical((apex_cam - T6[3:6]) @ R_cam_radar)  # rows: R^T (apex - t)
+
+    def _radar_residuals(self, T6: np.ndarray, boards6: np.ndarray) -> np.ndarray:
+        """(K, 3) whitened radar residuals of every pose."""
+        difference = self.predicted_spherical(T6, boards6) - self.radar_spherical
+        difference[:, 1] = (difference[:, 1] + np.pi) % (2 * np.pi) - np.pi
+        return difference / self.sigma_radar
 
     def residuals(self, x, split: bool = False):
         boards = x[self.NUM_GLOBAL :].reshape(-1, 6)
         grid = self.grid * np.exp(x[6])
-        corner_parts, radar_parts = [], []
-        for pose, board, sigma in zip(self.poses, boards, self.sigma_radar):
+        corner_parts = []
+        for pose, board in zip(self.poses, boards):
             projected, _ = cv2.projectPoints(grid, board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
             corner_parts.append(((projected.reshape(-1, 2) - pose.corners_px) / self.sigma_corner).ravel())
-            radar_parts.append(self._radar_residual(x[:6], board, pose, sigma))
+        corner_parts, radar_parts = np.array(corner_parts), self._radar_residuals(x[:6], boards)
         if split:
-            return np.array(corner_parts), np.array(radar_parts)
-        return np.concatenate([np.concatenate([c, r]) for c, r in zip(corner_parts, radar_parts)])
+            return corner_parts, radar_parts
+        return np.hstack([corner_parts, radar_parts]).ravel()
 
     def jacobian(self, x) -> np.ndarray:
         """Dense Jacobian: OpenCV's analytic one for the corners, central differences for the 3 radar rows."""
         g = self.NUM_GLOBAL
         boards = x[g:].reshape(-1, 6)
-        scale = np.exp(x[6])
-        grid = self.grid * scale
-        rows_per_pose = self.n_corner + 3
-        J = np.zeros((len(self.poses) * rows_per_pose, len(x)))
+        grid = self.grid * np.exp(x[6])
+        count, rows_per_pose = len(self.poses), self.n_corner + 3
+        J = np.zeros((count * rows_per_pose, len(x)))
         step = 1e-6
-        for k, (pose, board, sigma) in enumerate(zip(self.poses, boards, self.sigma_radar)):
+        for k, board in enumerate(boards):
             r0, c0 = k * rows_per_pose, g + 6 * k
             _, jac = cv2.projectPoints(grid, board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
             J[r0 : r0 + self.n_corner, c0 : c0 + 6] = jac[:, :6] / self.sigma_corner
@@ -188,13 +272,19 @@ class _Problem:
             plus, _ = cv2.projectPoints(grid * (1 + step), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
             minus, _ = cv2.projectPoints(grid * (1 - step), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
             J[r0 : r0 + self.n_corner, 6] = ((plus - minus).ravel() / (2 * step)) / self.sigma_corner
-            params = np.concatenate([x[:6], board])
-            for j in range(12):
-                up, down = params.copy(), params.copy()
-                up[j] += step
-                down[j] -= step
-                derivative = (self._radar_residual(up[:6], up[6:], pose, sigma) - self._radar_residual(down[:6], down[6:], pose, sigma)) / (2 * step)
-                J[r0 + self.n_corner : r0 + rows_per_pose, j if j < 6 else c0 + j - 6] = derivative
+        # radar rows, all poses at once: a global parameter moves every pose's residual, a board
+        # parameter only its own pose's, so perturbing parameter j of every board together is exact
+        radar_rows = (np.arange(count) * rows_per_pose + self.n_corner)[:, None] + np.arange(3)  # (K, 3)
+        for j in range(6):
+            up, down = x[:6].copy(), x[:6].copy()
+            up[j] += step
+            down[j] -= step
+            J[radar_rows, j] = (self._radar_residuals(up, boards) - self._radar_residuals(down, boards)) / (2 * step)
+            up, down = boards.copy(), boards.copy()
+            up[:, j] += step
+            down[:, j] -= step
+            derivative = (self._radar_residuals(x[:6], up) - self._radar_residuals(x[:6], down)) / (2 * step)
+            J[radar_rows, (g + 6 * np.arange(count) + j)[:, None]] = derivative
         return J
 
 
@@ -237,7 +327,12 @@ def solve_ml(poses: list[FusedPose], camera, target, config: CalibrationConfig, 
     offset = target.reflector_offset_m
     sigma_spherical, noise_source = estimate_noise(poses, config)
     rng = np.random.default_rng(0)
-    inliers = ransac_poses(poses, offset, sigma_spherical, config, rng)
+    # poses whose radar frames had no reflector cluster wait for the camera-guided re-association
+    has_radar = np.array([p.has_radar for p in poses])
+    if has_radar.sum() < config.solver.min_poses:
+        raise CaalError(f"only {int(has_radar.sum())} of {count} poses have a radar reflector; at least {config.solver.min_poses} are needed", source)
+    inliers = np.zeros(count, dtype=bool)
+    inliers[has_radar] = ransac_poses([p for p in poses if p.has_radar], offset, sigma_spherical, config, rng)
     if inliers.sum() < config.solver.min_poses:
         raise CaalError(f"only {int(inliers.sum())} of {count} poses agree on one extrinsic; check the radar clusters", source)
     radar = np.array([_radar_point(p) for p in poses])
@@ -262,29 +357,45 @@ def solve_ml(poses: list[FusedPose], camera, target, config: CalibrationConfig, 
         chosen = [p for p, s in zip(poses, selected) if s]
         problem = _Problem(chosen, grid, offset, camera, T_start[:3, :3], sigma_spherical, sigma_corner)
         x0 = np.concatenate([np.zeros(3), T_start[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b, s in zip(boards_start, selected) if s])
-        fit = least_squares(problem.residuals, x0, jac=problem.jacobian, method="trf", loss=loss,
-                            f_scale=config.robust.huber_sigmas, x_scale="jac", max_nfev=100)
+        # one BLAS thread: the ~1500 x 150 SVDs of the trust-region steps run 2-3x slower threaded
+        with threadpool_limits(1):
+            fit = least_squares(problem.residuals, x0, jac=problem.jacobian, method="trf", loss=loss,
+                                f_scale=config.robust.huber_sigmas, x_scale="jac", max_nfev=100)
         return problem, fit
 
-    def screen(T_cam_radar, selected, fitted_boards, boards_before, log_scale):
-        """All poses' boards (fitted ones replaced) and every pose's whitened radar residual (K, 3)."""
+    def screen(T_cam_radar, selected, fitted_boards, boards_before, log_scale, sigma):
+        """All poses' boards (fitted ones replaced), predicted apex (K, 3) and whitened radar residual (K, 3)."""
         boards_all = list(boards_before)
         for k, b in zip(np.flatnonzero(selected), fitted_boards):
             boards_all[k] = make_transform(b[:3], b[3:])
-        check = _Problem(poses, grid, offset, camera, T_cam_radar[:3, :3], sigma_spherical, sigma_corner)
+        check = _Problem(poses, grid, offset, camera, T_cam_radar[:3, :3], sigma, sigma_corner)
         x_all = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b in boards_all])
-        return boards_all, check.residuals(x_all, split=True)[1]
+        T6 = x_all[:6]
+        predicted = check.predicted_spherical(T6, x_all[check.NUM_GLOBAL :].reshape(-1, 6))
+        return boards_all, predicted, check.residuals(x_all, split=True)[1]
+
+    def pose_inliers(whitened):
+        selected = np.abs(whitened).max(axis=1) < config.robust.inlier_sigmas
+        if selected.sum() < config.solver.min_poses:
+            raise CaalError(f"only {int(selected.sum())} of {count} poses agree on one extrinsic; check the radar clusters", source)
+        return selected
 
     log_scale = 0.0
-    problem, fit = run(inliers, T0, [p.T_cam_board for p in poses], "huber")
-    T_cam_radar, boards = problem.unpack(fit.x)
-    # re-screen every pose against the refined estimate (RANSAC may have been strict or lenient)
-    full_boards, radar_white = screen(T_cam_radar, inliers, boards, [p.T_cam_board for p in poses], float(fit.x[6]))
-    inliers = np.abs(radar_white).max(axis=1) < config.robust.inlier_sigmas
-    if inliers.sum() < config.solver.min_poses:
-        raise CaalError(f"only {int(inliers.sum())} of {count} poses agree on one extrinsic; check the radar clusters", source)
-    log_scale = float(fit.x[6])
-    problem, fit = run(inliers, T_cam_radar, full_boards, "huber")
+    boards_start = [p.T_cam_board for p in poses]
+    problem, fit = run(inliers, T0, boards_start, "huber")
+    frames_available = sum(max(len(p.radar_detections), len(p.radar_frames_spherical)) for p in poses)
+    # twice: re-pick every radar frame's reflector where the fit predicts it (recovers frames another
+    # cluster won, drops sidelobe peaks), re-estimate the noise from those frames, re-screen every pose
+    # (RANSAC may have been strict or lenient) and refit
+    for _ in range(2):
+        T_cam_radar, boards = problem.unpack(fit.x)
+        log_scale = float(fit.x[6])
+        boards_start, predicted, _ = screen(T_cam_radar, inliers, boards, boards_start, log_scale, sigma_spherical)
+        poses = reassociate_frames(poses, predicted, sigma_spherical, config.robust.frame_gate_sigmas)
+        sigma_spherical, noise_source = estimate_noise(poses, config)
+        _, _, radar_white = screen(T_cam_radar, inliers, boards, boards_start, log_scale, sigma_spherical)
+        inliers = pose_inliers(radar_white)
+        problem, fit = run(inliers, T_cam_radar, boards_start, "huber")
     # covariance at the optimum, re-linearised with omega = 0 so its first block is about the camera axes
     T_cam_radar, boards = problem.unpack(fit.x)
     log_scale = float(fit.x[6])
@@ -297,9 +408,13 @@ def solve_ml(poses: list[FusedPose], camera, target, config: CalibrationConfig, 
     except np.linalg.LinAlgError as exc:
         raise CaalError("the estimate is not observable from these poses (singular information matrix)", source) from exc
     dof = max(len(r) - len(x_final), 1)
-    boards_out, radar_white = screen(T_cam_radar, inliers, boards, full_boards, log_scale)
+    boards_out, _, radar_white = screen(T_cam_radar, inliers, boards, boards_start, log_scale, sigma_spherical)
     return MLSolution(T_cam_radar, covariance_full[:6, :6], boards_out, inliers, radar_white, sigma_spherical, float(sigma_corner),
-                      float(np.sum(r**2) / dof), noise_source, {"board_scale": float(np.exp(log_scale))})
+                      float(np.sum(r**2) / dof), noise_source, poses, {
+        "board_scale": float(np.exp(log_scale)),
+        "radar_frames_used": int(sum(len(p.radar_frames_spherical) for p, used in zip(poses, inliers) if used)),
+        "radar_frames_available": int(frames_available),
+    })
 
 
 def observability(covariance: np.ndarray, apex_cam_m: np.ndarray) -> dict:

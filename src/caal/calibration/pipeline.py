@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -11,7 +11,7 @@ from tqdm import tqdm
 
 from caal.calibration import FeatureNotFound
 from caal.calibration.camera_features import ChessboardDetection, detect_chessboard
-from caal.calibration.radar_features import ReflectorDetection, extract_reflector
+from caal.calibration.radar_features import ReflectorDetection, extract_reflector, filter_points
 from caal.calibration.solver import solve_extrinsic
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
@@ -39,6 +39,8 @@ class PoseObservation:
     radar_point_m: np.ndarray | None = None
     #: all frames of the pose fused (method "ml")
     fused: FusedPose | None = None
+    #: why no radar frame of the pose gave a reflector cluster (method "ml" still tries to re-associate)
+    radar_problem: str | None = None
 
     @property
     def usable(self) -> bool:
@@ -143,12 +145,18 @@ def extract_pose_all_frames(pose: PoseFrames, session: Session, config: Calibrat
         except FeatureNotFound as exc:
             reasons.append(exc.reason)
         timings["corners"] += time.perf_counter() - start
-    points = []
+    points, detections_per_frame = [], []
     for path in pose.radar_paths:
         start = time.perf_counter()
         frame = read_radar_csv(path)
         timings["decode"] += time.perf_counter() - start
         start = time.perf_counter()
+        if obs.radar_frame is None:
+            obs.radar_path, obs.radar_frame = path, frame
+        # static detections in range, any RCS: the ML method re-picks the reflector among them once the
+        # camera predicts where it is
+        static = filter_points(frame, replace(config.radar, rcs_min_dbsm=-np.inf))
+        detections_per_frame.append(frame[static][:, [0, 1, 2, 4]])
         try:
             reflector = extract_reflector(frame, config.radar)
             points.append(reflector.point_radar_m)
@@ -157,14 +165,22 @@ def extract_pose_all_frames(pose: PoseFrames, session: Session, config: Calibrat
         except FeatureNotFound as exc:
             reasons.append(exc.reason)
         timings["radar"] += time.perf_counter() - start
-    if not detections or not points:
+    if not detections:
         obs.reason = reasons[0] if reasons else "no features"
+        return obs
+    if not points and not any(len(d) for d in detections_per_frame):
+        obs.reason = reasons[0] if reasons else "no radar frame"
         return obs
     camera = session.camera
     corners = fuse_corners([d.corners_px for d in detections])
-    radar_spherical, frames = fuse_radar(np.array(points), config.robust.frame_consensus_m)
+    if points:
+        radar_spherical, frames = fuse_radar(np.array(points), config.robust.frame_consensus_m)
+    else:
+        # no frame had a reflector cluster (weak reflector): the camera-guided re-association may find it
+        radar_spherical, frames = np.full(3, np.nan), np.zeros((0, 3))
+        obs.radar_problem = reasons[0] if reasons else "no reflector cluster"
     T_cam_board = board_pose(corners, session.target.corner_grid_board_m(), camera.camera_matrix, camera.dist_coeffs)
-    obs.fused = FusedPose(corners, len(detections), radar_spherical, frames, T_cam_board)
+    obs.fused = FusedPose(corners, len(detections), radar_spherical, frames, T_cam_board, detections_per_frame)
     return obs
 
 
@@ -234,13 +250,18 @@ def _solve_ml_session(session: Session, config: CalibrationConfig, observations:
     start = time.perf_counter()
     fused = [o.fused for o in candidates]
     solution = solve_ml(fused, session.camera, session.target, config, str(session.root))
+    fused = solution.poses
+    for obs, pose in zip(candidates, fused):
+        obs.fused = pose
     camera = session.camera
     offset = session.target.reflector_offset_m
     for k, obs in enumerate(candidates):
         apex = apex_in_camera(solution.T_cam_board[k], offset)
         obs.image_point_px = project_points(apex, camera.camera_matrix, camera.dist_coeffs)[0]
         obs.radar_point_m = spherical_to_cartesian(*obs.fused.radar_spherical)
-        if not solution.inliers[k]:
+        if not solution.inliers[k] and not obs.fused.has_radar:
+            obs.reason = f"{obs.radar_problem}; no radar detection where the camera puts the apex either"
+        elif not solution.inliers[k]:
             worst = float(np.abs(solution.whitened_radar_residuals[k]).max())
             predicted = transform_points(invert_transform(solution.T_cam_radar), apex[None])[0]
             obs.reason = (
@@ -249,7 +270,8 @@ def _solve_ml_session(session: Session, config: CalibrationConfig, observations:
             )
     used = [o for o in candidates if o.usable]
     for obs in candidates:
-        obs.residual_px = obs.image_point_px - project_points(obs.radar_point_m, camera.camera_matrix, camera.dist_coeffs, solution.T_cam_radar)[0]
+        if obs.fused.has_radar:
+            obs.residual_px = obs.image_point_px - project_points(obs.radar_point_m, camera.camera_matrix, camera.dist_coeffs, solution.T_cam_radar)[0]
     residuals = np.array([o.residual_px for o in used])
     apex_cam = np.array([apex_in_camera(solution.T_cam_board[k], offset) for k in np.flatnonzero(solution.inliers)])
     extra = {
@@ -261,6 +283,8 @@ def _solve_ml_session(session: Session, config: CalibrationConfig, observations:
             "azimuth_sigma_deg": float(np.degrees(solution.sigma_spherical[1])),
             "elevation_sigma_deg": float(np.degrees(solution.sigma_spherical[2])),
             "corner_sigma_px": solution.sigma_corner_px,
+            "radar_frames_used": solution.extra["radar_frames_used"],
+            "radar_frames_available": solution.extra["radar_frames_available"],
         },
         "observability": observability(solution.covariance, apex_cam),
     }
