@@ -31,7 +31,7 @@ from threadpoolctl import threadpool_limits
 
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
-from caal.geometry import cartesian_to_spherical, make_transform, matrix_to_rvec, rvec_to_matrix, transform_points
+from caal.geometry import cartesian_to_spherical, make_transform, matrix_to_rvec, rvec_to_matrix, spherical_to_cartesian, transform_points
 
 SPHERICAL_AXES = ("range", "azimuth", "elevation")
 
@@ -244,17 +244,14 @@ class _Problem:
         difference[:, 1] = (difference[:, 1] + np.pi) % (2 * np.pi) - np.pi
         return difference / self.sigma_radar
 
-    def residuals(self, x, split: bool = False):
+    def residuals(self, x):
         boards = x[self.NUM_GLOBAL :].reshape(-1, 6)
         grid = self.grid * np.exp(x[6])
         corner_parts = []
         for pose, board in zip(self.poses, boards):
             projected, _ = cv2.projectPoints(grid, board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
             corner_parts.append(((projected.reshape(-1, 2) - pose.corners_px) / self.sigma_corner).ravel())
-        corner_parts, radar_parts = np.array(corner_parts), self._radar_residuals(x[:6], boards)
-        if split:
-            return corner_parts, radar_parts
-        return np.hstack([corner_parts, radar_parts]).ravel()
+        return np.hstack([np.array(corner_parts), self._radar_residuals(x[:6], boards)]).ravel()
 
     def jacobian(self, x) -> np.ndarray:
         """Dense Jacobian: OpenCV's analytic one for the corners, central differences for the 3 radar rows."""
@@ -289,8 +286,6 @@ class _Problem:
 
 
 def _radar_point(pose: FusedPose) -> np.ndarray:
-    from caal.geometry import spherical_to_cartesian
-
     return spherical_to_cartesian(*pose.radar_spherical)
 
 
@@ -370,9 +365,8 @@ def solve_ml(poses: list[FusedPose], camera, target, config: CalibrationConfig, 
             boards_all[k] = make_transform(b[:3], b[3:])
         check = _Problem(poses, grid, offset, camera, T_cam_radar[:3, :3], sigma, sigma_corner)
         x_all = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b in boards_all])
-        T6 = x_all[:6]
-        predicted = check.predicted_spherical(T6, x_all[check.NUM_GLOBAL :].reshape(-1, 6))
-        return boards_all, predicted, check.residuals(x_all, split=True)[1]
+        T6, boards6 = x_all[:6], x_all[check.NUM_GLOBAL :].reshape(-1, 6)
+        return boards_all, check.predicted_spherical(T6, boards6), check._radar_residuals(T6, boards6)
 
     def pose_inliers(whitened):
         selected = np.abs(whitened).max(axis=1) < config.robust.inlier_sigmas
@@ -452,8 +446,6 @@ def leave_one_out_px(poses: list[FusedPose], solution: MLSolution, camera, targe
     radar_sph = np.array([poses[k].radar_spherical for k in index])
     sigma = np.array([solution.sigma_spherical / np.sqrt(len(poses[k].radar_frames_spherical)) for k in index])
     R0, t0 = solution.T_cam_radar[:3, :3], solution.T_cam_radar[:3, 3]
-    from caal.geometry import spherical_to_cartesian
-
     out = np.full(len(poses), np.nan)
     for held in range(len(index)):
         keep = np.arange(len(index)) != held
