@@ -19,7 +19,8 @@ from pathlib import Path
 
 import numpy as np
 
-from caal.calibration.pipeline import calibrate_session, reprojection_residuals, solve_observations
+from caal.calibration.methods import reprojection_residuals, solve_observations
+from caal.calibration.pipeline import calibrate_session
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.geometry import rotation_angle_deg, spherical_to_cartesian
@@ -36,7 +37,7 @@ def count_wrong_clusters(session: Path, used) -> int:
         frame = obs.radar_frame
         xyz = spherical_to_cartesian(frame[:, 0], frame[:, 1], frame[:, 2])
         nearest = int(np.argmin(np.linalg.norm(xyz - obs.reflector.point_radar_m, axis=1)))
-        wrong += int(sources[obs.radar_path.stem][nearest] != SOURCE_REFLECTOR)
+        wrong += int(sources[obs.radar_scan.frame_id][nearest] != SOURCE_REFLECTOR)
     return wrong
 
 

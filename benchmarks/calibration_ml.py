@@ -28,11 +28,10 @@ import yaml
 from scipy.stats import chi2
 
 from caal.calibration.ml import FusedPose, _Problem
-from caal.calibration.pipeline import calibrate_session
+from caal.calibration.pipeline import calibrate_session, read_session
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.geometry import cartesian_to_spherical, matrix_to_rvec, project_points
-from caal.io.session import read_session
 from caal.io.target import TargetSpec
 from caal.sim.calibration_session import SessionSpec, simulate_calibration_session
 

@@ -19,9 +19,8 @@ import numpy as np
 
 from caal.calibration.camera_features import detect_chessboard
 from caal.calibration.outputs import write_calibration_outputs
-from caal.calibration.pipeline import calibrate_session
+from caal.calibration.pipeline import calibrate_session, read_session
 from caal.config import CalibrationConfig
-from caal.io.session import read_image_gray, read_session
 from caal.sim.calibration_session import simulate_calibration_session
 
 
@@ -74,7 +73,7 @@ def main() -> int:
 
         session = read_session(session_dir)
         pattern = session.target.inner_corners
-        frames = [read_image_gray(p.image_paths[0]) for p in session.poses[: args.reference_images]]
+        frames = [p.images[0].gray() for p in session.poses[: args.reference_images]]
         ours, reference, found_ours, found_ref = [], [], 0, 0
         for gray in frames:
             start = time.perf_counter()

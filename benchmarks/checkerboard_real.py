@@ -18,7 +18,7 @@ import numpy as np
 
 from caal.calibration import FeatureNotFound
 from caal.calibration.camera_features import detect_chessboard
-from caal.io.session import read_image_gray
+from caal.model import CameraImage
 
 SETS = {"checkerboard_pjlab": ((15, 17), 0.05), "checkerboard_tue": ((14, 9), None)}
 
@@ -39,7 +39,7 @@ def main() -> int:
         images = sorted(p for p in folder.iterdir() if p.suffix.lower() in (".png", ".jpg"))
         times, found, stages = [], 0, []
         for path in images:
-            gray = read_image_gray(path)
+            gray = CameraImage(path.stem, None, path=path).gray()
             best = np.inf
             detection = None
             for _ in range(args.repeats):

@@ -16,7 +16,7 @@ import tempfile
 from pathlib import Path
 
 from caal.cli import ablation_table
-from caal.io.datasets import open_dataset
+from caal.sources import open_source
 from caal.labeling.association import project_to_image
 from caal.labeling.batch import ablate, boxes_truth
 from caal.segmentation.box_masks import box_masks
@@ -34,20 +34,19 @@ def main() -> int:
         if not root.is_dir():
             print(f"{fmt}: {root} missing, skipped")
             continue
-        reader = open_dataset(root, fmt)
-        ids = reader.frame_ids()
+        source = open_source(root, fmt)
+        ids = source.frame_ids()
         points = in_image = boxed = boxed_in_image = 0
         with tempfile.TemporaryDirectory() as masks_dir:
-            for frame_id in ids:
-                frame = reader.read(frame_id)
-                (Path(masks_dir) / f"{frame_id}.json").write_text(json.dumps(box_masks(frame)))
-                _, _, valid = project_to_image(frame.xyz_radar_m, frame.T_cam_radar, frame.camera_matrix, frame.dist_coeffs, frame.image_size)
+            for frame_id, frame in source.read_frames(ids):
+                (Path(masks_dir) / f"{frame.image_id}.json").write_text(json.dumps(box_masks(frame)))
+                _, _, valid = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, frame.image_size)
                 truth = boxes_truth(frame, args.margin) > 0
                 points += frame.num_points
                 in_image += int(valid.sum())
                 boxed += int(truth.sum())
                 boxed_in_image += int((truth & valid).sum())
-            results, report = ablate(root, fmt, masks_dir, None, None, None, args.margin, 1, False)
+            results, report = ablate(source, masks_dir, None, None, None, args.margin, 1, False)
         print(f"## {fmt}: {len(ids)} frames ({', '.join(ids)}); masks = projected 3D-box hulls; truth = inside a box + {args.margin} m")
         print(f"points {points}, in the image {in_image} ({100 * in_image / points:.0f} %), inside a box {boxed}, "
               f"inside a box and in the image {boxed_in_image} ({100 * boxed_in_image / max(in_image, 1):.0f} % of in-image points)")

@@ -24,12 +24,14 @@ from pycocotools import mask as mask_utils
 
 from caal.config import LabelingConfig
 from caal.geometry import make_transform, rvec_to_matrix
-from caal.io.datasets import RadarFrame
 from caal.io.masks import InstanceMasks, encode_masks_json, rle_string_to_counts
 from caal.labeling.batch import label_dataset
+from caal.labeling.classes import ClassMap
 from caal.labeling.pipeline import label_frame
 from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+from caal.model import CameraModel, LabelingFrame, RadarScan, RigCalibration
 from caal.sim.rig import R_CAM_RADAR_NOMINAL
+from caal.sources import open_source
 
 
 def synthetic_frame(rng, num_points=1000, num_masks=20, size=(1920, 1080)):
@@ -37,7 +39,9 @@ def synthetic_frame(rng, num_points=1000, num_masks=20, size=(1920, 1080)):
     K = np.array([[1400.0, 0, width / 2], [0, 1400.0, height / 2], [0, 0, 1]])
     T = make_transform(rvec_to_matrix(np.radians([0.5, -0.3, 0.2])) @ R_CAM_RADAR_NOMINAL, [0.0, 0.3, 0.1])
     xyz = np.column_stack([rng.uniform(3, 60, num_points), rng.uniform(-20, 20, num_points), rng.uniform(-1, 2, num_points)])
-    frame = RadarFrame("bench", xyz, rng.normal(0, 6, num_points), rng.normal(0, 3, num_points), rng.normal(0, 1, num_points), K, np.zeros(5), T, size)
+    rcs, velocity, compensated = rng.normal(0, 6, num_points), rng.normal(0, 3, num_points), rng.normal(0, 1, num_points)
+    scan = RadarScan.from_cartesian("bench", None, xyz, velocity_mps=velocity, velocity_compensated_mps=compensated, strength=rcs, strength_kind="rcs_dbsm")
+    frame = LabelingFrame("bench", scan, RigCalibration(CameraModel(K, np.zeros(5), *size), T), "bench", size)
     masks = []
     for _ in range(num_masks):
         mask = np.zeros((height, width), np.uint8)
@@ -54,16 +58,18 @@ def instance_masks(entries) -> InstanceMasks:
     return InstanceMasks(np.array([e["id"] for e in entries]), [e["label"] for e in entries], np.array([e["score"] for e in entries]), (height, width), run_ends)
 
 
-def reference_label(frame: RadarFrame, entries, config: LabelingConfig) -> np.ndarray:
+def reference_label(frame: LabelingFrame, entries, config: LabelingConfig) -> np.ndarray:
     """The paper's Algorithm 3 written literally: full masks, loops over points and masks."""
+    xyz = frame.scan.xyz_radar_m
+    rcs_dbsm = frame.scan.strength
     decoded = [mask_utils.decode({"size": e["segmentation"]["size"], "counts": e["segmentation"]["counts"].encode()}) for e in entries]
     height, width = decoded[0].shape
-    R, t = frame.T_cam_radar[:3, :3], frame.T_cam_radar[:3, 3]
-    K = frame.camera_matrix
+    R, t = frame.rig.T_cam_radar[:3, :3], frame.rig.T_cam_radar[:3, 3]
+    K = frame.rig.camera.camera_matrix
     n = frame.num_points
     coarse, depth = [-1] * n, [0.0] * n
     for i in range(n):
-        p = R @ frame.xyz_radar_m[i] + t
+        p = R @ xyz[i] + t
         depth[i] = p[2]
         if p[2] <= 1e-3 or math.hypot(p[0], p[1]) / p[2] >= 3.0:
             continue
@@ -76,7 +82,7 @@ def reference_label(frame: RadarFrame, entries, config: LabelingConfig) -> np.nd
             if mask[v, u] and entries[j]["score"] > best_score:
                 best, best_score = j, entries[j]["score"]
         coarse[i] = best
-    velocity = frame.velocity_compensated_mps
+    velocity = frame.scan.velocity_compensated_mps
     refined = list(coarse)
     fc = config.filter
     for j in range(len(entries)):
@@ -85,14 +91,14 @@ def reference_label(frame: RadarFrame, entries, config: LabelingConfig) -> np.nd
             continue
         d = sorted(depth[i] for i in members)
         median = (d[(len(d) - 1) // 2] + d[len(d) // 2]) / 2
-        rcs = [frame.rcs_dbsm[i] for i in members]
+        rcs = [rcs_dbsm[i] for i in members]
         mr = sum(rcs) / len(rcs)
         sr = math.sqrt(sum((r - mr) ** 2 for r in rcs) / len(rcs))
         vel = [velocity[i] for i in members]
         mv = sum(vel) / len(vel)
         sv = math.sqrt(sum((x - mv) ** 2 for x in vel) / len(vel))
         for i in members:
-            ok = abs(depth[i] - median) < fc.tau_depth_m and abs(frame.rcs_dbsm[i] - mr) <= fc.kappa_rcs * sr
+            ok = abs(depth[i] - median) < fc.tau_depth_m and abs(rcs_dbsm[i] - mr) <= fc.kappa_rcs * sr
             if abs(mv) > fc.velocity_static_mps:
                 ok = ok and abs(velocity[i] - mv) <= fc.kappa_velocity * max(sv, fc.sigma_velocity_min_mps)
             if not ok:
@@ -103,9 +109,9 @@ def reference_label(frame: RadarFrame, entries, config: LabelingConfig) -> np.nd
     stats = {}
     for c in clusters:
         members = [i for i in range(n) if refined[i] == c]
-        centroid = frame.xyz_radar_m[members].mean(axis=0)
+        centroid = xyz[members].mean(axis=0)
         vel = np.array([velocity[i] for i in members])
-        rcs = np.array([frame.rcs_dbsm[i] for i in members])
+        rcs = np.array([rcs_dbsm[i] for i in members])
         stats[c] = (centroid, vel.mean(), max(vel.std(), cc.sigma_velocity_min_mps), rcs.mean(), max(rcs.std(), cc.sigma_rcs_min_dbsm))
     for i in range(n):
         if coarse[i] >= 0:
@@ -113,11 +119,11 @@ def reference_label(frame: RadarFrame, entries, config: LabelingConfig) -> np.nd
         best, best_a = -1, -1.0
         for c in clusters:
             centroid, mv, sv, mr, sr = stats[c]
-            d_pos = float(np.linalg.norm(frame.xyz_radar_m[i] - centroid))
+            d_pos = float(np.linalg.norm(xyz[i] - centroid))
             if d_pos > cc.search_radius_m:
                 continue
             a = math.exp(-(d_pos**2) / (2 * cc.sigma_position_m**2)) * math.exp(-((velocity[i] - mv) ** 2) / (2 * sv**2)) * math.exp(
-                -((frame.rcs_dbsm[i] - mr) ** 2) / (2 * sr**2)
+                -((rcs_dbsm[i] - mr) ** 2) / (2 * sr**2)
             )
             if a > best_a:
                 best, best_a = c, a
@@ -144,7 +150,7 @@ def main() -> int:
     rng = np.random.default_rng(0)
     frame, entries = synthetic_frame(rng)
     config = LabelingConfig()
-    ours_s, labels = best_of(lambda: label_frame(frame, instance_masks(entries), config, {"car": 1}), args.repeats)
+    ours_s, labels = best_of(lambda: label_frame(frame, instance_masks(entries), config, ClassMap()), args.repeats)
     lookup_s, _ = best_of(lambda: instance_masks(entries), args.repeats)
     decode_s, _ = best_of(lambda: [mask_utils.decode({"size": e["segmentation"]["size"], "counts": e["segmentation"]["counts"].encode()}) for e in entries], args.repeats)
     reference_s, reference = best_of(lambda: reference_label(frame, entries, config), max(1, args.repeats // 2))
@@ -169,7 +175,7 @@ def main() -> int:
         print("|---|---|---|")
         for workers in sorted({1, args.workers}):
             start = time.perf_counter()
-            report = label_dataset(data, "vod", data / "masks", Path(tmp) / f"out{workers}", config, workers, progress=False)
+            report = label_dataset(open_source(data, "vod"), data / "masks", Path(tmp) / f"out{workers}", config, workers, progress=False)
             elapsed = time.perf_counter() - start
             assert not report.failed, report.failed
             print(f"| {workers} | {elapsed:.1f} | {len(report.done) / elapsed:.0f} |")

@@ -8,7 +8,8 @@ import yaml
 from caal.calibration import FeatureNotFound
 from caal.calibration.camera_features import detect_chessboard
 from caal.geometry import project_points
-from caal.io.session import read_image_gray, read_session
+from caal.calibration.pipeline import read_session
+from caal.model import CameraImage
 
 from conftest import shared_data
 
@@ -23,7 +24,7 @@ def test_simulated_corners_match_the_rendered_truth(small_session):
     truth = yaml.safe_load((small_session / "truth.yaml").read_text())
     rms, centre_errors = [], []
     for pose, pose_truth in zip(session.poses, truth["poses"]):
-        gray = read_image_gray(pose.image_paths[0])
+        gray = pose.images[0].gray()
         detection = detect_chessboard(gray, session.target.inner_corners)
         expected = true_corners(session, pose_truth)
         corners = detection.corners_px
@@ -45,7 +46,7 @@ def test_board_not_found_raises():
 
 def test_small_board_is_not_slow(small_session):
     session = read_session(small_session)
-    gray = read_image_gray(session.poses[0].image_paths[0])
+    gray = session.poses[0].images[0].gray()
     detect_chessboard(gray, session.target.inner_corners)  # warm-up
     start = time.perf_counter()
     detect_chessboard(gray, session.target.inner_corners)
@@ -61,7 +62,7 @@ def test_real_photos(folder, pattern, minimum):
     found = 0
     for image in images:
         try:
-            detection = detect_chessboard(read_image_gray(image), pattern)
+            detection = detect_chessboard(CameraImage(image.stem, None, path=image).gray(), pattern)
         except FeatureNotFound:
             continue
         found += 1
@@ -75,7 +76,7 @@ def test_pjlab_corner_accuracy_via_calibrate_camera():
     grid[:, :2] = np.mgrid[0:15, 0:17].T.reshape(-1, 2) * 0.05
     image_points, size = [], None
     for image in sorted(path.glob("*.png")):
-        gray = read_image_gray(image)
+        gray = CameraImage(image.stem, None, path=image).gray()
         size = gray.shape[::-1]
         image_points.append(detect_chessboard(gray, (15, 17)).corners_px.astype(np.float32))
     rms, *_ = cv2.calibrateCamera([grid] * len(image_points), image_points, size, None, None)

@@ -38,7 +38,7 @@ def test_calibrate_writes_outputs(small_session, tmp_path, capsys):
     code, captured = run_cli("calibrate", small_session, "--out", tmp_path / "out", "--quiet", capsys=capsys)
     assert code == 0
     assert "ros2 run tf2_ros static_transform_publisher" in captured.out
-    for name in ("extrinsics.yaml", "calib_kitti.txt", "report.png"):
+    for name in ("extrinsics.yaml", "camera.yaml", "calib_kitti.txt", "report.png"):
         assert (tmp_path / "out" / name).stat().st_size > 0
     assert not list((tmp_path / "out").glob(".*tmp*")), "no temporary files left"
 

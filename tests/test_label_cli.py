@@ -8,7 +8,7 @@ import pytest
 
 from caal.cli import main
 from caal.config import load_labeling_config
-from caal.io.datasets import open_dataset
+from caal.sources import open_source
 from caal.io.labels import read_label_file
 from caal.labeling.batch import ablate
 from caal.segmentation.box_masks import box_masks
@@ -27,16 +27,17 @@ def sim_dataset(tmp_path_factory):
 def test_label_and_evaluate(sim_dataset, tmp_path, capsys):
     out = tmp_path / "labels"
     assert main(["label", str(sim_dataset), "--format", "vod", "--masks", str(sim_dataset / "masks"), "--out", str(out), "--quiet", "--workers", "2"]) == 0
-    reader = open_dataset(sim_dataset, "vod")
+    source = open_source(sim_dataset, "vod")
     classes = json.loads((out / "classes.json").read_text())
-    assert classes["0"] == "unlabeled" and set(classes.values()) <= {"unlabeled", "car", "truck", "person", "bicycle"}
-    for frame_id in reader.frame_ids()[:5]:
-        frame = reader.read(frame_id)
+    # the fixed class map, whatever the batch holds; the simulator's COCO names map onto it
+    assert classes == {"0": "unlabeled", "1": "car", "2": "pedestrian", "3": "cyclist", "4": "truck", "5": "bus", "6": "motorcycle", "7": "other"}
+    expected_class = {"car": 1, "person": 2, "bicycle": 3, "truck": 4}
+    for frame_id, frame in source.read_frames(source.frame_ids()[:5]):
         class_id, instance_id = read_label_file(out / f"{frame_id}.label", frame.num_points)
         masks = json.loads((sim_dataset / "masks" / f"{frame_id}.json").read_text())
         assert set(np.unique(instance_id)) <= {0} | {m["id"] for m in masks}  # instance id = the mask's id
         for m in masks:  # class id follows the mask's label
-            assert set(np.unique(class_id[instance_id == m["id"]])) <= {int(k) for k, v in classes.items() if v == m["label"]}
+            assert set(np.unique(class_id[instance_id == m["id"]])) <= {expected_class[m["label"]]}
         assert ((class_id == 0) == (instance_id == 0)).all()
         stats = json.loads((out / f"{frame_id}.json").read_text())
         assert stats["points_labeled"] == int((instance_id > 0).sum())
@@ -48,7 +49,7 @@ def test_label_and_evaluate(sim_dataset, tmp_path, capsys):
 
 
 def test_stage_effects_have_the_papers_sign(sim_dataset):
-    results, report = ablate(sim_dataset, "vod", sim_dataset / "masks", sim_dataset / "truth", progress=False)
+    results, report = ablate(open_source(sim_dataset, "vod"), sim_dataset / "masks", sim_dataset / "truth", progress=False)
     assert not report.failed
     a0, a1, a4, full = (results[k] for k in ("A0", "A1", "A4", "full"))
     assert a1["PA"] > a0["PA"] and a1["precision"] > a0["precision"] + 0.05  # depth removes background
@@ -59,7 +60,7 @@ def test_stage_effects_have_the_papers_sign(sim_dataset):
 def test_bad_frames_are_skipped_and_reported(sim_dataset, tmp_path, capsys):
     data = tmp_path / "data"
     shutil.copytree(sim_dataset, data)
-    ids = open_dataset(data, "vod").frame_ids()
+    ids = open_source(data, "vod").frame_ids()
     (data / "velodyne" / f"{ids[0]}.bin").write_bytes(b"\0" * 30)  # not a whole number of 7-float points
     entries = json.loads((data / "masks" / f"{ids[1]}.json").read_text())
     entries[0]["segmentation"]["counts"] = "0"
@@ -82,12 +83,12 @@ def test_bad_frames_are_skipped_and_reported(sim_dataset, tmp_path, capsys):
 
 
 def _real_ablation(root, fmt, tmp_path):
-    reader = open_dataset(root, fmt)
+    source = open_source(root, fmt)
     masks_dir = tmp_path / "masks"
     masks_dir.mkdir()
-    for frame_id in reader.frame_ids():
-        (masks_dir / f"{frame_id}.json").write_text(json.dumps(box_masks(reader.read(frame_id))))
-    results, report = ablate(root, fmt, masks_dir, None, load_labeling_config(), progress=False)
+    for frame_id, frame in source.read_frames(source.frame_ids()):
+        (masks_dir / f"{frame.image_id}.json").write_text(json.dumps(box_masks(frame)))
+    results, report = ablate(source, masks_dir, None, load_labeling_config(), progress=False)
     assert not report.failed, report.failed
     return results
 

@@ -5,6 +5,7 @@ from caal.config import PRESETS, LabelingConfig, OutlierFilterConfig, PointCompl
 from caal.labeling.association import coarse_association, project_to_image
 from caal.labeling.refinement import complete_points, filter_outliers
 from caal.metrics import LabelingScores, match_instances
+from caal.model import CameraModel
 
 
 def test_highest_score_wins_overlaps():
@@ -17,7 +18,7 @@ def test_highest_score_wins_overlaps():
 def test_projection_validity():
     K = np.array([[100.0, 0, 50], [0, 100.0, 40], [0, 0, 1]])
     points_cam = np.array([[0.0, 0.0, 5.0], [0.0, 0.0, -5.0], [10.0, 0.0, 5.0], [0.24, 0.0, 1.0]])
-    pixels, depth, valid = project_to_image(points_cam, np.eye(4), K, np.zeros(5), (100, 80))
+    pixels, depth, valid = project_to_image(points_cam, np.eye(4), CameraModel(K, np.zeros(5), 100, 80), (100, 80))
     np.testing.assert_array_equal(valid, [True, False, False, True])
     np.testing.assert_array_equal(pixels[0], [50, 40])
     np.testing.assert_array_equal(pixels[3], [74, 40])  # u = 50 + 100 * 0.24 = 74

@@ -11,7 +11,7 @@ from caal.calibration.pipeline import calibrate_session
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.geometry import cartesian_to_spherical, make_transform, project_points, rotation_angle_deg, rvec_to_matrix, transform_points
-from caal.io.camera_info import CameraModel
+from caal.model import CameraModel
 from caal.io.target import TargetSpec
 from caal.sim.calibration_session import read_truth
 from caal.sim.rig import R_CAM_RADAR_NOMINAL

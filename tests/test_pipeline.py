@@ -5,6 +5,7 @@ from caal.calibration.outputs import ros_static_transform_command, write_calibra
 from caal.calibration.pipeline import calibrate_session
 from caal.config import CalibrationConfig
 from caal.geometry import quaternion_xyzw, rotation_angle_deg
+from caal.io.extrinsics import read_rig_calibration
 from caal.sim.calibration_session import read_truth
 import yaml
 
@@ -20,7 +21,12 @@ def test_calibration_is_close_to_the_truth(small_session, tmp_path, method):
     assert result.rmse_px >= result.mre_px
 
     written = write_calibration_outputs(result, tmp_path / "out")
-    assert sorted(p.name for p in written) == ["calib_kitti.txt", "extrinsics.yaml", "report.png"]
+    assert sorted(p.name for p in written) == ["calib_kitti.txt", "camera.yaml", "extrinsics.yaml", "report.png"]
+    # the intrinsics used travel with the extrinsic: the folder is a rig calibration
+    rig = read_rig_calibration(tmp_path / "out")
+    np.testing.assert_allclose(rig.T_cam_radar, result.T_cam_radar, atol=1e-9)
+    np.testing.assert_allclose(rig.camera.camera_matrix, result.session.camera.camera_matrix)
+    np.testing.assert_allclose(rig.camera.dist_coeffs, result.session.camera.dist_coeffs)
     data = yaml.safe_load((tmp_path / "out" / "extrinsics.yaml").read_text())
     for key in ("T_cam_radar", "rotation_rvec", "translation_m", "quaternion_xyzw", "mre_px", "rmse_px", "num_poses", "poses", "method"):
         assert key in data

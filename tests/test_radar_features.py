@@ -8,7 +8,7 @@ from caal.calibration import FeatureNotFound
 from caal.calibration.radar_features import extract_reflector
 from caal.config import RadarFeatureConfig
 from caal.geometry import cartesian_to_spherical, spherical_to_cartesian
-from caal.io.session import read_radar_csv
+from caal.io.radar_csv import read_radar_csv
 from caal.sim.radar_scene import SOURCE_REFLECTOR
 
 
@@ -60,7 +60,7 @@ def test_simulated_frames_mostly_pick_the_reflector(small_session: Path):
     sources = np.load(small_session / "truth_radar_sources.npz")
     hits = total = 0
     for path in sorted(glob.glob(str(small_session / "radar" / "*.csv"))):
-        frame = read_radar_csv(path)
+        frame = read_radar_csv(path).calibration_columns()
         total += 1
         try:
             detection = extract_reflector(frame)

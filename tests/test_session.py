@@ -3,36 +3,42 @@ import shutil
 import numpy as np
 import pytest
 
+from caal.calibration.pipeline import read_session
+from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.io.camera_info import read_camera_info
-from caal.io.session import read_radar_csv, read_session
+from caal.io.radar_csv import read_radar_csv
 
 
 def test_poses_csv_groups_frames(small_session):
     session = read_session(small_session)
     assert len(session.poses) == 12
     for pose in session.poses:
-        assert len(pose.image_paths) == 1 and len(pose.radar_paths) == 2 and pose.problem is None
+        assert len(pose.images) == 1 and len(pose.scans) == 2 and pose.problem is None and not pose.found
 
 
-def test_without_poses_csv_each_image_pairs_with_nearest_radar(small_session, tmp_path):
+def test_without_poses_csv_still_windows_are_found(small_session, tmp_path):
     copy = tmp_path / "s"
     shutil.copytree(small_session, copy)
     (copy / "poses.csv").unlink()
     session = read_session(copy)
+    # one image per pose, 8 s apart: each is a snapshot window, taking the scans within 50 ms
     assert len(session.poses) == 12
     for pose in session.poses:
-        # images at +10 ms, radar at +25 ms and +91.7 ms: the nearest is 15 ms away
-        assert len(pose.radar_paths) == 1
+        assert pose.found and len(pose.images) == 1
+        # image at +10 ms, radar at +25 ms and +91.7 ms: only the first is within 50 ms
+        assert len(pose.scans) == 1
         assert pose.radar_stamps_ns[0] - pose.image_stamps_ns[0] == 15_000_000
-    strict = read_session(copy, max_time_offset_s=0.010)
-    assert all(p.problem and "no radar frame within 10 ms (nearest 15 ms)" in p.problem for p in strict.poses)
+    config = CalibrationConfig()
+    config.pairing.max_time_offset_s = 0.010
+    strict = read_session(copy, config)
+    assert all(p.problem == "no radar scan inside the still window" for p in strict.poses)
 
 
 def test_cartesian_radar_csv_is_converted(tmp_path):
     path = tmp_path / "1.csv"
     path.write_text("x_m,y_m,z_m,velocity_mps,rcs_dbsm\n3,4,0,0.1,12\n")
-    frame = read_radar_csv(path)
+    frame = read_radar_csv(path).calibration_columns()
     np.testing.assert_allclose(frame[0], [5.0, np.arctan2(4, 3), 0.0, 0.1, 12.0])
 
 

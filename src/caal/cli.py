@@ -1,7 +1,8 @@
 """Command line: ``caal demo | calibrate | simulate | label | evaluate | ablate | segment | target``.
 
-Thin by design: parse arguments, call the pipeline, print, and map :class:`CaalError` to one line on
-stderr and exit code 2.
+Thin by design: parse arguments, open the source, call the pipeline, print, and map :class:`CaalError`
+to one line on stderr and exit code 2. The choices of ``--format``, ``--method`` and ``--radar-preset``
+come from the registries.
 """
 
 from __future__ import annotations
@@ -18,15 +19,65 @@ from caal import __version__
 from caal.errors import CaalError
 
 
-def _add_config_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--config", metavar="YAML", help="YAML file overriding the defaults (sections: camera, radar, pairing, solver, noise, robust)")
+def _add_config_options(parser: argparse.ArgumentParser, sections: str) -> None:
+    parser.add_argument("--config", metavar="YAML", help=f"YAML file overriding the defaults (sections: {sections})")
     parser.add_argument(
-        "--set",
-        metavar="SECTION.KEY=VALUE",
-        action="append",
-        default=[],
-        help="override one setting, e.g. --set radar.rcs_min_dbsm=12 (repeatable)",
+        "--set", metavar="SECTION.KEY=VALUE", action="append", default=[], help="override one setting, e.g. --set radar.rcs_min_dbsm=12 (repeatable)"
     )
+
+
+def _add_source_options(parser: argparse.ArgumentParser, kind: str) -> None:
+    """PATH, --format and the options of the stream sources (topics, driver layout, pairing)."""
+    from caal.io.radar_layouts import PRESETS
+    from caal.sources import SOURCES, source_names
+
+    names = source_names()
+    formats = "; ".join(f"{name}: {cls.summary}" for name, cls in SOURCES.items())
+    parser.add_argument("source", metavar="PATH", help="a session/recording folder, a data set folder, or a ROS bag")
+    parser.add_argument("--format", choices=names, help=f"what PATH is (default: detected from its layout) - {formats}")
+    group = parser.add_argument_group("recordings and ROS bags")
+    group.add_argument("--image-topic", metavar="TOPIC", help="image topic (Image or CompressedImage); aimotive: the camera's name")
+    if kind != "segment":
+        group.add_argument("--radar-topic", metavar="TOPIC", help="radar topic (PointCloud2 or radar_msgs/RadarScan); aimotive: the radar's name")
+        group.add_argument("--radar-preset", choices=list(PRESETS), help="radar driver layout (default: detected from the field names)")
+        group.add_argument("--radar-fields", metavar="MAP", help="generic layout, e.g. x=x,y=y,z=z,velocity=doppler,rcs=rcs (see docs/sources.md)")
+        group.add_argument("--max-dt-ms", type=float, metavar="MS", help="largest radar-image stamp difference of a pair (default 50)")
+    group.add_argument("--msg", action="append", default=[], metavar="PATH", help="<pkg>/msg/<Name>.msg file or folder for types a bag does not define")
+    if kind == "calibration":
+        group.add_argument("--camera-info-topic", metavar="TOPIC", help="CameraInfo topic (default: the bag's only one)")
+    if kind != "segment":
+        group.add_argument("--camera", metavar="YAML", help="camera_info YAML with the intrinsics (instead of camera.yaml / a CameraInfo topic)")
+
+
+def _open_source(args, calibration=None, target=None):
+    from caal.io.camera_info import read_camera_info
+    from caal.sources import open_source
+    from caal.sources.base import DEFAULT_MAX_DT_NS, SourceOptions
+
+    max_dt_ms = getattr(args, "max_dt_ms", None)
+    if max_dt_ms is not None and not max_dt_ms > 0:
+        raise CaalError(f"--max-dt-ms must be positive, got {max_dt_ms}")
+    options = SourceOptions(
+        image_topic=args.image_topic,
+        radar_topic=getattr(args, "radar_topic", None),
+        camera_info_topic=getattr(args, "camera_info_topic", None),
+        camera=read_camera_info(args.camera) if getattr(args, "camera", None) else None,
+        target=target,
+        calibration=calibration,
+        radar_preset=getattr(args, "radar_preset", None),
+        radar_fields=getattr(args, "radar_fields", None),
+        max_dt_ns=DEFAULT_MAX_DT_NS if max_dt_ms is None else int(round(max_dt_ms * 1e6)),
+        labels_dir=getattr(args, "boxes", None),
+        msg_paths=[Path(p) for p in args.msg],
+    )
+    return open_source(args.source, args.format, options)
+
+
+def _print_skipped(source) -> None:
+    for line in source.skipped:
+        print(f"  skipped message {line}", file=sys.stderr)
+    if source.skipped:
+        print(f"caal: warning: {len(source.skipped)} messages could not be read and were skipped", file=sys.stderr)
 
 
 def _print_calibration(result, written) -> None:
@@ -34,6 +85,13 @@ def _print_calibration(result, written) -> None:
     from caal.geometry import matrix_to_rvec
 
     used = result.used
+    poses = [o.pose for o in result.observations]
+    if poses and poses[0].found:
+        print(f"found {len(poses)} still windows (no poses.csv):")
+        t0 = poses[0].start_ns
+        for pose in poses:
+            print(f"  pose {pose.pose_id}: {(pose.start_ns - t0) / 1e9:7.2f}-{(pose.end_ns - t0) / 1e9:7.2f} s, "
+                  f"{len(pose.images)} images, {len(pose.scans)} radar scans")
     print(f"used {len(used)} of {len(result.observations)} poses, MRE {result.mre_px:.2f} px, RMSE {result.rmse_px:.2f} px")
     for obs in result.observations:
         if not obs.usable:
@@ -52,11 +110,19 @@ def _print_calibration(result, written) -> None:
 
 def cmd_calibrate(args) -> int:
     from caal.calibration.outputs import write_calibration_outputs
-    from caal.calibration.pipeline import calibrate_session
+    from caal.calibration.pipeline import calibrate
     from caal.config import load_calibration_config
+    from caal.io.target import read_target
 
-    config = load_calibration_config(args.config, args.set + ([f"method={args.method}"] if args.method else []))
-    result = calibrate_session(args.session, config, progress=not args.quiet)
+    overrides = list(args.set) + ([f"method={args.method}"] if args.method else [])
+    if args.max_dt_ms is not None:
+        overrides.append(f"pairing.max_time_offset_s={args.max_dt_ms / 1000.0}")
+    config = load_calibration_config(args.config, overrides)
+    source = _open_source(args, target=read_target(args.target) if args.target else None)
+    try:
+        result = calibrate(source, config, progress=not args.quiet)
+    finally:
+        _print_skipped(source)
     written = write_calibration_outputs(result, args.out)
     _print_calibration(result, written)
     return 0
@@ -66,27 +132,43 @@ def _session_spec(args):
     from caal.io.target import TargetSpec
     from caal.sim.calibration_session import SessionSpec
 
+    if args.poses < 1:
+        raise CaalError("--poses must be at least 1")
     spec = SessionSpec(num_poses=args.poses, images_per_pose=args.images_per_pose, radar_frames_per_pose=args.radar_frames_per_pose)
     spec.target = TargetSpec(reflector_offset_m=args.reflector_offset_m)
     spec.max_tilt_deg = args.max_tilt_deg
-    if args.poses < 1:
-        raise CaalError("--poses must be at least 1")
     return spec
 
 
 def cmd_simulate(args) -> int:
-    from caal.sim.calibration_session import simulate_calibration_session
-
     start = time.perf_counter()
+    if args.out is None and args.bag is None:
+        raise CaalError("give --out FOLDER, --bag PATH, or both")
     if args.what == "labeling":
         from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
 
         if args.frames < 1:
             raise CaalError("--frames must be at least 1")
-        simulate_labeling_dataset(args.out, args.seed, LabelingSceneSpec(num_frames=args.frames), progress=not args.quiet)
+        spec = LabelingSceneSpec(num_frames=args.frames)
+        if args.bag:
+            from caal.sim.bags import simulate_labeling_bag
+
+            written = simulate_labeling_bag(args.bag, args.out, args.seed, spec, args.radar_preset, progress=not args.quiet)
+            print(f"wrote {', '.join(map(str, written))} ({args.frames} frames, seed {args.seed}) in {time.perf_counter() - start:.1f} s")
+            return 0
+        simulate_labeling_dataset(args.out, args.seed, spec, progress=not args.quiet)
         print(f"wrote {args.out} ({args.frames} frames, seed {args.seed}) in {time.perf_counter() - start:.1f} s: "
               f"View-of-Delft layout + masks/ + per-point truth/")
         return 0
+    if args.bag:
+        from caal.sim.bags import RecordingSpec, simulate_calibration_bag
+
+        spec = RecordingSpec(session=_session_spec(args))
+        written = simulate_calibration_bag(args.bag, args.out, args.seed, spec, args.radar_preset, progress=not args.quiet)
+        print(f"wrote {', '.join(map(str, written))} ({args.poses} poses, continuous recording, seed {args.seed}) in {time.perf_counter() - start:.1f} s")
+        return 0
+    from caal.sim.calibration_session import simulate_calibration_session
+
     simulate_calibration_session(args.out, args.seed, _session_spec(args), progress=not args.quiet)
     print(f"wrote {args.out} ({args.poses} poses, seed {args.seed}) in {time.perf_counter() - start:.1f} s; truth in {Path(args.out) / 'truth.yaml'}")
     return 0
@@ -122,15 +204,15 @@ def cmd_demo(args) -> int:
 
 def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     """Label simulated road scenes with the extrinsic error the calibration just made."""
-    from caal.config import load_labeling_config
+    from caal.geometry import invert_transform
     from caal.io.atomic import write_bytes_atomic
-    from caal.io.datasets import open_dataset
     from caal.io.labels import read_label_file
     from caal.io.masks import read_frame_masks
     from caal.labeling.batch import ablate, label_dataset
-    from caal.labeling.pipeline import label_frame
-    from caal.geometry import invert_transform
+    from caal.labeling.classes import ClassMap
+    from caal.labeling.methods import LABELING_METHODS
     from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+    from caal.sources import open_source
     from caal.viz import labeling_report_png
 
     scenes, labels_dir = out / "scenes", out / "labels"
@@ -141,18 +223,19 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     spec = LabelingSceneSpec(num_frames=args.frames, calibration_error=T_estimated @ invert_transform(T_true))
     print(f"[4/4] labeling {args.frames} simulated road scenes with that extrinsic -> {labels_dir}")
     simulate_labeling_dataset(scenes, args.seed, spec, progress=not args.quiet)
-    config = load_labeling_config("full")
-    report = label_dataset(scenes, "vod", scenes / "masks", labels_dir, config, 1, not args.quiet)
-    results, _ = ablate(scenes, "vod", scenes / "masks", scenes / "truth", None, ["A0", "full"], progress=False)
+    method = LABELING_METHODS.get("paper")()
+    config = method.config("full")
+    source = open_source(scenes, "vod")
+    report = label_dataset(source, scenes / "masks", labels_dir, config, 1, not args.quiet)
+    results, _ = ablate(source, scenes / "masks", scenes / "truth", None, ["A0", "full"], progress=False)
     for name, title in (("A0", "projection only (A0)"), ("full", "4D-CAAL full")):
         s = results[name]
         print(f"  {title:22s} PA {100 * s['PA']:.1f} %  mIoU {100 * s['mIoU']:.1f} %  precision {100 * s['precision']:.1f} %  recall {100 * s['recall']:.1f} %")
-    reader = open_dataset(scenes, "vod")
     frame_id = report.done[0]
-    frame = reader.read(frame_id)
-    masks = read_frame_masks(scenes / "masks", frame_id)
+    _, frame = next(iter(source.read_frames([frame_id])))
+    masks = read_frame_masks(scenes / "masks", frame.image_id)
     _, truth = read_label_file(scenes / "truth" / f"{frame_id}.label", frame.num_points)
-    picture = labeling_report_png(frame, masks, label_frame(frame, masks, config, {n: 1 for n in masks.labels}), truth.astype(int))
+    picture = labeling_report_png(frame, masks, method.label(frame, masks, config, ClassMap()), truth.astype(int))
     write_bytes_atomic(labels_dir / "report.png", picture)
     print(f"wrote {len(report.done)} .label files, classes.json and {labels_dir / 'report.png'}")
 
@@ -168,12 +251,6 @@ def cmd_target(args) -> int:
     return 0
 
 
-def _labeling_config(args):
-    from caal.config import load_labeling_config
-
-    return load_labeling_config(args.preset, args.config, args.set)
-
-
 def _report_failures(report, what: str) -> int:
     for frame_id, reason in sorted(report.failed.items()):
         print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
@@ -183,14 +260,35 @@ def _report_failures(report, what: str) -> int:
     return 0
 
 
+def _labeling_source(args):
+    from caal.io.extrinsics import read_rig_calibration
+
+    source = _open_source(args, calibration=read_rig_calibration(args.calibration) if args.calibration else None)
+    pairing = source.pairing()
+    if pairing is not None:
+        print(pairing.summary())
+    return source
+
+
 def cmd_label(args) -> int:
     from caal.labeling.batch import label_dataset
+    from caal.labeling.classes import ClassMap, read_class_map
+    from caal.labeling.methods import LABELING_METHODS
 
-    config = _labeling_config(args)
+    method = LABELING_METHODS.get(args.method)()
+    if args.preset is not None and args.preset not in method.presets:
+        raise CaalError(f"method {method.name} has no preset {args.preset!r} (presets: {', '.join(method.presets) or 'none'})")
+    config = method.config(args.preset, args.config, args.set)
+    class_map = read_class_map(args.classes) if args.classes else ClassMap()
+    source = _labeling_source(args)
     start = time.perf_counter()
-    report = label_dataset(args.dataset, args.format, args.masks, args.out, config, args.workers, not args.quiet, args.boxes)
+    try:
+        report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map)
+    finally:
+        _print_skipped(source)
     elapsed = time.perf_counter() - start
-    print(f"labeled {len(report.done)} frames in {elapsed:.1f} s ({len(report.done) / max(elapsed, 1e-9):.1f} frames/s), preset {args.preset} -> {args.out}")
+    preset = f", preset {args.preset or method.default_preset}" if method.presets else ""
+    print(f"labeled {len(report.done)} frames in {elapsed:.1f} s ({len(report.done) / max(elapsed, 1e-9):.1f} frames/s), method {method.name}{preset} -> {args.out}")
     return _report_failures(report, "labeled")
 
 
@@ -202,7 +300,8 @@ def _print_scores(scores: dict) -> None:
 def cmd_evaluate(args) -> int:
     from caal.labeling.batch import evaluate_labels
 
-    scores, report = evaluate_labels(args.pred, args.dataset, args.format, args.truth, args.box_margin_m, args.boxes, args.masks)
+    source = _labeling_source(args)
+    scores, report = evaluate_labels(args.pred, source, args.truth, args.box_margin_m, args.masks)
     truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
     print(f"{len(report.done)} frames, truth: {truth}")
     _print_scores(scores)
@@ -226,32 +325,46 @@ def ablation_table(results: dict) -> str:
 
 
 def cmd_ablate(args) -> int:
-    from caal.config import load_labeling_config
     from caal.labeling.batch import ablate
+    from caal.labeling.methods import LABELING_METHODS
 
-    base = load_labeling_config("full", args.config, args.set)
-    results, report = ablate(args.dataset, args.format, args.masks, args.truth, base, None, args.box_margin_m, args.workers, not args.quiet, args.boxes)
+    method = LABELING_METHODS.get(args.method)()
+    base = method.config(None, args.config, args.set)
+    source = _labeling_source(args)
+    results, report = ablate(source, args.masks, args.truth, base, None, args.box_margin_m, args.workers, not args.quiet, method.name)
     truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
-    print(f"ablation (paper Table IV) on {len(report.done)} frames of {args.dataset}; truth: {truth}")
+    print(f"ablation (paper Table IV) on {len(report.done)} frames of {args.source}; truth: {truth}")
     print(ablation_table(results))
     return _report_failures(report, "scored")
 
 
 def cmd_segment(args) -> int:
-    from caal.segmentation.mask2former import segment_folder
+    from caal.segmentation.mask2former import IMAGE_SUFFIXES, folder_images, segment_images
+    from caal.sources import open_source
 
     start = time.perf_counter()
-    report = segment_folder(args.images, args.model, args.out, args.threshold, args.device, not args.quiet)
+    path = Path(args.source)
+    if args.format is None and path.is_dir() and any(p.suffix.lower() in IMAGE_SUFFIXES for p in path.iterdir()):
+        images = folder_images(path)  # a plain folder of images, masks named by file stem
+        total = len(images)
+    else:
+        source = _open_source(args)
+        images, total = source.mask_images(), None
+    report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total)
     print(f"segmented {len(report.done)} images in {time.perf_counter() - start:.1f} s -> {args.out}")
     return _report_failures(report, "segmented")
 
 
-def _add_dataset_options(parser: argparse.ArgumentParser, masks: bool = True) -> None:
-    parser.add_argument("dataset", help="dataset folder (View-of-Delft: radar/training; Astyx: the folder with radar_6455/)")
-    parser.add_argument("--format", required=True, choices=["vod", "tj4d", "astyx"])
+def _add_labeling_options(parser: argparse.ArgumentParser, masks: bool = True) -> None:
+    from caal.labeling.methods import LABELING_METHODS
+
+    _add_source_options(parser, "labeling")
     if masks:
-        parser.add_argument("--masks", required=True, help="folder of <frame_id>.json instance masks (COCO RLE) or .png + .json")
+        parser.add_argument("--masks", required=True, help="folder of <image_id>.json instance masks (COCO RLE) or .png + .json")
+    parser.add_argument("--calibration", metavar="CALIB", help="rig calibration folder (extrinsics.yaml [+ camera.yaml]) written by caal calibrate; "
+                        "required for recordings and bags, replaces a data set's own calibration")
     parser.add_argument("--boxes", help="folder of KITTI label_2 boxes when it is not beside the dataset (View-of-Delft)")
+    parser.add_argument("--method", default="paper", choices=LABELING_METHODS.choices(), help="labeling method (default paper)")
 
 
 def _add_sim_options(parser: argparse.ArgumentParser) -> None:
@@ -264,50 +377,55 @@ def _add_sim_options(parser: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from caal.calibration.methods import CALIBRATION_METHODS
+    from caal.config import PRESETS
+    from caal.io.radar_layouts import PRESETS as RADAR_PRESETS
+
     parser = argparse.ArgumentParser(prog="caal", description="4D radar-camera calibration and radar auto-labeling (4D-CAAL)")
     parser.add_argument("--version", action="version", version=f"caal {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("demo", help="simulate a session, calibrate it, compare with the truth")
+    p = sub.add_parser("demo", help="simulate a session, calibrate it, compare with the truth, label simulated scenes")
     p.add_argument("out", nargs="?", default="caal_demo", help="output folder (default ./caal_demo)")
     _add_sim_options(p)
     p.add_argument("--frames", type=int, default=40, help="road scenes to label (default 40)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 
-    p = sub.add_parser("calibrate", help="estimate T_cam_radar from a session folder")
-    p.add_argument("session", help="session folder (camera.yaml, target.yaml, images/, radar/, poses.csv)")
-    p.add_argument("--out", required=True, help="output folder for extrinsics.yaml, calib_kitti.txt, report.png")
+    p = sub.add_parser("calibrate", help="estimate T_cam_radar from a session folder, a recording or a bag")
+    _add_source_options(p, "calibration")
+    p.add_argument("--target", help="target.yaml (default: the session's, else caal's board: 7x4 inner corners, 30 mm squares)")
+    p.add_argument("--out", required=True, help="output folder for extrinsics.yaml, camera.yaml, calib_kitti.txt, report.png")
     p.add_argument(
-        "--method",
-        choices=["ml", "paper"],
-        help="ml (default): every frame, board pose + reflector apex, noise-weighted, robust, with covariance; "
-        "paper: the paper's single-frame centre-to-strongest-point method",
+        "--method", choices=CALIBRATION_METHODS.choices(),
+        help="; ".join(f"{name}{' (default)' if name == 'ml' else ''}: {cls.summary}" for name, cls in CALIBRATION_METHODS.items()),
     )
-    _add_config_options(p)
+    _add_config_options(p, "camera, radar, pairing, windows, solver, noise, robust")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_calibrate)
 
-    p = sub.add_parser("simulate", help="write a simulated session with ground truth")
+    p = sub.add_parser("simulate", help="write a simulated session, recording, drive or bag with ground truth")
     p.add_argument("what", choices=["calibration", "labeling"], help="a calibration session, or a labeling dataset")
-    p.add_argument("--out", required=True, help="folder to create (must not exist or be empty)")
+    p.add_argument("--out", help="folder to create (must not exist or be empty); with --bag: the truth and the same frames as a folder")
+    p.add_argument("--bag", help="write a ROS bag: PATH.bag (ROS 1), PATH.db3 or PATH.mcap (ROS 2, one file), or a ROS 2 folder")
+    p.add_argument("--radar-preset", default="ars548", choices=list(RADAR_PRESETS), help="radar driver layout written into the bag (default ars548)")
     _add_sim_options(p)
     p.add_argument("--frames", type=int, default=200, help="labeling: frames to simulate (default 200)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_simulate)
 
-    p = sub.add_parser("label", help="label every radar frame of a dataset from camera instance masks")
-    _add_dataset_options(p)
+    p = sub.add_parser("label", help="label every radar scan of a recording, bag or data set from camera instance masks")
+    _add_labeling_options(p)
     p.add_argument("--out", required=True, help="output folder for <frame_id>.label, <frame_id>.json and classes.json")
-    p.add_argument("--preset", default="full", choices=["A0", "A1", "A2", "A3", "A4", "A5", "full"], help="Table IV row (default full)")
+    p.add_argument("--preset", choices=list(PRESETS), help="Table IV row of the paper method (default full)")
+    p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
     p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
-    p.add_argument("--config", metavar="YAML", help="YAML overriding the labeling defaults (sections: filter, completion)")
-    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[], help="e.g. --set filter.tau_depth_m=2")
+    _add_config_options(p, "filter, completion")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_label)
 
     p = sub.add_parser("evaluate", help="PA, mIoU, precision and recall of written labels")
-    _add_dataset_options(p, masks=False)
+    _add_labeling_options(p, masks=False)
     p.add_argument("--pred", required=True, help="folder of .label files written by caal label")
     p.add_argument("--masks", help="masks folder: gives the image size for frames without an image")
     p.add_argument("--truth", help="folder of per-point truth .label files (simulated data); default: the dataset's 3D boxes")
@@ -315,12 +433,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("ablate", help="the paper's Table IV (A0-A5, full) for a dataset")
-    _add_dataset_options(p)
+    _add_labeling_options(p)
     p.add_argument("--truth", help="folder of per-point truth .label files; default: the dataset's 3D boxes")
     p.add_argument("--box-margin-m", type=float, default=0.25)
     p.add_argument("--workers", type=int, default=1)
-    p.add_argument("--config", metavar="YAML")
-    p.add_argument("--set", metavar="SECTION.KEY=VALUE", action="append", default=[])
+    _add_config_options(p, "filter, completion")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_ablate)
 
@@ -328,11 +445,12 @@ def build_parser() -> argparse.ArgumentParser:
         "segment",
         help="instance masks with Mask2Former (optional extra: pip install 'caal[segment]')",
         description="Runs a Mask2Former checkpoint from a local folder (never downloads). Get one on a machine with "
-        "network access, e.g. `huggingface-cli download facebook/mask2former-swin-large-coco-instance --local-dir M2F`.",
+        "network access, e.g. `huggingface-cli download facebook/mask2former-swin-large-coco-instance --local-dir M2F`. "
+        "PATH is a folder of images, a recording, a data set or a bag (masks are named after the image ids).",
     )
-    p.add_argument("images", help="folder of images (e.g. image_2/)")
+    _add_source_options(p, "segment")
     p.add_argument("--model", required=True, help="local checkpoint folder (config.json, weights, preprocessor_config.json)")
-    p.add_argument("--out", required=True, help="masks folder to write <stem>.json into")
+    p.add_argument("--out", required=True, help="masks folder to write <image_id>.json into")
     p.add_argument("--threshold", type=float, default=0.5, help="minimum instance score (default 0.5)")
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
     p.add_argument("--quiet", action="store_true")

@@ -50,13 +50,49 @@ class RadarFeatureConfig:
     rcs_min_dbsm: float = 10.0
     dbscan_eps_m: float = 0.3
     dbscan_min_points: int = 3
+    #: the static filter (|v| < velocity_max_mps) needs Doppler; false calibrates a radar without it
+    #: (then moving objects are not removed: keep the scene still)
+    use_doppler: bool = True
 
 
 @dataclass
 class PairingConfig:
-    """Time pairing of images and radar frames when a session has no poses.csv."""
+    """Time pairing of radar scans and images (``--max-dt-ms``)."""
 
+    #: a scan and an image further apart than this are not a pair; a still window found from a
+    #: snapshot (an image with no neighbour within ``windows.max_gap_s``) takes the scans this close
     max_time_offset_s: float = 0.05
+
+
+@dataclass
+class WindowConfig:
+    """Still windows: where a recording without poses.csv holds the target still.
+
+    Consecutive images whose low-resolution difference shows no compact moving region belong to one
+    run; a run lasting ``min_still_s`` (or an isolated snapshot) is a pose. Within a window,
+    ``images_per_window`` images spread over it are used (every scan inside is).
+    """
+
+    #: images are compared at 1/thumbnail_reduction of their size (JPEG decodes at that size directly)
+    thumbnail_reduction: int = 4
+    #: a pixel has changed when it differs by more than this many gray levels ...
+    motion_min_gray: float = 12.0
+    #: ... and by more than this many robust noise sigmas
+    motion_noise_sigmas: float = 5.0
+    #: side of the square (thumbnail pixels) in which changed pixels are counted
+    motion_box_px: int = 5
+    #: an image shows motion when some box has this fraction of its pixels changed
+    motion_fraction: float = 0.2
+    #: shortest still run that is a pose, s
+    min_still_s: float = 0.3
+    #: images further apart than this are not consecutive frames of one video, s
+    max_gap_s: float = 0.5
+    #: images used per pose (spread over the window; all when it has fewer)
+    images_per_window: int = 3
+    #: images dropped at each end of a still run (the board may still be settling)
+    edge_images: int = 1
+    #: a found window whose boards differ by more than this between images is not still, px
+    corner_stability_px: float = 1.5
 
 
 @dataclass
@@ -116,6 +152,7 @@ class CalibrationConfig:
     camera: CameraFeatureConfig = field(default_factory=CameraFeatureConfig)
     radar: RadarFeatureConfig = field(default_factory=RadarFeatureConfig)
     pairing: PairingConfig = field(default_factory=PairingConfig)
+    windows: WindowConfig = field(default_factory=WindowConfig)
     solver: SolverConfig = field(default_factory=SolverConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
@@ -205,8 +242,9 @@ def load_calibration_config(path: str | Path | None = None, set_options: list[st
         config = apply_overrides(config, _read_yaml_config(path), str(path))
     if set_options:
         config = apply_overrides(config, parse_set_options(set_options), "--set")
-    if config.method not in ("ml", "paper"):
-        raise CaalError(f"unknown calibration method {config.method!r} (known: ml, paper)")
+    from caal.calibration.methods import CALIBRATION_METHODS
+
+    CALIBRATION_METHODS.get(config.method)  # CaalError naming the known methods
     return config
 
 

@@ -58,6 +58,11 @@ def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
     return float(np.degrees(np.linalg.norm(Rotation.from_matrix(R_a.T @ R_b).as_rotvec())))
 
 
+def wrap_angle(angle_rad):
+    """Angles (any shape) wrapped into [-pi, pi)."""
+    return (np.asarray(angle_rad) + np.pi) % (2 * np.pi) - np.pi
+
+
 def spherical_to_cartesian(range_m, azimuth_rad, elevation_rad) -> np.ndarray:
     """Radar spherical -> Cartesian (N, 3); az = atan2(y, x), el = asin(z / r)."""
     range_m = np.asarray(range_m, dtype=float)

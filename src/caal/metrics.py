@@ -1,4 +1,4 @@
-"""Metrics: MRE/RMSE (paper Eqs. 13-14); labeling metrics follow in issue 3."""
+"""Metrics: calibration MRE/RMSE (paper Eqs. 13-14) and labeling PA, mIoU, precision, recall (Eqs. 32-33)."""
 
 from __future__ import annotations
 
@@ -85,6 +85,16 @@ class LabelingScores:
         self.predicted += int(pred_obj.sum())
         self.truth += int(true_obj.sum())
         self.true_instances += len(np.unique(true_instance[true_obj]))
+
+    def merge(self, other: "LabelingScores") -> None:
+        """Add another accumulator's counts (a worker's share of the frames)."""
+        self.correct += other.correct
+        self.correct_objects += other.correct_objects
+        self.annotated += other.annotated
+        self.predicted += other.predicted
+        self.truth += other.truth
+        self.true_instances += other.true_instances
+        self.ious += other.ious
 
     def summary(self) -> dict[str, float]:
         return {

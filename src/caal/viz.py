@@ -27,10 +27,8 @@ def _figure_bytes(fig, fmt: str = "png", dpi: int = 110) -> bytes:
 def calibration_report_png(result) -> bytes:
     """PNG bytes: residual per pose (bar chart, skipped poses marked) and radar points over one image.
 
-    ``result`` is a :class:`caal.calibration.pipeline.CalibrationResult`.
+    ``result`` is a :class:`caal.calibration.result.CalibrationResult`.
     """
-    from caal.io.session import read_image_gray
-
     observations = result.observations
     used = result.used
     camera = result.session.camera
@@ -56,7 +54,7 @@ def calibration_report_png(result) -> bytes:
 
     # the used pose with the median residual: typical, not best-case
     shown = sorted(used, key=lambda o: float(np.linalg.norm(o.residual_px)))[len(used) // 2]
-    image = read_image_gray(shown.image_path)
+    image = shown.image.gray()
     ax_img.imshow(image, cmap="gray", vmin=0, vmax=255)
     frame = shown.radar_frame
     points_radar = spherical_to_cartesian(frame[:, 0], frame[:, 1], frame[:, 2])
@@ -83,7 +81,7 @@ def calibration_report_png(result) -> bytes:
 def labeling_report_png(frame, masks, labels, truth_instance=None) -> bytes:
     """PNG bytes: the frame's masks with its radar points projected, coloured by assigned instance.
 
-    ``frame`` is a :class:`caal.io.datasets.RadarFrame`, ``masks`` its :class:`InstanceMasks`,
+    ``frame`` is a :class:`caal.model.LabelingFrame`, ``masks`` its :class:`InstanceMasks`,
     ``labels`` the :class:`caal.labeling.pipeline.FrameLabels`; with ``truth_instance`` (N,) points
     whose object/background status is wrong are ringed in red.
     """
@@ -94,7 +92,7 @@ def labeling_report_png(frame, masks, labels, truth_instance=None) -> bytes:
     palette = plt.get_cmap("tab10")
     for j in range(len(masks)):
         canvas[masks.decode(j) > 0] = np.array(palette(j % 10)[:3]) * 0.45 + 0.1
-    pixels, _, valid = project_to_image(frame.xyz_radar_m, frame.T_cam_radar, frame.camera_matrix, frame.dist_coeffs, (width, height))
+    pixels, _, valid = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
     fig, ax = plt.subplots(figsize=(12, 12 * height / width + 0.6))
     ax.imshow(canvas)
     index = labels.instance_index

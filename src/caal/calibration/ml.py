@@ -31,9 +31,35 @@ from threadpoolctl import threadpool_limits
 
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
-from caal.geometry import cartesian_to_spherical, make_transform, matrix_to_rvec, rvec_to_matrix, spherical_to_cartesian, transform_points
+from caal.geometry import cartesian_to_spherical, make_transform, matrix_to_rvec, rvec_to_matrix, spherical_to_cartesian, transform_points, wrap_angle
 
-SPHERICAL_AXES = ("range", "azimuth", "elevation")
+#: median absolute deviation -> standard deviation of a normal distribution
+_MAD_TO_SIGMA = 1.4826
+#: estimated sigmas never fall below this fraction of the configured ones (frames can repeat a detection exactly)
+_SIGMA_FLOOR_FRACTION = 0.1
+#: corner noise floor, px: a perfect render would otherwise give a near-zero sigma and an overconfident fit
+_CORNER_SIGMA_FLOOR_PX = 0.02
+#: depth uncertainty of a camera apex (planar PnP of an A4 board at 3-6 m), folded into the RANSAC range sigma
+_CAMERA_APEX_DEPTH_SIGMA_M = 0.03
+#: a 3-pose RANSAC sample whose radar points spread less than this across their 2nd axis is a line
+_MIN_SAMPLE_SPREAD_M = 0.05
+#: re-association search window around the predicted apex, per-frame sigmas on every axis
+_REASSOCIATION_WINDOW_SIGMAS = 8.0
+#: re-associate, re-estimate the noise, re-screen and refit this many times
+_REASSOCIATION_PASSES = 2
+#: trust-region function evaluations per fit
+_MAX_FUNCTION_EVALUATIONS = 100
+#: central-difference step of the numerical radar Jacobian (rad, m, log scale)
+_JACOBIAN_STEP = 1e-6
+#: RANSAC seed when the caller passes no generator: reruns give identical results
+DEFAULT_SEED = 0
+
+
+def spherical_difference(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """``a - b`` for spherical rows (..., 3) range, azimuth, elevation, the azimuth wrapped into [-pi, pi)."""
+    difference = np.asarray(a, dtype=float) - b
+    difference[..., 1] = wrap_angle(difference[..., 1])
+    return difference
 
 
 def _rodrigues(rvec: np.ndarray) -> np.ndarray:
@@ -153,22 +179,25 @@ def estimate_noise(poses: list[FusedPose], config: CalibrationConfig) -> tuple[n
         frames = pose.radar_frames_spherical
         if len(frames) >= 2:
             i, j = np.triu_indices(len(frames), 1)
-            differences.append(frames[i] - frames[j])
+            differences.append(spherical_difference(frames[i], frames[j]))
             frames_used += len(frames)
     if frames_used - len(differences) < config.noise.min_frames_for_estimate:
         return configured, "configured"
     differences = np.concatenate(differences)  # (P, 3)
-    differences[:, 1] = (differences[:, 1] + np.pi) % (2 * np.pi) - np.pi
-    robust = 1.4826 * np.median(np.abs(differences), axis=0) / np.sqrt(2.0)
-    robust = np.maximum(robust, configured * 0.1)  # frames can repeat a detection exactly
+    robust = _MAD_TO_SIGMA * np.median(np.abs(differences), axis=0) / np.sqrt(2.0)
+    robust = np.maximum(robust, configured * _SIGMA_FLOOR_FRACTION)
     clean = np.all(np.abs(differences) < _CLEAN_PAIR_SIGMAS * np.sqrt(2.0) * robust, axis=1)
     if clean.sum() >= config.noise.min_frames_for_estimate:
         robust = np.sqrt(np.mean(differences[clean] ** 2, axis=0) / (2.0 * _TRUNCATED_VARIANCE))
-    return np.maximum(robust, configured * 0.1), f"estimated from {frames_used} radar frames"
+    return np.maximum(robust, configured * _SIGMA_FLOOR_FRACTION), f"estimated from {frames_used} radar frames"
 
 
 def reassociate_frames(
-    poses: list[FusedPose], predicted_spherical: np.ndarray, sigma_spherical: np.ndarray, gate_sigmas: float, window_sigmas: float = 8.0
+    poses: list[FusedPose],
+    predicted_spherical: np.ndarray,
+    sigma_spherical: np.ndarray,
+    gate_sigmas: float,
+    window_sigmas: float = _REASSOCIATION_WINDOW_SIGMAS,
 ) -> list[FusedPose]:
     """Re-pick each radar frame's reflector point where the fit predicts the apex.
 
@@ -191,9 +220,7 @@ def reassociate_frames(
         detections = pose.radar_detections or [np.append(f, 0.0)[None] for f in pose.radar_frames_spherical]
         frames = []
         for frame in detections:
-            difference = frame[:, :3] - predicted
-            difference[:, 1] = (difference[:, 1] + np.pi) % (2 * np.pi) - np.pi
-            whitened = np.abs(difference) / sigma_spherical
+            whitened = np.abs(spherical_difference(frame[:, :3], predicted)) / sigma_spherical
             near = np.flatnonzero(np.all(whitened <= window_sigmas, axis=1))
             if len(near) == 0:
                 continue
@@ -240,9 +267,7 @@ class _Problem:
 
     def _radar_residuals(self, T6: np.ndarray, boards6: np.ndarray) -> np.ndarray:
         """(K, 3) whitened radar residuals of every pose."""
-        difference = self.predicted_spherical(T6, boards6) - self.radar_spherical
-        difference[:, 1] = (difference[:, 1] + np.pi) % (2 * np.pi) - np.pi
-        return difference / self.sigma_radar
+        return spherical_difference(self.predicted_spherical(T6, boards6), self.radar_spherical) / self.sigma_radar
 
     def residuals(self, x):
         boards = x[self.NUM_GLOBAL :].reshape(-1, 6)
@@ -260,7 +285,7 @@ class _Problem:
         grid = self.grid * np.exp(x[6])
         count, rows_per_pose = len(self.poses), self.n_corner + 3
         J = np.zeros((count * rows_per_pose, len(x)))
-        step = 1e-6
+        step = _JACOBIAN_STEP
         for k, board in enumerate(boards):
             r0, c0 = k * rows_per_pose, g + 6 * k
             _, jac = cv2.projectPoints(grid, board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
@@ -294,13 +319,13 @@ def ransac_poses(poses: list[FusedPose], offset_m: float, sigma_spherical: np.nd
     radar = np.array([_radar_point(p) for p in poses])
     camera = np.array([apex_in_camera(p.T_cam_board, offset_m) for p in poses])
     # a camera apex is ~2-3 cm uncertain in depth; fold that into the radar range sigma for screening
-    sigma = np.array([np.hypot(sigma_spherical[0], 0.03), sigma_spherical[1], sigma_spherical[2]])
+    sigma = np.array([np.hypot(sigma_spherical[0], _CAMERA_APEX_DEPTH_SIGMA_M), sigma_spherical[1], sigma_spherical[2]])
     count = len(poses)
     best, best_score = np.ones(count, dtype=bool), (-1, np.inf)
     for _ in range(config.robust.ransac_iterations):
         sample = rng.choice(count, 3, replace=False)
         spread = np.linalg.svd(radar[sample] - radar[sample].mean(axis=0), compute_uv=False)
-        if spread[1] < 0.05:
+        if spread[1] < _MIN_SAMPLE_SPREAD_M:
             continue
         T_cam_radar = kabsch(radar[sample], camera[sample])
         predicted = cartesian_to_spherical(transform_points(np.linalg.inv(T_cam_radar), camera))
@@ -313,15 +338,21 @@ def ransac_poses(poses: list[FusedPose], offset_m: float, sigma_spherical: np.nd
     return best
 
 
-def solve_ml(poses: list[FusedPose], camera, target, config: CalibrationConfig, source: str | None = None) -> MLSolution:
-    """Robust maximum-likelihood ``T_cam_radar`` with covariance (see the module docstring)."""
+def solve_ml(
+    poses: list[FusedPose], camera, target, config: CalibrationConfig, source: str | None = None, rng: np.random.Generator | None = None
+) -> MLSolution:
+    """Robust maximum-likelihood ``T_cam_radar`` with covariance (see the module docstring).
+
+    ``rng`` draws the RANSAC samples; without one a generator seeded with :data:`DEFAULT_SEED`, so that
+    reruns on the same data give the same result.
+    """
     count = len(poses)
     if count < config.solver.min_poses:
         raise CaalError(f"only {count} usable poses; at least {config.solver.min_poses} are needed", source)
     grid = target.corner_grid_board_m()
     offset = target.reflector_offset_m
     sigma_spherical, noise_source = estimate_noise(poses, config)
-    rng = np.random.default_rng(0)
+    rng = rng if rng is not None else np.random.default_rng(DEFAULT_SEED)
     # poses whose radar frames had no reflector cluster wait for the camera-guided re-association
     has_radar = np.array([p.has_radar for p in poses])
     if has_radar.sum() < config.solver.min_poses:
@@ -346,7 +377,7 @@ def solve_ml(poses: list[FusedPose], camera, target, config: CalibrationConfig, 
             projected, _ = cv2.projectPoints(grid, rvec, p.T_cam_board[:3, 3].copy(), camera.camera_matrix, camera.dist_coeffs)
             squares += float(np.sum((projected.reshape(-1, 2) - p.corners_px) ** 2))
             dof += 2 * len(grid) - 6
-        sigma_corner = max(np.sqrt(squares / max(dof, 1)), 0.02)
+        sigma_corner = max(np.sqrt(squares / max(dof, 1)), _CORNER_SIGMA_FLOOR_PX)
 
     def run(selected, T_start, boards_start, loss):
         chosen = [p for p, s in zip(poses, selected) if s]
@@ -355,7 +386,7 @@ def solve_ml(poses: list[FusedPose], camera, target, config: CalibrationConfig, 
         # one BLAS thread: the ~1500 x 150 SVDs of the trust-region steps run 2-3x slower threaded
         with threadpool_limits(1):
             fit = least_squares(problem.residuals, x0, jac=problem.jacobian, method="trf", loss=loss,
-                                f_scale=config.robust.huber_sigmas, x_scale="jac", max_nfev=100)
+                                f_scale=config.robust.huber_sigmas, x_scale="jac", max_nfev=_MAX_FUNCTION_EVALUATIONS)
         return problem, fit
 
     def screen(T_cam_radar, selected, fitted_boards, boards_before, log_scale, sigma):
@@ -381,7 +412,7 @@ def solve_ml(poses: list[FusedPose], camera, target, config: CalibrationConfig, 
     # twice: re-pick every radar frame's reflector where the fit predicts it (recovers frames another
     # cluster won, drops sidelobe peaks), re-estimate the noise from those frames, re-screen every pose
     # (RANSAC may have been strict or lenient) and refit
-    for _ in range(2):
+    for _ in range(_REASSOCIATION_PASSES):
         T_cam_radar, boards = problem.unpack(fit.x)
         log_scale = float(fit.x[6])
         boards_start, predicted, _ = screen(T_cam_radar, inliers, boards, boards_start, log_scale, sigma_spherical)
@@ -453,9 +484,7 @@ def leave_one_out_px(poses: list[FusedPose], solution: MLSolution, camera, targe
         def residual(x):
             R = rvec_to_matrix(x[:3]) @ R0
             predicted = cartesian_to_spherical((apex[keep] - x[3:]) @ R)
-            difference = predicted - radar_sph[keep]
-            difference[:, 1] = (difference[:, 1] + np.pi) % (2 * np.pi) - np.pi
-            return (difference / sigma[keep]).ravel()
+            return (spherical_difference(predicted, radar_sph[keep]) / sigma[keep]).ravel()
 
         fit = least_squares(residual, np.concatenate([np.zeros(3), t0]), method="lm")
         T = make_transform(rvec_to_matrix(fit.x[:3]) @ R0, fit.x[3:])

@@ -1,4 +1,7 @@
-"""Write a calibration result: extrinsics.yaml, calib_kitti.txt, report.png (all or nothing)."""
+"""Write a calibration result: extrinsics.yaml, camera.yaml, calib_kitti.txt, report.png.
+
+Together these files are a **rig calibration** (``--calibration DIR`` elsewhere).
+"""
 
 from __future__ import annotations
 
@@ -7,8 +10,10 @@ from pathlib import Path
 import numpy as np
 
 from caal.geometry import quaternion_xyzw
-from caal.io.atomic import write_bytes_atomic, write_text_atomic
-from caal.io.extrinsics import extrinsics_yaml_text, kitti_calib_text
+from caal.io.atomic import write_files_atomic
+from caal.io.camera_info import camera_info_text
+from caal.io.extrinsics import extrinsics_yaml_text
+from caal.io.kitti import kitti_calib_text
 
 
 def ros_static_transform_command(T_cam_radar: np.ndarray, camera_frame: str = "camera", radar_frame: str = "radar") -> str:
@@ -22,21 +27,17 @@ def ros_static_transform_command(T_cam_radar: np.ndarray, camera_frame: str = "c
 
 
 def write_calibration_outputs(result, out_dir: str | Path) -> list[Path]:
-    """Render everything first, then write each file atomically; returns the paths written.
+    """Render every file first, then write them all (temporary names, renamed once all are written).
 
-    ``result`` is a :class:`caal.calibration.pipeline.CalibrationResult`.
+    ``result`` is a :class:`caal.calibration.result.CalibrationResult`; returns the paths written.
     """
     from caal.viz import calibration_report_png
 
-    out_dir = Path(out_dir)
+    camera = result.session.camera
     contents = {
         "extrinsics.yaml": extrinsics_yaml_text(result.to_record()),
-        "calib_kitti.txt": kitti_calib_text(result.session.camera.camera_matrix, result.T_cam_radar),
+        "camera.yaml": camera_info_text(camera),
+        "calib_kitti.txt": kitti_calib_text(camera.camera_matrix, result.T_cam_radar),
         "report.png": calibration_report_png(result),
     }
-    written = []
-    for name, content in contents.items():
-        path = out_dir / name
-        (write_text_atomic if isinstance(content, str) else write_bytes_atomic)(path, content)
-        written.append(path)
-    return written
+    return write_files_atomic(Path(out_dir), contents)

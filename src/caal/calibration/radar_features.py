@@ -35,15 +35,12 @@ class ReflectorDetection:
 def filter_points(frame: np.ndarray, config: RadarFeatureConfig) -> np.ndarray:
     """Eq. 4: boolean mask (N,) of points in range, static and strong.
 
-    ``frame`` is (N, 5): range_m, azimuth_rad, elevation_rad, velocity_mps, rcs_dbsm.
+    ``frame`` is (N, 5): range_m, azimuth_rad, elevation_rad, velocity_mps, rcs_dbsm. With
+    ``config.use_doppler`` off (a radar without Doppler) the static check is skipped.
     """
     range_m, velocity, rcs = frame[:, 0], frame[:, 3], frame[:, 4]
-    return (
-        (range_m >= config.range_min_m)
-        & (range_m <= config.range_max_m)
-        & (np.abs(velocity) < config.velocity_max_mps)
-        & (rcs > config.rcs_min_dbsm)
-    )
+    keep = (range_m >= config.range_min_m) & (range_m <= config.range_max_m) & (rcs > config.rcs_min_dbsm)
+    return keep & (np.abs(velocity) < config.velocity_max_mps) if config.use_doppler else keep
 
 
 def extract_reflector(frame: np.ndarray, config: RadarFeatureConfig | None = None) -> ReflectorDetection:

@@ -37,6 +37,31 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
         tmp.write_bytes(data)
 
 
+def write_files_atomic(folder: str | os.PathLike, contents: dict[str, str | bytes]) -> list[Path]:
+    """Write ``{name: text or bytes}`` into ``folder``: every file to a temporary name first, then all renamed.
+
+    If any write fails, no file of the set is replaced (the temporary files are removed).
+    """
+    folder = Path(folder)
+    folder.mkdir(parents=True, exist_ok=True)
+    staged: list[tuple[Path, Path]] = []
+    try:
+        for name, content in contents.items():
+            path = folder / name
+            fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=folder)
+            with os.fdopen(fd, "wb") as handle:
+                handle.write(content.encode("utf-8") if isinstance(content, str) else content)
+            staged.append((Path(tmp), path))
+    except BaseException:
+        for tmp, _ in staged:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
+        raise
+    for tmp, path in staged:
+        os.replace(tmp, path)
+    return [path for _, path in staged]
+
+
 @contextlib.contextmanager
 def staging_folder(out_dir: str | os.PathLike):
     """Yield a temporary folder beside ``out_dir``; it becomes ``out_dir`` only if the block succeeds.

@@ -1,8 +1,11 @@
-"""ROS camera_info YAML (camera.yaml) <-> :class:`CameraModel`."""
+"""ROS camera_info YAML (camera.yaml) <-> :class:`caal.model.CameraModel`.
+
+Distortion models: ``plumb_bob`` (k1 k2 p1 p2 k3; 4 values are taken as k3 = 0), ``rational_polynomial``
+(k1 k2 p1 p2 k3 k4 k5 k6) and ``equidistant`` (fisheye k1 k2 k3 k4).
+"""
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -11,25 +14,7 @@ import yaml
 from caal.errors import CaalError
 from caal.io.atomic import write_text_atomic
 from caal.io.yamlio import read_yaml_mapping, require
-
-
-@dataclass
-class CameraModel:
-    """Pinhole + plumb_bob camera.
-
-    Attributes
-    ----------
-    camera_matrix : (3, 3) float array, K in px
-    dist_coeffs : (5,) float array, k1 k2 p1 p2 k3
-    width_px, height_px : image size
-    name : camera_name
-    """
-
-    camera_matrix: np.ndarray
-    dist_coeffs: np.ndarray
-    width_px: int
-    height_px: int
-    name: str = "camera"
+from caal.model import DISTORTION_MODELS, CameraModel
 
 
 def _matrix(data: dict, key: str, shape: tuple[int, int], path) -> np.ndarray:
@@ -46,47 +31,62 @@ def _matrix(data: dict, key: str, shape: tuple[int, int], path) -> np.ndarray:
     return array.reshape(shape)
 
 
+def camera_model(camera_matrix, distortion_model: str | None, dist_coeffs, width: int, height: int, name: str, source) -> CameraModel:
+    """A validated :class:`CameraModel` (CaalError naming ``source`` when a value is unusable).
+
+    Used by every reader of intrinsics (camera.yaml, CameraInfo messages, data-set calibrations).
+    """
+    model = distortion_model or "plumb_bob"
+    if model not in DISTORTION_MODELS:
+        raise CaalError(f"distortion_model {model!r} is not supported (known: {', '.join(DISTORTION_MODELS)})", source)
+    camera_matrix = np.asarray(camera_matrix, dtype=float).reshape(3, 3)
+    dist = np.asarray(dist_coeffs, dtype=float).ravel()
+    if not np.all(np.isfinite(dist)):
+        raise CaalError("distortion coefficients contain NaN or inf", source)
+    if model == "plumb_bob" and dist.size == 0:
+        dist = np.zeros(5)
+    if dist.size not in DISTORTION_MODELS[model]:
+        counts = " or ".join(map(str, DISTORTION_MODELS[model]))
+        raise CaalError(f"{model} distortion needs {counts} coefficients, got {dist.size}", source)
+    if model == "plumb_bob" and dist.size == 4:
+        dist = np.append(dist, 0.0)
+    if width <= 0 or height <= 0:
+        raise CaalError(f"image size {width}x{height} is not positive", source)
+    if not np.all(np.isfinite(camera_matrix)) or camera_matrix[0, 0] <= 0 or camera_matrix[1, 1] <= 0 or camera_matrix[2, 2] != 1:
+        raise CaalError("camera matrix is not a valid intrinsic matrix (fx, fy > 0, K[2,2] = 1; an all-zero K is an uncalibrated camera)", source)
+    return CameraModel(camera_matrix, dist, int(width), int(height), str(name), model)
+
+
 def read_camera_info(path: str | Path) -> CameraModel:
-    """Read a ROS camera_info YAML; only plumb_bob (or no) distortion is accepted."""
+    """Read a ROS camera_info YAML (``camera_matrix``, ``distortion_model``, ``distortion_coefficients``, size)."""
     data = read_yaml_mapping(path)
     camera_matrix = _matrix(data, "camera_matrix", (3, 3), path)
-    model = data.get("distortion_model", "plumb_bob")
-    if model not in ("plumb_bob", "rational_polynomial", None):
-        raise CaalError(f"distortion_model {model!r} is not supported (use plumb_bob)", path)
-    dist = np.zeros(5)
+    dist = np.zeros(0)
     if "distortion_coefficients" in data:
         values = data["distortion_coefficients"]
         values = values.get("data") if isinstance(values, dict) else values
         try:
-            values = np.asarray(values, dtype=float).ravel()
+            dist = np.asarray(values, dtype=float).ravel()
         except (TypeError, ValueError) as exc:
             raise CaalError("distortion_coefficients: values are not numbers", path) from exc
-        if not np.all(np.isfinite(values)):
-            raise CaalError("distortion_coefficients: contains NaN or inf", path)
-        if values.size not in (4, 5, 8):
-            raise CaalError(f"distortion_coefficients: expected 5 values, got {values.size}", path)
-        dist = values
     try:
         width, height = int(require(data, "image_width", path)), int(require(data, "image_height", path))
     except (TypeError, ValueError) as exc:
         raise CaalError("image_width/image_height must be integers", path) from exc
-    if width <= 0 or height <= 0:
-        raise CaalError(f"image size {width}x{height} is not positive", path)
-    if camera_matrix[0, 0] <= 0 or camera_matrix[1, 1] <= 0 or camera_matrix[2, 2] != 1:
-        raise CaalError("camera_matrix is not a valid intrinsic matrix (fx, fy > 0, K[2,2] = 1)", path)
-    return CameraModel(camera_matrix, dist, width, height, str(data.get("camera_name", "camera")))
+    return camera_model(camera_matrix, data.get("distortion_model"), dist, width, height, data.get("camera_name", "camera"), path)
 
 
 def camera_info_text(camera: CameraModel) -> str:
     """ROS camera_info YAML text for ``camera`` (monocular: R = I, P = [K | 0])."""
     projection = np.hstack([camera.camera_matrix, np.zeros((3, 1))])
+    dist = [float(v) for v in camera.dist_coeffs.ravel()]
     data = {
         "image_width": int(camera.width_px),
         "image_height": int(camera.height_px),
         "camera_name": camera.name,
         "camera_matrix": {"rows": 3, "cols": 3, "data": [float(v) for v in camera.camera_matrix.ravel()]},
-        "distortion_model": "plumb_bob",
-        "distortion_coefficients": {"rows": 1, "cols": 5, "data": [float(v) for v in camera.dist_coeffs.ravel()]},
+        "distortion_model": camera.distortion_model,
+        "distortion_coefficients": {"rows": 1, "cols": len(dist), "data": dist},
         "rectification_matrix": {"rows": 3, "cols": 3, "data": [float(v) for v in np.eye(3).ravel()]},
         "projection_matrix": {"rows": 3, "cols": 4, "data": [float(v) for v in projection.ravel()]},
     }

@@ -1,4 +1,4 @@
-"""Writers and readers for extrinsics.yaml and KITTI calib (DESIGN.md)."""
+"""extrinsics.yaml (DESIGN.md): the writer's record, its text, and the reader of ``T_cam_radar``."""
 
 from __future__ import annotations
 
@@ -10,7 +10,6 @@ import yaml
 
 from caal.errors import CaalError
 from caal.geometry import matrix_to_rvec, quaternion_xyzw
-from caal.io.atomic import write_text_atomic
 from caal.io.yamlio import read_yaml_mapping, require
 
 
@@ -24,6 +23,11 @@ class PoseRecord:
     residual_px: float | None = None
     #: reprojection error of this pose when the extrinsic is refitted without it (method "ml")
     leave_one_out_px: float | None = None
+    #: the pose's window and how many images and radar scans of it were used
+    start_ns: int | None = None
+    end_ns: int | None = None
+    images: int | None = None
+    radar_scans: int | None = None
 
 
 @dataclass
@@ -58,6 +62,7 @@ def extrinsics_yaml_text(record: ExtrinsicsRecord) -> str:
                 "reason": p.reason,
                 "residual_px": None if p.residual_px is None else float(p.residual_px),
                 **({} if p.leave_one_out_px is None else {"leave_one_out_px": float(p.leave_one_out_px)}),
+                **{k: int(getattr(p, k)) for k in ("start_ns", "end_ns", "images", "radar_scans") if getattr(p, k) is not None},
             }
             for p in record.poses
         ],
@@ -72,35 +77,38 @@ def extrinsics_yaml_text(record: ExtrinsicsRecord) -> str:
     return yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
 
 
-def write_extrinsics_yaml(path: str | Path, record: ExtrinsicsRecord) -> None:
-    write_text_atomic(path, extrinsics_yaml_text(record))
+def _matrix(data: dict, key: str, shape: tuple[int, int], path) -> np.ndarray:
+    try:
+        matrix = np.asarray(require(data, key, path), dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise CaalError(f"{key} is not a {shape[0]}x{shape[1]} matrix of numbers", path) from exc
+    if matrix.shape != shape or not np.all(np.isfinite(matrix)):
+        raise CaalError(f"{key} is not a finite {shape[0]}x{shape[1]} matrix", path)
+    return matrix
 
 
 def read_extrinsics_yaml(path: str | Path) -> np.ndarray:
     """Read ``T_cam_radar`` (4, 4) from an extrinsics.yaml."""
-    data = read_yaml_mapping(path)
-    try:
-        T_cam_radar = np.asarray(require(data, "T_cam_radar", path), dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise CaalError("T_cam_radar is not a 4x4 matrix of numbers", path) from exc
-    if T_cam_radar.shape != (4, 4) or not np.all(np.isfinite(T_cam_radar)):
-        raise CaalError("T_cam_radar is not a finite 4x4 matrix", path)
-    return T_cam_radar
+    return _matrix(read_yaml_mapping(path), "T_cam_radar", (4, 4), path)
 
 
-def kitti_calib_text(camera_matrix: np.ndarray, T_cam_radar: np.ndarray) -> str:
-    """KITTI calib text as View-of-Delft's devkit reads it: P0-P3 = K [I | 0], Tr_velo_to_cam = T_cam_radar.
+def read_rig_calibration(path: str | Path):
+    """A rig calibration folder (what ``caal calibrate`` writes) -> :class:`caal.model.RigCalibration`.
 
-    KITTI assumes rectified images: P2 holds K only, so a user must undistort images with the camera's
-    distortion (camera.yaml) before using these matrices on raw frames.
+    ``path`` is the folder (or its ``extrinsics.yaml``). ``extrinsics.yaml`` needs only ``T_cam_radar``
+    (a hand-written one); ``covariance`` is read when present. ``camera.yaml`` beside it gives the
+    camera model; without it the rig's camera is None (the data source's own is used).
     """
-    projection = np.hstack([camera_matrix, np.zeros((3, 1))])
-    rows = {f"P{i}": projection for i in range(4)}
-    rows["R0_rect"] = np.eye(3)
-    rows["Tr_velo_to_cam"] = T_cam_radar[:3, :]
-    rows["Tr_imu_to_velo"] = np.hstack([np.eye(3), np.zeros((3, 1))])
-    return "".join(f"{key}: {' '.join(f'{v:.12e}' for v in np.ravel(value))}\n" for key, value in rows.items())
+    from caal.io.camera_info import read_camera_info
+    from caal.model import RigCalibration
 
-
-def write_kitti_calib(path: str | Path, camera_matrix: np.ndarray, T_cam_radar: np.ndarray) -> None:
-    write_text_atomic(path, kitti_calib_text(camera_matrix, T_cam_radar))
+    path = Path(path)
+    extrinsics = path / "extrinsics.yaml" if path.is_dir() else path
+    if not path.exists():
+        raise CaalError("calibration folder not found", path)
+    data = read_yaml_mapping(extrinsics)
+    T_cam_radar = _matrix(data, "T_cam_radar", (4, 4), extrinsics)
+    covariance = _matrix(data, "covariance", (6, 6), extrinsics) if data.get("covariance") is not None else None
+    camera_path = extrinsics.parent / "camera.yaml"
+    camera = read_camera_info(camera_path) if camera_path.exists() else None
+    return RigCalibration(camera, T_cam_radar, covariance, extrinsics.parent)

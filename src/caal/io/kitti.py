@@ -1,4 +1,4 @@
-"""KITTI-style text files: calib key/value rows and object label rows."""
+"""KITTI-style text files: calib key/value rows (read and write) and object label rows (read)."""
 
 from __future__ import annotations
 
@@ -7,6 +7,7 @@ from pathlib import Path
 import numpy as np
 
 from caal.errors import CaalError
+from caal.io.boxes import Box3D
 
 
 def read_kitti_calib(path: str | Path) -> dict[str, np.ndarray]:
@@ -40,3 +41,43 @@ def require_matrix(rows: dict, key: str, shape: tuple[int, int], path) -> np.nda
     if not np.all(np.isfinite(values)):
         raise CaalError(f"{key}: contains NaN or inf", path)
     return values.reshape(shape)
+
+
+def read_kitti_boxes(path: str | Path) -> list[Box3D]:
+    """KITTI object label rows as boxes in the camera frame (h w l, x y z of the bottom centre, rotation_y).
+
+    ``DontCare`` rows are skipped. The boxes' axes are length, height, width (camera y is down).
+    """
+    boxes = []
+    try:
+        lines = Path(path).read_text(encoding="utf-8").splitlines()
+    except OSError as exc:
+        raise CaalError(f"cannot read labels: {exc}", path) from exc
+    for number, line in enumerate(lines, start=1):
+        parts = line.split()
+        if not parts or parts[0] == "DontCare":
+            continue
+        if len(parts) < 15:
+            raise CaalError(f"line {number}: expected at least 15 KITTI fields", path)
+        try:
+            h, w, l, x, y, z, ry = (float(v) for v in parts[8:15])
+        except ValueError as exc:
+            raise CaalError(f"line {number}: fields are not numbers", path) from exc
+        c, s = np.cos(ry), np.sin(ry)
+        rotation = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
+        boxes.append(Box3D(np.array([x, y - h / 2, z]), np.array([l, h, w]), rotation, parts[0]))
+    return boxes
+
+
+def kitti_calib_text(camera_matrix: np.ndarray, T_cam_radar: np.ndarray) -> str:
+    """KITTI calib text as View-of-Delft's devkit reads it: P0-P3 = K [I | 0], Tr_velo_to_cam = T_cam_radar.
+
+    KITTI assumes rectified images: P2 holds K only, so a user must undistort images with the camera's
+    distortion (camera.yaml) before using these matrices on raw frames.
+    """
+    projection = np.hstack([camera_matrix, np.zeros((3, 1))])
+    rows = {f"P{i}": projection for i in range(4)}
+    rows["R0_rect"] = np.eye(3)
+    rows["Tr_velo_to_cam"] = T_cam_radar[:3, :]
+    rows["Tr_imu_to_velo"] = np.hstack([np.eye(3), np.zeros((3, 1))])
+    return "".join(f"{key}: {' '.join(f'{v:.12e}' for v in np.ravel(value))}\n" for key, value in rows.items())

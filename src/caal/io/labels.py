@@ -8,7 +8,12 @@ from pathlib import Path
 import numpy as np
 
 from caal.errors import CaalError
-from caal.io.atomic import write_bytes_atomic, write_text_atomic
+from caal.io.atomic import write_bytes_atomic
+
+
+def pack_labels(class_id: np.ndarray, instance_id: np.ndarray) -> np.ndarray:
+    """(N,) uint32 SemanticKITTI labels: class id in the lower 16 bits, instance id in the upper 16."""
+    return (np.asarray(instance_id).astype(np.uint32) << 16) | np.asarray(class_id).astype(np.uint32)
 
 
 def write_label_file(path: str | Path, packed: np.ndarray) -> None:
@@ -30,20 +35,9 @@ def read_label_file(path: str | Path, num_points: int | None = None) -> tuple[np
     return (packed & 0xFFFF).astype(np.uint16), (packed >> 16).astype(np.uint16)
 
 
-def write_classes_json(path: str | Path, class_ids: dict[str, int]) -> None:
+def classes_json_text(names_by_id: dict[int, str]) -> str:
     """``{"0": "unlabeled", "1": "car", ...}``: class id -> name."""
-    mapping = {"0": "unlabeled"} | {str(v): k for k, v in sorted(class_ids.items(), key=lambda kv: kv[1])}
-    write_text_atomic(path, json.dumps(mapping, indent=2) + "\n")
-
-
-def read_classes_json(path: str | Path) -> dict[int, str]:
-    try:
-        data = json.loads(Path(path).read_text(encoding="utf-8"))
-        return {int(k): str(v) for k, v in data.items()}
-    except FileNotFoundError as exc:
-        raise CaalError("classes.json not found", path) from exc
-    except (OSError, ValueError, AttributeError) as exc:
-        raise CaalError(f"malformed classes.json: {exc}", path) from exc
+    return json.dumps({str(k): v for k, v in sorted(names_by_id.items())}, indent=2) + "\n"
 
 
 def sidecar(labels, masks) -> dict:

@@ -5,37 +5,39 @@ from __future__ import annotations
 import numpy as np
 
 from caal.geometry import transform_points
+from caal.model import CameraModel
+
+#: points nearer the camera plane than this are not projected, m
+_MIN_DEPTH_M = 1e-3
+#: tan of the largest off-axis angle projected (~72 deg)
+_MAX_OFF_AXIS_TAN = 3.0
 
 
 def project_to_image(
     xyz_radar_m: np.ndarray,
     T_cam_radar: np.ndarray,
-    camera_matrix: np.ndarray,
-    dist_coeffs: np.ndarray,
+    camera: CameraModel,
     image_size: tuple[int, int],
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Project radar points (N, 3) into the image.
+    """Project radar points (N, 3) into the image with the camera's full distortion model.
 
     Returns
     -------
     pixels_px : (N, 2) int, nearest pixel (column, row); meaningful where ``valid``
     depth_m : (N,) camera-frame depth z_c (Eq. 18)
-    valid : (N,) bool, in front of the camera and inside the image (Eq. 19's check)
+    valid : (N,) bool, in front of the camera and inside the ``image_size`` (width, height) image (Eq. 19)
     """
-    import cv2
-
     width, height = image_size
     points_cam = transform_points(T_cam_radar, xyz_radar_m)
     depth = points_cam[:, 2]
-    valid = depth > 1e-3
+    valid = depth > _MIN_DEPTH_M
     pixels = np.zeros((len(depth), 2))
     if valid.any():
         front = points_cam[valid]
         # beyond ~70 deg off-axis a polynomial lens model can fold back into the image: refuse those rays
-        valid[np.flatnonzero(valid)] = np.hypot(front[:, 0], front[:, 1]) / front[:, 2] < 3.0
+        valid[np.flatnonzero(valid)] = np.hypot(front[:, 0], front[:, 1]) / front[:, 2] < _MAX_OFF_AXIS_TAN
     if valid.any():
-        projected, _ = cv2.projectPoints(points_cam[valid], np.zeros(3), np.zeros(3), camera_matrix, dist_coeffs)
-        pixels[valid] = projected.reshape(-1, 2)
+        pixels[valid] = camera.project(points_cam[valid])
     rounded = np.floor(pixels + 0.5).astype(np.int64)  # pixel (0, 0) is the centre of the top-left pixel
     valid &= (rounded[:, 0] >= 0) & (rounded[:, 0] < width) & (rounded[:, 1] >= 0) & (rounded[:, 1] < height)
     return rounded, depth, valid

@@ -1,9 +1,13 @@
-"""Whole-dataset labeling, evaluation and ablation; a bad frame is recorded and skipped, never fatal."""
+"""Whole-source labeling, evaluation and ablation.
+
+A frame whose data are bad (unreadable points, masks of the wrong size, ...) is recorded with its reason
+and skipped; the rest are processed. Problems with the whole input (no frames, no masks folder) stop
+the batch with a CaalError.
+"""
 
 from __future__ import annotations
 
 import json
-import re
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -11,16 +15,18 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from caal.config import PRESETS, LabelingConfig, apply_overrides
+from caal.config import LabelingConfig, apply_overrides
 from caal.errors import CaalError
 from caal.io.atomic import write_text_atomic
-from caal.io.datasets import RadarFrame, open_dataset
-from caal.io.labels import read_label_file, sidecar, write_classes_json, write_label_file
+from caal.io.labels import classes_json_text, read_label_file, sidecar, write_label_file
 from caal.io.masks import read_frame_masks
-from caal.labeling.pipeline import label_frame
+from caal.labeling.classes import ClassMap
+from caal.labeling.methods import LABELING_METHODS
 from caal.metrics import LabelingScores
+from caal.model import LabelingFrame
 
-_LABEL_RE = re.compile(r'"label"\s*:\s*"((?:[^"\\]|\\.)*)"')
+#: frames per job handed to a worker: large enough to amortise the hand-over, small enough to balance
+_MAX_CHUNK = 64
 
 
 @dataclass
@@ -29,36 +35,46 @@ class BatchReport:
     failed: dict[str, str] = field(default_factory=dict)
 
 
-def collect_class_ids(masks_dir: Path, frame_ids: list[str]) -> dict[str, int]:
-    """Class name -> id (1..K, sorted names) over every frame's masks; a cheap text scan, no JSON parse."""
-    names: set[str] = set()
-    for frame_id in frame_ids:
-        path = masks_dir / f"{frame_id}.json"
-        try:
-            names.update(json.loads(f'"{m}"') for m in _LABEL_RE.findall(path.read_text(encoding="utf-8")))
-        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
-            continue  # the frame itself will report the problem
-    return {name: k for k, name in enumerate(sorted(names), start=1)}
-
-
-def boxes_truth(frame: RadarFrame, margin_m: float) -> np.ndarray:
+def boxes_truth(frame: LabelingFrame, margin_m: float) -> np.ndarray:
     """Truth instance per point (N,) from the frame's 3D boxes: inside box k (grown by margin) -> k + 1."""
     truth = np.zeros(frame.num_points, dtype=np.int64)
     for k, box in enumerate(frame.boxes):
-        inside = box.contains(frame.xyz_radar_m, margin_m) & (truth == 0)
+        inside = box.contains(frame.scan.xyz_radar_m, margin_m) & (truth == 0)
         truth[inside] = k + 1
     return truth
 
 
-def _label_chunk(args) -> tuple[list[str], dict[str, str]]:
-    root, fmt, labels_dir, masks_dir, out_dir, config, class_ids, frame_ids = args
-    reader = open_dataset(root, fmt, labels_dir)
+def _chunks(items: list[str], workers: int) -> list[list[str]]:
+    size = max(1, min(_MAX_CHUNK, len(items) // (4 * max(workers, 1)) or 1))
+    return [items[i : i + size] for i in range(0, len(items), size)]
+
+
+def _run(function, jobs: list, workers: int):
+    """Results of ``function`` over ``jobs``, in a process pool when ``workers`` > 1."""
+    if workers > 1:
+        with ProcessPoolExecutor(workers) as pool:
+            yield from pool.map(function, jobs)
+    else:
+        yield from map(function, jobs)
+
+
+def _frame_ids(source) -> list[str]:
+    frame_ids = source.frame_ids()
+    if not frame_ids:
+        raise CaalError("no frames found", source.path)
+    return frame_ids
+
+
+def _label_chunk(job) -> tuple[list[str], dict[str, str]]:
+    source, masks_dir, out_dir, method_name, config, class_map, frame_ids = job
+    method = LABELING_METHODS.get(method_name)()
     done, failed = [], {}
-    for frame_id in frame_ids:
+    for frame_id, frame in source.read_frames(frame_ids):
         try:
-            frame = reader.read(frame_id)
-            masks = read_frame_masks(masks_dir, frame_id, frame.image_size)
-            labels = label_frame(frame, masks, config, class_ids)
+            if isinstance(frame, CaalError):
+                raise frame
+            masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size)
+            labels = method.label(frame, masks, config, class_map)
             write_label_file(Path(out_dir) / f"{frame_id}.label", labels.packed())
             write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(sidecar(labels, masks), indent=1) + "\n")
             done.append(frame_id)
@@ -67,91 +83,68 @@ def _label_chunk(args) -> tuple[list[str], dict[str, str]]:
     return done, failed
 
 
-def _chunks(items: list[str], size: int) -> list[list[str]]:
-    return [items[i : i + size] for i in range(0, len(items), size)]
-
-
 def label_dataset(
-    root: str | Path,
-    fmt: str,
+    source,
     masks_dir: str | Path,
     out_dir: str | Path,
     config: LabelingConfig,
     workers: int = 1,
     progress: bool = True,
-    labels_dir: str | Path | None = None,
+    method: str = "paper",
+    class_map: ClassMap | None = None,
 ) -> BatchReport:
-    """Label every frame; writes ``<id>.label``, ``<id>.json`` sidecars and ``classes.json`` into ``out_dir``."""
-    reader = open_dataset(root, fmt, labels_dir)
+    """Label every frame of ``source`` (a :class:`caal.sources.base.Source`) from ``masks_dir``.
+
+    Writes ``<frame_id>.label``, ``<frame_id>.json`` sidecars and ``classes.json`` (the class map's
+    fixed ids) into ``out_dir``; the masks of a frame are ``masks_dir/<image_id>.json``.
+    """
     masks_dir, out_dir = Path(masks_dir), Path(out_dir)
     if not masks_dir.is_dir():
         raise CaalError("masks folder not found", masks_dir)
-    frame_ids = reader.frame_ids()
-    if not frame_ids:
-        raise CaalError("no frames found", root)
-    class_ids = collect_class_ids(masks_dir, frame_ids)
+    class_map = class_map or ClassMap()
+    LABELING_METHODS.get(method)
+    frame_ids = _frame_ids(source)
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_classes_json(out_dir / "classes.json", class_ids)
+    write_text_atomic(out_dir / "classes.json", classes_json_text(class_map.names_by_id()))
     report = BatchReport()
-    chunk_size = max(1, min(64, len(frame_ids) // (4 * max(workers, 1)) or 1))
-    jobs = [(str(root), fmt, labels_dir, str(masks_dir), str(out_dir), config, class_ids, chunk) for chunk in _chunks(frame_ids, chunk_size)]
+    jobs = [(source, str(masks_dir), str(out_dir), method, config, class_map, chunk) for chunk in _chunks(frame_ids, workers)]
     with tqdm(total=len(frame_ids), desc="label", unit="frame", disable=None if progress else True, leave=False) as bar:
-        if workers > 1:
-            with ProcessPoolExecutor(workers) as pool:
-                for done, failed in pool.map(_label_chunk, jobs):
-                    report.done += done
-                    report.failed.update(failed)
-                    bar.update(len(done) + len(failed))
-        else:
-            for job in jobs:
-                done, failed = _label_chunk(job)
-                report.done += done
-                report.failed.update(failed)
-                bar.update(len(done) + len(failed))
+        for done, failed in _run(_label_chunk, jobs, workers):
+            report.done += done
+            report.failed.update(failed)
+            bar.update(len(done) + len(failed))
     return report
 
 
-def _truth_for(frame: RadarFrame, truth_dir: Path | None, margin_m: float) -> np.ndarray:
+def _truth_for(frame: LabelingFrame, truth_dir: Path | None, margin_m: float) -> np.ndarray:
     if truth_dir is not None:
         _, instance = read_label_file(truth_dir / f"{frame.frame_id}.label", frame.num_points)
         return instance.astype(np.int64)
     return boxes_truth(frame, margin_m)
 
 
-def _ablate_chunk(args):
-    root, fmt, labels_dir, masks_dir, truth_dir, margin_m, configs, frame_ids = args
-    reader = open_dataset(root, fmt, labels_dir)
+def _ablate_chunk(job):
+    source, masks_dir, truth_dir, margin_m, method_name, configs, frame_ids = job
+    method = LABELING_METHODS.get(method_name)()
     scores = {name: LabelingScores() for name in configs}
     failed = {}
-    class_ids = {}
-    for frame_id in frame_ids:
+    class_map = ClassMap()
+    for frame_id, frame in source.read_frames(frame_ids):
         try:
-            frame = reader.read(frame_id)
-            masks = read_frame_masks(masks_dir, frame_id, frame.image_size)
+            if isinstance(frame, CaalError):
+                raise frame
+            masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size)
             truth = _truth_for(frame, None if truth_dir is None else Path(truth_dir), margin_m)
-            for label in masks.labels:
-                class_ids.setdefault(label, len(class_ids) + 1)
             for name, config in configs.items():
-                labels = label_frame(frame, masks, config, class_ids)
+                labels = method.label(frame, masks, config, class_map)
                 scores[name].add(labels.instance_id.astype(np.int64), truth, labels.valid)
         except CaalError as exc:
             failed[frame_id] = str(exc)
     return scores, failed
 
 
-def _merge(total: LabelingScores, part: LabelingScores) -> None:
-    total.correct += part.correct
-    total.correct_objects += part.correct_objects
-    total.annotated += part.annotated
-    total.predicted += part.predicted
-    total.truth += part.truth
-    total.true_instances += part.true_instances
-    total.ious += part.ious
-
-
 def ablate(
-    root: str | Path,
-    fmt: str,
+    source,
     masks_dir: str | Path,
     truth_dir: str | Path | None = None,
     base: LabelingConfig | None = None,
@@ -159,27 +152,24 @@ def ablate(
     box_margin_m: float = 0.25,
     workers: int = 1,
     progress: bool = True,
-    labels_dir: str | Path | None = None,
+    method: str = "paper",
 ) -> tuple[dict[str, dict], BatchReport]:
-    """Scores of each Table IV preset on one dataset (frames read once, every preset run on each)."""
-    base = base or LabelingConfig()
-    presets = presets or list(PRESETS)
-    configs = {name: apply_overrides(base, PRESETS[name], f"preset {name}") for name in presets}
-    reader = open_dataset(root, fmt, labels_dir)
-    frame_ids = reader.frame_ids()
-    if not frame_ids:
-        raise CaalError("no frames found", root)
+    """Scores of each of the method's presets (default: all of them) on one source; frames read once."""
+    labeling = LABELING_METHODS.get(method)()
+    base = base or labeling.config()
+    presets = presets or list(labeling.presets)
+    configs = {name: apply_overrides(base, labeling.presets[name], f"preset {name}") for name in presets}
+    frame_ids = _frame_ids(source)
     totals = {name: LabelingScores() for name in presets}
     report = BatchReport()
     jobs = [
-        (str(root), fmt, labels_dir, str(masks_dir), None if truth_dir is None else str(truth_dir), box_margin_m, configs, chunk)
-        for chunk in _chunks(frame_ids, max(1, min(50, len(frame_ids) // (4 * max(workers, 1)) or 1)))
+        (source, str(masks_dir), None if truth_dir is None else str(truth_dir), box_margin_m, method, configs, chunk)
+        for chunk in _chunks(frame_ids, workers)
     ]
     with tqdm(total=len(frame_ids), desc="ablate", unit="frame", disable=None if progress else True, leave=False) as bar:
-        results = ProcessPoolExecutor(workers).map(_ablate_chunk, jobs) if workers > 1 else map(_ablate_chunk, jobs)
-        for (scores, failed), job in zip(results, jobs):
+        for (scores, failed), job in zip(_run(_ablate_chunk, jobs, workers), jobs):
             for name in presets:
-                _merge(totals[name], scores[name])
+                totals[name].merge(scores[name])
             report.failed.update(failed)
             report.done += [f for f in job[-1] if f not in failed]
             bar.update(len(job[-1]))
@@ -188,35 +178,33 @@ def ablate(
 
 def evaluate_labels(
     pred_dir: str | Path,
-    root: str | Path,
-    fmt: str,
+    source,
     truth_dir: str | Path | None = None,
     box_margin_m: float = 0.25,
-    labels_dir: str | Path | None = None,
     masks_dir: str | Path | None = None,
 ) -> tuple[dict, BatchReport]:
-    """Score written ``.label`` files against per-point truth (``truth_dir``) or the dataset's boxes.
+    """Score written ``.label`` files against per-point truth (``truth_dir``) or the source's boxes.
 
     Points are scored when they project into the image; its size comes from the frame's image or, for
     frames without one, from ``masks_dir``. With neither, every point is scored.
     """
     from caal.labeling.association import project_to_image
 
-    reader = open_dataset(root, fmt, labels_dir)
     scores = LabelingScores()
     report = BatchReport()
-    for frame_id in reader.frame_ids():
+    for frame_id, frame in source.read_frames(_frame_ids(source)):
         try:
-            frame = reader.read(frame_id)
+            if isinstance(frame, CaalError):
+                raise frame
             _, pred = read_label_file(Path(pred_dir) / f"{frame_id}.label", frame.num_points)
             truth = _truth_for(frame, None if truth_dir is None else Path(truth_dir), box_margin_m)
             in_image = None
             size = frame.image_size
             if size is None and masks_dir is not None:
-                height, width = read_frame_masks(masks_dir, frame_id).size
+                height, width = read_frame_masks(masks_dir, frame.image_id).size
                 size = (width, height) if width else None
             if size is not None:
-                _, _, in_image = project_to_image(frame.xyz_radar_m, frame.T_cam_radar, frame.camera_matrix, frame.dist_coeffs, size)
+                _, _, in_image = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, size)
             scores.add(pred.astype(np.int64), truth, in_image)
             report.done.append(frame_id)
         except CaalError as exc:

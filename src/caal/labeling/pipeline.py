@@ -8,8 +8,10 @@ import numpy as np
 
 from caal.config import LabelingConfig
 from caal.errors import CaalError
-from caal.io.datasets import RadarFrame
+from caal.io.labels import pack_labels
 from caal.io.masks import InstanceMasks
+from caal.labeling.classes import ClassMap
+from caal.model import LabelingFrame
 from caal.labeling.association import coarse_association, project_to_image
 from caal.labeling.refinement import complete_points, filter_outliers
 
@@ -39,38 +41,41 @@ class FrameLabels:
 
     def packed(self) -> np.ndarray:
         """SemanticKITTI uint32 per point: class id in the lower 16 bits, instance id in the upper."""
-        return (self.instance_id.astype(np.uint32) << 16) | self.class_id.astype(np.uint32)
+        return pack_labels(self.class_id, self.instance_id)
 
 
-def label_frame(frame: RadarFrame, masks: InstanceMasks, config: LabelingConfig, class_ids: dict[str, int]) -> FrameLabels:
-    """Label one frame's radar points from its instance masks.
+def label_frame(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConfig, class_map: ClassMap) -> FrameLabels:
+    """Label one frame's radar points from its instance masks (the paper's method, Algorithm 3).
 
     The image size comes from the masks (checked against the frame's image when it has one).
+    Projection uses the rig's full camera model, distortion included.
     """
     height, width = masks.size
     if frame.image_size is not None and len(masks) and tuple(frame.image_size) != (width, height):
         raise CaalError(f"masks are {width}x{height} but the image is {frame.image_size[0]}x{frame.image_size[1]}", masks.source)
     if len(masks) == 0 and frame.image_size is not None:
         width, height = frame.image_size
-    count = frame.num_points
-    velocity = frame.velocity_compensated_mps if (config.use_compensated_velocity and frame.velocity_compensated_mps is not None) else frame.velocity_mps
-    pixels, depth, valid = project_to_image(frame.xyz_radar_m, frame.T_cam_radar, frame.camera_matrix, frame.dist_coeffs, (width, height))
+    scan = frame.scan
+    count = scan.num_points
+    velocity = scan.velocity_or_zero(compensated=config.use_compensated_velocity)
+    strength = scan.strength_or_zero()
+    pixels, depth, valid = project_to_image(scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
     membership = np.zeros((count, len(masks)), dtype=bool)
     if len(masks) and valid.any():
         membership[valid] = masks.lookup(pixels[valid, 0], pixels[valid, 1])
     coarse = coarse_association(membership, masks.scores, valid)
-    keep = filter_outliers(coarse, depth, frame.rcs_dbsm, velocity, config.filter)
+    keep = filter_outliers(coarse, depth, strength, velocity, config.filter)
     refined = np.where(keep, coarse, -1)
     removed = (coarse >= 0) & ~keep
     final = refined
     if config.completion.enabled:
-        final = complete_points(refined, (coarse < 0), frame.xyz_radar_m, frame.rcs_dbsm, velocity, config.completion)
+        final = complete_points(refined, (coarse < 0), scan.xyz_radar_m, strength, velocity, config.completion)
     stage = np.where(final >= 0, np.where(refined >= 0, STAGE_COARSE, STAGE_COMPLETED), STAGE_NONE).astype(np.uint8)
     labelled = final >= 0
     instance_id = np.zeros(count, dtype=np.uint16)
     class_id = np.zeros(count, dtype=np.uint16)
     if len(masks):
-        mask_class = np.array([class_ids[label] for label in masks.labels], dtype=np.uint16)
+        mask_class = class_map.class_ids(masks.labels)
         instance_id[labelled] = masks.ids[final[labelled]]
         class_id[labelled] = mask_class[final[labelled]]
     return FrameLabels(final, instance_id, class_id, stage, removed, valid)

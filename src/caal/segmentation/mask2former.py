@@ -66,24 +66,36 @@ class Mask2FormerSegmenter:
         return encode_masks_json(masks, range(1, len(masks) + 1), labels, scores)
 
 
-def segment_folder(images_dir: str | Path, model_dir: str | Path, out_dir: str | Path, threshold: float = 0.5, device: str = "cpu", progress: bool = True):
-    """Segment every image of ``images_dir`` into ``out_dir/<stem>.json``; undecodable images are skipped."""
+def segment_images(images, model_dir: str | Path, out_dir: str | Path, threshold: float = 0.5, device: str = "cpu", progress: bool = True, total: int | None = None):
+    """Segment every :class:`~caal.model.CameraImage` into ``out_dir/<image.frame_id>.json``.
+
+    Images that cannot be decoded are skipped and reported.
+    """
     from caal.labeling.batch import BatchReport
 
-    images_dir, out_dir = Path(images_dir), Path(out_dir)
+    out_dir = Path(out_dir)
+    segmenter = Mask2FormerSegmenter(model_dir, device, threshold)
+    report = BatchReport()
+    for image in tqdm(images, total=total, desc="segment", unit="image", disable=None if progress else True, leave=False):
+        try:
+            bgr = image.bgr()
+        except CaalError as exc:
+            report.failed[image.frame_id] = str(exc)
+            continue
+        entries = segmenter.segment(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
+        write_text_atomic(out_dir / f"{image.frame_id}.json", json.dumps(entries))
+        report.done.append(image.frame_id)
+    return report
+
+
+def folder_images(images_dir: str | Path) -> list:
+    """The .jpg/.png images of a plain folder, as :class:`~caal.model.CameraImage` named by file stem."""
+    from caal.model import CameraImage
+
+    images_dir = Path(images_dir)
     if not images_dir.is_dir():
         raise CaalError("images folder not found", images_dir)
     images = sorted(p for p in images_dir.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES)
     if not images:
         raise CaalError("no .jpg/.png images", images_dir)
-    segmenter = Mask2FormerSegmenter(model_dir, device, threshold)
-    report = BatchReport()
-    for path in tqdm(images, desc="segment", unit="image", disable=None if progress else True, leave=False):
-        bgr = cv2.imread(str(path), cv2.IMREAD_COLOR)
-        if bgr is None:
-            report.failed[path.stem] = f"{path}: image cannot be decoded"
-            continue
-        entries = segmenter.segment(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-        write_text_atomic(out_dir / f"{path.stem}.json", json.dumps(entries))
-        report.done.append(path.stem)
-    return report
+    return [CameraImage(p.stem, None, path=p) for p in images]

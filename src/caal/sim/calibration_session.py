@@ -15,7 +15,9 @@ from caal.geometry import matrix_to_rvec
 from caal.io.atomic import staging_folder
 from caal.io.camera_info import write_camera_info
 from caal.io.extrinsics import read_extrinsics_yaml
+from caal.io.radar_csv import radar_csv_text
 from caal.io.target import TargetSpec, write_target
+from caal.model import RadarScan
 from caal.sim.camera_render import SceneRenderer
 from caal.sim.radar_scene import SceneOptions, make_static_scene, simulate_radar_frame
 from caal.sim.rig import CameraSpec, RadarSpec, make_rig
@@ -47,8 +49,9 @@ def _floats(array) -> list:
 
 
 def _write_radar_csv(path: Path, frame: np.ndarray) -> None:
-    header = "range_m,azimuth_rad,elevation_rad,velocity_mps,rcs_dbsm"
-    np.savetxt(path, frame, delimiter=",", header=header, comments="", fmt="%.6f")
+    """A simulated frame (N, 5) range, azimuth, elevation, velocity, RCS as the session's CSV (micro-unit precision)."""
+    scan = RadarScan.from_spherical(path.stem, int(path.stem), frame[:, :3], velocity_mps=frame[:, 3], strength=frame[:, 4], strength_kind="rcs_dbsm")
+    path.write_text(radar_csv_text(scan, fmt="%.6f"))
 
 
 def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: SessionSpec | None = None, progress: bool = True) -> dict:

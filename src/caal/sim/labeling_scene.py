@@ -19,11 +19,18 @@ import cv2
 import numpy as np
 from tqdm import tqdm
 
+from caal.geometry import make_transform, rvec_to_matrix
 from caal.io.atomic import staging_folder
-from caal.geometry import make_transform, project_points, rvec_to_matrix, transform_points
 from caal.io.boxes import Box3D
+from caal.io.kitti import kitti_calib_text
+from caal.io.labels import pack_labels
 from caal.io.masks import encode_masks_json
+from caal.model import CameraModel
+from caal.segmentation.box_masks import paint_box_hulls
 from caal.sim.rig import R_CAM_RADAR_NOMINAL
+
+#: objects with a corner nearer the camera than this get no mask (they straddle the image plane), m
+_MIN_CORNER_DEPTH_M = 0.5
 
 # class name (as a COCO-trained Mask2Former says it), size l w h [m], per-point RCS mean/sigma [dBsm],
 # expected returns at 10 m, probability of moving, speed range [m/s], Doppler spread sigma [m/s]
@@ -217,15 +224,8 @@ def simulate_frame(rng: np.random.Generator, spec: LabelingSceneSpec, T_cam_rada
 def _render_masks(objects, T_cam_radar, camera_matrix, spec: LabelingSceneSpec, rng):
     """Instance masks: silhouettes with occlusion (painter's order), then realistic segmentation errors."""
     width, height = spec.image_size
-    id_map = np.zeros((height, width), np.int32)
-    order = sorted(objects, key=lambda o: -np.linalg.norm(o.box.center_m))  # far first, near paints over
-    for obj in order:
-        corners_cam = transform_points(T_cam_radar, obj.box.corners())
-        if np.any(corners_cam[:, 2] < 0.5):
-            continue
-        pixels = project_points(corners_cam, camera_matrix, np.zeros(5))
-        hull = cv2.convexHull(np.round(pixels * 4).astype(np.int32))
-        cv2.fillConvexPoly(id_map, hull, obj.instance_id, lineType=cv2.LINE_8, shift=2)
+    camera = CameraModel(camera_matrix, np.zeros(5), width, height)
+    id_map = paint_box_hulls([o.box for o in objects], [o.instance_id for o in objects], T_cam_radar, camera.project, spec.image_size, _MIN_CORNER_DEPTH_M)
     masks, ids, labels, scores = [], [], [], []
     next_id = 1
     for obj in objects:
@@ -256,12 +256,6 @@ def _render_masks(objects, T_cam_radar, camera_matrix, spec: LabelingSceneSpec, 
         scores.append(float(rng.uniform(0.3, 0.7)))
         next_id += 1
     return encode_masks_json(masks, ids, labels, scores)
-
-
-def _kitti_calib_text(camera_matrix: np.ndarray, T_cam_radar: np.ndarray) -> str:
-    from caal.io.extrinsics import kitti_calib_text
-
-    return kitti_calib_text(camera_matrix, T_cam_radar)
 
 
 def _kitti_label_rows(objects: list[SceneObject], T_cam_radar: np.ndarray) -> str:
@@ -296,7 +290,7 @@ def simulate_labeling_dataset(out_dir: str | Path, seed: int = 0, spec: Labeling
     with staging_folder(out_dir) as staging:
         for sub in ("velodyne", "calib", "label_2", "masks", "truth"):
             (staging / sub).mkdir()
-        calib_text = _kitti_calib_text(camera_matrix, T_calibrated)
+        calib_text = kitti_calib_text(camera_matrix, T_calibrated)
         for index in tqdm(range(spec.num_frames), desc="simulate", unit="frame", disable=None if progress else True, leave=False):
             frame_id = f"{index:05d}"
             columns, instance, class_index, objects, masks = simulate_frame(rng, spec, T_true, camera_matrix)
@@ -304,8 +298,7 @@ def simulate_labeling_dataset(out_dir: str | Path, seed: int = 0, spec: Labeling
             (staging / "calib" / f"{frame_id}.txt").write_text(calib_text)
             (staging / "label_2" / f"{frame_id}.txt").write_text(_kitti_label_rows(objects, T_true))
             (staging / "masks" / f"{frame_id}.json").write_text(json.dumps(masks))
-            packed = (instance.astype(np.uint32) << 16) | class_index.astype(np.uint32)
-            packed.astype("<u4").tofile(staging / "truth" / f"{frame_id}.label")
+            pack_labels(class_index, instance).astype("<u4").tofile(staging / "truth" / f"{frame_id}.label")
         classes = {"0": "unlabeled"} | {str(i + 1): name for i, name in enumerate(CLASS_NAMES)}
         (staging / "truth" / "classes.json").write_text(json.dumps(classes, indent=2) + "\n")
         (staging / "truth_calibration.json").write_text(

@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from caal.geometry import make_transform, rvec_to_matrix
-from caal.io.camera_info import CameraModel
+from caal.model import CameraModel
 
 #: radar axes (x fwd, y left, z up) expressed in camera axes (x right, y down, z fwd)
 R_CAM_RADAR_NOMINAL = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])

@@ -1,0 +1,201 @@
+"""Per-pose features: the frames of a static pose in, chessboard corners and reflector points out.
+
+``extract_first_frames`` is the paper's rule (first image, the radar scan nearest to it);
+``extract_all_frames`` detects the board in every chosen image and the reflector in every scan and
+fuses them (method "ml"). Unreadable data raise CaalError (the session is broken); a feature that is not
+found only marks the pose as skipped.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from caal.calibration import FeatureNotFound
+from caal.calibration.camera_features import ChessboardDetection, detect_chessboard
+from caal.calibration.ml import FusedPose, board_pose, fuse_corners, fuse_radar
+from caal.calibration.radar_features import ReflectorDetection, extract_reflector, filter_points
+from caal.config import CalibrationConfig
+from caal.errors import CaalError
+from caal.io.target import TargetSpec
+from caal.model import CameraImage, CameraModel, RadarScan
+
+
+@dataclass
+class PoseFrames:
+    """The frames of one static target pose, in time order.
+
+    Attributes
+    ----------
+    pose_id : from poses.csv, or 000, 001, ... for windows found from the data
+    images, scans : the images and radar scans chosen in the window
+    start_ns, end_ns : the window
+    found : True when the window was found from the data (not given in poses.csv)
+    problem : why the pose cannot be used (set while collecting frames), None when it can
+    """
+
+    pose_id: str
+    images: list[CameraImage] = field(default_factory=list)
+    scans: list[RadarScan] = field(default_factory=list)
+    start_ns: int | None = None
+    end_ns: int | None = None
+    found: bool = False
+    problem: str | None = None
+
+    @property
+    def image_stamps_ns(self) -> list[int]:
+        return [image.stamp_ns for image in self.images]
+
+    @property
+    def radar_stamps_ns(self) -> list[int]:
+        return [scan.stamp_ns for scan in self.scans]
+
+
+@dataclass
+class CalibrationSession:
+    """Everything a calibration method sees: the rig's camera, the board and the poses' frames."""
+
+    root: object
+    camera: CameraModel
+    target: TargetSpec
+    poses: list[PoseFrames]
+
+
+@dataclass
+class PoseObservation:
+    """What one pose contributed (features found), or why it could not."""
+
+    pose: PoseFrames
+    #: the image and scan shown in reports (the first whose feature was found)
+    image: CameraImage | None = None
+    radar_scan: RadarScan | None = None
+    chessboard: ChessboardDetection | None = None
+    reflector: ReflectorDetection | None = None
+    #: (N, 5) range_m, azimuth_rad, elevation_rad, velocity_mps, RCS of ``radar_scan``
+    radar_frame: np.ndarray | None = None
+    reason: str | None = None
+    residual_px: np.ndarray | None = None
+    #: the correspondence the solver used: image point (2,) px and radar point (3,) m
+    image_point_px: np.ndarray | None = None
+    radar_point_m: np.ndarray | None = None
+    #: all frames of the pose fused (method "ml")
+    fused: FusedPose | None = None
+    #: why no radar scan of the pose gave a reflector cluster (method "ml" still tries to re-associate)
+    radar_problem: str | None = None
+
+    @property
+    def usable(self) -> bool:
+        return self.reason is None and self.image_point_px is not None and self.radar_point_m is not None
+
+
+def decode_gray(image: CameraImage, camera: CameraModel, timings: dict) -> np.ndarray:
+    """The image as 8-bit gray (H, W), checked against the camera model's size; decode time counted."""
+    start = time.perf_counter()
+    gray = image.gray()
+    timings["decode"] += time.perf_counter() - start
+    if gray.shape != (camera.height_px, camera.width_px):
+        raise CaalError(f"image is {gray.shape[1]}x{gray.shape[0]}, the camera model says {camera.width_px}x{camera.height_px}", image.where)
+    return gray
+
+
+def _nearest_scan(pose: PoseFrames, stamp_ns: int) -> RadarScan:
+    offsets = np.abs(np.asarray(pose.radar_stamps_ns, dtype=np.int64) - stamp_ns)
+    return pose.scans[int(np.argmin(offsets))]
+
+
+def extract_first_frames(pose: PoseFrames, session: CalibrationSession, config: CalibrationConfig, timings: dict) -> PoseObservation:
+    """Features of one pose with the paper's rule: its first image and the radar scan nearest to it."""
+    obs = PoseObservation(pose)
+    if pose.problem:
+        obs.reason = pose.problem
+        return obs
+    obs.image = pose.images[0]
+    obs.radar_scan = _nearest_scan(pose, pose.image_stamps_ns[0])
+    gray = decode_gray(obs.image, session.camera, timings)
+    obs.radar_frame = obs.radar_scan.calibration_columns()
+    try:
+        start = time.perf_counter()
+        obs.chessboard = detect_chessboard(gray, session.target.inner_corners, config.camera)
+        timings["corners"] += time.perf_counter() - start
+        start = time.perf_counter()
+        obs.reflector = extract_reflector(obs.radar_frame, config.radar)
+        timings["radar"] += time.perf_counter() - start
+    except FeatureNotFound as exc:
+        timings["corners" if obs.chessboard is None else "radar"] += time.perf_counter() - start
+        obs.reason = exc.reason
+        return obs
+    obs.image_point_px = obs.chessboard.center_px
+    obs.radar_point_m = obs.reflector.point_radar_m
+    return obs
+
+
+def corner_disagreement_px(detections: list[np.ndarray], fused: np.ndarray) -> float:
+    """Largest median corner distance (px) between one image's corners and the fused corners."""
+    worst = 0.0
+    for corners in detections:
+        if np.linalg.norm(corners[0] - fused[0]) > np.linalg.norm(corners[-1] - fused[0]):
+            corners = corners[::-1]
+        worst = max(worst, float(np.median(np.linalg.norm(corners - fused, axis=1))))
+    return worst
+
+
+def extract_all_frames(pose: PoseFrames, session: CalibrationSession, config: CalibrationConfig, timings: dict) -> PoseObservation:
+    """Features of every chosen image and radar scan of a pose, fused (method "ml")."""
+    obs = PoseObservation(pose)
+    if pose.problem:
+        obs.reason = pose.problem
+        return obs
+    detections, reasons = [], []
+    for image in pose.images:
+        gray = decode_gray(image, session.camera, timings)
+        start = time.perf_counter()
+        try:
+            detection = detect_chessboard(gray, session.target.inner_corners, config.camera)
+            detections.append(detection)
+            if obs.chessboard is None:
+                obs.chessboard, obs.image = detection, image
+        except FeatureNotFound as exc:
+            reasons.append(exc.reason)
+        timings["corners"] += time.perf_counter() - start
+    points, detections_per_frame = [], []
+    for scan in pose.scans:
+        start = time.perf_counter()
+        frame = scan.calibration_columns()
+        if obs.radar_frame is None:
+            obs.radar_scan, obs.radar_frame = scan, frame
+        # static detections in range, any RCS: the ML method re-picks the reflector among them once the
+        # camera predicts where it is
+        static = filter_points(frame, replace(config.radar, rcs_min_dbsm=-np.inf))
+        detections_per_frame.append(frame[static][:, [0, 1, 2, 4]])
+        try:
+            reflector = extract_reflector(frame, config.radar)
+            points.append(reflector.point_radar_m)
+            if obs.reflector is None:
+                obs.reflector, obs.radar_scan, obs.radar_frame = reflector, scan, frame
+        except FeatureNotFound as exc:
+            reasons.append(exc.reason)
+        timings["radar"] += time.perf_counter() - start
+    if not detections:
+        obs.reason = reasons[0] if reasons else "no features"
+        return obs
+    if not points and not any(len(d) for d in detections_per_frame):
+        obs.reason = reasons[0] if reasons else "no radar scan"
+        return obs
+    camera = session.camera
+    corners = fuse_corners([d.corners_px for d in detections])
+    if pose.found and len(detections) > 1:
+        moved = corner_disagreement_px([d.corners_px for d in detections], corners)
+        if moved > config.windows.corner_stability_px:
+            obs.reason = f"the board moved during the window (its corners differ by {moved:.1f} px between images)"
+            return obs
+    if points:
+        radar_spherical, frames = fuse_radar(np.array(points), config.robust.frame_consensus_m)
+    else:
+        # no scan had a reflector cluster (weak reflector): the camera-guided re-association may find it
+        radar_spherical, frames = np.full(3, np.nan), np.zeros((0, 3))
+        obs.radar_problem = reasons[0] if reasons else "no reflector cluster"
+    T_cam_board = board_pose(corners, session.target.corner_grid_board_m(), camera.camera_matrix, camera.dist_coeffs)
+    obs.fused = FusedPose(corners, len(detections), radar_spherical, frames, T_cam_board, detections_per_frame)
+    return obs

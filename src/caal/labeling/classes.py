@@ -1,0 +1,98 @@
+"""The class map: segmenter labels -> caal's classes, with fixed ids (``classes.json``).
+
+The ids are the same for every run and batch. A mask label is looked up case-insensitively (``_`` and
+``-`` read as spaces) among the aliases; a label the map does not know keeps its instance under class
+``other``. ``caal label --classes FILE`` replaces the map with a YAML or JSON file::
+
+    classes: [car, pedestrian, cyclist, truck]     # ids 1, 2, 3, 4; "other" is appended when missing
+    aliases: {person: pedestrian, bicycle: cyclist, van: car}
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from caal.errors import CaalError
+
+OTHER = "other"
+DEFAULT_CLASSES = ("car", "pedestrian", "cyclist", "truck", "bus", "motorcycle", OTHER)
+#: COCO thing classes (Mask2Former), View-of-Delft, Astyx and aiMotive names -> caal classes
+DEFAULT_ALIASES = {
+    "person": "pedestrian",
+    "people": "pedestrian",
+    "bicycle": "cyclist",
+    "bicyclist": "cyclist",
+    "rider": "cyclist",
+    "van": "car",
+    "suv": "car",
+    "trailer": "truck",
+    "motorbike": "motorcycle",
+    "motor": "motorcycle",
+    "motorcyclist": "motorcycle",
+    "moped scooter": "motorcycle",
+    "scooter": "motorcycle",
+}
+
+
+def normalise(label: str) -> str:
+    return " ".join(str(label).lower().replace("_", " ").replace("-", " ").split())
+
+
+@dataclass
+class ClassMap:
+    """Class names (id = position + 1; 0 is unlabeled) and label aliases.
+
+    Attributes
+    ----------
+    classes : class names in id order, ``other`` among them
+    aliases : normalised segmenter label -> class name
+    """
+
+    classes: list[str] = field(default_factory=lambda: list(DEFAULT_CLASSES))
+    aliases: dict[str, str] = field(default_factory=lambda: dict(DEFAULT_ALIASES))
+
+    def __post_init__(self):
+        self.classes = [normalise(c) for c in self.classes]
+        if OTHER not in self.classes:
+            self.classes.append(OTHER)
+        self._ids = {name: k for k, name in enumerate(self.classes, start=1)}
+        self.aliases = {normalise(k): normalise(v) for k, v in self.aliases.items()}
+        unknown = sorted({v for v in self.aliases.values() if v not in self._ids})
+        if unknown:
+            raise CaalError(f"aliases map to classes that are not listed: {', '.join(unknown)}")
+
+    def class_id(self, label: str) -> int:
+        """The id of a segmenter label; unknown labels are ``other``."""
+        name = normalise(label)
+        name = self.aliases.get(name, name)
+        return self._ids.get(name, self._ids[OTHER])
+
+    def class_ids(self, labels: list[str]) -> np.ndarray:
+        """(M,) uint16 ids of M labels."""
+        return np.array([self.class_id(label) for label in labels], dtype=np.uint16)
+
+    def names_by_id(self) -> dict[int, str]:
+        """``{0: "unlabeled", 1: ..., K: ...}`` (``classes.json``)."""
+        return {0: "unlabeled"} | {k: name for name, k in self._ids.items()}
+
+
+def read_class_map(path: str | Path) -> ClassMap:
+    """A class map from YAML or JSON ``{classes: [...], aliases: {label: class}}``."""
+    from caal.io.yamlio import read_yaml_mapping
+
+    data = read_yaml_mapping(path)  # JSON is YAML
+    classes = data.get("classes")
+    aliases = data.get("aliases", {})
+    if not isinstance(classes, list) or not classes or not all(isinstance(c, str) and c.strip() for c in classes):
+        raise CaalError("'classes' must be a non-empty list of names", path)
+    if not isinstance(aliases, dict):
+        raise CaalError("'aliases' must map segmenter labels to class names", path)
+    if len({normalise(c) for c in classes}) != len(classes):
+        raise CaalError("class names repeat", path)
+    try:
+        return ClassMap(list(classes), {str(k): str(v) for k, v in aliases.items()})
+    except CaalError as exc:
+        raise CaalError(exc.reason, path) from exc

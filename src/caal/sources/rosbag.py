@@ -1,0 +1,322 @@
+"""ROS bags (``--format bag``): ROS 1 ``.bag``, ROS 2 folders and bare ``.db3`` / ``.mcap`` files.
+
+Read with the ``rosbags`` library, no ROS installation. Topics are named on the command line
+(``--image-topic``, ``--radar-topic``, ``--camera-info-topic``; each may be left out when the bag has
+exactly one topic of that kind). Images are ``sensor_msgs/Image`` or ``CompressedImage``; radar scans
+``sensor_msgs/PointCloud2`` (fields mapped by a driver layout, :mod:`caal.io.radar_layouts`) or
+``radar_msgs/RadarScan``; intrinsics come from a ``CameraInfo`` topic or ``--camera camera.yaml``.
+
+A frame id is the message's header stamp in integer nanoseconds. The bag is streamed: one pass indexes
+the stamps of the topics in use (header stamps, log times, image sizes), later passes read only the
+log-time ranges they need, so memory stays flat whatever the bag's size. A message that cannot be
+decoded is skipped and listed in :attr:`BagSource.skipped`; stamps that repeat or run backwards on a
+topic are an error (frame ids would collide).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterable, Iterator
+
+import numpy as np
+
+from caal.errors import CaalError
+from caal.io.radar_layouts import RadarLayout, resolve_layout
+from caal.io.ros_messages import (
+    CAMERA_INFO_TYPE,
+    IMAGE_TYPES,
+    RADAR_MSGS_DEFINITIONS,
+    RADAR_TYPES,
+    camera_from_message,
+    header_stamp_ns,
+    image_from_message,
+    radar_columns,
+    scan_from_message,
+)
+from caal.model import CameraImage, CameraModel, RadarScan
+from caal.sources import SOURCES
+from caal.sources.base import StreamSource
+
+BAG_SUFFIXES = (".bag", ".db3", ".mcap")
+#: log-time gap that splits a read of selected messages into separate range queries, ns
+_RANGE_SPLIT_NS = 2_000_000_000
+
+
+@dataclass
+class TopicIndex:
+    """What one pass over a topic learnt: per message (log order) its header stamp, log time, image size."""
+
+    topic: str
+    msgtype: str
+    stamps_ns: np.ndarray
+    log_times_ns: np.ndarray
+    sizes: np.ndarray | None = None  # (M, 2) width, height for image topics
+
+    def log_time(self, stamp_ns: int) -> int:
+        return int(self.log_times_ns[np.searchsorted(self.stamps_ns, stamp_ns)])
+
+
+def _register_msg_files(typestore, paths: list[Path]) -> None:
+    """Register message types from ``.msg`` files (``<pkg>/msg/<Name>.msg``) or folders of them."""
+    from rosbags.typesys import get_types_from_msg
+
+    types = {}
+    for name, text in RADAR_MSGS_DEFINITIONS.items():
+        if name not in typestore.types:
+            types.update(get_types_from_msg(text, name))
+    for path in paths:
+        path = Path(path)
+        files = sorted(path.rglob("*.msg")) if path.is_dir() else [path]
+        if not files:
+            raise CaalError("no .msg files", path)
+        for file in files:
+            if file.suffix != ".msg" or file.parent.name != "msg":
+                raise CaalError("a message definition must be <package>/msg/<Name>.msg", file)
+            try:
+                types.update(get_types_from_msg(file.read_text(encoding="utf-8"), f"{file.parent.parent.name}/msg/{file.stem}"))
+            except OSError as exc:
+                raise CaalError(f"cannot read: {exc.strerror}", file) from exc
+            except Exception as exc:  # rosbags' parser errors have no common base class
+                raise CaalError(f"not a valid message definition: {exc}", file) from exc
+    typestore.register(types)
+
+
+@SOURCES.register
+class BagSource(StreamSource):
+    name = "bag"
+    summary = "ROS 1 .bag, ROS 2 bag folder, or bare .db3 / .mcap file (topics: --image-topic, --radar-topic, --camera-info-topic)"
+    camera_hint = "the bag has no CameraInfo topic in use; pass --camera-info-topic TOPIC or --camera camera.yaml"
+    #: a bad message is skipped and reported, not fatal
+    skips_bad_messages = True
+
+    def __init__(self, path, options=None):
+        super().__init__(path, options)
+        if not self.path.exists():
+            raise CaalError("bag not found", self.path)
+        self._indexes: dict[str, TopicIndex] = {}
+        self._layout: RadarLayout | None = None
+        self._camera: CameraModel | None = None
+        self._topics: dict[str, str] | None = None
+
+    @classmethod
+    def detect(cls, path: Path) -> bool:
+        return (path.is_file() and path.suffix in BAG_SUFFIXES) or (path.is_dir() and (path / "metadata.yaml").exists())
+
+    def __getstate__(self):
+        state = dict(self.__dict__)
+        state.pop("_typestore_cache", None)
+        return state
+
+    # --- opening ------------------------------------------------------------------------------------
+    def _typestore(self):
+        if getattr(self, "_typestore_cache", None) is None:
+            from rosbags.typesys import Stores, get_typestore
+
+            typestore = get_typestore(Stores.LATEST)
+            _register_msg_files(typestore, self.options.msg_paths)
+            self._typestore_cache = typestore
+        return self._typestore_cache
+
+    def _open(self):
+        try:
+            from rosbags.highlevel import AnyReader
+        except ImportError as exc:  # pragma: no cover - rosbags is a core dependency
+            raise CaalError("reading bags needs the rosbags library: pip install rosbags") from exc
+        try:
+            reader = AnyReader([self.path], default_typestore=self._typestore())
+            reader.open()
+        except Exception as exc:  # rosbags raises many unrelated types for a file that is not a bag
+            raise CaalError(f"cannot open as a ROS bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", self.path) from exc
+        return reader
+
+    def topics(self) -> dict[str, str]:
+        """``{topic: message type}`` of the bag."""
+        if self._topics is None:
+            reader = self._open()
+            try:
+                self._topics = {c.topic: c.msgtype for c in reader.connections}
+            finally:
+                reader.close()
+        return self._topics
+
+    def _listing(self) -> str:
+        return ", ".join(f"{t} ({m.split('/')[-1]})" for t, m in sorted(self.topics().items())) or "none"
+
+    def _topic(self, kind: str) -> str | None:
+        """The topic of ``kind`` ("image", "radar", "camera_info"): the one named, else the only one of its type."""
+        named = {"image": self.options.image_topic, "radar": self.options.radar_topic, "camera_info": self.options.camera_info_topic}[kind]
+        types = {"image": IMAGE_TYPES, "radar": RADAR_TYPES, "camera_info": (CAMERA_INFO_TYPE,)}[kind]
+        topics = self.topics()
+        if named is not None:
+            if named not in topics:
+                raise CaalError(f"no topic {named} in the bag (topics: {self._listing()})", self.path)
+            # a radar topic may be a custom message type (registered from .msg text)
+            accepted = topics[named] in types or (kind == "radar" and topics[named] not in IMAGE_TYPES + (CAMERA_INFO_TYPE,))
+            if not accepted:
+                raise CaalError(f"topic {named} is a {topics[named]}, not {' or '.join(types)}", self.path)
+            return named
+        candidates = [t for t, m in topics.items() if m in types]
+        if len(candidates) == 1:
+            return candidates[0]
+        if kind == "camera_info":
+            return None
+        flag = {"image": "--image-topic", "radar": "--radar-topic"}[kind]
+        what = f"{len(candidates)} {kind} topics" if candidates else f"no {kind} topic"
+        raise CaalError(f"{flag} is needed: the bag has {what} (topics: {self._listing()})", self.path)
+
+    # --- streaming ---------------------------------------------------------------------------------
+    def _messages(self, topic: str, ranges: list[tuple[int, int]] | None = None) -> Iterator[tuple[int, object | None, str | None]]:
+        """``(log_time, message or None, error or None)`` of ``topic``, within log-time ``ranges`` [start, stop)."""
+        reader = self._open()
+        try:
+            connections = [c for c in reader.connections if c.topic == topic]
+            msgtype = connections[0].msgtype
+            for start, stop in ranges or [(None, None)]:
+                iterator = reader.messages(connections=connections, start=start, stop=stop)
+                while True:
+                    try:
+                        _, log_time, raw = next(iterator)
+                    except StopIteration:
+                        break
+                    except Exception as exc:  # a corrupt chunk: the rest of this range cannot be read
+                        self.skipped.append(f"{topic}: the bag cannot be read past this point ({exc})")
+                        break
+                    try:
+                        yield log_time, reader.deserialize(raw, msgtype), None
+                    except Exception as exc:  # a corrupt message: skip it, go on
+                        yield log_time, None, f"cannot be decoded ({type(exc).__name__}: {exc})"
+        finally:
+            reader.close()
+
+    def _where(self, topic: str, stamp: int | None = None, log_time: int | None = None) -> str:
+        at = f" stamp {stamp}" if stamp is not None else f" log time {log_time}"
+        return f"{self.path}:{topic}{at}"
+
+    def _index(self, kind: str) -> TopicIndex:
+        """One pass over the topic of ``kind``: stamps, log times (and image sizes); bad messages skipped."""
+        topic = self._topic(kind)
+        if topic in self._indexes:
+            return self._indexes[topic]
+        msgtype = self.topics()[topic]
+        stamps, log_times, sizes = [], [], []
+        for log_time, msg, error in self._messages(topic):
+            if error is None and kind == "radar" and self._layout is None:
+                self._resolve_layout(msg, msgtype, topic)  # a layout that does not fit is the user's to fix: fatal
+            if error is None:
+                try:
+                    stamp = header_stamp_ns(msg)
+                    if kind == "image":
+                        sizes.append(image_from_message(msg, msgtype, self._where(topic, stamp)).size())
+                    elif kind == "radar":
+                        self._decode_scan(msg, msgtype, topic)
+                except CaalError as exc:
+                    error = exc.reason
+                except Exception as exc:  # a message that deserialised but holds nonsense
+                    error = f"cannot be decoded ({type(exc).__name__}: {exc})"
+            if error is not None:
+                self.skipped.append(f"{self._where(topic, log_time=log_time)}: {error}")
+                continue
+            if stamps and stamp <= stamps[-1]:
+                order = "repeats" if stamp == stamps[-1] else "runs backwards from"
+                raise CaalError(f"topic {topic}: header stamp {stamp} {order} the previous message's ({stamps[-1]}); frame ids must be unique and in order", self.path)
+            stamps.append(stamp)
+            log_times.append(log_time)
+        if not stamps:
+            raise CaalError(f"topic {topic} has no readable messages", self.path)
+        index = TopicIndex(topic, msgtype, np.array(stamps, np.int64), np.array(log_times, np.int64), np.array(sizes, np.int64).reshape(-1, 2) if sizes else None)
+        self._indexes[topic] = index
+        return index
+
+    def _ranges(self, index: TopicIndex, stamps: Iterable[int] | None) -> tuple[list[tuple[int, int]] | None, set[int] | None]:
+        if stamps is None:
+            return None, None
+        wanted = set(int(s) for s in stamps)
+        positions = np.searchsorted(index.stamps_ns, np.array(sorted(wanted), np.int64))
+        positions = positions[positions < len(index.stamps_ns)]
+        times = np.sort(index.log_times_ns[positions])
+        if len(times) == 0:
+            return [], wanted
+        breaks = np.flatnonzero(np.diff(times) > _RANGE_SPLIT_NS)
+        starts = np.concatenate([[times[0]], times[breaks + 1]])
+        stops = np.concatenate([times[breaks], [times[-1]]]) + 1
+        return [(int(a), int(b)) for a, b in zip(starts, stops)], wanted
+
+    def _resolve_layout(self, msg, msgtype: str, topic: str) -> None:
+        try:
+            names = list(radar_columns(msg, msgtype))
+        except Exception:  # a corrupt first message: the index pass reports it, the next one decides
+            return
+        self._layout = resolve_layout(names, self.options.radar_preset, self.options.radar_fields, f"{self.path}:{topic}")
+
+    def _decode_scan(self, msg, msgtype: str, topic: str) -> RadarScan:
+        if self._layout is None:
+            self._resolve_layout(msg, msgtype, topic)
+        if self._layout is None:
+            raise CaalError("cannot be decoded")
+        return scan_from_message(msg, msgtype, self._layout, self._where(topic, header_stamp_ns(msg)))
+
+    def radar_layout(self) -> RadarLayout:
+        """The driver layout in use (resolved from the first radar message)."""
+        self._index("radar")
+        return self._layout
+
+    # --- the Source interface ----------------------------------------------------------------------
+    def camera(self) -> CameraModel | None:
+        if self.options.camera is not None:
+            return self.options.camera
+        if self._camera is None:
+            topic = self._topic("camera_info")
+            if topic is None:
+                return None
+            for log_time, msg, error in self._messages(topic):
+                if error is not None:
+                    self.skipped.append(f"{self._where(topic, log_time=log_time)}: {error}")
+                    continue
+                self._camera = camera_from_message(msg, f"{self.path}:{topic}")
+                break
+            else:
+                raise CaalError(f"topic {topic} has no readable CameraInfo message", self.path)
+        return self._camera
+
+    def image_stamps(self) -> np.ndarray:
+        return self._index("image").stamps_ns
+
+    def scan_stamps(self) -> np.ndarray:
+        return self._index("radar").stamps_ns
+
+    def image_size(self, stamp_ns: int) -> tuple[int, int] | None:
+        index = self._index("image")
+        position = int(np.searchsorted(index.stamps_ns, stamp_ns))
+        if position >= len(index.stamps_ns) or index.stamps_ns[position] != stamp_ns:
+            return None
+        return int(index.sizes[position, 0]), int(index.sizes[position, 1])
+
+    def images(self, stamps: Iterable[int] | None = None) -> Iterator[CameraImage]:
+        index = self._index("image")
+        ranges, wanted = self._ranges(index, stamps)
+        for log_time, msg, error in self._messages(index.topic, ranges):
+            if error is None:
+                stamp = header_stamp_ns(msg)
+                if wanted is None or stamp in wanted:
+                    yield image_from_message(msg, index.msgtype, self._where(index.topic, stamp))
+
+    def scans(self, stamps: Iterable[int] | None = None) -> Iterator[RadarScan]:
+        for scan in self.scans_or_errors(None if stamps is None else list(stamps)):
+            if not isinstance(scan, tuple):
+                yield scan
+
+    def scans_or_errors(self, stamps: list[int] | None) -> Iterator[RadarScan | tuple[str, CaalError]]:
+        index = self._index("radar")
+        ranges, wanted = self._ranges(index, stamps)
+        indexed = set(index.stamps_ns.tolist())
+        for log_time, msg, error in self._messages(index.topic, ranges):
+            if error is not None:
+                continue  # reported by the index pass
+            stamp = header_stamp_ns(msg)
+            if stamp not in indexed or (wanted is not None and stamp not in wanted):
+                continue
+            try:
+                yield self._decode_scan(msg, index.msgtype, index.topic)
+            except CaalError as exc:
+                yield str(stamp), exc
