@@ -289,7 +289,8 @@ def cmd_label(args) -> int:
     elapsed = time.perf_counter() - start
     preset = f", preset {args.preset or method.default_preset}" if method.presets else ""
     print(f"labeled {len(report.done)} frames in {elapsed:.1f} s ({len(report.done) / max(elapsed, 1e-9):.1f} frames/s), method {method.name}{preset} -> {args.out}")
-    return _report_failures(report, "labeled")
+    code = _report_failures(report, "labeled")
+    return 2 if source.skipped else code  # frames of unreadable messages are missing from the output
 
 
 def _print_scores(scores: dict) -> None:

@@ -82,8 +82,14 @@ def collect_session(source: Source, config: CalibrationConfig, timings: dict, pr
     timings["read"] += time.perf_counter() - start
     if windows is None:
         start = time.perf_counter()
+        on_error = None
+        if source.skips_bad_messages:  # a bag: an undecodable image is one message, reported
+
+            def on_error(image, error):
+                source.skipped.append(f"{image.where}: {error.reason}")
+
         with tqdm(total=len(image_stamps), desc="still windows", unit="image", disable=None if progress else True, leave=False) as bar:
-            windows = find_still_windows(source.images(), config.windows, on_image=lambda _: bar.update())
+            windows = find_still_windows(source.images(), config.windows, lambda _: bar.update(), on_error)
         timings["windows"] += time.perf_counter() - start
     start = time.perf_counter()
     plans = plan_poses(windows, image_stamps, scan_stamps, config)

@@ -47,7 +47,8 @@ def motion_score(anchor: np.ndarray, thumbnail: np.ndarray, config: WindowConfig
 
     The second image is compared with the first scaled by their brightness ratio (exposure changes), and
     a pixel counts as changed above ``motion_min_gray`` gray levels and ``motion_noise_sigmas`` robust
-    noise sigmas of the difference image.
+    noise sigmas of the difference image. When the typical pixel changed by more than ``motion_min_gray``,
+    the whole view changed and the score is 1.
     """
     if anchor.shape != thumbnail.shape:
         return 1.0
@@ -56,23 +57,32 @@ def motion_score(anchor: np.ndarray, thumbnail: np.ndarray, config: WindowConfig
     gain = (float(b.mean()) + 1.0) / (float(a.mean()) + 1.0)
     difference = cv2.absdiff(b, a * gain)
     noise = _MAD_TO_SIGMA * float(np.median(difference))
+    if noise > config.motion_min_gray:
+        return 1.0  # most of the image changed: the camera or the whole scene moved
     changed = (difference > max(config.motion_min_gray, config.motion_noise_sigmas * noise)).astype(np.float32)
     box = max(int(config.motion_box_px), 1)
     return float(cv2.boxFilter(changed, -1, (box, box), normalize=True, borderType=cv2.BORDER_CONSTANT).max())
 
 
-def still_runs(images: Iterable[CameraImage], config: WindowConfig, on_image=None) -> list[StillRun]:
+def still_runs(images: Iterable[CameraImage], config: WindowConfig, on_image=None, on_error=None) -> list[StillRun]:
     """Split an image stream (stamp order) into still runs.
 
     ``on_image(image)`` is called after each image (progress). Images are decoded at
-    ``1 / thumbnail_reduction`` of their size and dropped right away: memory stays flat.
+    ``1 / thumbnail_reduction`` of their size and dropped right away: memory stays flat. An image that
+    cannot be decoded raises CaalError, or, with ``on_error(image, error)``, is reported there and left out.
     """
     max_gap_ns = config.max_gap_s * 1e9
     runs: list[StillRun] = []
     anchor = None
     previous = None
     for image in images:
-        thumbnail = image.gray(config.thumbnail_reduction)
+        try:
+            thumbnail = image.gray(config.thumbnail_reduction)
+        except CaalError as exc:
+            if on_error is None:
+                raise
+            on_error(image, exc)
+            continue
         stamp = int(image.stamp_ns)
         gap = np.inf if previous is None else stamp - previous
         if anchor is not None and gap <= max_gap_ns and motion_score(anchor, thumbnail, config) <= config.motion_fraction:
@@ -103,15 +113,15 @@ class FoundWindow:
     snapshot: bool
 
 
-def find_still_windows(images: Iterable[CameraImage], config: WindowConfig, on_image=None) -> list[FoundWindow]:
-    """The still windows of an image stream, in time order (pose ids 000, 001, ...).
+def find_still_windows(images: Iterable[CameraImage], config: WindowConfig, on_image=None, on_error=None) -> list[FoundWindow]:
+    """The still windows of an image stream, in time order (pose ids 000, 001, ...); see :func:`still_runs`.
 
     Raises
     ------
     CaalError
         When no window is found (the message says what was seen).
     """
-    runs = still_runs(images, config, on_image)
+    runs = still_runs(images, config, on_image, on_error)
     found = []
     for run in runs:
         if is_pose(run, config):

@@ -95,11 +95,8 @@ class InstanceMasks:
         if self.id_map is not None:
             return (self.id_map == self.ids[j]).astype(np.uint8)
         height, width = self.size
-        ends = self.run_ends[j]
-        flat = np.zeros(height * width, np.uint8)
-        starts = np.concatenate([[0], ends[:-1]])
-        for start, end in zip(starts[1::2], ends[1::2]):
-            flat[start:end] = 1
+        runs = np.diff(np.concatenate([[0], self.run_ends[j]]))
+        flat = np.repeat((np.arange(len(runs)) % 2).astype(np.uint8), runs)  # runs alternate 0, 1, 0, ...
         return flat.reshape(width, height).T
 
 
@@ -133,7 +130,11 @@ def _validate_entries(entries, path) -> tuple[np.ndarray, list[str], np.ndarray]
 def read_masks_json(path: str | Path, image_size: tuple[int, int] | None = None) -> InstanceMasks:
     """Read ``<frame_id>.json`` (COCO RLE); ``image_size`` is (width, height) to check against."""
     path = Path(path)
-    entries = read_json(path, "masks file")
+    return masks_from_entries(read_json(path, "masks file"), image_size, path)
+
+
+def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path: Path | None = None) -> InstanceMasks:
+    """:class:`InstanceMasks` of a masks JSON list (already parsed); ``path`` names it in errors."""
     ids, labels, scores = _validate_entries(entries, path)
     size = None if image_size is None else (int(image_size[1]), int(image_size[0]))
     run_ends = []

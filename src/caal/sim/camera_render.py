@@ -99,8 +99,8 @@ class SceneRenderer:
             depth[hit] = s_wall[hit]
         return image.reshape(height, width, 3)
 
-    def _draw_stand(self, image: np.ndarray, placement: TargetPlacement, target: TargetSpec) -> None:
-        """A dark pole from the board's lower edge to the ground."""
+    def _stand_pixels(self, placement: TargetPlacement, target: TargetSpec) -> tuple[np.ndarray, int]:
+        """Pixels (12, 2) along the pole from the board's lower edge to the ground, and its thickness in px."""
         rig = self.rig
         T_radar_board = invert_transform(rig.T_cam_radar) @ placement.T_cam_board
         top_radar = transform_points(T_radar_board, np.array([[0.0, target.board_size_m[1] / 2, 0.03]]))[0]
@@ -108,11 +108,16 @@ class SceneRenderer:
         samples = np.array([[top_radar[0], top_radar[1], z] for z in np.linspace(top_radar[2], ground_z, 12)])
         samples_cam = transform_points(rig.T_cam_radar, samples)
         pixels = project_points(samples_cam, rig.camera.camera_matrix, rig.camera.dist_coeffs)
-        thickness = max(1, int(round(0.03 * rig.camera.camera_matrix[0, 0] / samples_cam[0, 2])))
+        return pixels, max(1, int(round(0.03 * rig.camera.camera_matrix[0, 0] / samples_cam[0, 2])))
+
+    def _draw_stand(self, image: np.ndarray, placement: TargetPlacement, target: TargetSpec, origin=(0, 0)) -> None:
+        """A dark pole from the board's lower edge to the ground; ``image`` starts at ``origin`` (u, v) of the frame."""
+        pixels, thickness = self._stand_pixels(placement, target)
+        pixels = pixels - np.asarray(origin, dtype=float)
         cv2.polylines(image, [np.round(pixels * 16).astype(np.int32)], False, (0.1, 0.1, 0.12), thickness, cv2.LINE_AA, shift=4)
 
-    def _composite_board(self, image: np.ndarray, placement: TargetPlacement, target: TargetSpec, light: float) -> None:
-        """Draw the board with 4x4 supersampling of the analytic checkerboard."""
+    def _board_outline_pixels(self, placement: TargetPlacement, target: TargetSpec) -> np.ndarray:
+        """Pixels (36, 2) along the board's edges."""
         camera = self.rig.camera
         half_w, half_h = target.board_size_m[0] / 2, target.board_size_m[1] / 2
         edge = np.linspace(-1, 1, 9)
@@ -121,7 +126,13 @@ class SceneRenderer:
             + [np.stack([np.full(9, sx * half_w), edge * half_h], 1) for sx in (-1, 1)]
         )
         outline_cam = transform_points(placement.T_cam_board, np.column_stack([outline, np.zeros(len(outline))]))
-        pixels = project_points(outline_cam, camera.camera_matrix, camera.dist_coeffs)
+        return project_points(outline_cam, camera.camera_matrix, camera.dist_coeffs)
+
+    def _composite_board(self, image: np.ndarray, placement: TargetPlacement, target: TargetSpec, light: float, origin=(0, 0)) -> None:
+        """Draw the board with 4x4 supersampling of the analytic checkerboard; ``image`` starts at ``origin`` (u, v)."""
+        camera = self.rig.camera
+        half_w, half_h = target.board_size_m[0] / 2, target.board_size_m[1] / 2
+        pixels = self._board_outline_pixels(placement, target)
         u0, v0 = np.maximum(np.floor(pixels.min(axis=0)).astype(int) - 2, 0)
         u1, v1 = np.minimum(np.ceil(pixels.max(axis=0)).astype(int) + 3, [camera.width_px, camera.height_px])
         offsets = (np.arange(SUPERSAMPLE) + 0.5) / SUPERSAMPLE - 0.5
@@ -148,9 +159,45 @@ class SceneRenderer:
         h, w = v1 - v0, u1 - u0
         coverage = inside.reshape(h, SUPERSAMPLE, w, SUPERSAMPLE).mean(axis=(1, 3)).astype(np.float32)
         board = (albedo * shade).reshape(h, SUPERSAMPLE, w, SUPERSAMPLE).mean(axis=(1, 3)).astype(np.float32)
-        roi = image[v0:v1, u0:u1]
+        roi = image[v0 - origin[1] : v1 - origin[1], u0 - origin[0] : u1 - origin[0]]
         tint = np.array([1.0, 1.0, 0.97], np.float32)  # slightly warm white
         roi[:] = roi * (1 - coverage[..., None]) + board[..., None] * tint
+
+    # --- video: frames that share the background, rendered in ~1/6 of the time of render() ------------
+    def prepare_video(self, rng: np.random.Generator, blur_sigma: float = 0.75, gain: float = 0.5, margin: int = 64) -> None:
+        """Precompute what every frame of a continuous recording shares: the processed background and a noise pool.
+
+        A video's frames differ in the board's pose, the exposure (slowly) and the noise; the background
+        is blurred, vignetted and gamma-encoded once and scaled by ``exposure ** (1 / 2.2)`` per frame
+        (exact where it does not clip), and the noise comes from a pool at random offsets.
+        """
+        height, width = self.background.shape[:2]
+        self.video_blur_sigma = blur_sigma
+        linear = cv2.GaussianBlur(self.background, (0, 0), blur_sigma) * self.vignette
+        self.video_base = (255.0 * np.power(np.clip(linear, 0, 1), 1 / 2.2)).astype(np.float32)
+        self.video_sigma = np.sqrt(gain * self.video_base + 2.0**2).astype(np.float32)
+        self.video_margin = margin
+        self.noise_pool = rng.standard_normal((height + margin, width + margin, 3), dtype=np.float32)
+
+    def render_video_frame(self, placement: TargetPlacement | None, target: TargetSpec, rng: np.random.Generator, exposure: float, light: float) -> np.ndarray:
+        """One 8-bit BGR frame (H, W, 3) of a video (after :meth:`prepare_video`); ``placement`` None: no target."""
+        height, width = self.background.shape[:2]
+        frame = cv2.multiply(self.video_base, exposure ** (1 / 2.2))
+        if placement is not None:
+            stand, thickness = self._stand_pixels(placement, target)
+            corners = np.vstack([self._board_outline_pixels(placement, target), stand])
+            pad = int(3 * self.video_blur_sigma) + thickness + 4
+            u0, v0 = np.maximum(np.floor(corners.min(axis=0)).astype(int) - pad, 0)
+            u1, v1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int) + pad + 1, [width, height])
+            if u1 > u0 and v1 > v0:
+                linear = self.background[v0:v1, u0:u1] * exposure
+                self._draw_stand(linear, placement, target, (u0, v0))
+                self._composite_board(linear, placement, target, exposure * light, (u0, v0))
+                linear = cv2.GaussianBlur(linear, (0, 0), self.video_blur_sigma) * self.vignette[v0:v1, u0:u1]
+                frame[v0:v1, u0:u1] = 255.0 * np.power(np.clip(linear, 0, 1), 1 / 2.2)
+        dv, du = rng.integers(0, self.video_margin, 2)
+        frame = cv2.add(frame, cv2.multiply(self.noise_pool[dv : dv + height, du : du + width], self.video_sigma))
+        return cv2.convertScaleAbs(cv2.max(frame, 0.0))
 
     def render(self, placement: TargetPlacement, target: TargetSpec, rng: np.random.Generator) -> np.ndarray:
         """One 8-bit BGR frame (H, W, 3) with the target at ``placement``."""

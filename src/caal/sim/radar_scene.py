@@ -108,8 +108,9 @@ def simulate_radar_frame(
     scene: StaticScene,
     options: SceneOptions,
     rng: np.random.Generator,
+    target_velocity_radar_mps: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """One radar frame with the target at ``placement``.
+    """One radar frame with the target at ``placement``, moving at ``target_velocity_radar_mps`` (3,) if given.
 
     Returns
     -------
@@ -118,6 +119,10 @@ def simulate_radar_frame(
     """
     radar = rig.radar
     ground_z = -radar.height_above_ground_m
+    # the target's Doppler: its velocity along the line of sight (0 for a static pose)
+    target_radial = 0.0
+    if target_velocity_radar_mps is not None:
+        target_radial = float(np.dot(target_velocity_radar_mps, placement.apex_radar_m) / np.linalg.norm(placement.apex_radar_m))
     spherical_parts, velocity_parts, rcs_parts, source_parts = [], [], [], []
 
     def add(points_radar_m, velocity, rcs, source):
@@ -140,7 +145,7 @@ def simulate_radar_frame(
     reflector_sph = np.vstack([strongest, neighbours])
     reflector_rcs = np.concatenate([[peak], peak - rng.uniform(2.0, 8.0, len(neighbours))])
     spherical_parts.append(reflector_sph)
-    velocity_parts.append(np.zeros(len(reflector_sph)))
+    velocity_parts.append(np.full(len(reflector_sph), target_radial))
     rcs_parts.append(reflector_rcs)
     source_parts.append(np.full(len(reflector_sph), SOURCE_REFLECTOR))
 
@@ -149,14 +154,14 @@ def simulate_radar_frame(
         ghost = placement.apex_radar_m.copy()
         ghost[2] = 2 * ground_z - ghost[2]
         ghost_points = ghost + rng.normal(0.0, 0.05, size=(int(rng.integers(1, 4)), 3))
-        add(ghost_points, 0.0, peak - rng.uniform(5.0, 12.0, len(ghost_points)), SOURCE_GHOST)
+        add(ghost_points, target_radial, peak - rng.uniform(5.0, 12.0, len(ghost_points)), SOURCE_GHOST)
 
     # the stand under the board
     stand_top = transform_points(
         np.linalg.inv(rig.T_cam_radar) @ placement.T_cam_board, np.array([[0.0, 0.105, 0.02]])
     )[0]
     stand = np.array([[stand_top[0], stand_top[1], z] for z in rng.uniform(ground_z + 0.1, stand_top[2], 2)])
-    add(stand, 0.0, rng.uniform(-8.0, 3.0, len(stand)), SOURCE_STAND)
+    add(stand, target_radial, rng.uniform(-8.0, 3.0, len(stand)), SOURCE_STAND)
 
     # static clutter: each scatterer is detected most frames, its RCS fluctuating (Swerling-like)
     seen = rng.uniform(size=len(scene.clutter_radar_m)) < 0.7

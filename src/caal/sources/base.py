@@ -104,8 +104,8 @@ class Source:
     name: ClassVar[str]
     aliases: ClassVar[tuple[str, ...]] = ()
     summary: ClassVar[str] = ""
-    #: tried by auto-detection (some layouts cannot be told apart and need ``--format``)
-    detectable: ClassVar[bool] = True
+    #: a bad message is skipped and reported (bags) instead of stopping the run (files)
+    skips_bad_messages: ClassVar[bool] = False
 
     def __init__(self, path: str | Path, options: SourceOptions | None = None):
         self.path = Path(path)

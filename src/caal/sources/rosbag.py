@@ -172,6 +172,9 @@ class BagSource(StreamSource):
         try:
             connections = [c for c in reader.connections if c.topic == topic]
             msgtype = connections[0].msgtype
+            if msgtype not in reader.typestore.types:
+                raise CaalError(f"topic {topic}: the bag does not define message type {msgtype} and caal does not know it; "
+                                f"give its definition with --msg <package>/msg/{msgtype.split('/')[-1]}.msg", self.path)
             for start, stop in ranges or [(None, None)]:
                 iterator = reader.messages(connections=connections, start=start, stop=stop)
                 while True:
@@ -223,7 +226,8 @@ class BagSource(StreamSource):
             stamps.append(stamp)
             log_times.append(log_time)
         if not stamps:
-            raise CaalError(f"topic {topic} has no readable messages", self.path)
+            why = f" ({self.skipped[-1].split(': ', 1)[-1]})" if self.skipped else ""
+            raise CaalError(f"topic {topic} has no readable messages{why}", self.path)
         index = TopicIndex(topic, msgtype, np.array(stamps, np.int64), np.array(log_times, np.int64), np.array(sizes, np.int64).reshape(-1, 2) if sizes else None)
         self._indexes[topic] = index
         return index

@@ -1,0 +1,187 @@
+"""``caal simulate calibration|labeling --bag PATH``: simulated recordings as ROS bags (and the same frames as a folder).
+
+- **calibration**: a continuous recording (:mod:`caal.sim.recording`) with the target carried between
+  still poses; topics ``/camera/image_raw/compressed``, ``/camera/camera_info``, ``/radar/points``. The
+  truth goes beside the bag (``PATH.truth.yaml``, ``PATH.truth_radar_sources.npz``); with ``--out`` the
+  same frames are also written as a recording folder (no poses.csv: the windows are to be found; the true
+  ones are in ``true_poses.csv``).
+- **labeling**: a drive of simulated road scenes (:mod:`caal.sim.labeling_scene`) at 10 Hz, each radar scan
+  with an image a few ms away (every 25th is 80 ms away: no pair within the default 50 ms). ``--out`` gets
+  the masks (``masks/<image_stamp_ns>.json``), per-point truth (``truth/<radar_stamp_ns>.label``), the rig
+  calibration (``calibration/``, with the simulated calibration error) and the same frames as a recording
+  folder.
+
+Radar scans are written in a driver layout; the folder's CSVs hold exactly the values a reader gets back
+from the bag (:func:`caal.io.rosbag_writer.as_published`), so both paths read the same numbers.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+from tqdm import tqdm
+
+from caal.errors import CaalError
+from caal.io.atomic import staging_folder
+from caal.io.camera_info import camera_info_text
+from caal.io.labels import pack_labels
+from caal.io.masks import masks_from_entries
+from caal.io.radar_csv import radar_csv_text
+from caal.io.rosbag_writer import BagWriter, as_published
+from caal.io.target import target_text
+from caal.model import CameraModel, RadarScan
+from caal.sim.calibration_session import START_NS
+from caal.sim.recording import Recording, RecordingSpec, encode_jpeg
+
+IMAGE_TOPIC = "/camera/image_raw/compressed"
+CAMERA_INFO_TOPIC = "/camera/camera_info"
+RADAR_TOPIC = "/radar/points"
+#: a CameraInfo message every this many images (drivers publish one per image; one a second suffices)
+_CAMERA_INFO_EVERY = 30
+#: labeling drive: radar period and the image offsets around it, ns
+_DRIVE_PERIOD_NS = 100_000_000
+_DRIVE_IMAGE_OFFSET_NS = 20_000_000
+_DRIVE_UNPAIRED_EVERY = 25
+_DRIVE_UNPAIRED_OFFSET_NS = 80_000_000
+
+
+def truth_paths(bag: str | Path) -> tuple[Path, Path]:
+    """Where a simulated calibration bag's truth goes: ``PATH.truth.yaml`` and ``PATH.truth_radar_sources.npz``."""
+    bag = Path(bag)
+    return bag.with_name(bag.name + ".truth.yaml"), bag.with_name(bag.name + ".truth_radar_sources.npz")
+
+
+class _NoFolder:
+    """Stands in for the staging folder when no ``--out`` is given."""
+
+    def __enter__(self):
+        return None
+
+    def __exit__(self, *exc):
+        return False
+
+
+def _scan(stamp_ns: int, frame: np.ndarray) -> RadarScan:
+    return RadarScan.from_spherical(str(stamp_ns), stamp_ns, frame[:, :3], velocity_mps=frame[:, 3], strength=frame[:, 4], strength_kind="rcs_dbsm")
+
+
+def simulate_calibration_bag(bag: str | Path, out_dir: str | Path | None, seed: int, spec: RecordingSpec | None = None,
+                             preset: str = "ars548", progress: bool = True, jpeg_quality: int = 92, recording: Recording | None = None,
+                             events=None) -> list[Path]:
+    """Write a continuous calibration recording as a bag (and as a recording folder with ``out_dir``); returns what was written.
+
+    ``recording`` and ``events`` (its :meth:`~caal.sim.recording.Recording.events`, e.g. kept from an
+    earlier call) let callers write one recording into several bags without rendering it again.
+    """
+    spec = spec or RecordingSpec()
+    bag = Path(bag)
+    truth_yaml, truth_npz = truth_paths(bag)
+    for path in (truth_yaml, truth_npz):
+        if path.exists():
+            raise CaalError("exists already; choose another bag path", path)
+    recording = recording or Recording(seed, spec)
+    events = recording.events() if events is None else events
+    camera = recording.rig.camera
+    sources: dict[str, np.ndarray] = {}
+    images = 0
+    with (staging_folder(out_dir) if out_dir else _NoFolder()) as staging, BagWriter(bag) as writer:
+        if staging is not None:
+            (staging / "images").mkdir()
+            (staging / "radar").mkdir()
+            (staging / "camera.yaml").write_text(camera_info_text(camera))
+            (staging / "target.yaml").write_text(target_text(recording.target))
+        total = len(recording.stamps())
+        for event in tqdm(events, total=total, desc="simulate", unit="msg", disable=None if progress else True, leave=False):
+            if event.kind == "image":
+                jpeg = event.jpeg if event.jpeg is not None else encode_jpeg(event.image_bgr, jpeg_quality)
+                writer.image(IMAGE_TOPIC, event.stamp_ns, jpeg=jpeg)
+                if images % _CAMERA_INFO_EVERY == 0:
+                    writer.camera_info(CAMERA_INFO_TOPIC, event.stamp_ns, camera)
+                images += 1
+                if staging is not None:
+                    (staging / "images" / f"{event.stamp_ns}.jpg").write_bytes(jpeg)
+            else:
+                scan = _scan(event.stamp_ns, event.radar_frame)
+                writer.scan(RADAR_TOPIC, scan, preset)
+                sources[str(event.stamp_ns)] = event.radar_sources.astype(np.uint8)
+                if staging is not None:
+                    (staging / "radar" / f"{event.stamp_ns}.csv").write_text(radar_csv_text(as_published(scan, preset), cartesian=True))
+        truth = recording.truth() | {"radar_preset": preset, "topics": {"image": IMAGE_TOPIC, "camera_info": CAMERA_INFO_TOPIC, "radar": RADAR_TOPIC}}
+        text = yaml.safe_dump(truth, sort_keys=False, default_flow_style=None)
+        if staging is not None:
+            (staging / "truth.yaml").write_text(text)
+            np.savez_compressed(staging / "truth_radar_sources.npz", **sources)
+            rows = [f"{p['pose_id']},{p['start_ns']},{p['end_ns']}" for p in truth["poses"]]
+            (staging / "true_poses.csv").write_text("pose_id,start_ns,end_ns\n" + "\n".join(rows) + "\n")
+    truth_yaml.write_text(text)
+    np.savez_compressed(truth_npz, **sources)
+    return [bag, truth_yaml] + ([Path(out_dir)] if out_dir else [])
+
+
+def _mask_picture(entries: list[dict], size: tuple[int, int]) -> np.ndarray:
+    """A simple camera picture for a simulated frame: sky and road, the objects' silhouettes darker."""
+    width, height = size
+    image = np.full((height, width, 3), 150, np.uint8)
+    image[: height // 2] = (200, 180, 160)
+    if entries:
+        masks = masks_from_entries(entries, size)
+        for j in range(len(masks)):
+            image[masks.decode(j) > 0] = 60 + 15 * (j % 6)
+    return image
+
+
+def simulate_labeling_bag(bag: str | Path, out_dir: str | Path | None, seed: int, spec=None, preset: str = "ars548",
+                          progress: bool = True, jpeg_quality: int = 90) -> list[Path]:
+    """Write a simulated drive as a bag, and masks, truth, calibration and the same frames as a folder in ``out_dir``."""
+    from caal.geometry import make_transform, rvec_to_matrix
+    from caal.sim.labeling_scene import CLASS_NAMES, LabelingSceneSpec, simulate_frame
+    from caal.sim.rig import R_CAM_RADAR_NOMINAL
+
+    if out_dir is None:
+        raise CaalError("simulate labeling --bag needs --out FOLDER for the masks, the per-point truth and the calibration")
+    spec = spec or LabelingSceneSpec()
+    rng = np.random.default_rng(seed)
+    # the same draws as simulate_labeling_dataset: the same rig and calibration error for a seed
+    T_true = make_transform(rvec_to_matrix(np.radians(rng.uniform(-2, 2, 3))) @ R_CAM_RADAR_NOMINAL, [0.05, 0.9, 1.4] + rng.uniform(-0.05, 0.05, 3))
+    error = make_transform(rvec_to_matrix(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(spec.calibration_error_deg)), rng.normal(0, 1, 3) / np.sqrt(3) * spec.calibration_error_m)
+    if spec.calibration_error is not None:
+        error = np.asarray(spec.calibration_error, dtype=float)
+    T_calibrated = error @ T_true
+    width, height = spec.image_size
+    camera = CameraModel(np.array([[spec.focal_px, 0, width / 2], [0, spec.focal_px, height / 2 + 20], [0, 0, 1.0]]), np.zeros(5), width, height, "sim_camera")
+    picture_rng = np.random.default_rng(seed + 1)
+    with staging_folder(out_dir) as staging, BagWriter(bag) as writer:
+        for sub in ("images", "radar", "masks", "truth", "calibration"):
+            (staging / sub).mkdir()
+        (staging / "camera.yaml").write_text(camera_info_text(camera))
+        (staging / "calibration" / "camera.yaml").write_text(camera_info_text(camera))
+        (staging / "calibration" / "extrinsics.yaml").write_text(yaml.safe_dump({"T_cam_radar": T_calibrated.tolist(), "method": "simulated"}, default_flow_style=None))
+        writer.camera_info(CAMERA_INFO_TOPIC, START_NS, camera)
+        for index in tqdm(range(spec.num_frames), desc="simulate", unit="frame", disable=None if progress else True, leave=False):
+            columns, instance, class_index, objects, masks = simulate_frame(rng, spec, T_true, camera.camera_matrix)
+            radar_stamp = START_NS + index * _DRIVE_PERIOD_NS + int(picture_rng.integers(-2_000_000, 2_000_000))
+            offset = _DRIVE_UNPAIRED_OFFSET_NS if index % _DRIVE_UNPAIRED_EVERY == _DRIVE_UNPAIRED_EVERY - 1 else int(picture_rng.integers(-_DRIVE_IMAGE_OFFSET_NS, _DRIVE_IMAGE_OFFSET_NS))
+            image_stamp = radar_stamp + offset
+            columns = columns.astype(np.float64)
+            scan = RadarScan.from_cartesian(str(radar_stamp), radar_stamp, columns[:, :3], velocity_mps=columns[:, 4], strength=columns[:, 3], strength_kind="rcs_dbsm")
+            jpeg = encode_jpeg(_mask_picture(masks, spec.image_size), jpeg_quality)
+            # messages in the order they arrive
+            for stamp, write in sorted([(radar_stamp, "radar"), (image_stamp, "image")]):
+                if write == "radar":
+                    writer.scan(RADAR_TOPIC, scan, preset)
+                else:
+                    writer.image(IMAGE_TOPIC, image_stamp, jpeg=jpeg)
+            (staging / "radar" / f"{radar_stamp}.csv").write_text(radar_csv_text(as_published(scan, preset), cartesian=True))
+            (staging / "images" / f"{image_stamp}.jpg").write_bytes(jpeg)
+            (staging / "masks" / f"{image_stamp}.json").write_text(json.dumps(masks))
+            pack_labels(class_index, instance).astype("<u4").tofile(staging / "truth" / f"{radar_stamp}.label")
+        classes = {"0": "unlabeled"} | {str(i + 1): name for i, name in enumerate(CLASS_NAMES)}
+        (staging / "truth" / "classes.json").write_text(json.dumps(classes, indent=2) + "\n")
+        (staging / "truth_calibration.json").write_text(
+            json.dumps({"T_cam_radar_true": T_true.tolist(), "T_cam_radar_written": T_calibrated.tolist(), "seed": seed, "radar_preset": preset}, indent=1)
+        )
+    return [Path(bag), Path(out_dir)]

@@ -1,0 +1,290 @@
+"""ROS bags end to end: bags written with the rosbags writers in all three storages (ROS 1, ROS 2 sqlite3,
+ROS 2 mcap) and every radar preset, then calibrated and labeled; and the bad-input policy for bags."""
+
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+import pytest
+import yaml
+
+from caal.calibration.pipeline import calibrate
+from caal.cli import main
+from caal.config import CalibrationConfig
+from caal.errors import CaalError
+from caal.geometry import rotation_angle_deg
+from caal.io.rosbag_writer import BagWriter, as_published
+from caal.io.target import TargetSpec, write_target
+from caal.model import CameraModel, RadarScan
+from caal.sim.bags import CAMERA_INFO_TOPIC, IMAGE_TOPIC, RADAR_TOPIC, simulate_calibration_bag, simulate_labeling_bag, truth_paths
+from caal.sim.calibration_session import SessionSpec
+from caal.sim.labeling_scene import LabelingSceneSpec
+from caal.sim.recording import Recording, RecordingSpec, encode_jpeg
+from caal.sim.rig import CameraSpec
+from caal.sources import open_source
+from caal.sources.base import SourceOptions
+
+#: a small camera and a board with 60 mm squares: the same pixels per square as the default rig, 4x fewer pixels
+SMALL_CAMERA = CameraSpec(width_px=960, height_px=540)
+BIG_SQUARES = TargetSpec((7, 4), 0.06, (0.6, 0.42))
+STORAGES = ["rec.bag", "rec.db3", "rec.mcap", "rec_folder"]  # ROS 1, bare sqlite3, bare mcap, ROS 2 folder (sqlite3)
+
+
+@pytest.fixture(scope="module")
+def recording():
+    """A 6-pose continuous recording, rendered once (JPEG-encoded) and written into several bags."""
+    spec = RecordingSpec(SessionSpec(num_poses=6, target=BIG_SQUARES, camera=SMALL_CAMERA), hold_s=0.5, move_s=0.3)
+    rec = Recording(11, spec)
+    events = [replace(e, jpeg=encode_jpeg(e.image_bgr, 90), image_bgr=None) if e.kind == "image" else e for e in rec.events()]
+    return rec, events
+
+
+def _write(recording, path: Path, preset: str) -> dict:
+    rec, events = recording
+    simulate_calibration_bag(path, None, rec.seed, rec.spec, preset, False, recording=rec, events=events)
+    return yaml.safe_load(truth_paths(path)[0].read_text())
+
+
+@pytest.mark.parametrize(
+    "name, preset", [("rec.bag", "ars548"), ("rec.db3", "smartmicro"), ("rec.mcap", "oculii"), ("rec_folder", "ti-mmwave"), ("rec2.mcap", "radar-msgs")]
+)
+def test_calibrate_a_continuous_recording_from_a_bag(recording, tmp_path, name, preset):
+    truth = _write(recording, tmp_path / name, preset)
+    config = CalibrationConfig()
+    config.radar.use_doppler = preset != "ti-mmwave"  # its point cloud has no Doppler
+    source = open_source(tmp_path / name, None, SourceOptions(target=BIG_SQUARES))
+    assert source.name == "bag" and source.radar_layout().name == preset
+    result = calibrate(source, config, progress=False)
+    # every still pose found, and only those: windows inside the true holds
+    poses = [o.pose for o in result.observations]
+    assert len(poses) == len(truth["poses"])
+    for pose, true in zip(poses, truth["poses"]):
+        assert pose.found and true["start_ns"] - 40e6 <= pose.start_ns and pose.end_ns <= true["end_ns"] + 40e6
+        assert len(pose.images) == 3 and len(pose.scans) >= 5
+    assert len(result.used) == len(poses)
+    T_true = np.array(truth["T_cam_radar"])
+    assert rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3]) < 1.5
+    assert np.linalg.norm(T_true[:3, 3] - result.T_cam_radar[:3, 3]) < 0.08
+
+
+def test_calibrate_cli_contract_line(recording, tmp_path, capsys):
+    """caal calibrate BAG --image-topic T --radar-topic T --camera-info-topic T --target target.yaml --out CALIB"""
+    truth = _write(recording, tmp_path / "rec.bag", "ars548")
+    write_target(tmp_path / "target.yaml", BIG_SQUARES)
+    out = tmp_path / "calib"
+    code = main(["calibrate", str(tmp_path / "rec.bag"), "--image-topic", IMAGE_TOPIC, "--radar-topic", RADAR_TOPIC,
+                 "--camera-info-topic", CAMERA_INFO_TOPIC, "--target", str(tmp_path / "target.yaml"), "--out", str(out), "--quiet"])
+    printed = capsys.readouterr().out
+    assert code == 0
+    assert f"found {len(truth['poses'])} still windows" in printed
+    data = yaml.safe_load((out / "extrinsics.yaml").read_text())
+    assert all(p["used"] and p["images"] == 3 for p in data["poses"])
+    camera = yaml.safe_load((out / "camera.yaml").read_text())
+    assert camera["image_width"] == SMALL_CAMERA.width_px  # the CameraInfo topic's intrinsics, written beside
+    # the same frames as a folder give the same calibration
+    rec, events = recording
+    simulate_calibration_bag(tmp_path / "again.bag", tmp_path / "folder", rec.seed, rec.spec, "ars548", False, recording=rec, events=events)
+    assert main(["calibrate", str(tmp_path / "folder"), "--out", str(tmp_path / "calib_folder"), "--quiet"]) == 0
+    folder = yaml.safe_load((tmp_path / "calib_folder" / "extrinsics.yaml").read_text())
+    np.testing.assert_allclose(folder["T_cam_radar"], data["T_cam_radar"], atol=1e-12)
+
+
+def test_radar_without_doppler_needs_the_flag(recording, tmp_path, capsys):
+    _write(recording, tmp_path / "ti.bag", "ti-mmwave")
+    code = main(["calibrate", str(tmp_path / "ti.bag"), "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and "no Doppler velocity" in err[0] and "radar.use_doppler=false" in err[0]
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("name, preset", [("drive.bag", "ars548"), ("drive.db3", "smartmicro"), ("drive.mcap", "oculii"), ("drive_folder", "ti-mmwave"), ("drive2.bag", "radar-msgs")])
+def test_label_a_bag_like_the_same_frames_in_a_folder(tmp_path, name, preset, capsys):
+    bag, sim = tmp_path / name, tmp_path / "sim"
+    simulate_labeling_bag(bag, sim, 5, LabelingSceneSpec(num_frames=26), preset, progress=False)
+    common = ["--calibration", str(sim / "calibration"), "--masks", str(sim / "masks"), "--quiet"]
+    assert main(["label", str(bag), "--image-topic", IMAGE_TOPIC, "--radar-topic", RADAR_TOPIC, "--out", str(tmp_path / "from_bag")] + common) == 0
+    assert "25 radar scans paired with an image" in capsys.readouterr().out  # the 25th is 80 ms from its image
+    assert main(["label", str(sim), "--out", str(tmp_path / "from_folder")] + common) == 0
+    from_bag = sorted(p.name for p in (tmp_path / "from_bag").glob("*.label"))
+    assert len(from_bag) == 25 and from_bag == sorted(p.name for p in (tmp_path / "from_folder").glob("*.label"))
+    for label in from_bag:
+        assert (tmp_path / "from_bag" / label).read_bytes() == (tmp_path / "from_folder" / label).read_bytes()
+    # and they are good labels
+    capsys.readouterr()
+    assert main(["evaluate", str(bag), "--calibration", str(sim / "calibration"), "--pred", str(tmp_path / "from_bag"), "--truth", str(sim / "truth"), "--masks", str(sim / "masks")]) == 0
+    pa = float(capsys.readouterr().out.split("PA ")[1].split(" %")[0])
+    assert pa > 85.0
+
+
+# --- bad input ------------------------------------------------------------------------------------------
+
+
+def _tiny_bag(path: Path, fields=("x", "y", "z", "v", "r", "RCS", "azimuth", "elevation"), stamps=(1, 2, 3), camera_matrix=None, corrupt_radar_at=None, bad_image_at=None):
+    """A bag of three radar scans (ars548 layout unless ``fields`` says otherwise), three JPEGs and a CameraInfo."""
+    import cv2
+
+    rng = np.random.default_rng(0)
+    K = np.array([[400.0, 0, 160], [0, 400.0, 120], [0, 0, 1]]) if camera_matrix is None else camera_matrix
+    camera = CameraModel(K, np.zeros(5), 320, 240)
+    with BagWriter(path) as writer:
+        writer.camera_info(CAMERA_INFO_TOPIC, 10**18, camera)
+        for k, second in enumerate(stamps):
+            stamp = 10**18 + second * 10**8
+            scan = RadarScan.from_cartesian(str(stamp), stamp, rng.uniform([4, -2, -1], [10, 2, 1], (20, 3)), velocity_mps=np.zeros(20), strength=np.full(20, 10.0), strength_kind="rcs_dbsm")
+            if fields[0] != "x":  # a driver caal has no preset for
+                from caal.io.pointcloud2 import encode_fields
+
+                columns = {name: scan.xyz_radar_m[:, i % 3] for i, name in enumerate(fields)}
+                dtypes = {name: 7 for name in fields}
+                point_fields, data, step = encode_fields(columns, dtypes)
+                types = writer.typestore.types
+                message = types["sensor_msgs/msg/PointCloud2"](
+                    header=writer._header(stamp, "radar"), height=1, width=20,
+                    fields=[types["sensor_msgs/msg/PointField"](name=f.name, offset=f.offset, datatype=f.datatype, count=1) for f in point_fields],
+                    is_bigendian=False, point_step=step, row_step=step * 20, data=np.frombuffer(data, np.uint8), is_dense=True)
+                writer._write(RADAR_TOPIC, "sensor_msgs/msg/PointCloud2", message, 10**18 + k * 10**8)
+            elif corrupt_radar_at == k:
+                writer.write_raw(RADAR_TOPIC, "sensor_msgs/msg/PointCloud2", b"\x00\x01\x00\x00garbage", 10**18 + k * 10**8)
+            else:
+                writer.scan(RADAR_TOPIC, scan, "ars548", log_time_ns=10**18 + k * 10**8)
+            ok, jpeg = cv2.imencode(".jpg", rng.integers(0, 255, (240, 320, 3), dtype=np.uint8))  # noise: every image differs
+            writer.image(IMAGE_TOPIC, stamp + 2_000_000, jpeg=b"not a jpeg" if bad_image_at == k else jpeg.tobytes(), log_time_ns=10**18 + k * 10**8 + 1)
+    return camera
+
+
+def _hand_calibration(folder: Path) -> Path:
+    """A hand-written rig calibration: extrinsics.yaml with T_cam_radar only, no camera.yaml."""
+    calib = folder / "calib"
+    calib.mkdir()
+    (calib / "extrinsics.yaml").write_text("T_cam_radar: [[0, -1, 0, 0], [0, 0, -1, 0], [1, 0, 0, 0], [0, 0, 0, 1]]\n")
+    return calib
+
+
+def _assert_one_line(capsys, code, *needles):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert code == 2 and len(err) == 1 and err[0].startswith("caal: error: "), err
+    for needle in needles:
+        assert needle in err[0], err[0]
+
+
+def test_missing_topic_lists_the_topics(tmp_path, capsys):
+    _tiny_bag(tmp_path / "b.mcap")
+    code = main(["label", str(tmp_path / "b.mcap"), "--radar-topic", "/nope", "--calibration", str(_hand_calibration(tmp_path)), "--masks", str(tmp_path), "--out", str(tmp_path / "o")])
+    _assert_one_line(capsys, code, "no topic /nope", RADAR_TOPIC, IMAGE_TOPIC, CAMERA_INFO_TOPIC)
+
+
+def test_fields_that_match_no_preset_are_listed(tmp_path, capsys):
+    _tiny_bag(tmp_path / "b.bag", fields=("px", "py", "pz"))
+    code = main(["calibrate", str(tmp_path / "b.bag"), "--out", str(tmp_path / "o")])
+    _assert_one_line(capsys, code, "px, py, pz", "match no preset", "--radar-fields")
+    # the generic mapping reads them
+    source = open_source(tmp_path / "b.bag", None, SourceOptions(radar_fields="x=px,y=py,z=pz"))
+    scans = list(source.scans())
+    assert len(scans) == 3 and scans[0].num_points == 20 and scans[0].velocity_mps is None
+
+
+def test_zero_camera_matrix(tmp_path, capsys):
+    _tiny_bag(tmp_path / "b.db3", camera_matrix=np.zeros((3, 3)))
+    code = main(["calibrate", str(tmp_path / "b.db3"), "--out", str(tmp_path / "o")])
+    _assert_one_line(capsys, code, CAMERA_INFO_TOPIC, "all-zero K")
+
+
+@pytest.mark.parametrize("stamps, word", [((1, 2, 2), "repeats"), ((1, 3, 2), "runs backwards")])
+def test_stamps_out_of_order_or_repeated(tmp_path, capsys, stamps, word):
+    _tiny_bag(tmp_path / "b.bag", stamps=stamps)
+    code = main(["label", str(tmp_path / "b.bag"), "--calibration", str(_hand_calibration(tmp_path)), "--masks", str(tmp_path), "--out", str(tmp_path / "o")])
+    _assert_one_line(capsys, code, RADAR_TOPIC, word)
+
+
+def test_no_still_window(tmp_path, capsys):
+    _tiny_bag(tmp_path / "b.mcap")  # three images of different noise, 100 ms apart: nothing is still
+    code = main(["calibrate", str(tmp_path / "b.mcap"), "--out", str(tmp_path / "o")])
+    _assert_one_line(capsys, code, "no still window found", "poses.csv")
+
+
+def test_a_corrupt_message_is_skipped_and_reported(tmp_path):
+    _tiny_bag(tmp_path / "b.bag", corrupt_radar_at=1, bad_image_at=2)
+    source = open_source(tmp_path / "b.bag", None, SourceOptions())
+    assert len(source.scan_stamps()) == 2  # the corrupt scan is left out, the others read
+    assert len(source.skipped) == 1 and RADAR_TOPIC in source.skipped[0] and "cannot be decoded" in source.skipped[0]
+    images = list(source.images())
+    assert len(images) == 3
+    with pytest.raises(CaalError, match="cannot be decoded"):
+        images[2].gray()
+
+
+def test_labeling_reports_skipped_messages_and_labels_the_rest(tmp_path, capsys):
+    camera = _tiny_bag(tmp_path / "b.bag", corrupt_radar_at=1)
+    calib = _hand_calibration(tmp_path)
+    masks = tmp_path / "masks"
+    masks.mkdir()
+    source = open_source(tmp_path / "b.bag", None, SourceOptions())
+    for stamp in source.image_stamps():
+        (masks / f"{stamp}.json").write_text("[]")
+    code = main(["label", str(tmp_path / "b.bag"), "--calibration", str(calib), "--masks", str(masks), "--out", str(tmp_path / "o"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "skipped message" in err and "1 messages could not be read" in err
+    assert len(list((tmp_path / "o").glob("*.label"))) == 2
+    assert camera.width_px == 320
+
+
+def test_custom_message_type_from_msg_text(tmp_path, capsys):
+    """A radar with its own message type, in a ROS 2 bag that carries no definitions: --msg gives them."""
+    import sqlite3
+
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    msg_dir = tmp_path / "msgs" / "my_radar" / "msg"
+    msg_dir.mkdir(parents=True)
+    (msg_dir / "Detection.msg").write_text("float32 x\nfloat32 y\nfloat32 z\nfloat32 v\nfloat32 rcs\n")
+    (msg_dir / "Detections.msg").write_text("std_msgs/Header header\nmy_radar/Detection[] detections\n")
+    typestore = get_typestore(Stores.ROS2_HUMBLE)
+    for name in ("Detection", "Detections"):
+        typestore.register(get_types_from_msg((msg_dir / f"{name}.msg").read_text(), f"my_radar/msg/{name}"))
+    types = typestore.types
+    with Writer(tmp_path / "bag", version=9) as writer:
+        connection = writer.add_connection("/radar", "my_radar/msg/Detections", typestore=typestore)
+        for k in range(3):
+            header = types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=100 + k, nanosec=0), frame_id="radar")
+            detections = [types["my_radar/msg/Detection"](x=5.0 + i, y=0.1 * i, z=0.2, v=-0.5, rcs=10.0 + i) for i in range(4)]
+            writer.write(connection, (100 + k) * 10**9, typestore.serialize_cdr(types["my_radar/msg/Detections"](header=header, detections=detections), "my_radar/msg/Detections"))
+    database = sqlite3.connect(tmp_path / "bag" / "bag.db3")
+    database.execute("delete from message_definitions")  # as an older recorder leaves it
+    database.commit()
+    database.close()
+    options = dict(radar_topic="/radar", radar_fields="x=x,y=y,z=z,velocity=v,rcs=rcs")
+    with pytest.raises(CaalError, match="--msg <package>/msg/Detections.msg"):
+        list(open_source(tmp_path / "bag", None, SourceOptions(**options)).scans())
+    scans = list(open_source(tmp_path / "bag", None, SourceOptions(**options, msg_paths=[tmp_path / "msgs"])).scans())
+    assert [s.stamp_ns for s in scans] == [100 * 10**9, 101 * 10**9, 102 * 10**9]
+    np.testing.assert_allclose(scans[0].xyz_radar_m[:, 0], [5, 6, 7, 8])
+    np.testing.assert_allclose(scans[0].velocity_mps, -0.5)
+    np.testing.assert_allclose(scans[0].strength, [10, 11, 12, 13])
+
+
+@pytest.mark.parametrize("name", ["s.bag", "s.db3", "s.mcap", "s_folder"])
+@pytest.mark.parametrize("preset", ["ars548", "smartmicro", "oculii", "ti-mmwave", "radar-msgs"])
+def test_every_storage_and_preset_round_trips(tmp_path, name, preset):
+    """read(write(scan)) is the scan as the preset's field types carry it, in every storage."""
+    rng = np.random.default_rng(1)
+    scans = []
+    with BagWriter(tmp_path / name) as writer:
+        for k in range(3):
+            stamp = 10**18 + k * 66_666_667
+            scan = RadarScan.from_cartesian(str(stamp), stamp, rng.uniform([1, -10, -2], [60, 10, 4], (40, 3)), velocity_mps=rng.normal(0, 5, 40),
+                                            strength=rng.normal(0, 10, 40), strength_kind="rcs_dbsm")
+            writer.scan(RADAR_TOPIC, scan, preset)
+            scans.append(scan)
+    source = open_source(tmp_path / name, None, SourceOptions())
+    assert source.radar_layout().name == preset  # detected from the field names
+    read = list(source.scans())
+    assert [s.stamp_ns for s in read] == [s.stamp_ns for s in scans]
+    for got, sent in zip(read, scans):
+        expected = as_published(sent, preset)
+        np.testing.assert_array_equal(got.xyz_radar_m, expected.xyz_radar_m)
+        np.testing.assert_allclose(got.xyz_radar_m, sent.xyz_radar_m, atol=1e-5 * 60)  # float32
+        if preset == "ti-mmwave":
+            assert got.velocity_mps is None  # no Doppler in that layout
+        else:
+            np.testing.assert_allclose(got.velocity_mps, sent.velocity_mps, atol=1e-5 * 20)
