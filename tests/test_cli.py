@@ -134,7 +134,7 @@ def test_target_too_big_for_a4(tmp_path, capsys):
 def test_demo_small(tmp_path):
     """The installed console script, as a user runs it."""
     proc = subprocess.run(
-        [sys.executable, "-m", "caal", "demo", str(tmp_path / "demo"), "--poses", "10", "--quiet", "--images-per-pose", "1", "--frames", "8"],
+        [sys.executable, "-m", "caal", "demo", str(tmp_path / "demo"), "--poses", "6", "--hold-s", "0.4", "--quiet", "--frames", "8"],
         capture_output=True,
         text=True,
         timeout=600,
@@ -143,7 +143,8 @@ def test_demo_small(tmp_path):
     assert "rotation error" in proc.stdout and "translation error" in proc.stdout
     rotation = float(proc.stdout.split("rotation error")[1].split("deg")[0])
     assert rotation < 3.0
-    assert (tmp_path / "demo" / "calibration" / "extrinsics.yaml").exists()
+    assert "found 6 still windows" in proc.stdout  # from the bag, without poses.csv
+    assert (tmp_path / "demo" / "calibration" / "extrinsics.yaml").exists() and (tmp_path / "demo" / "recording.mcap").is_file()
     assert len(list((tmp_path / "demo" / "labels").glob("*.label"))) == 8
     full_pa = float(proc.stdout.split("4D-CAAL full")[1].split("PA")[1].split("%")[0])
     assert full_pa > 80.0

@@ -48,3 +48,59 @@ def test_quaternion_and_angle():
     np.testing.assert_allclose(q, [0, 0, np.sqrt(0.5), np.sqrt(0.5)], atol=1e-12)
     assert g.rotation_angle_deg(np.eye(3), R) == pytest.approx(90.0)
     np.testing.assert_allclose(g.matrix_to_rvec(R), [0, 0, np.pi / 2], atol=1e-12)
+
+
+# --- randomised over many transforms and points (pytransform3d style) ---------------------------------
+
+RNG = np.random.default_rng(2024)
+
+
+def random_transforms(count=200):
+    for _ in range(count):
+        axis = RNG.normal(size=3)
+        angle = RNG.uniform(0, np.pi)
+        yield g.make_transform(axis / np.linalg.norm(axis) * angle, RNG.uniform(-5, 5, 3))
+
+
+def test_random_transforms_invert_and_compose():
+    for T_b_a in random_transforms():
+        np.testing.assert_allclose(g.invert_transform(T_b_a) @ T_b_a, np.eye(4), atol=1e-12)
+        R = T_b_a[:3, :3]
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        points = RNG.uniform(-10, 10, (20, 3))
+        np.testing.assert_allclose(g.transform_points(g.invert_transform(T_b_a), g.transform_points(T_b_a, points)), points, atol=1e-10)
+        np.testing.assert_allclose(g.rvec_to_matrix(g.matrix_to_rvec(R)), R, atol=1e-12)
+        q = g.quaternion_xyzw(R)
+        assert q[3] >= 0 and np.linalg.norm(q) == pytest.approx(1.0)
+        x, y, z, w = q  # the quaternion rotates like R
+        qv = np.array([x, y, z])
+        v = RNG.normal(size=3)
+        rotated = v + 2 * w * np.cross(qv, v) + 2 * np.cross(qv, np.cross(qv, v))
+        np.testing.assert_allclose(rotated, R @ v, atol=1e-12)
+        assert g.rotation_angle_deg(R, R) == pytest.approx(0.0, abs=1e-9)
+
+
+def test_random_spherical_round_trip_and_wrap():
+    points = RNG.uniform(-100, 100, (5000, 3))
+    sph = g.cartesian_to_spherical(points)
+    assert np.all(np.abs(sph[:, 1]) <= np.pi) and np.all(np.abs(sph[:, 2]) <= np.pi / 2)
+    np.testing.assert_allclose(g.spherical_to_cartesian(*sph.T), points, atol=1e-9)
+    angles = RNG.uniform(-50, 50, 1000)
+    wrapped = g.wrap_angle(angles)
+    assert np.all((wrapped >= -np.pi) & (wrapped < np.pi))
+    np.testing.assert_allclose(np.cos(wrapped), np.cos(angles), atol=1e-9)
+    np.testing.assert_allclose(np.sin(wrapped), np.sin(angles), atol=1e-9)
+
+
+@pytest.mark.parametrize("model, dist", [("plumb_bob", [-0.3, 0.1, 1e-3, -5e-4, -0.02]), ("rational_polynomial", [0.4, -0.1, 1e-3, 2e-4, 0.01, 0.7, -0.05, 0.02]),
+                                         ("equidistant", [0.05, -0.01, 0.002, -0.0005])])
+def test_camera_models_project_and_undistort_are_inverse(model, dist):
+    from caal.model import CameraModel
+
+    camera = CameraModel(np.array([[900.0, 0, 955], [0, 905.0, 545], [0, 0, 1]]), np.array(dist), 1920, 1080, "c", model)
+    points = np.column_stack([RNG.uniform(-0.7, 0.7, (500, 2)), np.ones(500)]) * RNG.uniform(1, 50, (500, 1))
+    pixels = camera.project(points)
+    np.testing.assert_allclose(camera.undistort(pixels), points[:, :2] / points[:, 2:], atol=1e-6)
+    if model != "equidistant":  # the generic projection agrees with the camera model's
+        np.testing.assert_allclose(g.project_points(points, camera.camera_matrix, camera.dist_coeffs), pixels, atol=1e-9)

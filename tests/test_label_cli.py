@@ -107,3 +107,20 @@ def test_real_astyx_with_box_masks(tmp_path):
     assert results["A0"]["recall"] > 0.6
     assert results["A1"]["precision"] > results["A0"]["precision"] + 0.15
     assert results["full"]["PA"] > results["A0"]["PA"] + 0.03
+
+
+def test_classes_file_sets_the_ids(sim_dataset, tmp_path, capsys):
+    (tmp_path / "classes.yaml").write_text("classes: [vehicle, vru]\naliases: {car: vehicle, truck: vehicle, person: vru, bicycle: vru}\n")
+    out = tmp_path / "labels"
+    assert main(["label", str(sim_dataset), "--masks", str(sim_dataset / "masks"), "--out", str(out), "--classes", str(tmp_path / "classes.yaml"), "--quiet"]) == 0
+    assert json.loads((out / "classes.json").read_text()) == {"0": "unlabeled", "1": "vehicle", "2": "vru", "3": "other"}
+    source = open_source(sim_dataset)  # detected: a View-of-Delft layout
+    assert source.name == "vod"
+    expected = {"car": 1, "truck": 1, "person": 2, "bicycle": 2}
+    for frame_id, frame in source.read_frames(source.frame_ids()[:5]):
+        class_id, instance_id = read_label_file(out / f"{frame_id}.label", frame.num_points)
+        for m in json.loads((sim_dataset / "masks" / f"{frame_id}.json").read_text()):
+            assert set(np.unique(class_id[instance_id == m["id"]])) <= {expected[m["label"]]}
+    (tmp_path / "bad.yaml").write_text("classes: car\n")
+    assert main(["label", str(sim_dataset), "--masks", str(sim_dataset / "masks"), "--out", str(tmp_path / "l2"), "--classes", str(tmp_path / "bad.yaml")]) == 2
+    assert "'classes' must be a non-empty list" in capsys.readouterr().err

@@ -81,3 +81,48 @@ def test_metrics_hand_computed():
     assert summary["mIoU"] == pytest.approx((2 / 3 + 1) / 2)
     assert summary["precision"] == pytest.approx(4 / 5)
     assert summary["recall"] == pytest.approx(4 / 5)
+
+
+def test_labeling_projects_with_the_full_distortion_model():
+    """Masks are drawn on the raw (distorted) image: dropping the distortion would miss the object."""
+    from caal.config import load_labeling_config
+    from caal.geometry import make_transform
+    from caal.io.boxes import Box3D
+    from caal.io.masks import masks_from_entries
+    from caal.labeling.classes import ClassMap
+    from caal.labeling.pipeline import label_frame
+    from caal.model import LabelingFrame, RadarScan, RigCalibration
+    from caal.segmentation.box_masks import box_masks
+    from caal.sim.rig import R_CAM_RADAR_NOMINAL
+
+    rng = np.random.default_rng(5)
+    camera = CameraModel(np.array([[640.0, 0, 640], [0, 640.0, 360], [0, 0, 1]]), np.array([-0.38, 0.15, 0, 0, -0.03]), 1280, 720)
+    T = make_transform(R_CAM_RADAR_NOMINAL, [0.0, 0.2, 0.0])
+    box = Box3D(np.array([14.0, 9.0, 0.0]), np.array([0.6, 0.6, 1.7]), np.eye(3), "person")  # 33 deg left: distortion moves it ~40 px
+    points = box.center_m + rng.uniform(-0.4, 0.4, (200, 3)) * box.size_m
+    scan = RadarScan.from_cartesian("f", None, points, velocity_mps=np.zeros(200), strength=np.zeros(200), strength_kind="rcs_dbsm")
+    frame = LabelingFrame("f", scan, RigCalibration(camera, T), "f", camera.size, boxes=[box])
+    masks = masks_from_entries(box_masks(frame))
+    config = load_labeling_config("A0")
+    labeled = (label_frame(frame, masks, config, ClassMap()).instance_id > 0).mean()
+    undistorted = CameraModel(camera.camera_matrix, np.zeros(5), 1280, 720)
+    wrong = LabelingFrame("f", scan, RigCalibration(undistorted, T), "f", camera.size, boxes=[box])
+    labeled_without = (label_frame(wrong, masks, config, ClassMap()).instance_id > 0).mean()
+    assert labeled > 0.95 and labeled_without < 0.5, (labeled, labeled_without)
+
+
+def test_class_map_is_fixed_and_unknown_labels_are_other(tmp_path):
+    from caal.errors import CaalError
+    from caal.labeling.classes import ClassMap, read_class_map
+
+    classes = ClassMap()
+    assert classes.names_by_id() == {0: "unlabeled", 1: "car", 2: "pedestrian", 3: "cyclist", 4: "truck", 5: "bus", 6: "motorcycle", 7: "other"}
+    assert [classes.class_id(n) for n in ("car", "Person", "bicycle", "Motorcyclist", "moped_scooter", "Bus", "train", "traffic light")] == [1, 2, 3, 6, 6, 5, 7, 7]
+    path = tmp_path / "classes.yaml"
+    path.write_text("classes: [vehicle, vru]\naliases: {car: vehicle, truck: vehicle, person: vru, bicycle: vru}\n")
+    custom = read_class_map(path)
+    assert custom.names_by_id() == {0: "unlabeled", 1: "vehicle", 2: "vru", 3: "other"}
+    assert [custom.class_id(n) for n in ("car", "truck", "person", "dog")] == [1, 1, 2, 3]
+    path.write_text("classes: [vehicle]\naliases: {person: vru}\n")
+    with pytest.raises(CaalError, match="not listed: vru"):
+        read_class_map(path)

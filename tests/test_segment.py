@@ -68,3 +68,22 @@ def test_missing_model_folder(tmp_path, capsys):
     cv2.imwrite(str(tmp_path / "img" / "a.png"), np.zeros((8, 8, 3), np.uint8))
     assert main(["segment", str(tmp_path / "img"), "--model", str(tmp_path / "nope"), "--out", str(tmp_path / "o")]) == 2
     assert "no config.json" in capsys.readouterr().err
+
+
+def test_segment_a_bag_names_masks_by_image_stamp(tiny_model, tmp_path):
+    """caal segment BAG --image-topic T --model M2F --out MASKS"""
+    from caal.io.rosbag_writer import BagWriter
+
+    rng = np.random.default_rng(1)
+    stamps = [1_700_000_000_000_000_000 + k * 33_333_333 for k in range(3)]
+    with BagWriter(tmp_path / "b.mcap") as writer:
+        for k, stamp in enumerate(stamps):
+            image = rng.integers(0, 255, (72, 128, 3), dtype=np.uint8)
+            if k == 1:
+                writer.image("/cam/raw", stamp, bgr=image)  # a sensor_msgs/Image on another topic
+            ok, jpeg = cv2.imencode(".jpg", image)
+            writer.image("/cam/compressed", stamp, jpeg=jpeg.tobytes())
+    out = tmp_path / "masks"
+    assert main(["segment", str(tmp_path / "b.mcap"), "--image-topic", "/cam/compressed", "--model", str(tiny_model), "--out", str(out), "--threshold", "0", "--quiet"]) == 0
+    assert sorted(p.stem for p in out.glob("*.json")) == sorted(str(s) for s in stamps)
+    assert read_masks_json(out / f"{stamps[0]}.json", (128, 72)).size == (72, 128)

@@ -134,7 +134,7 @@ def _session_spec(args):
 
     if args.poses < 1:
         raise CaalError("--poses must be at least 1")
-    spec = SessionSpec(num_poses=args.poses, images_per_pose=args.images_per_pose, radar_frames_per_pose=args.radar_frames_per_pose)
+    spec = SessionSpec(num_poses=args.poses, images_per_pose=getattr(args, "images_per_pose", 2), radar_frames_per_pose=getattr(args, "radar_frames_per_pose", 3))
     spec.target = TargetSpec(reflector_offset_m=args.reflector_offset_m)
     spec.max_tilt_deg = args.max_tilt_deg
     return spec
@@ -174,25 +174,43 @@ def cmd_simulate(args) -> int:
     return 0
 
 
+def _demo_folder(path: Path, marker: str) -> None:
+    """Clear a previous demo's output at ``path``; refuse anything else (a user's folder is never replaced)."""
+    if not path.exists():
+        return
+    if not (path / marker).exists() if path.is_dir() else not Path(f"{path}{marker}").exists():
+        raise CaalError("exists and is not a caal demo output; choose another OUT", path)
+    if path.is_dir():
+        shutil.rmtree(path)
+    else:
+        path.unlink()
+        Path(f"{path}{marker}").unlink()
+
+
 def cmd_demo(args) -> int:
+    """Simulate a continuous recording as a bag, calibrate from it, label a simulated drive bag with the result."""
     from caal.calibration.outputs import write_calibration_outputs
     from caal.calibration.pipeline import calibrate_session
     from caal.geometry import rotation_angle_deg
-    from caal.sim.calibration_session import read_truth, simulate_calibration_session
+    from caal.sim.bags import simulate_calibration_bag, truth_paths
+    from caal.sim.recording import RecordingSpec
 
+    if args.poses < 4:
+        raise CaalError("--poses must be at least 4")
     out = Path(args.out)
-    session_dir, result_dir = out / "session", out / "calibration"
-    if session_dir.exists():
-        if not (session_dir / "truth.yaml").exists():
-            raise CaalError("exists and is not a caal demo session; choose another OUT", session_dir)
-        shutil.rmtree(session_dir)  # a previous demo's simulated session
-    print(f"[1/4] simulating a {args.poses}-pose calibration session (seed {args.seed}) -> {session_dir}")
-    simulate_calibration_session(session_dir, args.seed, _session_spec(args), progress=not args.quiet)
-    print(f"[2/4] calibrating -> {result_dir}")
-    result = calibrate_session(session_dir, progress=not args.quiet)
+    bag, result_dir = out / "recording.mcap", out / "calibration"
+    _demo_folder(bag, ".truth.yaml")
+    truth_paths(bag)[1].unlink(missing_ok=True)
+    _demo_folder(result_dir, "extrinsics.yaml")
+    spec = RecordingSpec(_session_spec(args), hold_s=args.hold_s, move_s=args.move_s)
+    print(f"[1/4] simulating a continuous recording (seed {args.seed}): {args.poses} poses, the target held {args.hold_s} s at each "
+          f"and carried between them; 30 Hz camera, 15 Hz radar -> {bag} (ROS 2 mcap)")
+    simulate_calibration_bag(bag, None, args.seed, spec, "ars548", progress=not args.quiet, jpeg_quality=80)
+    print(f"[2/4] calibrating from the bag (no poses.csv: the still windows are found from the images) -> {result_dir}")
+    result = calibrate_session(bag, progress=not args.quiet)
     written = write_calibration_outputs(result, result_dir)
     _print_calibration(result, written)
-    T_true = read_truth(session_dir / "truth.yaml")
+    T_true = np.array(__import__("yaml").safe_load(truth_paths(bag)[0].read_text())["T_cam_radar"])
     rotation_error = rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3])
     translation_error = float(np.linalg.norm(T_true[:3, 3] - result.T_cam_radar[:3, 3]))
     print("[3/4] calibration against the simulator's truth:")
@@ -203,38 +221,43 @@ def cmd_demo(args) -> int:
 
 
 def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
-    """Label simulated road scenes with the extrinsic error the calibration just made."""
+    """Label a simulated drive (a ROS 1 bag) with the extrinsic error the calibration just made."""
     from caal.geometry import invert_transform
     from caal.io.atomic import write_bytes_atomic
+    from caal.io.extrinsics import read_rig_calibration
     from caal.io.labels import read_label_file
     from caal.io.masks import read_frame_masks
     from caal.labeling.batch import ablate, label_dataset
     from caal.labeling.classes import ClassMap
     from caal.labeling.methods import LABELING_METHODS
-    from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+    from caal.sim.bags import IMAGE_TOPIC, RADAR_TOPIC, simulate_labeling_bag
+    from caal.sim.labeling_scene import LabelingSceneSpec
     from caal.sources import open_source
+    from caal.sources.base import SourceOptions
     from caal.viz import labeling_report_png
 
-    scenes, labels_dir = out / "scenes", out / "labels"
-    if scenes.exists():
-        if not (scenes / "truth").is_dir():
-            raise CaalError("exists and is not a caal demo dataset; choose another OUT", scenes)
-        shutil.rmtree(scenes)
+    drive, sim, labels_dir = out / "drive.bag", out / "drive", out / "labels"
+    _demo_folder(sim, "truth_calibration.json")
+    if drive.exists():
+        drive.unlink()  # the previous demo's, its folder checked above
+    _demo_folder(labels_dir, "classes.json")
     spec = LabelingSceneSpec(num_frames=args.frames, calibration_error=T_estimated @ invert_transform(T_true))
-    print(f"[4/4] labeling {args.frames} simulated road scenes with that extrinsic -> {labels_dir}")
-    simulate_labeling_dataset(scenes, args.seed, spec, progress=not args.quiet)
+    print(f"[4/4] labeling a simulated {args.frames}-frame drive ({drive}, ROS 1) with that extrinsic error -> {labels_dir}")
+    simulate_labeling_bag(drive, sim, args.seed, spec, "ars548", progress=not args.quiet)
     method = LABELING_METHODS.get("paper")()
     config = method.config("full")
-    source = open_source(scenes, "vod")
-    report = label_dataset(source, scenes / "masks", labels_dir, config, 1, not args.quiet)
-    results, _ = ablate(source, scenes / "masks", scenes / "truth", None, ["A0", "full"], progress=False)
+    options = SourceOptions(image_topic=IMAGE_TOPIC, radar_topic=RADAR_TOPIC, calibration=read_rig_calibration(sim / "calibration"))
+    source = open_source(drive, None, options)
+    print(f"  {source.pairing().summary()}")
+    report = label_dataset(source, sim / "masks", labels_dir, config, 1, not args.quiet)
+    results, _ = ablate(source, sim / "masks", sim / "truth", None, ["A0", "full"], progress=False)
     for name, title in (("A0", "projection only (A0)"), ("full", "4D-CAAL full")):
         s = results[name]
         print(f"  {title:22s} PA {100 * s['PA']:.1f} %  mIoU {100 * s['mIoU']:.1f} %  precision {100 * s['precision']:.1f} %  recall {100 * s['recall']:.1f} %")
     frame_id = report.done[0]
     _, frame = next(iter(source.read_frames([frame_id])))
-    masks = read_frame_masks(scenes / "masks", frame.image_id)
-    _, truth = read_label_file(scenes / "truth" / f"{frame_id}.label", frame.num_points)
+    masks = read_frame_masks(sim / "masks", frame.image_id)
+    _, truth = read_label_file(sim / "truth" / f"{frame_id}.label", frame.num_points)
     picture = labeling_report_png(frame, masks, method.label(frame, masks, config, ClassMap()), truth.astype(int))
     write_bytes_atomic(labels_dir / "report.png", picture)
     print(f"wrote {len(report.done)} .label files, classes.json and {labels_dir / 'report.png'}")
@@ -267,6 +290,9 @@ def _labeling_source(args):
     pairing = source.pairing()
     if pairing is not None:
         print(pairing.summary())
+    layout = source.radar_layout() if hasattr(source, "radar_layout") else None
+    if layout is not None and layout.note:
+        print(f"caal: warning: radar layout {layout.name}: {layout.note}", file=sys.stderr)
     return source
 
 
@@ -386,10 +412,15 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--version", action="version", version=f"caal {__version__}")
     sub = parser.add_subparsers(dest="command", required=True)
 
-    p = sub.add_parser("demo", help="simulate a session, calibrate it, compare with the truth, label simulated scenes")
+    p = sub.add_parser("demo", help="simulate a recording as a bag, calibrate from it, compare with the truth, label a simulated drive bag")
     p.add_argument("out", nargs="?", default="caal_demo", help="output folder (default ./caal_demo)")
-    _add_sim_options(p)
-    p.add_argument("--frames", type=int, default=40, help="road scenes to label (default 40)")
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--poses", type=int, default=24, help="target poses (default 24, as the paper)")
+    p.add_argument("--hold-s", type=float, default=0.5, help="how long the target is held still at each pose (default 0.5 s)")
+    p.add_argument("--move-s", type=float, default=0.4, help="how long carrying it to the next pose takes (default 0.4 s)")
+    p.add_argument("--reflector-offset-m", type=float, default=0.0, help="apex distance behind the board (default 0)")
+    p.add_argument("--max-tilt-deg", type=float, default=25.0, help="largest board tilt about each axis")
+    p.add_argument("--frames", type=int, default=40, help="drive frames to label (default 40)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 

@@ -13,7 +13,7 @@ epsilon            ``dbscan_eps_m``            0.3 m
 N_min              ``dbscan_min_points``       3
 =================  ==========================  ========
 
-Overrides come from a YAML file shaped like :meth:`CalibrationConfig.to_dict` and/or from
+Overrides come from a YAML file shaped like the dataclasses (``{section: {key: value}}``) and/or from
 ``section.key=value`` strings (``caal calibrate --set radar.rcs_min_dbsm=12``).
 """
 
@@ -26,6 +26,7 @@ from pathlib import Path
 import yaml
 
 from caal.errors import CaalError
+from caal.io.yamlio import read_yaml_mapping
 
 
 @dataclass
@@ -89,6 +90,8 @@ class WindowConfig:
     max_gap_s: float = 0.5
     #: images used per pose (spread over the window; all when it has fewer)
     images_per_window: int = 3
+    #: radar scans used per pose (spread over the window); 0 = every scan inside it
+    scans_per_window: int = 0
     #: images dropped at each end of a still run (the board may still be settling)
     edge_images: int = 1
     #: a found window whose boards differ by more than this between images is not still, px
@@ -157,9 +160,6 @@ class CalibrationConfig:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
 
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
 
 def _coerce(value, like, key: str, source: str):
     """Convert ``value`` to the type of the default ``like``; CaalError when it cannot."""
@@ -225,21 +225,11 @@ def parse_set_options(items: list[str]) -> dict:
     return nested
 
 
-def _read_yaml_config(path: str | Path) -> dict:
-    try:
-        with open(path, encoding="utf-8") as handle:
-            return yaml.safe_load(handle) or {}
-    except OSError as exc:
-        raise CaalError(f"cannot read config: {exc.strerror}", path) from exc
-    except yaml.YAMLError as exc:
-        raise CaalError(f"malformed YAML: {str(exc).splitlines()[0]}", path) from exc
-
-
 def load_calibration_config(path: str | Path | None = None, set_options: list[str] | None = None) -> CalibrationConfig:
     """Defaults, then the YAML file at ``path``, then ``--set`` strings."""
     config = CalibrationConfig()
     if path is not None:
-        config = apply_overrides(config, _read_yaml_config(path), str(path))
+        config = apply_overrides(config, read_yaml_mapping(path, empty_ok=True), str(path))
     if set_options:
         config = apply_overrides(config, parse_set_options(set_options), "--set")
     from caal.calibration.methods import CALIBRATION_METHODS
@@ -302,9 +292,6 @@ class LabelingConfig:
     filter: OutlierFilterConfig = field(default_factory=OutlierFilterConfig)
     completion: PointCompletionConfig = field(default_factory=PointCompletionConfig)
 
-    def to_dict(self) -> dict:
-        return dataclasses.asdict(self)
-
 
 #: the rows of the paper's Table IV
 PRESETS = {
@@ -333,7 +320,7 @@ def load_labeling_config(preset: str = "full", path: str | Path | None = None, s
         raise CaalError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     config = apply_overrides(LabelingConfig(), PRESETS[preset], f"preset {preset}")
     if path is not None:
-        config = apply_overrides(config, _read_yaml_config(path), str(path))
+        config = apply_overrides(config, read_yaml_mapping(path, empty_ok=True), str(path))
     if set_options:
         config = apply_overrides(config, parse_set_options(set_options), "--set")
     return config

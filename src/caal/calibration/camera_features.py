@@ -12,6 +12,29 @@ from caal.config import CameraFeatureConfig
 
 _SUBPIX_CRITERIA = (cv2.TERM_CRITERIA_EPS | cv2.TERM_CRITERIA_COUNT, 40, 1e-3)
 
+# saddle-point search (:func:`saddle_candidates`), pixel sizes at full resolution
+#: pre-smoothing of the Hessian, px
+_SADDLE_SMOOTH_SIGMA_PX = 1.0
+#: the saddle threshold is this quantile of the saddle strength (sampled every 4th pixel) ...
+_SADDLE_QUANTILE = 0.995
+_SADDLE_SAMPLE_STRIDE = 4
+#: ... and at least this (a Hessian determinant of 50 grey levels squared: weaker is texture)
+_SADDLE_MIN_STRENGTH = 50.0**2
+#: saddles are counted in this square window, px
+_SADDLE_DENSITY_WINDOW_PX = 41
+#: a region needs this many saddles in the window (a 7x4 board has 28)
+_SADDLE_MIN_COUNT = 6
+#: after picking a region, its surroundings within this radius are cleared, px
+_SADDLE_SUPPRESS_RADIUS_PX = 80
+#: the saddles within this radius of a region's peak describe it, px
+_SADDLE_GATHER_RADIUS_PX = 120
+#: crops reach this many saddle spacings (~squares) plus a fixed margin beyond the outermost saddles
+_CROP_MARGIN_SQUARES = 3
+_CROP_MARGIN_PX = 10
+#: upsampling factors tried on a crop, in this order (measured on simulated 5-8 px squares: 1.5x finds
+#: 90 %, the four together 98 %)
+_CROP_UPSAMPLING = (1.5, 1.0, 3.0, 2.0)
+
 
 @dataclass
 class ChessboardDetection:
@@ -62,7 +85,7 @@ def saddle_candidates(gray: np.ndarray, max_candidates: int = 4) -> list[tuple[i
     """Image regions dense in X-junctions (saddle points), where a small chessboard is likely.
 
     The Hessian determinant is strongly negative at a chessboard's inner corners and not at the
-    L-corners of windows or text; its local maxima are counted in a 41x41 window and the densest
+    L-corners of windows or text; its local maxima are counted in a square window and the densest
     places become regions of interest, sized from the spread of the saddles around them.
 
     Returns
@@ -70,33 +93,34 @@ def saddle_candidates(gray: np.ndarray, max_candidates: int = 4) -> list[tuple[i
     list of (x0, y0, x1, y1, spacing_px) : crop boxes (full-resolution pixels) and the median distance
     between neighbouring saddles, best first.
     """
-    smooth = cv2.GaussianBlur(gray, (0, 0), 1.0)
+    smooth = cv2.GaussianBlur(gray, (0, 0), _SADDLE_SMOOTH_SIGMA_PX)
     ixx = cv2.Sobel(smooth, cv2.CV_32F, 2, 0, ksize=3)
     iyy = cv2.Sobel(smooth, cv2.CV_32F, 0, 2, ksize=3)
     ixy = cv2.Sobel(smooth, cv2.CV_32F, 1, 1, ksize=3)
     saddle = cv2.max(cv2.subtract(cv2.multiply(ixy, ixy), cv2.multiply(ixx, iyy)), 0.0)  # OpenCV: no temporaries
-    sample = saddle[::4, ::4].ravel()  # a quantile of a subsample is as good and 16x cheaper
-    rank = int(0.995 * (sample.size - 1))
-    threshold = max(float(np.partition(sample, rank)[rank]), 50.0**2)
+    sample = saddle[::_SADDLE_SAMPLE_STRIDE, ::_SADDLE_SAMPLE_STRIDE].ravel()  # a quantile of a subsample is as good and 16x cheaper
+    rank = int(_SADDLE_QUANTILE * (sample.size - 1))
+    threshold = max(float(np.partition(sample, rank)[rank]), _SADDLE_MIN_STRENGTH)
     local_max = cv2.compare(saddle, cv2.dilate(saddle, np.ones((3, 3), np.uint8)), cv2.CMP_GE)
     peaks = cv2.compare(saddle, threshold, cv2.CMP_GT) & local_max
-    density = cv2.boxFilter(peaks, cv2.CV_32F, (41, 41), normalize=False) / 255.0
+    window = _SADDLE_DENSITY_WINDOW_PX
+    density = cv2.boxFilter(peaks, cv2.CV_32F, (window, window), normalize=False) / 255.0
     peak_yx = np.argwhere(peaks)
     height, width = gray.shape
     boxes = []
     for _ in range(max_candidates):
         _, best, _, (x, y) = cv2.minMaxLoc(density)
-        if best < 6:
+        if best < _SADDLE_MIN_COUNT:
             break
-        cv2.circle(density, (x, y), 80, 0, -1)
-        near = peak_yx[np.hypot(peak_yx[:, 1] - x, peak_yx[:, 0] - y) < 120]
-        if len(near) < 6:
+        cv2.circle(density, (x, y), _SADDLE_SUPPRESS_RADIUS_PX, 0, -1)
+        near = peak_yx[np.hypot(peak_yx[:, 1] - x, peak_yx[:, 0] - y) < _SADDLE_GATHER_RADIUS_PX]
+        if len(near) < _SADDLE_MIN_COUNT:
             continue
         # nearest-neighbour spacing ~ one square
         d = np.hypot(near[:, None, 1] - near[None, :, 1], near[:, None, 0] - near[None, :, 0])
         np.fill_diagonal(d, np.inf)
         spacing = float(np.median(d.min(axis=1)))
-        margin = int(3 * spacing + 10)
+        margin = int(_CROP_MARGIN_SQUARES * spacing + _CROP_MARGIN_PX)
         x0, y0 = max(int(near[:, 1].min()) - margin, 0), max(int(near[:, 0].min()) - margin, 0)
         x1, y1 = min(int(near[:, 1].max()) + margin + 1, width), min(int(near[:, 0].max()) + margin + 1, height)
         if not any(abs(x0 - b[0]) + abs(y0 - b[1]) + abs(x1 - b[2]) + abs(y1 - b[3]) < 4 * margin for b in boxes):
@@ -107,14 +131,13 @@ def saddle_candidates(gray: np.ndarray, max_candidates: int = 4) -> list[tuple[i
 def _find_in_crop(gray: np.ndarray, box, pattern, config: CameraFeatureConfig, thorough: bool) -> tuple[np.ndarray | None, str]:
     """Search a crop at a few upsampling factors; corners in full-resolution pixels.
 
-    findChessboardCornersSB succeeds on different small boards at different scales (measured on
-    simulated 5-8 px squares: 1.5x finds 90 %, 1x/1.5x/3x/2x together 98 %), and each try on a crop
-    costs ~20 ms. Classic-detector corners are refined with cornerSubPix on the upsampled crop, where
+    findChessboardCornersSB succeeds on different small boards at different scales
+    (:data:`_CROP_UPSAMPLING`), and each try on a crop costs ~20 ms. Classic-detector corners are refined with cornerSubPix on the upsampled crop, where
     the window can span most of a square.
     """
     x0, y0, x1, y1, spacing = box
     crop = gray[y0:y1, x0:x1]
-    for up in (1.5, 1.0, 3.0, 2.0):
+    for up in _CROP_UPSAMPLING:
         image = cv2.resize(crop, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC) if up != 1 else crop
         corners, detector = _find_at_scale(image, pattern, thorough)
         if corners is not None:

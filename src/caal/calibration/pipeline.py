@@ -16,7 +16,7 @@ from tqdm import tqdm
 from caal.calibration.methods import CALIBRATION_METHODS
 from caal.calibration.observations import CalibrationSession, PoseFrames
 from caal.calibration.result import CalibrationResult
-from caal.calibration.windows import FoundWindow, choose_images, find_still_windows, trim_edges
+from caal.calibration.windows import FoundWindow, choose_images, find_still_windows, spread, trim_edges
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.io.target import TargetSpec
@@ -33,9 +33,9 @@ def _in_range(stamps: np.ndarray, start: int, end: int) -> list[int]:
 def plan_poses(windows: list[PoseWindow | FoundWindow], image_stamps: np.ndarray, scan_stamps: np.ndarray, config: CalibrationConfig):
     """Per window: its :class:`PoseFrames` (no frames yet), the image stamps and the scan stamps to use.
 
-    Windows from poses.csv take every scan inside and up to ``windows.images_per_window`` images spread
-    over it; windows found from the data drop their settling edges first, and a snapshot window takes
-    the scans within ``pairing.max_time_offset_s`` of its images.
+    Windows from poses.csv take up to ``windows.images_per_window`` images and ``windows.scans_per_window``
+    scans (default: all) spread over them; windows found from the data drop their settling edges first,
+    and a snapshot window takes the scans within ``pairing.max_time_offset_s`` of its images.
     """
     plans = []
     max_dt_ns = int(round(config.pairing.max_time_offset_s * 1e9))
@@ -59,7 +59,7 @@ def plan_poses(windows: list[PoseWindow | FoundWindow], image_stamps: np.ndarray
                 pose.problem = "no image inside the pose window"
             elif not scans:
                 pose.problem = "no radar frame inside the pose window"
-        plans.append((pose, chosen, scans))
+        plans.append((pose, chosen, spread(scans, config.windows.scans_per_window)))
     return plans
 
 

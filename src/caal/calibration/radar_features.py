@@ -20,15 +20,11 @@ class ReflectorDetection:
     ----------
     point_radar_m : (3,) ``d_center`` of Eq. 7, the strongest point of the chosen cluster, radar frame
     cluster_points_radar_m : (M, 3) all points of the chosen cluster
-    cluster_rcs_dbsm : (M,) their RCS
-    num_filtered : points that passed the Eq. 4 filter
-    num_clusters : DBSCAN clusters among them
+    num_clusters : DBSCAN clusters among the points that passed the Eq. 4 filter
     """
 
     point_radar_m: np.ndarray
     cluster_points_radar_m: np.ndarray
-    cluster_rcs_dbsm: np.ndarray
-    num_filtered: int
     num_clusters: int
 
 
@@ -76,4 +72,4 @@ def extract_reflector(frame: np.ndarray, config: RadarFeatureConfig | None = Non
     best = int(cluster_ids[np.argmax(sums[cluster_ids] / counts[cluster_ids])])
     members = np.flatnonzero(labels == best)
     strongest = members[np.argmax(rcs[members])]
-    return ReflectorDetection(points_m[strongest], points_m[members], rcs[members], len(kept), len(cluster_ids))
+    return ReflectorDetection(points_m[strongest], points_m[members], len(cluster_ids))

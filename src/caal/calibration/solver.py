@@ -21,14 +21,10 @@ class ExtrinsicSolution:
     ----------
     T_cam_radar : (4, 4)
     residuals_px : (K, 2) observed minus projected pixels
-    initial_T_cam_radar : (4, 4) the PnP initial guess
-    iterations : function evaluations of the LM refinement
     """
 
     T_cam_radar: np.ndarray
     residuals_px: np.ndarray
-    initial_T_cam_radar: np.ndarray
-    iterations: int
 
 
 def _project(x: np.ndarray, points_radar_m, camera_matrix, dist_coeffs, jacobian: bool = False):
@@ -108,4 +104,4 @@ def solve_extrinsic(
     if np.any(transform_points(T_cam_radar, points_radar_m)[:, 2] <= 0):
         raise CaalError("the solution puts reflector positions behind the camera; check the correspondences", source)
     residuals = pixels - _project(fit.x, points_radar_m, camera_matrix, dist_coeffs)
-    return ExtrinsicSolution(T_cam_radar, residuals, make_transform(x0[:3], x0[3:]), int(fit.nfev))
+    return ExtrinsicSolution(T_cam_radar, residuals)

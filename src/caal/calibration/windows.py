@@ -143,11 +143,16 @@ def trim_edges(stamps_ns: list[int], edge: int) -> list[int]:
     return stamps[edge:-edge] if edge > 0 and len(stamps) > 2 * edge + 1 else stamps
 
 
-def choose_images(stamps_ns: list[int], config: WindowConfig, trim: bool) -> list[int]:
-    """Up to ``images_per_window`` stamps spread evenly over a window (``trim``: without its settling edges)."""
-    stamps = trim_edges(stamps_ns, config.edge_images) if trim else list(stamps_ns)
-    count = max(int(config.images_per_window), 1)
-    if len(stamps) <= count:
+def spread(stamps_ns: list[int], count: int) -> list[int]:
+    """Up to ``count`` of the stamps, spread evenly over them (all of them for ``count`` <= 0)."""
+    stamps = list(stamps_ns)
+    if count <= 0 or len(stamps) <= count:
         return stamps
     picks = np.unique(np.round(np.linspace(0, len(stamps) - 1, count)).astype(int))
     return [stamps[k] for k in picks]
+
+
+def choose_images(stamps_ns: list[int], config: WindowConfig, trim: bool) -> list[int]:
+    """Up to ``images_per_window`` stamps spread evenly over a window (``trim``: without its settling edges)."""
+    stamps = trim_edges(stamps_ns, config.edge_images) if trim else list(stamps_ns)
+    return spread(stamps, max(int(config.images_per_window), 1))

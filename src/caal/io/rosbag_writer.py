@@ -105,7 +105,7 @@ class BagWriter:
     def __enter__(self):
         return self
 
-    def __exit__(self, kind, value, traceback):
+    def __exit__(self, kind, value, _traceback):
         self.close(success=kind is None)
 
     def _types(self):

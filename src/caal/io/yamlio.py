@@ -9,8 +9,8 @@ import yaml
 from caal.errors import CaalError
 
 
-def read_yaml_mapping(path: str | Path) -> dict:
-    """Read a YAML file that must hold a mapping."""
+def read_yaml_mapping(path: str | Path, empty_ok: bool = False) -> dict:
+    """Read a YAML file that must hold a mapping (an empty file is ``{}`` with ``empty_ok``)."""
     try:
         with open(path, encoding="utf-8") as handle:
             data = yaml.safe_load(handle)
@@ -20,6 +20,8 @@ def read_yaml_mapping(path: str | Path) -> dict:
         raise CaalError(f"cannot read: {exc.strerror}", path) from exc
     except (yaml.YAMLError, UnicodeDecodeError) as exc:
         raise CaalError(f"malformed YAML: {str(exc).splitlines()[0]}", path) from exc
+    if data is None and empty_ok:
+        return {}
     if not isinstance(data, dict):
         raise CaalError("expected a YAML mapping at the top level", path)
     return data

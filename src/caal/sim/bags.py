@@ -137,22 +137,13 @@ def _mask_picture(entries: list[dict], size: tuple[int, int]) -> np.ndarray:
 def simulate_labeling_bag(bag: str | Path, out_dir: str | Path | None, seed: int, spec=None, preset: str = "ars548",
                           progress: bool = True, jpeg_quality: int = 90) -> list[Path]:
     """Write a simulated drive as a bag, and masks, truth, calibration and the same frames as a folder in ``out_dir``."""
-    from caal.geometry import make_transform, rvec_to_matrix
-    from caal.sim.labeling_scene import CLASS_NAMES, LabelingSceneSpec, simulate_frame
-    from caal.sim.rig import R_CAM_RADAR_NOMINAL
+    from caal.sim.labeling_scene import CLASS_NAMES, LabelingSceneSpec, draw_rig, simulate_frame
 
     if out_dir is None:
         raise CaalError("simulate labeling --bag needs --out FOLDER for the masks, the per-point truth and the calibration")
     spec = spec or LabelingSceneSpec()
     rng = np.random.default_rng(seed)
-    # the same draws as simulate_labeling_dataset: the same rig and calibration error for a seed
-    T_true = make_transform(rvec_to_matrix(np.radians(rng.uniform(-2, 2, 3))) @ R_CAM_RADAR_NOMINAL, [0.05, 0.9, 1.4] + rng.uniform(-0.05, 0.05, 3))
-    error = make_transform(rvec_to_matrix(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(spec.calibration_error_deg)), rng.normal(0, 1, 3) / np.sqrt(3) * spec.calibration_error_m)
-    if spec.calibration_error is not None:
-        error = np.asarray(spec.calibration_error, dtype=float)
-    T_calibrated = error @ T_true
-    width, height = spec.image_size
-    camera = CameraModel(np.array([[spec.focal_px, 0, width / 2], [0, spec.focal_px, height / 2 + 20], [0, 0, 1.0]]), np.zeros(5), width, height, "sim_camera")
+    T_true, T_calibrated, camera = draw_rig(rng, spec)  # the same draws as simulate_labeling_dataset: the same rig for a seed
     picture_rng = np.random.default_rng(seed + 1)
     with staging_folder(out_dir) as staging, BagWriter(bag) as writer:
         for sub in ("images", "radar", "masks", "truth", "calibration"):

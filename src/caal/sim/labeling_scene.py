@@ -270,6 +270,17 @@ def _kitti_label_rows(objects: list[SceneObject], T_cam_radar: np.ndarray) -> st
     return "\n".join(rows) + ("\n" if rows else "")
 
 
+def draw_rig(rng: np.random.Generator, spec: LabelingSceneSpec) -> tuple[np.ndarray, np.ndarray, CameraModel]:
+    """The drive's rig: true ``T_cam_radar`` (4, 4), the calibrated one written for labeling (4, 4), the camera."""
+    T_true = make_transform(rvec_to_matrix(np.radians(rng.uniform(-2, 2, 3))) @ R_CAM_RADAR_NOMINAL, [0.05, 0.9, 1.4] + rng.uniform(-0.05, 0.05, 3))
+    error = make_transform(rvec_to_matrix(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(spec.calibration_error_deg)), rng.normal(0, 1, 3) / np.sqrt(3) * spec.calibration_error_m)
+    if spec.calibration_error is not None:
+        error = np.asarray(spec.calibration_error, dtype=float)
+    width, height = spec.image_size
+    camera = CameraModel(np.array([[spec.focal_px, 0, width / 2], [0, spec.focal_px, height / 2 + 20], [0, 0, 1.0]]), np.zeros(5), width, height, "sim_camera")
+    return T_true, error @ T_true, camera
+
+
 def simulate_labeling_dataset(out_dir: str | Path, seed: int = 0, spec: LabelingSceneSpec | None = None, progress: bool = True) -> Path:
     """Write ``out_dir`` in the View-of-Delft layout plus ``masks/`` and per-point ``truth/``.
 
@@ -280,13 +291,8 @@ def simulate_labeling_dataset(out_dir: str | Path, seed: int = 0, spec: Labeling
     spec = spec or LabelingSceneSpec()
     out_dir = Path(out_dir)
     rng = np.random.default_rng(seed)
-    T_true = make_transform(rvec_to_matrix(np.radians(rng.uniform(-2, 2, 3))) @ R_CAM_RADAR_NOMINAL, [0.05, 0.9, 1.4] + rng.uniform(-0.05, 0.05, 3))
-    error = make_transform(rvec_to_matrix(rng.normal(0, 1, 3) / np.sqrt(3) * np.radians(spec.calibration_error_deg)), rng.normal(0, 1, 3) / np.sqrt(3) * spec.calibration_error_m)
-    if spec.calibration_error is not None:
-        error = np.asarray(spec.calibration_error, dtype=float)
-    T_calibrated = error @ T_true
-    width, height = spec.image_size
-    camera_matrix = np.array([[spec.focal_px, 0, width / 2], [0, spec.focal_px, height / 2 + 20], [0, 0, 1.0]])
+    T_true, T_calibrated, camera = draw_rig(rng, spec)
+    camera_matrix = camera.camera_matrix
     with staging_folder(out_dir) as staging:
         for sub in ("velodyne", "calib", "label_2", "masks", "truth"):
             (staging / sub).mkdir()
