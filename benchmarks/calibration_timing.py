@@ -40,10 +40,11 @@ def main() -> int:
     with tempfile.TemporaryDirectory(prefix="caal_timing_") as tmp:
         session_dir = Path(tmp) / "session"
         simulate_calibration_session(session_dir, args.seed, progress=False)
-        stages = ["read", "decode", "corners", "radar", "solve", "outputs", "total"]
+        stages = ["read", "windows", "decode", "corners", "radar", "solve", "outputs", "total"]
         labels = {
-            "read": "read session (YAML, listing)",
-            "decode": "image + radar CSV decoding",
+            "read": "read session (YAML, listing, radar CSV parsing)",
+            "windows": "still-window search (none: the session has poses.csv)",
+            "decode": "image decoding",
             "corners": "chessboard corners",
             "radar": "radar reflector extraction",
             "solve": "solve (paper: PnP + LM; ml: RANSAC + joint ML + covariance + leave-one-out)",

@@ -1,4 +1,4 @@
-"""Table IV on the real frames in ../shared/data (View-of-Delft, Astyx), with masks from their 3D boxes.
+"""Table IV on the real frames in ../shared/data (View-of-Delft, Astyx, aiMotive), with masks from their 3D boxes.
 
 The data sets ship no instance masks, so each frame's masks are the convex hulls of its projected
 ground-truth boxes, filled far-to-near (occlusion), score 1. Truth: radar points inside a box grown by
@@ -21,7 +21,13 @@ from caal.labeling.association import project_to_image
 from caal.labeling.batch import ablate, boxes_truth
 from caal.segmentation.box_masks import box_masks
 
-SETS = {"vod": Path("vod") / "radar" / "training", "astyx": Path("astyx")}
+#: name -> (folder under the data root, format)
+SETS = {
+    "vod": (Path("vod") / "radar" / "training", "vod"),
+    "astyx": (Path("astyx"), "astyx"),
+    "astyx_extra": (Path("astyx_extra"), "astyx"),
+    "aimotive": (Path("aimotive"), "aimotive"),
+}
 
 
 def main() -> int:
@@ -29,10 +35,10 @@ def main() -> int:
     parser.add_argument("--data", default=str(Path(__file__).resolve().parents[1].parent / "shared" / "data"))
     parser.add_argument("--margin", type=float, default=0.25)
     args = parser.parse_args()
-    for fmt, sub in SETS.items():
+    for name, (sub, fmt) in SETS.items():
         root = Path(args.data) / sub
         if not root.is_dir():
-            print(f"{fmt}: {root} missing, skipped")
+            print(f"{name}: {root} missing, skipped")
             continue
         source = open_source(root, fmt)
         ids = source.frame_ids()
@@ -47,7 +53,8 @@ def main() -> int:
                 boxed += int(truth.sum())
                 boxed_in_image += int((truth & valid).sum())
             results, report = ablate(source, masks_dir, None, None, None, args.margin, 1, False)
-        print(f"## {fmt}: {len(ids)} frames ({', '.join(ids)}); masks = projected 3D-box hulls; truth = inside a box + {args.margin} m")
+        shown = ", ".join(ids) if len(ids) <= 12 else f"{', '.join(ids[:3])}, ..., {ids[-1]}"
+        print(f"## {name} ({fmt}): {len(ids)} frames ({shown}); masks = projected 3D-box hulls; truth = inside a box + {args.margin} m")
         print(f"points {points}, in the image {in_image} ({100 * in_image / points:.0f} %), inside a box {boxed}, "
               f"inside a box and in the image {boxed_in_image} ({100 * boxed_in_image / max(in_image, 1):.0f} % of in-image points)")
         print(ablation_table(results))

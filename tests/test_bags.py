@@ -103,7 +103,7 @@ def test_label_a_bag_like_the_same_frames_in_a_folder(tmp_path, name, preset, ca
     simulate_labeling_bag(bag, sim, 5, LabelingSceneSpec(num_frames=26), preset, progress=False)
     common = ["--calibration", str(sim / "calibration"), "--masks", str(sim / "masks"), "--quiet"]
     assert main(["label", str(bag), "--image-topic", IMAGE_TOPIC, "--radar-topic", RADAR_TOPIC, "--out", str(tmp_path / "from_bag")] + common) == 0
-    assert "25 radar scans paired with an image" in capsys.readouterr().out  # the 25th is 80 ms from its image
+    assert "25 radar scans paired with an image" in capsys.readouterr().out  # the 25th is 60 ms from its image
     assert main(["label", str(sim), "--out", str(tmp_path / "from_folder")] + common) == 0
     from_bag = sorted(p.name for p in (tmp_path / "from_bag").glob("*.label"))
     assert len(from_bag) == 25 and from_bag == sorted(p.name for p in (tmp_path / "from_folder").glob("*.label"))
@@ -207,10 +207,8 @@ def test_a_corrupt_message_is_skipped_and_reported(tmp_path):
     source = open_source(tmp_path / "b.bag", None, SourceOptions())
     assert len(source.scan_stamps()) == 2  # the corrupt scan is left out, the others read
     assert len(source.skipped) == 1 and RADAR_TOPIC in source.skipped[0] and "cannot be decoded" in source.skipped[0]
-    images = list(source.images())
-    assert len(images) == 3
-    with pytest.raises(CaalError, match="cannot be decoded"):
-        images[2].gray()
+    assert len(source.image_stamps()) == 2 and len(list(source.images())) == 2  # the image whose header is not an image too
+    assert len(source.skipped) == 2 and IMAGE_TOPIC in source.skipped[1] and "image header cannot be read" in source.skipped[1]
 
 
 def test_labeling_reports_skipped_messages_and_labels_the_rest(tmp_path, capsys):
@@ -288,3 +286,96 @@ def test_every_storage_and_preset_round_trips(tmp_path, name, preset):
             assert got.velocity_mps is None  # no Doppler in that layout
         else:
             np.testing.assert_allclose(got.velocity_mps, sent.velocity_mps, atol=1e-5 * 20)
+
+
+def test_label_without_calibration_writes_nothing(tmp_path, capsys):
+    _tiny_bag(tmp_path / "b.mcap")
+    (tmp_path / "masks").mkdir()
+    code = main(["label", str(tmp_path / "b.mcap"), "--masks", str(tmp_path / "masks"), "--out", str(tmp_path / "out")])
+    _assert_one_line(capsys, code, "needs the rig's calibration", "--calibration")
+    assert not (tmp_path / "out").exists()
+
+
+def test_two_camera_info_topics_need_a_name(tmp_path, capsys):
+    camera = _tiny_bag(tmp_path / "b.bag")
+    with BagWriter(tmp_path / "c.bag") as writer:  # the same bag with a second camera
+        for topic in (CAMERA_INFO_TOPIC, "/other/camera_info"):
+            writer.camera_info(topic, 10**18, camera)
+    source = open_source(tmp_path / "c.bag")
+    with pytest.raises(CaalError, match="--camera-info-topic is needed: the bag has 2 CameraInfo topics"):
+        source.camera()
+    named = open_source(tmp_path / "c.bag", None, SourceOptions(camera_info_topic="/other/camera_info"))
+    assert named.camera().size == camera.size
+
+
+def test_an_empty_first_scan_and_the_layout_of_the_next(tmp_path):
+    rng = np.random.default_rng(0)
+    with BagWriter(tmp_path / "r.db3") as writer:
+        for k, count in enumerate((0, 12, 0, 7)):
+            stamp = 10**18 + k * 10**8
+            writer.scan(RADAR_TOPIC, RadarScan.from_cartesian(str(stamp), stamp, rng.uniform(2, 9, (count, 3)), velocity_mps=np.zeros(count),
+                                                              strength=np.zeros(count), strength_kind="rcs_dbsm"), "radar-msgs")
+    source = open_source(tmp_path / "r.db3")
+    assert [s.num_points for s in source.scans()] == [0, 12, 0, 7] and source.radar_layout().name == "radar-msgs"
+    assert not source.skipped
+
+
+def test_poses_csv_for_a_bag(recording, tmp_path):
+    truth = _write(recording, tmp_path / "rec.mcap", "ars548")
+    poses = tmp_path / "poses.csv"
+    poses.write_text("pose_id,start_ns,end_ns\n" + "".join(f"p{k},{p['start_ns']},{p['end_ns']}\n" for k, p in enumerate(truth["poses"][:5])))
+    result = calibrate(open_source(tmp_path / "rec.mcap", None, SourceOptions(target=BIG_SQUARES, poses=poses)), progress=False)
+    assert [o.pose.pose_id for o in result.observations] == ["p0", "p1", "p2", "p3", "p4"] and not result.observations[0].pose.found
+    assert len(result.used) == 5
+
+
+def test_a_camera_model_of_another_size_is_refused_per_frame(tmp_path):
+    bag, sim = tmp_path / "d.bag", tmp_path / "sim"
+    simulate_labeling_bag(bag, sim, 2, LabelingSceneSpec(num_frames=3), progress=False)
+    text = (sim / "calibration" / "camera.yaml").read_text().replace("image_width: 1936", "image_width: 1920")
+    (sim / "calibration" / "camera.yaml").write_text(text)
+    from caal.io.extrinsics import read_rig_calibration
+    from caal.labeling.batch import label_dataset
+    from caal.labeling.methods import LABELING_METHODS
+
+    source = open_source(bag, None, SourceOptions(calibration=read_rig_calibration(sim / "calibration")))
+    report = label_dataset(source, sim / "masks", tmp_path / "out", LABELING_METHODS.get("paper")().config(), progress=False)
+    assert not report.done and len(report.failed) == 3
+    assert all("the camera model is 1920x1216 but the image is 1936x1216" in reason for reason in report.failed.values())
+
+
+def test_msg_types_are_added_to_a_bag_that_defines_others(tmp_path):
+    """A recorder without the radar's package stores the standard types' definitions but not the radar's."""
+    import sqlite3
+
+    from rosbags.rosbag2 import Writer
+    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+    msg_dir = tmp_path / "msgs" / "my_radar" / "msg"
+    msg_dir.mkdir(parents=True)
+    (msg_dir / "Detection.msg").write_text("float32 x\nfloat32 y\nfloat32 z\nfloat32 v\nfloat32 rcs\n")
+    (msg_dir / "Detections.msg").write_text("std_msgs/Header header\nmy_radar/Detection[] detections\n")
+    typestore = get_typestore(Stores.ROS2_HUMBLE)
+    for name in ("Detection", "Detections"):
+        typestore.register(get_types_from_msg((msg_dir / f"{name}.msg").read_text(), f"my_radar/msg/{name}"))
+    types = typestore.types
+    with Writer(tmp_path / "bag", version=9) as writer:
+        radar = writer.add_connection("/radar", "my_radar/msg/Detections", typestore=typestore)
+        info = writer.add_connection("/camera/camera_info", "sensor_msgs/msg/CameraInfo", typestore=typestore)
+        header = types["std_msgs/msg/Header"](stamp=types["builtin_interfaces/msg/Time"](sec=100, nanosec=0), frame_id="radar")
+        detections = [types["my_radar/msg/Detection"](x=5.0, y=0.0, z=0.2, v=0.0, rcs=10.0)]
+        writer.write(radar, 100 * 10**9, typestore.serialize_cdr(types["my_radar/msg/Detections"](header=header, detections=detections), "my_radar/msg/Detections"))
+        roi = types["sensor_msgs/msg/RegionOfInterest"](x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
+        camera_info = types["sensor_msgs/msg/CameraInfo"](header=header, height=480, width=640, distortion_model="plumb_bob", d=np.zeros(5),
+                                                          k=np.array([500.0, 0, 320, 0, 500, 240, 0, 0, 1]), r=np.eye(3).ravel(), p=np.zeros(12),
+                                                          binning_x=0, binning_y=0, roi=roi)
+        writer.write(info, 100 * 10**9, typestore.serialize_cdr(camera_info, "sensor_msgs/msg/CameraInfo"))
+    database = sqlite3.connect(tmp_path / "bag" / "bag.db3")
+    database.execute("delete from message_definitions where topic_type like 'my_radar%'")
+    database.commit()
+    database.close()
+    options = dict(radar_topic="/radar", radar_fields="x=x,y=y,z=z,velocity=v,rcs=rcs")
+    with pytest.raises(CaalError, match="--msg"):
+        list(open_source(tmp_path / "bag", None, SourceOptions(**options)).scans())
+    source = open_source(tmp_path / "bag", None, SourceOptions(**options, msg_paths=[tmp_path / "msgs"]))
+    assert [s.num_points for s in source.scans()] == [1] and source.camera().size == (640, 480)

@@ -128,16 +128,20 @@ def test_pointcloud2_every_datatype_padding_and_endianness(big_endian):
     records = np.frombuffer(data, np.uint8)[: 2 * width * step].reshape(2 * width, step)
     rows = np.zeros((2, width * padded_step + 5), np.uint8)
     rows[:, : width * padded_step].reshape(2, width, padded_step)[:, :, :step] = records.reshape(2, width, step)
-    decoded = decode_fields(fields, rows.tobytes(), width, 2, padded_step, width * padded_step + 5, big_endian)
-    for name, code in datatypes.items():
-        np.testing.assert_array_equal(decoded[name], columns[name][: 2 * width].astype(DATATYPES[code]).astype(np.float64))
+    for payload in (rows.tobytes(), rows.tobytes()[:-5]):  # drivers may leave the last row unpadded
+        decoded = decode_fields(fields, payload, width, 2, padded_step, width * padded_step + 5, big_endian)
+        for name, code in datatypes.items():
+            np.testing.assert_array_equal(decoded[name], columns[name][: 2 * width].astype(DATATYPES[code]).astype(np.float64))
+    # only the fields asked for are read: a driver's extra field of an unknown type does not matter
+    odd = fields + [PointField("odd", 0, 99)]
+    assert set(decode_fields(odd, data, count, 1, step, step * count, big_endian, names=["f7"])) == {"f7"}
 
 
 def test_pointcloud2_inconsistent_layouts_are_refused():
     fields = [PointField("x", 0, 7), PointField("y", 4, 7)]
     with pytest.raises(CloudError, match="does not fit"):
         decode_fields([PointField("x", 6, 7)], b"\0" * 80, 10, 1, 8, 80)
-    with pytest.raises(CloudError, match="data holds 40 bytes"):
+    with pytest.raises(CloudError, match="data holds 40 bytes; 1 rows of 10 points"):
         decode_fields(fields, b"\0" * 40, 10, 1, 8, 80)
     with pytest.raises(CloudError, match="unknown datatype 9"):
         decode_fields([PointField("x", 0, 9)], b"\0" * 80, 10, 1, 8, 80)

@@ -44,8 +44,9 @@ def _add_source_options(parser: argparse.ArgumentParser, kind: str) -> None:
         group.add_argument("--max-dt-ms", type=float, metavar="MS", help="largest radar-image stamp difference of a pair (default 50)")
     group.add_argument("--msg", action="append", default=[], metavar="PATH", help="<pkg>/msg/<Name>.msg file or folder for types a bag does not define")
     if kind == "calibration":
-        group.add_argument("--camera-info-topic", metavar="TOPIC", help="CameraInfo topic (default: the bag's only one)")
+        group.add_argument("--poses", metavar="CSV", help="poses.csv (pose_id,start_ns,end_ns) instead of finding the still windows (any source)")
     if kind != "segment":
+        group.add_argument("--camera-info-topic", metavar="TOPIC", help="CameraInfo topic (default: the bag's only one)")
         group.add_argument("--camera", metavar="YAML", help="camera_info YAML with the intrinsics (instead of camera.yaml / a CameraInfo topic)")
 
 
@@ -69,15 +70,17 @@ def _open_source(args, calibration=None, target=None):
         max_dt_ns=DEFAULT_MAX_DT_NS if max_dt_ms is None else int(round(max_dt_ms * 1e6)),
         labels_dir=getattr(args, "boxes", None),
         msg_paths=[Path(p) for p in args.msg],
+        poses=Path(args.poses) if getattr(args, "poses", None) else None,
     )
     return open_source(args.source, args.format, options)
 
 
 def _print_skipped(source) -> None:
-    for line in source.skipped:
+    lines = list(dict.fromkeys(source.skipped))  # a problem met by several passes is one problem
+    for line in lines:
         print(f"  skipped message {line}", file=sys.stderr)
-    if source.skipped:
-        print(f"caal: warning: {len(source.skipped)} messages could not be read and were skipped", file=sys.stderr)
+    if lines:
+        print(f"caal: warning: {len(lines)} messages could not be read and were skipped", file=sys.stderr)
 
 
 def _print_calibration(result, written) -> None:
@@ -328,7 +331,10 @@ def cmd_evaluate(args) -> int:
     from caal.labeling.batch import evaluate_labels
 
     source = _labeling_source(args)
-    scores, report = evaluate_labels(args.pred, source, args.truth, args.box_margin_m, args.masks)
+    try:
+        scores, report = evaluate_labels(args.pred, source, args.truth, args.box_margin_m, args.masks)
+    finally:
+        _print_skipped(source)
     truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
     print(f"{len(report.done)} frames, truth: {truth}")
     _print_scores(scores)
@@ -358,7 +364,10 @@ def cmd_ablate(args) -> int:
     method = LABELING_METHODS.get(args.method)()
     base = method.config(None, args.config, args.set)
     source = _labeling_source(args)
-    results, report = ablate(source, args.masks, args.truth, base, None, args.box_margin_m, args.workers, not args.quiet, method.name)
+    try:
+        results, report = ablate(source, args.masks, args.truth, base, None, args.box_margin_m, args.workers, not args.quiet, method.name)
+    finally:
+        _print_skipped(source)
     truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
     print(f"ablation (paper Table IV) on {len(report.done)} frames of {args.source}; truth: {truth}")
     print(ablation_table(results))
@@ -366,20 +375,26 @@ def cmd_ablate(args) -> int:
 
 
 def cmd_segment(args) -> int:
-    from caal.segmentation.mask2former import IMAGE_SUFFIXES, folder_images, segment_images
+    from caal.model import IMAGE_SUFFIXES
+    from caal.segmentation.mask2former import folder_images, segment_images
     from caal.sources import open_source
 
     start = time.perf_counter()
-    path = Path(args.source)
+    path, source = Path(args.source), None
     if args.format is None and path.is_dir() and any(p.suffix.lower() in IMAGE_SUFFIXES for p in path.iterdir()):
         images = folder_images(path)  # a plain folder of images, masks named by file stem
         total = len(images)
     else:
         source = _open_source(args)
         images, total = source.mask_images(), None
-    report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total)
+    try:
+        report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total)
+    finally:
+        if source is not None:
+            _print_skipped(source)
     print(f"segmented {len(report.done)} images in {time.perf_counter() - start:.1f} s -> {args.out}")
-    return _report_failures(report, "segmented")
+    code = _report_failures(report, "segmented")
+    return 2 if source is not None and source.skipped else code
 
 
 def _add_labeling_options(parser: argparse.ArgumentParser, masks: bool = True) -> None:

@@ -8,6 +8,7 @@ ROS bags into these types, and writers turn results into files.
 - :class:`CameraImage`: one camera image, decoded lazily from a file, encoded bytes or raw pixels.
 - :class:`CameraModel`: intrinsics (K, distortion model and coefficients, image size).
 - :class:`RigCalibration`: a camera model, ``T_cam_radar`` and its covariance when known.
+- :class:`PoseWindow`: when the calibration target was held still at one pose.
 - :class:`LabelingFrame`: what labeling needs of one scan: the scan, the rig, the paired image.
 """
 
@@ -24,6 +25,9 @@ from caal.geometry import cartesian_to_spherical, spherical_to_cartesian, undist
 
 #: what a scan's ``strength`` column is
 STRENGTH_KINDS = ("rcs_dbsm", "power_db", "intensity")
+
+#: image files caal reads
+IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 #: distortion models and the coefficient counts each accepts (ROS camera_info names)
 DISTORTION_MODELS = {"plumb_bob": (4, 5), "rational_polynomial": (8,), "equidistant": (4,)}
@@ -350,6 +354,15 @@ class RigCalibration:
     T_cam_radar: np.ndarray
     covariance: np.ndarray | None = None
     source: Path | None = None
+
+
+@dataclass(frozen=True)
+class PoseWindow:
+    """A static target pose: every image and scan stamped in [start_ns, end_ns] belongs to it."""
+
+    pose_id: str
+    start_ns: int
+    end_ns: int
 
 
 @dataclass(eq=False)

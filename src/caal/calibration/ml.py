@@ -34,7 +34,7 @@ from caal.errors import CaalError
 from caal.geometry import cartesian_to_spherical, make_transform, matrix_to_rvec, rvec_to_matrix, spherical_to_cartesian, transform_points, wrap_angle
 
 #: median absolute deviation -> standard deviation of a normal distribution
-_MAD_TO_SIGMA = 1.4826
+MAD_TO_SIGMA = 1.4826
 #: estimated sigmas never fall below this fraction of the configured ones (frames can repeat a detection exactly)
 _SIGMA_FLOOR_FRACTION = 0.1
 #: corner noise floor, px: a perfect render would otherwise give a near-zero sigma and an overconfident fit
@@ -184,7 +184,7 @@ def estimate_noise(poses: list[FusedPose], config: CalibrationConfig) -> tuple[n
     if frames_used - len(differences) < config.noise.min_frames_for_estimate:
         return configured, "configured"
     differences = np.concatenate(differences)  # (P, 3)
-    robust = _MAD_TO_SIGMA * np.median(np.abs(differences), axis=0) / np.sqrt(2.0)
+    robust = MAD_TO_SIGMA * np.median(np.abs(differences), axis=0) / np.sqrt(2.0)
     robust = np.maximum(robust, configured * _SIGMA_FLOOR_FRACTION)
     clean = np.all(np.abs(differences) < _CLEAN_PAIR_SIGMAS * np.sqrt(2.0) * robust, axis=1)
     if clean.sum() >= config.noise.min_frames_for_estimate:

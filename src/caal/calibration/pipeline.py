@@ -21,7 +21,8 @@ from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.io.target import TargetSpec
 from caal.sources import open_source
-from caal.sources.base import PoseWindow, Source
+from caal.model import PoseWindow
+from caal.sources.base import Source
 
 TIMING_STAGES = ("read", "windows", "decode", "corners", "radar", "solve")
 

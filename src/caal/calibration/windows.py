@@ -20,12 +20,11 @@ from typing import Iterable
 import cv2
 import numpy as np
 
+from caal.calibration.ml import MAD_TO_SIGMA
 from caal.config import WindowConfig
 from caal.errors import CaalError
-from caal.model import CameraImage
-from caal.sources.base import PoseWindow
+from caal.model import CameraImage, PoseWindow
 
-_MAD_TO_SIGMA = 1.4826
 
 
 @dataclass
@@ -56,7 +55,7 @@ def motion_score(anchor: np.ndarray, thumbnail: np.ndarray, config: WindowConfig
     b = thumbnail.astype(np.float32)
     gain = (float(b.mean()) + 1.0) / (float(a.mean()) + 1.0)
     difference = cv2.absdiff(b, a * gain)
-    noise = _MAD_TO_SIGMA * float(np.median(difference))
+    noise = MAD_TO_SIGMA * float(np.median(difference))
     if noise > config.motion_min_gray:
         return 1.0  # most of the image changed: the camera or the whole scene moved
     changed = (difference > max(config.motion_min_gray, config.motion_noise_sigmas * noise)).astype(np.float32)

@@ -10,7 +10,7 @@ import yaml
 
 from caal.errors import CaalError
 from caal.geometry import matrix_to_rvec, quaternion_xyzw
-from caal.io.yamlio import read_yaml_mapping, require
+from caal.io.yamlio import read_yaml_mapping, require_matrix
 
 
 @dataclass
@@ -77,19 +77,9 @@ def extrinsics_yaml_text(record: ExtrinsicsRecord) -> str:
     return yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
 
 
-def _matrix(data: dict, key: str, shape: tuple[int, int], path) -> np.ndarray:
-    try:
-        matrix = np.asarray(require(data, key, path), dtype=float)
-    except (TypeError, ValueError) as exc:
-        raise CaalError(f"{key} is not a {shape[0]}x{shape[1]} matrix of numbers", path) from exc
-    if matrix.shape != shape or not np.all(np.isfinite(matrix)):
-        raise CaalError(f"{key} is not a finite {shape[0]}x{shape[1]} matrix", path)
-    return matrix
-
-
 def read_extrinsics_yaml(path: str | Path) -> np.ndarray:
     """Read ``T_cam_radar`` (4, 4) from an extrinsics.yaml."""
-    return _matrix(read_yaml_mapping(path), "T_cam_radar", (4, 4), path)
+    return require_matrix(read_yaml_mapping(path), "T_cam_radar", (4, 4), path)
 
 
 def read_rig_calibration(path: str | Path):
@@ -107,8 +97,8 @@ def read_rig_calibration(path: str | Path):
     if not path.exists():
         raise CaalError("calibration folder not found", path)
     data = read_yaml_mapping(extrinsics)
-    T_cam_radar = _matrix(data, "T_cam_radar", (4, 4), extrinsics)
-    covariance = _matrix(data, "covariance", (6, 6), extrinsics) if data.get("covariance") is not None else None
+    T_cam_radar = require_matrix(data, "T_cam_radar", (4, 4), extrinsics)
+    covariance = require_matrix(data, "covariance", (6, 6), extrinsics) if data.get("covariance") is not None else None
     camera_path = extrinsics.parent / "camera.yaml"
     camera = read_camera_info(camera_path) if camera_path.exists() else None
     return RigCalibration(camera, T_cam_radar, covariance, extrinsics.parent)

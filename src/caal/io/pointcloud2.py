@@ -62,29 +62,37 @@ def decode_fields(
 ) -> dict[str, np.ndarray]:
     """Columns ``{name: (N,) float64}`` of a cloud's ``names`` (default: every field), N = width * height.
 
+    Only the named fields are checked and read, so a driver's extra fields never stop a cloud.
+
     Raises
     ------
     CloudError
-        When the layout is inconsistent or ``data`` is shorter than the points it should hold.
+        When the wanted fields' layout is inconsistent or ``data`` is shorter than the points it should hold.
     """
-    dtype = record_dtype(fields, point_step, big_endian)
-    count = int(width) * int(height)
-    buffer = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.reshape(-1).view(np.uint8)
-    if count == 0:
-        return {name: np.zeros(0) for name in (names or dtype.names)}
-    if row_step < width * point_step:
-        raise CloudError(f"row_step {row_step} is less than width {width} x point_step {point_step}")
-    if len(buffer) < (height - 1) * row_step + width * point_step:
-        raise CloudError(f"data holds {len(buffer)} bytes, {height} x {width} points need {height * row_step}")
-    if height == 1 or row_step == width * point_step:
-        packed = buffer[: count * point_step]
-    else:  # rows padded to row_step: drop the padding
-        packed = np.ascontiguousarray(buffer[: height * row_step].reshape(height, row_step)[:, : width * point_step])
-    records = np.frombuffer(packed, dtype=dtype, count=count)
-    wanted = names or list(dtype.names)
-    missing = [name for name in wanted if name not in dtype.names]
+    by_name = {field.name: field for field in fields}
+    wanted = list(names) if names is not None else [field.name for field in fields]
+    missing = [name for name in wanted if name not in by_name]
     if missing:
         raise CloudError(f"no field {missing[0]!r}")
+    repeated = sorted({f.name for f in fields if sum(g.name == f.name for g in fields) > 1} & set(wanted))
+    if repeated:
+        raise CloudError(f"field {repeated[0]!r} appears twice")
+    dtype = record_dtype([by_name[name] for name in wanted], point_step, big_endian)
+    width, height, count = int(width), int(height), int(width) * int(height)
+    buffer = np.frombuffer(data, dtype=np.uint8) if not isinstance(data, np.ndarray) else data.reshape(-1).view(np.uint8)
+    if count == 0:
+        return {name: np.zeros(0) for name in wanted}
+    if row_step < width * point_step:
+        raise CloudError(f"row_step {row_step} is less than width {width} x point_step {point_step}")
+    needed = (height - 1) * row_step + width * point_step
+    if len(buffer) < needed:
+        raise CloudError(f"data holds {len(buffer)} bytes; {height} rows of {width} points (row_step {row_step}, point_step {point_step}) need {needed}")
+    if height == 1 or row_step == width * point_step:
+        packed = buffer[: count * point_step]
+    else:  # rows padded to row_step (the last one may not be): drop the padding
+        rows = np.lib.stride_tricks.as_strided(buffer, shape=(height, width * point_step), strides=(row_step, 1))
+        packed = np.ascontiguousarray(rows).reshape(-1)
+    records = np.frombuffer(packed, dtype=dtype, count=count)
     return {name: records[name].astype(np.float64) for name in wanted}
 
 

@@ -50,7 +50,16 @@ def image_from_message(msg, msgtype: str, where: str) -> CameraImage:
 
 
 def camera_from_message(msg, where: str) -> CameraModel:
-    """A validated :class:`CameraModel` from a ``CameraInfo`` message (ROS 1 or ROS 2 field names)."""
+    """A validated :class:`CameraModel` from a ``CameraInfo`` message (ROS 1 or ROS 2 field names).
+
+    caal works on the raw images: it takes K and the distortion (D) and ignores R and P, which describe
+    the rectified image. Binned or cropped (ROI) images are refused: their K is not the full image's.
+    """
+    binning = (int(getattr(msg, "binning_x", 0) or 0), int(getattr(msg, "binning_y", 0) or 0))
+    roi = getattr(msg, "roi", None)
+    if max(binning) > 1 or (roi is not None and int(roi.width) and int(roi.height) and (int(roi.width), int(roi.height)) != (int(msg.width), int(msg.height))):
+        raise CaalError(f"the CameraInfo describes binned or cropped images (binning {binning[0]}x{binning[1]}, roi {getattr(roi, 'width', 0)}x{getattr(roi, 'height', 0)}); "
+                        "give the full-resolution intrinsics with --camera camera.yaml", where)
     model = str(msg.distortion_model or "plumb_bob")
     model = {"fisheye": "equidistant"}.get(model, model)
     return camera_model(
@@ -59,29 +68,41 @@ def camera_from_message(msg, where: str) -> CameraModel:
     )
 
 
-def radar_columns(msg, msgtype: str) -> dict[str, np.ndarray]:
-    """``{field: (N,) float64}`` of a radar message: a PointCloud2's fields, or the members of a list of returns.
+def _returns(msg):
+    """The message's first list of structures with numeric members (its radar returns), or None."""
+    for name in getattr(msg, "__dataclass_fields__", {}):
+        value = getattr(msg, name)
+        if isinstance(value, list) and (not value or hasattr(value[0], "__dataclass_fields__")):
+            return value
+    return None
 
-    Other message types (custom ones registered from ``.msg`` text) are read from their first list of
-    structures with numeric members; that path is per point in Python and slower than PointCloud2.
+
+def radar_field_names(msg, msgtype: str) -> list[str]:
+    """The per-point fields a radar message holds (PointCloud2 fields, or the members of its returns)."""
+    if msgtype == CLOUD_TYPE:
+        return [str(f.name) for f in msg.fields]
+    returns = _returns(msg)
+    if returns is None:
+        raise CaalError(f"{msgtype} holds no list of radar returns")
+    if not returns:
+        return []
+    return [m for m in returns[0].__dataclass_fields__ if m != "__msgtype__" and np.isscalar(getattr(returns[0], m))]
+
+
+def radar_columns(msg, msgtype: str, names: list[str]) -> dict[str, np.ndarray]:
+    """``{field: (N,) float64}`` of the named per-point fields of a radar message.
+
+    PointCloud2 is decoded from its fields without per-point Python; other message types (custom ones
+    registered from ``.msg`` text) are read from their first list of returns, point by point (slower).
     """
     if msgtype == CLOUD_TYPE:
         fields = [PointField(str(f.name), int(f.offset), int(f.datatype), int(f.count)) for f in msg.fields]
-        return decode_fields(fields, msg.data, int(msg.width), int(msg.height), int(msg.point_step), int(msg.row_step), bool(msg.is_bigendian))
-    for name in getattr(msg, "__dataclass_fields__", {}):
-        value = getattr(msg, name)
-        if isinstance(value, list) and value and hasattr(value[0], "__dataclass_fields__"):
-            members = [m for m in value[0].__dataclass_fields__ if m != "__msgtype__" and np.isscalar(getattr(value[0], m))]
-            return {m: np.fromiter((getattr(item, m) for item in value), dtype=np.float64, count=len(value)) for m in members}
-        if isinstance(value, list) and not value:
-            return {}
-    raise CaalError(f"{msgtype} holds no list of radar returns")
+        return decode_fields(fields, msg.data, int(msg.width), int(msg.height), int(msg.point_step), int(msg.row_step), bool(msg.is_bigendian), names)
+    returns = _returns(msg) or []
+    return {m: np.fromiter((getattr(item, m) for item in returns), dtype=np.float64, count=len(returns)) for m in names}
 
 
 def scan_from_message(msg, msgtype: str, layout: RadarLayout, where: str):
     """A :class:`RadarScan` from a radar message with ``layout``; its frame id is the header stamp."""
     stamp = header_stamp_ns(msg)
-    columns = radar_columns(msg, msgtype)
-    if not columns:  # an empty list of returns
-        columns = {name: np.zeros(0) for name in layout.fields_used()}
-    return layout.scan(columns, str(stamp), stamp, where)
+    return layout.scan(radar_columns(msg, msgtype, layout.fields_used()), str(stamp), stamp, where)

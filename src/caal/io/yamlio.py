@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import yaml
 
 from caal.errors import CaalError
@@ -25,6 +26,18 @@ def read_yaml_mapping(path: str | Path, empty_ok: bool = False) -> dict:
     if not isinstance(data, dict):
         raise CaalError("expected a YAML mapping at the top level", path)
     return data
+
+
+def require_matrix(data: dict, key: str, shape: tuple[int, int], path, what: str | None = None) -> np.ndarray:
+    """``data[key]`` as a finite float matrix of ``shape``; CaalError naming ``path`` (and ``what``) otherwise."""
+    name = f"{what}: {key}" if what else key
+    try:
+        matrix = np.asarray(require(data, key, path), dtype=float)
+    except (TypeError, ValueError) as exc:
+        raise CaalError(f"{name} is not a {shape[0]}x{shape[1]} matrix of numbers", path) from exc
+    if matrix.shape != shape or not np.all(np.isfinite(matrix)):
+        raise CaalError(f"{name} is not a finite {shape[0]}x{shape[1]} matrix", path)
+    return matrix
 
 
 def require(data: dict, key: str, path) -> object:

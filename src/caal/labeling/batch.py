@@ -49,13 +49,34 @@ def _chunks(items: list[str], workers: int) -> list[list[str]]:
     return [items[i : i + size] for i in range(0, len(items), size)]
 
 
-def _run(function, jobs: list, workers: int):
-    """Results of ``function`` over ``jobs``, in a process pool when ``workers`` > 1."""
+#: what every chunk of a batch shares (the source, folders, settings), set once per worker process
+_CONTEXT: dict = {}
+
+
+def _set_context(context: dict) -> None:
+    _CONTEXT.clear()
+    _CONTEXT.update(context)
+
+
+def _call(job):
+    function, chunk = job
+    return function(_CONTEXT, chunk)
+
+
+def _run(function, context: dict, chunks: list[list[str]], workers: int):
+    """``function(context, chunk)`` for each chunk of frame ids, in a process pool when ``workers`` > 1.
+
+    The context (with the source and its indexes) travels to each worker once, not with every chunk.
+    Lines the source adds to ``skipped`` in a worker come back with the chunk's result.
+    """
     if workers > 1:
-        with ProcessPoolExecutor(workers) as pool:
-            yield from pool.map(function, jobs)
+        with ProcessPoolExecutor(workers, initializer=_set_context, initargs=(context,)) as pool:
+            for result in pool.map(_call, [(function, chunk) for chunk in chunks]):
+                context["source"].skipped.extend(result[-1])
+                yield result[:-1]
     else:
-        yield from map(function, jobs)
+        for chunk in chunks:
+            yield function(context, chunk)[:-1]
 
 
 def _frame_ids(source) -> list[str]:
@@ -65,10 +86,11 @@ def _frame_ids(source) -> list[str]:
     return frame_ids
 
 
-def _label_chunk(job) -> tuple[list[str], dict[str, str]]:
-    source, masks_dir, out_dir, method_name, config, class_map, frame_ids = job
-    method = LABELING_METHODS.get(method_name)()
+def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[str, str], list[str]]:
+    source, masks_dir, out_dir, config, class_map = (context[k] for k in ("source", "masks_dir", "out_dir", "config", "class_map"))
+    method = LABELING_METHODS.get(context["method"])()
     done, failed = [], {}
+    skipped_before = len(source.skipped)
     for frame_id, frame in source.read_frames(frame_ids):
         try:
             if isinstance(frame, CaalError):
@@ -80,7 +102,7 @@ def _label_chunk(job) -> tuple[list[str], dict[str, str]]:
             done.append(frame_id)
         except CaalError as exc:
             failed[frame_id] = str(exc)
-    return done, failed
+    return done, failed, source.skipped[skipped_before:]
 
 
 def label_dataset(
@@ -107,9 +129,9 @@ def label_dataset(
     out_dir.mkdir(parents=True, exist_ok=True)
     write_text_atomic(out_dir / "classes.json", classes_json_text(class_map.names_by_id()))
     report = BatchReport()
-    jobs = [(source, str(masks_dir), str(out_dir), method, config, class_map, chunk) for chunk in _chunks(frame_ids, workers)]
+    context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map}
     with tqdm(total=len(frame_ids), desc="label", unit="frame", disable=None if progress else True, leave=False) as bar:
-        for done, failed in _run(_label_chunk, jobs, workers):
+        for done, failed in _run(_label_chunk, context, _chunks(frame_ids, workers), workers):
             report.done += done
             report.failed.update(failed)
             bar.update(len(done) + len(failed))
@@ -123,12 +145,13 @@ def _truth_for(frame: LabelingFrame, truth_dir: Path | None, margin_m: float) ->
     return boxes_truth(frame, margin_m)
 
 
-def _ablate_chunk(job):
-    source, masks_dir, truth_dir, margin_m, method_name, configs, frame_ids = job
-    method = LABELING_METHODS.get(method_name)()
+def _ablate_chunk(context: dict, frame_ids: list[str]):
+    source, masks_dir, truth_dir, margin_m, configs = (context[k] for k in ("source", "masks_dir", "truth_dir", "margin_m", "configs"))
+    method = LABELING_METHODS.get(context["method"])()
     scores = {name: LabelingScores() for name in configs}
     failed = {}
     class_map = ClassMap()
+    skipped_before = len(source.skipped)
     for frame_id, frame in source.read_frames(frame_ids):
         try:
             if isinstance(frame, CaalError):
@@ -140,7 +163,7 @@ def _ablate_chunk(job):
                 scores[name].add(labels.instance_id.astype(np.int64), truth, labels.valid)
         except CaalError as exc:
             failed[frame_id] = str(exc)
-    return scores, failed
+    return scores, failed, source.skipped[skipped_before:]
 
 
 def ablate(
@@ -162,17 +185,16 @@ def ablate(
     frame_ids = _frame_ids(source)
     totals = {name: LabelingScores() for name in presets}
     report = BatchReport()
-    jobs = [
-        (source, str(masks_dir), None if truth_dir is None else str(truth_dir), box_margin_m, method, configs, chunk)
-        for chunk in _chunks(frame_ids, workers)
-    ]
+    context = {"source": source, "masks_dir": Path(masks_dir), "truth_dir": None if truth_dir is None else Path(truth_dir),
+               "margin_m": box_margin_m, "method": method, "configs": configs}
+    chunks = _chunks(frame_ids, workers)
     with tqdm(total=len(frame_ids), desc="ablate", unit="frame", disable=None if progress else True, leave=False) as bar:
-        for (scores, failed), job in zip(_run(_ablate_chunk, jobs, workers), jobs):
+        for (scores, failed), chunk in zip(_run(_ablate_chunk, context, chunks, workers), chunks):
             for name in presets:
                 totals[name].merge(scores[name])
             report.failed.update(failed)
-            report.done += [f for f in job[-1] if f not in failed]
-            bar.update(len(job[-1]))
+            report.done += [f for f in chunk if f not in failed]
+            bar.update(len(chunk))
     return {name: totals[name].summary() for name in presets}, report
 
 

@@ -55,6 +55,10 @@ def label_frame(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConf
         raise CaalError(f"masks are {width}x{height} but the image is {frame.image_size[0]}x{frame.image_size[1]}", masks.source)
     if len(masks) == 0 and frame.image_size is not None:
         width, height = frame.image_size
+    camera = frame.rig.camera
+    if camera.width_px and (camera.width_px, camera.height_px) != (width, height):
+        raise CaalError(f"the camera model is {camera.width_px}x{camera.height_px} but the image is {width}x{height}: "
+                        "a camera.yaml of another resolution would project every point wrongly", frame.rig.source)
     scan = frame.scan
     count = scan.num_points
     velocity = scan.velocity_or_zero(compensated=config.use_compensated_velocity)

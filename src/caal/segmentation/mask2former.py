@@ -20,8 +20,8 @@ from tqdm import tqdm
 from caal.errors import CaalError
 from caal.io.atomic import write_text_atomic
 from caal.io.masks import encode_masks_json
+from caal.model import IMAGE_SUFFIXES
 
-IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 
 class Mask2FormerSegmenter:

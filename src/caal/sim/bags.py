@@ -6,7 +6,7 @@
   same frames are also written as a recording folder (no poses.csv: the windows are to be found; the true
   ones are in ``true_poses.csv``).
 - **labeling**: a drive of simulated road scenes (:mod:`caal.sim.labeling_scene`) at 10 Hz, each radar scan
-  with an image a few ms away (every 25th is 80 ms away: no pair within the default 50 ms). ``--out`` gets
+  with an image up to 15 ms away (every 25th 60 ms away: no pair within the default 50 ms). ``--out`` gets
   the masks (``masks/<image_stamp_ns>.json``), per-point truth (``truth/<radar_stamp_ns>.label``), the rig
   calibration (``calibration/``, with the simulated calibration error) and the same frames as a recording
   folder.
@@ -17,6 +17,7 @@ from the bag (:func:`caal.io.rosbag_writer.as_published`), so both paths read th
 
 from __future__ import annotations
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -42,27 +43,19 @@ CAMERA_INFO_TOPIC = "/camera/camera_info"
 RADAR_TOPIC = "/radar/points"
 #: a CameraInfo message every this many images (drivers publish one per image; one a second suffices)
 _CAMERA_INFO_EVERY = 30
-#: labeling drive: radar period and the image offsets around it, ns
+#: labeling drive: radar period and the image offsets around it, ns. An unpaired frame's image is 60 ms
+#: late: beyond the default 50 ms, and still further from the next scan (40 ms) than that scan's own
+#: image (15 ms at most), so no scan takes another frame's image
 _DRIVE_PERIOD_NS = 100_000_000
-_DRIVE_IMAGE_OFFSET_NS = 20_000_000
+_DRIVE_IMAGE_OFFSET_NS = 15_000_000
 _DRIVE_UNPAIRED_EVERY = 25
-_DRIVE_UNPAIRED_OFFSET_NS = 80_000_000
+_DRIVE_UNPAIRED_OFFSET_NS = 60_000_000
 
 
 def truth_paths(bag: str | Path) -> tuple[Path, Path]:
     """Where a simulated calibration bag's truth goes: ``PATH.truth.yaml`` and ``PATH.truth_radar_sources.npz``."""
     bag = Path(bag)
     return bag.with_name(bag.name + ".truth.yaml"), bag.with_name(bag.name + ".truth_radar_sources.npz")
-
-
-class _NoFolder:
-    """Stands in for the staging folder when no ``--out`` is given."""
-
-    def __enter__(self):
-        return None
-
-    def __exit__(self, *exc):
-        return False
 
 
 def _scan(stamp_ns: int, frame: np.ndarray) -> RadarScan:
@@ -88,7 +81,7 @@ def simulate_calibration_bag(bag: str | Path, out_dir: str | Path | None, seed: 
     camera = recording.rig.camera
     sources: dict[str, np.ndarray] = {}
     images = 0
-    with (staging_folder(out_dir) if out_dir else _NoFolder()) as staging, BagWriter(bag) as writer:
+    with (staging_folder(out_dir) if out_dir else contextlib.nullcontext()) as staging, BagWriter(bag) as writer:
         if staging is not None:
             (staging / "images").mkdir()
             (staging / "radar").mkdir()
@@ -154,7 +147,7 @@ def simulate_labeling_bag(bag: str | Path, out_dir: str | Path | None, seed: int
         writer.camera_info(CAMERA_INFO_TOPIC, START_NS, camera)
         for index in tqdm(range(spec.num_frames), desc="simulate", unit="frame", disable=None if progress else True, leave=False):
             columns, instance, class_index, objects, masks = simulate_frame(rng, spec, T_true, camera.camera_matrix)
-            radar_stamp = START_NS + index * _DRIVE_PERIOD_NS + int(picture_rng.integers(-2_000_000, 2_000_000))
+            radar_stamp = START_NS + index * _DRIVE_PERIOD_NS
             offset = _DRIVE_UNPAIRED_OFFSET_NS if index % _DRIVE_UNPAIRED_EVERY == _DRIVE_UNPAIRED_EVERY - 1 else int(picture_rng.integers(-_DRIVE_IMAGE_OFFSET_NS, _DRIVE_IMAGE_OFFSET_NS))
             image_stamp = radar_stamp + offset
             columns = columns.astype(np.float64)

@@ -28,6 +28,7 @@ from caal.errors import CaalError
 from caal.io.atomic import read_json
 from caal.io.boxes import Box3D
 from caal.io.camera_info import camera_model
+from caal.io.yamlio import require_matrix
 from caal.model import LabelingFrame, RadarScan, RigCalibration
 from caal.sources import SOURCES
 from caal.sources.dataset import DatasetSource, find_image
@@ -35,16 +36,6 @@ from caal.sources.dataset import DatasetSource, find_image
 DEFAULT_RADAR = "F_LRR_C"
 DEFAULT_CAMERA = "F_MIDLONGRANGECAM_CL"
 TARGET_KEYS = ("azimuth", "elevation", "range", "speed", "rcs")
-
-
-def _matrix(sensor: dict, key: str, path: Path) -> np.ndarray:
-    try:
-        matrix = np.asarray(sensor[key], dtype=float)
-    except (KeyError, TypeError, ValueError) as exc:
-        raise CaalError(f"sensor {sensor.get('label')!r} lacks a 4x4 {key}", path) from exc
-    if matrix.shape != (4, 4) or not np.all(np.isfinite(matrix)):
-        raise CaalError(f"sensor {sensor.get('label')!r}: {key} is not a finite 4x4 matrix", path)
-    return matrix
 
 
 def read_targets(path: Path) -> np.ndarray:
@@ -116,8 +107,8 @@ class AimotiveSource(DatasetSource):
             except (KeyError, TypeError, ValueError) as exc:
                 raise CaalError(f"camera {self.camera_name} lacks focal_length_px, principal_point_px or image_resolution_px ({exc})", path) from exc
             model = camera_model([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], "plumb_bob", dist, width, height, self.camera_name, path)
-            T_cam_radar = _matrix(camera, "RT_sensor_from_body", path) @ _matrix(radar, "RT_body_from_sensor", path)
-            self._T_radar_body = _matrix(radar, "RT_sensor_from_body", path)
+            T_cam_radar = require_matrix(camera, "RT_sensor_from_body", (4, 4), path, self.camera_name) @ require_matrix(radar, "RT_body_from_sensor", (4, 4), path, self.radar_name)
+            self._T_radar_body = require_matrix(radar, "RT_sensor_from_body", (4, 4), path, self.radar_name)
             self._rig = RigCalibration(model, T_cam_radar, None, path)
         return self._rig
 

@@ -19,8 +19,9 @@ from typing import ClassVar, Iterable, Iterator
 import numpy as np
 
 from caal.errors import CaalError
+from caal.io.poses import read_pose_windows
 from caal.io.target import TargetSpec
-from caal.model import CameraImage, CameraModel, LabelingFrame, RadarScan, RigCalibration
+from caal.model import CameraImage, CameraModel, LabelingFrame, PoseWindow, RadarScan, RigCalibration
 
 #: default time-pairing tolerance between a radar scan and its image, ns
 DEFAULT_MAX_DT_NS = 50_000_000
@@ -41,6 +42,7 @@ class SourceOptions:
     max_dt_ns : largest radar-image stamp difference for a pair
     labels_dir : folder of ground-truth boxes when it is not beside the data set (View-of-Delft)
     msg_paths : ``.msg`` files or folders with message definitions a bag does not carry
+    poses : a poses.csv (``--poses``) that replaces the still-window search, for any source
     """
 
     image_topic: str | None = None
@@ -54,15 +56,7 @@ class SourceOptions:
     max_dt_ns: int = DEFAULT_MAX_DT_NS
     labels_dir: Path | None = None
     msg_paths: list[Path] = field(default_factory=list)
-
-
-@dataclass(frozen=True)
-class PoseWindow:
-    """A static target pose: every image and scan stamped in [start_ns, end_ns] belongs to it."""
-
-    pose_id: str
-    start_ns: int
-    end_ns: int
+    poses: Path | None = None
 
 
 @dataclass
@@ -138,8 +132,8 @@ class Source:
         return self.options.target
 
     def pose_windows(self) -> list[PoseWindow] | None:
-        """Static pose windows given with the data (poses.csv), or None: they are found from the data."""
-        return None
+        """Static pose windows given with the data (``--poses``), or None: they are found from the data."""
+        return read_pose_windows(self.options.poses) if self.options.poses is not None else None
 
     # --- time-stamped streams (calibration) ------------------------------------------------------
     def image_stamps(self) -> np.ndarray:
@@ -220,6 +214,7 @@ class StreamSource(Source):
         return self._pairing
 
     def frame_ids(self) -> list[str]:
+        self.rig()  # labeling needs the calibration: say so before any work
         return list(self._pair())
 
     def read_frames(self, frame_ids: list[str]) -> Iterator[tuple[str, LabelingFrame | CaalError]]:
@@ -229,17 +224,23 @@ class StreamSource(Source):
         for frame_id in frame_ids:
             if frame_id not in pairs:
                 yield frame_id, CaalError(f"no image within {self.options.max_dt_ns / 1e6:g} ms of radar scan {frame_id}", self.path)
+        produced = set()
         for scan in self.scans_or_errors(wanted):
+            frame_id = scan[0] if isinstance(scan, tuple) else scan.frame_id
+            produced.add(frame_id)
             if isinstance(scan, tuple):
                 yield scan
                 continue
-            image_stamp = pairs[scan.frame_id]
+            image_stamp = pairs[frame_id]
             try:
                 size = self.image_size(image_stamp)
             except CaalError as exc:
-                yield scan.frame_id, exc
+                yield frame_id, exc
                 continue
-            yield scan.frame_id, LabelingFrame(scan.frame_id, scan, rig, str(image_stamp), size)
+            yield frame_id, LabelingFrame(frame_id, scan, rig, str(image_stamp), size)
+        for stamp in wanted:  # a scan the stream did not deliver (the bag is corrupt past some point)
+            if str(stamp) not in produced:
+                yield str(stamp), CaalError(f"radar scan {stamp} could not be read", self.path)
 
     def mask_images(self) -> Iterator[CameraImage]:
         return self.images()

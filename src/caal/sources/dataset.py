@@ -6,10 +6,8 @@ from pathlib import Path
 from typing import Iterator
 
 from caal.errors import CaalError
-from caal.model import CameraImage, LabelingFrame, RigCalibration
+from caal.model import IMAGE_SUFFIXES, CameraImage, LabelingFrame, RigCalibration
 from caal.sources.base import Source
-
-IMAGE_SUFFIXES = (".jpg", ".png", ".jpeg")
 
 
 def find_image(folder: Path, stem: str) -> CameraImage | None:

@@ -7,7 +7,6 @@ for labeling is the same layout without poses; its frames pair each radar scan w
 
 from __future__ import annotations
 
-import csv
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -15,13 +14,12 @@ import numpy as np
 
 from caal.errors import CaalError
 from caal.io.camera_info import read_camera_info
+from caal.io.poses import read_pose_windows
 from caal.io.radar_csv import read_radar_csv
 from caal.io.target import read_target
-from caal.model import CameraImage, CameraModel, RadarScan
+from caal.model import IMAGE_SUFFIXES, CameraImage, CameraModel, PoseWindow, RadarScan
 from caal.sources import SOURCES
-from caal.sources.base import PoseWindow, StreamSource
-
-IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg")
+from caal.sources.base import StreamSource
 
 
 def stamped_files(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
@@ -42,27 +40,6 @@ def stamped_files(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
     if not stamped:
         raise CaalError(f"no {'/'.join(suffixes)} files", folder)
     return dict(sorted(stamped.items()))
-
-
-def read_pose_windows(path: Path) -> list[PoseWindow]:
-    """poses.csv: ``pose_id,start_ns,end_ns`` per line."""
-    try:
-        with open(path, encoding="utf-8", newline="") as handle:
-            rows = list(csv.DictReader(handle))
-    except OSError as exc:
-        raise CaalError(f"cannot read: {exc.strerror}", path) from exc
-    windows = []
-    for line, row in enumerate(rows, start=2):
-        try:
-            window = PoseWindow(str(row["pose_id"]).strip(), int(row["start_ns"]), int(row["end_ns"]))
-        except (KeyError, TypeError, ValueError) as exc:
-            raise CaalError(f"line {line}: expected pose_id,start_ns,end_ns integers", path) from exc
-        if window.end_ns < window.start_ns:
-            raise CaalError(f"line {line}: end_ns is before start_ns", path)
-        windows.append(window)
-    if not windows:
-        raise CaalError("no poses listed", path)
-    return windows
 
 
 def _select(files: dict[int, Path], stamps: Iterable[int] | None) -> list[tuple[int, Path]]:
@@ -107,6 +84,8 @@ class FolderSource(StreamSource):
         return read_target(path) if path.exists() else None
 
     def pose_windows(self) -> list[PoseWindow] | None:
+        if self.options.poses is not None:
+            return super().pose_windows()
         path = self.path / "poses.csv"
         return read_pose_windows(path) if path.exists() else None
 

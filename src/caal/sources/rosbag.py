@@ -22,6 +22,7 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from caal.errors import CaalError
+from caal.io.pointcloud2 import CloudError
 from caal.io.radar_layouts import RadarLayout, resolve_layout
 from caal.io.ros_messages import (
     CAMERA_INFO_TYPE,
@@ -31,7 +32,7 @@ from caal.io.ros_messages import (
     camera_from_message,
     header_stamp_ns,
     image_from_message,
-    radar_columns,
+    radar_field_names,
     scan_from_message,
 )
 from caal.model import CameraImage, CameraModel, RadarScan
@@ -53,12 +54,9 @@ class TopicIndex:
     log_times_ns: np.ndarray
     sizes: np.ndarray | None = None  # (M, 2) width, height for image topics
 
-    def log_time(self, stamp_ns: int) -> int:
-        return int(self.log_times_ns[np.searchsorted(self.stamps_ns, stamp_ns)])
 
-
-def _register_msg_files(typestore, paths: list[Path]) -> None:
-    """Register message types from ``.msg`` files (``<pkg>/msg/<Name>.msg``) or folders of them."""
+def _msg_file_types(typestore, paths: list[Path]) -> dict:
+    """Message types caal adds: radar_msgs, and those of ``.msg`` files (``<pkg>/msg/<Name>.msg``) or folders of them."""
     from rosbags.typesys import get_types_from_msg
 
     types = {}
@@ -79,7 +77,7 @@ def _register_msg_files(typestore, paths: list[Path]) -> None:
                 raise CaalError(f"cannot read: {exc.strerror}", file) from exc
             except Exception as exc:  # rosbags' parser errors have no common base class
                 raise CaalError(f"not a valid message definition: {exc}", file) from exc
-    typestore.register(types)
+    return types
 
 
 @SOURCES.register
@@ -106,6 +104,7 @@ class BagSource(StreamSource):
     def __getstate__(self):
         state = dict(self.__dict__)
         state.pop("_typestore_cache", None)
+        state.pop("_extra_types", None)
         return state
 
     # --- opening ------------------------------------------------------------------------------------
@@ -114,7 +113,8 @@ class BagSource(StreamSource):
             from rosbags.typesys import Stores, get_typestore
 
             typestore = get_typestore(Stores.LATEST)
-            _register_msg_files(typestore, self.options.msg_paths)
+            self._extra_types = _msg_file_types(typestore, self.options.msg_paths)
+            typestore.register(self._extra_types)
             self._typestore_cache = typestore
         return self._typestore_cache
 
@@ -128,6 +128,10 @@ class BagSource(StreamSource):
             reader.open()
         except Exception as exc:  # rosbags raises many unrelated types for a file that is not a bag
             raise CaalError(f"cannot open as a ROS bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", self.path) from exc
+        # a bag that defines some of its types uses only its own definitions: add caal's and --msg's it lacks
+        missing = {name: fields for name, fields in self._extra_types.items() if name not in reader.typestore.types}
+        if missing:
+            reader.typestore.register(missing)
         return reader
 
     def topics(self) -> dict[str, str]:
@@ -167,7 +171,7 @@ class BagSource(StreamSource):
 
     # --- streaming ---------------------------------------------------------------------------------
     def _messages(self, topic: str, ranges: list[tuple[int, int]] | None = None) -> Iterator[tuple[int, object | None, str | None]]:
-        """``(log_time, message or None, error or None)`` of ``topic``, within log-time ``ranges`` [start, stop)."""
+        """``(log_time, message or None, error or None)`` of ``topic``, within log-time ``ranges`` [start, stop) (None: all)."""
         reader = self._open()
         try:
             connections = [c for c in reader.connections if c.topic == topic]
@@ -175,7 +179,7 @@ class BagSource(StreamSource):
             if msgtype not in reader.typestore.types:
                 raise CaalError(f"topic {topic}: the bag does not define message type {msgtype} and caal does not know it; "
                                 f"give its definition with --msg <package>/msg/{msgtype.split('/')[-1]}.msg", self.path)
-            for start, stop in ranges or [(None, None)]:
+            for start, stop in [(None, None)] if ranges is None else ranges:
                 iterator = reader.messages(connections=connections, start=start, stop=stop)
                 while True:
                     try:
@@ -247,18 +251,28 @@ class BagSource(StreamSource):
         return [(int(a), int(b)) for a, b in zip(starts, stops)], wanted
 
     def _resolve_layout(self, msg, msgtype: str, topic: str) -> None:
+        """The driver layout from the first message that tells it (a fatal CaalError when none fits)."""
         try:
-            names = list(radar_columns(msg, msgtype))
-        except Exception:  # a corrupt first message: the index pass reports it, the next one decides
+            names = radar_field_names(msg, msgtype)
+        except Exception as exc:  # a corrupt message: the index pass reports it, the next one decides
+            self._layout_error = str(exc)
             return
-        self._layout = resolve_layout(names, self.options.radar_preset, self.options.radar_fields, f"{self.path}:{topic}")
+        if names:  # an empty list of returns tells nothing about the layout
+            self._layout = resolve_layout(names, self.options.radar_preset, self.options.radar_fields, f"{self.path}:{topic}")
 
     def _decode_scan(self, msg, msgtype: str, topic: str) -> RadarScan:
+        where = self._where(topic, header_stamp_ns(msg))
         if self._layout is None:
             self._resolve_layout(msg, msgtype, topic)
         if self._layout is None:
-            raise CaalError("cannot be decoded")
-        return scan_from_message(msg, msgtype, self._layout, self._where(topic, header_stamp_ns(msg)))
+            if radar_field_names(msg, msgtype) == []:  # no returns, layout still unknown: an empty scan
+                stamp = header_stamp_ns(msg)
+                return RadarScan.from_cartesian(str(stamp), stamp, np.zeros((0, 3)), velocity_mps=np.zeros(0), source=where)
+            raise CaalError(f"cannot be decoded ({getattr(self, '_layout_error', 'no field layout')})")
+        try:
+            return scan_from_message(msg, msgtype, self._layout, where)
+        except CloudError as exc:
+            raise CaalError(f"cannot be decoded ({exc})") from exc
 
     def radar_layout(self) -> RadarLayout:
         """The driver layout in use (resolved from the first radar message)."""
@@ -272,6 +286,9 @@ class BagSource(StreamSource):
         if self._camera is None:
             topic = self._topic("camera_info")
             if topic is None:
+                several = [t for t, m in self.topics().items() if m == CAMERA_INFO_TYPE]
+                if several:
+                    raise CaalError(f"--camera-info-topic is needed: the bag has {len(several)} CameraInfo topics ({', '.join(sorted(several))})", self.path)
                 return None
             for log_time, msg, error in self._messages(topic):
                 if error is not None:
@@ -299,10 +316,11 @@ class BagSource(StreamSource):
     def images(self, stamps: Iterable[int] | None = None) -> Iterator[CameraImage]:
         index = self._index("image")
         ranges, wanted = self._ranges(index, stamps)
+        indexed = set(index.stamps_ns.tolist())  # messages the index pass skipped (and reported) stay out
         for log_time, msg, error in self._messages(index.topic, ranges):
             if error is None:
                 stamp = header_stamp_ns(msg)
-                if wanted is None or stamp in wanted:
+                if stamp in indexed and (wanted is None or stamp in wanted):
                     yield image_from_message(msg, index.msgtype, self._where(index.topic, stamp))
 
     def scans(self, stamps: Iterable[int] | None = None) -> Iterator[RadarScan]:

@@ -1,0 +1,33 @@
+"""poses.csv: ``pose_id,start_ns,end_ns`` per static target pose (it replaces the still-window search)."""
+
+from __future__ import annotations
+
+import csv
+from pathlib import Path
+
+from caal.errors import CaalError
+from caal.model import PoseWindow
+
+
+def read_pose_windows(path: str | Path) -> list[PoseWindow]:
+    """The windows of a poses.csv, in file order."""
+    path = Path(path)
+    try:
+        with open(path, encoding="utf-8", newline="") as handle:
+            rows = list(csv.DictReader(handle))
+    except FileNotFoundError as exc:
+        raise CaalError("poses file not found", path) from exc
+    except (OSError, UnicodeDecodeError) as exc:
+        raise CaalError(f"cannot read: {exc}", path) from exc
+    windows = []
+    for line, row in enumerate(rows, start=2):
+        try:
+            window = PoseWindow(str(row["pose_id"]).strip(), int(row["start_ns"]), int(row["end_ns"]))
+        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+            raise CaalError(f"line {line}: expected pose_id,start_ns,end_ns integers", path) from exc
+        if window.end_ns < window.start_ns:
+            raise CaalError(f"line {line}: end_ns is before start_ns", path)
+        windows.append(window)
+    if not windows:
+        raise CaalError("no poses listed", path)
+    return windows
