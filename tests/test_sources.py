@@ -8,7 +8,7 @@ import pytest
 from caal.errors import CaalError
 from caal.io.radar_csv import read_radar_csv
 from caal.sources import SOURCES, open_source, source_names
-from caal.sources.base import SourceOptions, pair_nearest
+from caal.sources.base import pair_nearest
 
 from conftest import shared_data
 

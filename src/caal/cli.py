@@ -377,7 +377,6 @@ def cmd_ablate(args) -> int:
 def cmd_segment(args) -> int:
     from caal.model import IMAGE_SUFFIXES
     from caal.segmentation.mask2former import folder_images, segment_images
-    from caal.sources import open_source
 
     start = time.perf_counter()
     path, source = Path(args.source), None

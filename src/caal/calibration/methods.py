@@ -2,24 +2,26 @@
 
 A method is one class: ``extract`` turns a pose's frames into a :class:`PoseObservation`, ``solve``
 turns the observations into a :class:`CalibrationResult`. Randomness (RANSAC) comes in as ``rng``.
+The heavy numerical modules are imported when a method runs, so listing the methods (the command
+line's ``--help``) stays fast.
 """
 
 from __future__ import annotations
 
 import time
-from typing import ClassVar
+from typing import TYPE_CHECKING, ClassVar
 
 import numpy as np
 
-from caal.calibration.ml import apex_in_camera, leave_one_out_px, observability, solve_ml
-from caal.calibration.observations import CalibrationSession, PoseObservation, extract_all_frames, extract_first_frames
 from caal.calibration.result import CalibrationResult
-from caal.calibration.solver import solve_extrinsic
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.geometry import invert_transform, project_points, spherical_to_cartesian, transform_points
 from caal.metrics import mean_reprojection_error, rms_reprojection_error
 from caal.registry import Registry
+
+if TYPE_CHECKING:
+    from caal.calibration.observations import CalibrationSession, PoseObservation
 
 CALIBRATION_METHODS = Registry("calibration method")
 
@@ -47,6 +49,8 @@ def _too_few(observations: list[PoseObservation], count: int, config: Calibratio
 
 def solve_observations(observations: list[PoseObservation], camera, config: CalibrationConfig, source: str | None = None):
     """Solve ``T_cam_radar`` with the paper's objective (Eq. 12) from usable observations' correspondences."""
+    from caal.calibration.solver import solve_extrinsic
+
     usable = [o for o in observations if o.usable]
     points = np.array([o.radar_point_m for o in usable]).reshape(-1, 3)
     pixels = np.array([o.image_point_px for o in usable]).reshape(-1, 2)
@@ -69,6 +73,8 @@ class PaperMethod(CalibrationMethod):
     summary = "the paper's single-frame centre-to-strongest-point method (Algorithms 1-2, Eq. 12)"
 
     def extract(self, pose, session, config, timings):
+        from caal.calibration.observations import extract_first_frames
+
         return extract_first_frames(pose, session, config, timings)
 
     def solve(self, session, config, observations, timings, rng=None):
@@ -92,9 +98,13 @@ class MLMethod(CalibrationMethod):
     summary = "every frame, board pose + reflector apex, noise-weighted, robust, with covariance"
 
     def extract(self, pose, session, config, timings):
+        from caal.calibration.observations import extract_all_frames
+
         return extract_all_frames(pose, session, config, timings)
 
     def solve(self, session, config, observations, timings, rng=None):
+        from caal.calibration.ml import apex_in_camera, leave_one_out_px, observability, solve_ml
+
         candidates = [o for o in observations if o.reason is None and o.fused is not None]
         if len(candidates) < config.solver.min_poses:
             raise _too_few(observations, len(candidates), config, session)

@@ -20,8 +20,8 @@ from caal.calibration.windows import FoundWindow, choose_images, find_still_wind
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.io.target import TargetSpec
-from caal.sources import open_source
 from caal.model import PoseWindow
+from caal.sources import open_source
 from caal.sources.base import Source
 
 TIMING_STAGES = ("read", "windows", "decode", "corners", "radar", "solve")

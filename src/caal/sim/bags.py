@@ -21,7 +21,6 @@ import contextlib
 import json
 from pathlib import Path
 
-import cv2
 import numpy as np
 import yaml
 from tqdm import tqdm
@@ -34,7 +33,7 @@ from caal.io.masks import masks_from_entries
 from caal.io.radar_csv import radar_csv_text
 from caal.io.rosbag_writer import BagWriter, as_published
 from caal.io.target import target_text
-from caal.model import CameraModel, RadarScan
+from caal.model import RadarScan
 from caal.sim.calibration_session import START_NS
 from caal.sim.recording import Recording, RecordingSpec, encode_jpeg
 
