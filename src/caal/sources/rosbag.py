@@ -65,6 +65,8 @@ def _msg_file_types(typestore, paths: list[Path]) -> dict:
             types.update(get_types_from_msg(text, name))
     for path in paths:
         path = Path(path)
+        if not path.exists():
+            raise CaalError("message definition not found", path)
         files = sorted(path.rglob("*.msg")) if path.is_dir() else [path]
         if not files:
             raise CaalError("no .msg files", path)
@@ -123,8 +125,9 @@ class BagSource(StreamSource):
             from rosbags.highlevel import AnyReader
         except ImportError as exc:  # pragma: no cover - rosbags is a core dependency
             raise CaalError("reading bags needs the rosbags library: pip install rosbags") from exc
+        typestore = self._typestore()  # its own errors (a bad --msg file) name their file
         try:
-            reader = AnyReader([self.path], default_typestore=self._typestore())
+            reader = AnyReader([self.path], default_typestore=typestore)
             reader.open()
         except Exception as exc:  # rosbags raises many unrelated types for a file that is not a bag
             raise CaalError(f"cannot open as a ROS bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", self.path) from exc
