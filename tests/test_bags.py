@@ -226,20 +226,27 @@ def test_labeling_reports_skipped_messages_and_labels_the_rest(tmp_path, capsys)
     assert camera.width_px == 320
 
 
-def test_custom_message_type_from_msg_text(tmp_path, capsys):
-    """A radar with its own message type, in a ROS 2 bag that carries no definitions: --msg gives them."""
-    import sqlite3
-
-    from rosbags.rosbag2 import Writer
+def _custom_radar_types(root: Path):
+    """A radar package's .msg files under ``root`` (my_radar/msg/Detection.msg, Detections.msg), and a typestore knowing them."""
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    msg_dir = tmp_path / "msgs" / "my_radar" / "msg"
+    msg_dir = root / "my_radar" / "msg"
     msg_dir.mkdir(parents=True)
     (msg_dir / "Detection.msg").write_text("float32 x\nfloat32 y\nfloat32 z\nfloat32 v\nfloat32 rcs\n")
     (msg_dir / "Detections.msg").write_text("std_msgs/Header header\nmy_radar/Detection[] detections\n")
     typestore = get_typestore(Stores.ROS2_HUMBLE)
     for name in ("Detection", "Detections"):
         typestore.register(get_types_from_msg((msg_dir / f"{name}.msg").read_text(), f"my_radar/msg/{name}"))
+    return typestore
+
+
+def test_custom_message_type_from_msg_text(tmp_path, capsys):
+    """A radar with its own message type, in a ROS 2 bag that carries no definitions: --msg gives them."""
+    import sqlite3
+
+    from rosbags.rosbag2 import Writer
+
+    typestore = _custom_radar_types(tmp_path / "msgs")
     types = typestore.types
     with Writer(tmp_path / "bag", version=9) as writer:
         connection = writer.add_connection("/radar", "my_radar/msg/Detections", typestore=typestore)
@@ -349,15 +356,8 @@ def test_msg_types_are_added_to_a_bag_that_defines_others(tmp_path):
     import sqlite3
 
     from rosbags.rosbag2 import Writer
-    from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
-    msg_dir = tmp_path / "msgs" / "my_radar" / "msg"
-    msg_dir.mkdir(parents=True)
-    (msg_dir / "Detection.msg").write_text("float32 x\nfloat32 y\nfloat32 z\nfloat32 v\nfloat32 rcs\n")
-    (msg_dir / "Detections.msg").write_text("std_msgs/Header header\nmy_radar/Detection[] detections\n")
-    typestore = get_typestore(Stores.ROS2_HUMBLE)
-    for name in ("Detection", "Detections"):
-        typestore.register(get_types_from_msg((msg_dir / f"{name}.msg").read_text(), f"my_radar/msg/{name}"))
+    typestore = _custom_radar_types(tmp_path / "msgs")
     types = typestore.types
     with Writer(tmp_path / "bag", version=9) as writer:
         radar = writer.add_connection("/radar", "my_radar/msg/Detections", typestore=typestore)
