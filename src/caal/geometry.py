@@ -8,17 +8,23 @@ from __future__ import annotations
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
+
+
+def _rotation():
+    # SciPy's rotations load on first use: importing caal (and `caal --help`) stays fast
+    from scipy.spatial.transform import Rotation
+
+    return Rotation
 
 
 def rvec_to_matrix(rvec: np.ndarray) -> np.ndarray:
     """Axis-angle (3,) in rad -> rotation matrix (3, 3)."""
-    return Rotation.from_rotvec(np.asarray(rvec, dtype=float).reshape(3)).as_matrix()
+    return _rotation().from_rotvec(np.asarray(rvec, dtype=float).reshape(3)).as_matrix()
 
 
 def matrix_to_rvec(rotation: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) -> axis-angle (3,) in rad."""
-    return Rotation.from_matrix(np.asarray(rotation, dtype=float)).as_rotvec()
+    return _rotation().from_matrix(np.asarray(rotation, dtype=float)).as_rotvec()
 
 
 def make_transform(rotation: np.ndarray, translation_m: np.ndarray) -> np.ndarray:
@@ -49,13 +55,13 @@ def transform_points(T_b_a: np.ndarray, points_a: np.ndarray) -> np.ndarray:
 
 def quaternion_xyzw(rotation: np.ndarray) -> np.ndarray:
     """Rotation matrix (3, 3) -> unit quaternion (4,) as x, y, z, w with w >= 0."""
-    quat = Rotation.from_matrix(rotation).as_quat()
+    quat = _rotation().from_matrix(rotation).as_quat()
     return quat if quat[3] >= 0 else -quat
 
 
 def rotation_angle_deg(R_a: np.ndarray, R_b: np.ndarray) -> float:
     """Geodesic angle between two rotations (3, 3), in degrees (precise near zero, unlike arccos)."""
-    return float(np.degrees(np.linalg.norm(Rotation.from_matrix(R_a.T @ R_b).as_rotvec())))
+    return float(np.degrees(np.linalg.norm(_rotation().from_matrix(R_a.T @ R_b).as_rotvec())))
 
 
 def wrap_angle(angle_rad):

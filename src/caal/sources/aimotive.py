@@ -22,7 +22,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from caal.errors import CaalError
 from caal.io.atomic import read_json
@@ -53,6 +52,8 @@ def read_targets(path: Path) -> np.ndarray:
 
 def read_body_boxes(path: Path) -> list[Box3D]:
     """The boxes of one frame, body frame (centre, full extents, orientation quaternion)."""
+    from scipy.spatial.transform import Rotation
+
     data = read_json(path, "boxes")
     objects = data.get("CapturedObjects") if isinstance(data, dict) else None
     if not isinstance(objects, list):

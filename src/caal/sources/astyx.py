@@ -11,7 +11,6 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from caal.errors import CaalError
 from caal.geometry import invert_transform
@@ -58,6 +57,8 @@ def read_astyx_calibration(path: Path) -> tuple[np.ndarray, np.ndarray]:
 
 def read_astyx_boxes(path: Path) -> list[Box3D]:
     """Ground-truth boxes in the radar frame; CaalError naming the object that lacks a field."""
+    from scipy.spatial.transform import Rotation
+
     boxes = []
     data = read_json(path, "ground truth")
     objects = data.get("objects", []) if isinstance(data, dict) else None
