@@ -152,6 +152,11 @@ def _tiny_bag(path: Path, fields=("x", "y", "z", "v", "r", "RCS", "azimuth", "el
     return camera
 
 
+def _empty(folder: Path) -> Path:
+    folder.mkdir()
+    return folder
+
+
 def _hand_calibration(folder: Path) -> Path:
     """A hand-written rig calibration: extrinsics.yaml with T_cam_radar only, no camera.yaml."""
     calib = folder / "calib"
@@ -169,7 +174,7 @@ def _assert_one_line(capsys, code, *needles):
 
 def test_missing_topic_lists_the_topics(tmp_path, capsys):
     _tiny_bag(tmp_path / "b.mcap")
-    code = main(["label", str(tmp_path / "b.mcap"), "--radar-topic", "/nope", "--calibration", str(_hand_calibration(tmp_path)), "--masks", str(tmp_path), "--out", str(tmp_path / "o")])
+    code = main(["label", str(tmp_path / "b.mcap"), "--radar-topic", "/nope", "--calibration", str(_hand_calibration(tmp_path)), "--masks", str(_empty(tmp_path / "masks")), "--out", str(tmp_path / "o")])
     _assert_one_line(capsys, code, "no topic /nope", RADAR_TOPIC, IMAGE_TOPIC, CAMERA_INFO_TOPIC)
 
 
@@ -192,7 +197,7 @@ def test_zero_camera_matrix(tmp_path, capsys):
 @pytest.mark.parametrize("stamps, word", [((1, 2, 2), "repeats"), ((1, 3, 2), "runs backwards")])
 def test_stamps_out_of_order_or_repeated(tmp_path, capsys, stamps, word):
     _tiny_bag(tmp_path / "b.bag", stamps=stamps)
-    code = main(["label", str(tmp_path / "b.bag"), "--calibration", str(_hand_calibration(tmp_path)), "--masks", str(tmp_path), "--out", str(tmp_path / "o")])
+    code = main(["label", str(tmp_path / "b.bag"), "--calibration", str(_hand_calibration(tmp_path)), "--masks", str(_empty(tmp_path / "masks")), "--out", str(tmp_path / "o")])
     _assert_one_line(capsys, code, RADAR_TOPIC, word)
 
 

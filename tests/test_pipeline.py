@@ -59,4 +59,5 @@ def test_ros_line_publishes_radar_pose_in_camera_frame():
     assert "--x 0.100000 --y -0.200000 --z 0.300000" in line
     q = quaternion_xyzw(T_cam_radar[:3, :3])
     assert f"--qz {q[2]:.8f} --qw {q[3]:.8f}" in line
-    assert line.endswith("--frame-id camera --child-frame-id radar")
+    assert line.endswith("--frame-id camera_optical_frame --child-frame-id radar")  # the OpenCV axes are the optical frame's
+    assert ros_static_transform_command(T_cam_radar, "front_cam_optical", "front_radar").endswith("--frame-id front_cam_optical --child-frame-id front_radar")

@@ -17,6 +17,29 @@ import numpy as np
 
 from caal import __version__
 from caal.errors import CaalError
+from caal.io.outputs import output_folder
+
+
+class _Parser(argparse.ArgumentParser):
+    """argparse with one-line errors (the project's bad-input policy), exit code 2 as argparse has."""
+
+    def error(self, message: str):
+        self.exit(2, f"caal: error: {message} (see {self.prog} --help)\n")
+
+
+def workers_arg(text: str) -> int:
+    """``--workers``: a whole number >= 1, or ``auto`` (all cores)."""
+    import os
+
+    if text == "auto":
+        return os.cpu_count() or 1
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1 or auto, got {text!r}")
+    return value
 
 
 def _add_config_options(parser: argparse.ArgumentParser, sections: str) -> None:
@@ -83,7 +106,7 @@ def _print_skipped(source) -> None:
         print(f"caal: warning: {len(lines)} messages could not be read and were skipped", file=sys.stderr)
 
 
-def _print_calibration(result, written) -> None:
+def _print_calibration(result, written, camera_frame: str = "camera_optical_frame", radar_frame: str = "radar") -> None:
     from caal.calibration.outputs import ros_static_transform_command
     from caal.geometry import matrix_to_rvec
 
@@ -106,7 +129,7 @@ def _print_calibration(result, written) -> None:
         print(f"1-sigma: rotation {np.array2string(np.degrees(sigma[:3]), precision=3)} deg about camera x/y/z, "
               f"translation {np.array2string(100 * sigma[3:], precision=2)} cm")
         print(f"observability: {result.extra['observability']['advice']}")
-    print(f"ROS: {ros_static_transform_command(result.T_cam_radar)}")
+    print(f"ROS: {ros_static_transform_command(result.T_cam_radar, camera_frame, radar_frame)}")
     for path in written:
         print(f"wrote {path}")
 
@@ -121,14 +144,27 @@ def cmd_calibrate(args) -> int:
     if args.max_dt_ms is not None:
         overrides.append(f"pairing.max_time_offset_s={args.max_dt_ms / 1000.0}")
     config = load_calibration_config(args.config, overrides)
-    source = _open_source(args, target=read_target(args.target) if args.target else None)
-    try:
-        result = calibrate(source, config, progress=not args.quiet)
-    finally:
-        _print_skipped(source)
-    written = write_calibration_outputs(result, args.out)
-    _print_calibration(result, written)
-    return 0
+    inputs = [args.source, args.camera, args.target, args.poses, args.config, *args.msg]
+    with output_folder(args.out, inputs):
+        source = _open_source(args, target=read_target(args.target) if args.target else None)
+        try:
+            result = calibrate(source, config, progress=not args.quiet)
+        finally:
+            _print_skipped(source)
+        written = write_calibration_outputs(result, args.out)
+    _print_calibration(result, written, args.camera_frame, args.radar_frame)
+    return _poor_exit(result, args.accept_poor)
+
+
+def _poor_exit(result, accept: bool) -> int:
+    """Exit code 3 for an implausible result (it is written, marked poor) unless ``--accept-poor``."""
+    reasons = result.extra.get("quality_reasons", [])
+    for reason in reasons:
+        print(f"caal: warning: the result looks wrong: {reason}", file=sys.stderr)
+    if reasons and not accept:
+        print("caal: error: implausible calibration (written, marked quality: poor); rerun with --accept-poor to use it anyway", file=sys.stderr)
+        return EXIT_POOR
+    return EXIT_OK
 
 
 def _session_spec(args):
@@ -147,6 +183,8 @@ def cmd_simulate(args) -> int:
     start = time.perf_counter()
     if args.out is None and args.bag is None:
         raise CaalError("give --out FOLDER, --bag PATH, or both")
+    if args.out and args.bag and (Path(args.out).resolve() == Path(args.bag).resolve() or Path(args.out).resolve() in Path(args.bag).resolve().parents):
+        raise CaalError("--bag must not lie inside --out: the folder is assembled elsewhere and renamed into place", args.bag)
     if args.what == "labeling":
         from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
 
@@ -166,7 +204,9 @@ def cmd_simulate(args) -> int:
     if args.bag:
         from caal.sim.bags import RecordingSpec, simulate_calibration_bag
 
-        spec = RecordingSpec(session=_session_spec(args))
+        if not (args.hold_s > 0 and args.move_s > 0):
+            raise CaalError(f"--hold-s and --move-s must be positive, got {args.hold_s} and {args.move_s}")
+        spec = RecordingSpec(session=_session_spec(args), hold_s=args.hold_s, move_s=args.move_s)
         written = simulate_calibration_bag(args.bag, args.out, args.seed, spec, args.radar_preset, progress=not args.quiet)
         print(f"wrote {', '.join(map(str, written))} ({args.poses} poses, continuous recording, seed {args.seed}) in {time.perf_counter() - start:.1f} s")
         return 0
@@ -201,6 +241,11 @@ def cmd_demo(args) -> int:
     if args.poses < 4:
         raise CaalError("--poses must be at least 4")
     out = Path(args.out)
+    marker = out / ".caal_demo"
+    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not marker.exists())):
+        raise CaalError("exists and is not empty (nor a previous caal demo's output); choose another OUT", out)
+    out.mkdir(parents=True, exist_ok=True)
+    marker.write_text("written by caal demo; a later caal demo may replace this folder's contents\n")
     bag, result_dir = out / "recording.mcap", out / "calibration"
     _demo_folder(bag, ".truth.yaml")
     truth_paths(bag)[1].unlink(missing_ok=True)
@@ -267,10 +312,17 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
 
 
 def cmd_target(args) -> int:
+    from caal.io.outputs import check_output_file
     from caal.io.target import TargetSpec, read_target
     from caal.viz import write_target_pdf
 
-    target = read_target(args.target) if args.target else TargetSpec(tuple(args.inner_corners), args.square_size_m)
+    check_output_file(args.out, [args.target], suffix=".pdf")
+    if args.target:
+        target = read_target(args.target)
+    else:
+        if not args.square_size_m > 0 or min(args.inner_corners) < 2:
+            raise CaalError(f"--square-size-m must be positive and --inner-corners at least 2 2, got {args.square_size_m} and {' '.join(map(str, args.inner_corners))}")
+        target = TargetSpec(tuple(args.inner_corners), args.square_size_m)
     write_target_pdf(args.out, target)
     print(f"wrote {args.out}: A4 landscape, {target.inner_corners[0]}x{target.inner_corners[1]} inner corners, "
           f"{target.square_size_m * 1000:.1f} mm squares. Print at 100 % and check the 10 cm scale bar.")
@@ -309,12 +361,14 @@ def cmd_label(args) -> int:
         raise CaalError(f"method {method.name} has no preset {args.preset!r} (presets: {', '.join(method.presets) or 'none'})")
     config = method.config(args.preset, args.config, args.set)
     class_map = read_class_map(args.classes) if args.classes else ClassMap()
-    source = _labeling_source(args)
-    start = time.perf_counter()
-    try:
-        report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map)
-    finally:
-        _print_skipped(source)
+    inputs = [args.source, args.masks, args.calibration, args.classes, args.boxes, args.camera, args.config, *args.msg]
+    with output_folder(args.out, inputs):
+        source = _labeling_source(args)
+        start = time.perf_counter()
+        try:
+            report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map)
+        finally:
+            _print_skipped(source)
     elapsed = time.perf_counter() - start
     preset = f", preset {args.preset or method.default_preset}" if method.presets else ""
     print(f"labeled {len(report.done)} frames in {elapsed:.1f} s ({len(report.done) / max(elapsed, 1e-9):.1f} frames/s), method {method.name}{preset} -> {args.out}")
@@ -386,11 +440,12 @@ def cmd_segment(args) -> int:
     else:
         source = _open_source(args)
         images, total = source.mask_images(), None
-    try:
-        report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total)
-    finally:
-        if source is not None:
-            _print_skipped(source)
+    with output_folder(args.out, [args.source, args.model, *args.msg]):
+        try:
+            report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total)
+        finally:
+            if source is not None:
+                _print_skipped(source)
     print(f"segmented {len(report.done)} images in {time.perf_counter() - start:.1f} s -> {args.out}")
     code = _report_failures(report, "segmented")
     return 2 if source is not None and source.skipped else code
@@ -409,7 +464,6 @@ def _add_labeling_options(parser: argparse.ArgumentParser, masks: bool = True) -
 
 
 def _add_sim_options(parser: argparse.ArgumentParser) -> None:
-    parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--poses", type=int, default=24, help="target poses (default 24, as the paper)")
     parser.add_argument("--images-per-pose", type=int, default=2)
     parser.add_argument("--radar-frames-per-pose", type=int, default=3)
@@ -422,9 +476,9 @@ def build_parser() -> argparse.ArgumentParser:
     from caal.config import PRESETS
     from caal.io.radar_layouts import PRESETS as RADAR_PRESETS
 
-    parser = argparse.ArgumentParser(prog="caal", description="4D radar-camera calibration and radar auto-labeling (4D-CAAL)")
+    parser = _Parser(prog="caal", description="4D radar-camera calibration and radar auto-labeling (4D-CAAL)")
     parser.add_argument("--version", action="version", version=f"caal {__version__}")
-    sub = parser.add_subparsers(dest="command", required=True)
+    sub = parser.add_subparsers(dest="command", required=True, parser_class=_Parser)
 
     p = sub.add_parser("demo", help="simulate a recording as a bag, calibrate from it, compare with the truth, label a simulated drive bag")
     p.add_argument("out", nargs="?", default="caal_demo", help="output folder (default ./caal_demo)")
@@ -447,25 +501,37 @@ def build_parser() -> argparse.ArgumentParser:
         help="; ".join(f"{name}{' (default)' if name == 'ml' else ''}: {cls.summary}" for name, cls in CALIBRATION_METHODS.items()),
     )
     _add_config_options(p, "camera, radar, pairing, windows, solver, noise, robust")
+    p.add_argument("--accept-poor", action="store_true", help="exit 0 even when the result looks implausible (it is still marked quality: poor)")
+    p.add_argument("--camera-frame", default="camera_optical_frame", help="ROS frame of the camera (OpenCV axes) in the printed static_transform_publisher line")
+    p.add_argument("--radar-frame", default="radar", help="ROS frame of the radar in that line")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_calibrate)
 
     p = sub.add_parser("simulate", help="write a simulated session, recording, drive or bag with ground truth")
-    p.add_argument("what", choices=["calibration", "labeling"], help="a calibration session, or a labeling dataset")
-    p.add_argument("--out", help="folder to create (must not exist or be empty); with --bag: the truth and the same frames as a folder")
-    p.add_argument("--bag", help="write a ROS bag: PATH.bag (ROS 1), PATH.db3 or PATH.mcap (ROS 2, one file), or a ROS 2 folder")
-    p.add_argument("--radar-preset", default="ars548", choices=list(RADAR_PRESETS), help="radar driver layout written into the bag (default ars548)")
-    _add_sim_options(p)
-    p.add_argument("--frames", type=int, default=200, help="labeling: frames to simulate (default 200)")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.set_defaults(func=cmd_simulate)
+    kinds = p.add_subparsers(dest="what", required=True, parser_class=_Parser)
+    for what, help_text in (("calibration", "a calibration session (--out) or a continuous recording as a bag (--bag)"),
+                            ("labeling", "a labeling data set in the View-of-Delft layout (--out) or a drive as a bag (--bag --out)")):
+        k = kinds.add_parser(what, help=help_text, description=help_text)
+        k.add_argument("--out", help="folder to create (must not exist or be empty); with --bag: the same frames as a folder"
+                       + (" and the masks, truth and calibration" if what == "labeling" else ""))
+        k.add_argument("--bag", help="write a ROS bag: PATH.bag (ROS 1), PATH.db3 or PATH.mcap (ROS 2, one file), or a ROS 2 folder")
+        k.add_argument("--radar-preset", default="ars548", choices=list(RADAR_PRESETS), help="radar driver layout written into the bag (default ars548)")
+        k.add_argument("--seed", type=int, default=0)
+        if what == "calibration":
+            _add_sim_options(k)
+            k.add_argument("--hold-s", type=float, default=1.0, help="--bag: how long the target is held still at each pose (default 1 s)")
+            k.add_argument("--move-s", type=float, default=0.6, help="--bag: how long carrying it to the next pose takes (default 0.6 s)")
+        else:
+            k.add_argument("--frames", type=int, default=200, help="frames to simulate (default 200)")
+        k.add_argument("--quiet", action="store_true", help="no progress bars")
+        k.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("label", help="label every radar scan of a recording, bag or data set from camera instance masks")
     _add_labeling_options(p)
     p.add_argument("--out", required=True, help="output folder for <frame_id>.label, <frame_id>.json and classes.json")
     p.add_argument("--preset", choices=list(PRESETS), help="Table IV row of the paper method (default full)")
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
-    p.add_argument("--workers", type=int, default=1, help="processes (default 1)")
+    p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (all cores; default 1)")
     _add_config_options(p, "filter, completion")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_label)
@@ -482,7 +548,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_labeling_options(p)
     p.add_argument("--truth", help="folder of per-point truth .label files; default: the dataset's 3D boxes")
     p.add_argument("--box-margin-m", type=float, default=0.25)
-    p.add_argument("--workers", type=int, default=1)
+    p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (all cores; default 1)")
     _add_config_options(p, "filter, completion")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_ablate)
@@ -511,16 +577,35 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+#: exit codes (README): 0 done, 2 bad input or failed frames, 3 implausible result, 130 interrupted, 141 output pipe closed
+EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_POOR, EXIT_INTERRUPTED, EXIT_PIPE = 0, 1, 2, 3, 130, 141
+
+
 def main(argv: list[str] | None = None) -> int:
+    """Run one command; user errors become one line and an exit code, a bug keeps its traceback."""
     args = build_parser().parse_args(argv)
     try:
-        return int(args.func(args) or 0)
+        code = int(args.func(args) or 0)
+        sys.stdout.flush()  # a closed pipe shows here, inside the handler, not at interpreter exit
+        return code
     except CaalError as exc:
         print(f"caal: error: {exc}", file=sys.stderr)
-        return 2
+        return EXIT_INPUT
     except KeyboardInterrupt:
         print("caal: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+    except BrokenPipeError:  # `caal ... | head`: the reader left; say nothing more
+        import os
+
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        return EXIT_PIPE
+    except Exception:
+        import traceback
+
+        traceback.print_exc()
+        print(f"caal: internal error: this is a bug in caal {__version__}, not a problem with your data; "
+              "please report it with the command line and the traceback above", file=sys.stderr)
+        return EXIT_BUG
 
 
 if __name__ == "__main__":

@@ -225,13 +225,101 @@ def parse_set_options(items: list[str]) -> dict:
     return nested
 
 
+# --- what each setting may be ------------------------------------------------------------------------
+#
+# One table for every numeric setting, so that no value reaches a library that would reject it with its
+# own exception (scikit-learn's InvalidParameterError, OpenCV's assertion) or accept it silently.
+# A rule is (kind, bound): "gt" > bound, "ge" >= bound, "unit" in [0, 1], "scale" in (0, 1] (each
+# element of a tuple).
+RULES: dict[str, tuple[str, float]] = {
+    "camera.coarse_scale": ("unit", 0.0),  # 0 disables the coarse search
+    "camera.search_scales": ("scale", 0.0),
+    "camera.subpix_half_window_px": ("ge", 1),
+    "radar.range_min_m": ("ge", 0.0),
+    "radar.range_max_m": ("gt", 0.0),
+    "radar.velocity_max_mps": ("gt", 0.0),
+    "radar.rcs_min_dbsm": ("any", 0.0),
+    "radar.dbscan_eps_m": ("gt", 0.0),
+    "radar.dbscan_min_points": ("ge", 1),
+    "pairing.max_time_offset_s": ("gt", 0.0),
+    "windows.thumbnail_reduction": ("ge", 1),
+    "windows.motion_min_gray": ("gt", 0.0),
+    "windows.motion_noise_sigmas": ("gt", 0.0),
+    "windows.motion_box_px": ("ge", 1),
+    "windows.motion_fraction": ("scale", 0.0),
+    "windows.min_still_s": ("ge", 0.0),
+    "windows.max_gap_s": ("gt", 0.0),
+    "windows.images_per_window": ("ge", 1),
+    "windows.scans_per_window": ("ge", 0),
+    "windows.edge_images": ("ge", 0),
+    "windows.corner_stability_px": ("gt", 0.0),
+    "solver.min_poses": ("ge", 3),
+    "solver.min_spread_ratio": ("unit", 0.0),
+    "solver.max_iterations": ("ge", 1),
+    "noise.range_sigma_m": ("gt", 0.0),
+    "noise.azimuth_sigma_deg": ("gt", 0.0),
+    "noise.elevation_sigma_deg": ("gt", 0.0),
+    "noise.corner_sigma_px": ("ge", 0.0),  # 0: estimated from the board-pose fits
+    "noise.min_frames_for_estimate": ("ge", 1),
+    "robust.ransac_iterations": ("ge", 1),
+    "robust.inlier_sigmas": ("gt", 0.0),
+    "robust.huber_sigmas": ("gt", 0.0),
+    "robust.frame_gate_sigmas": ("gt", 0.0),
+    "robust.frame_consensus_m": ("gt", 0.0),
+    "filter.tau_depth_m": ("gt", 0.0),
+    "filter.kappa_rcs": ("gt", 0.0),
+    "filter.kappa_velocity": ("gt", 0.0),
+    "filter.velocity_static_mps": ("ge", 0.0),
+    "filter.sigma_velocity_min_mps": ("gt", 0.0),
+    "filter.min_cluster_points": ("ge", 1),
+    "completion.search_radius_m": ("gt", 0.0),
+    "completion.sigma_position_m": ("gt", 0.0),
+    "completion.tau_affinity": ("unit", 0.0),
+    "completion.sigma_velocity_min_mps": ("gt", 0.0),
+    "completion.sigma_rcs_min_dbsm": ("gt", 0.0),
+}
+_RULE_TEXT = {"gt": "> {bound}", "ge": ">= {bound}", "unit": "in [0, 1]", "scale": "in (0, 1]", "any": "a number"}
+
+
+def _passes(kind: str, bound: float, value) -> bool:
+    values = value if isinstance(value, tuple) else (value,)
+    if kind == "scale":
+        return len(values) > 0 and all(0 < v <= 1 for v in values)
+    checks = {"gt": lambda v: v > bound, "ge": lambda v: v >= bound, "unit": lambda v: 0 <= v <= 1, "any": lambda v: True}
+    return all(checks[kind](v) for v in values)
+
+
+def validate(config, source: str = "config", prefix: str = "") -> None:
+    """Check every numeric setting of a config dataclass against :data:`RULES` (CaalError naming the key)."""
+    for item in dataclasses.fields(config):
+        value = getattr(config, item.name)
+        key = f"{prefix}{item.name}"
+        if dataclasses.is_dataclass(value):
+            validate(value, source, f"{key}.")
+            continue
+        if isinstance(value, bool) or not isinstance(value, (int, float, tuple)):
+            continue
+        kind, bound = RULES[key]  # a numeric setting without a rule is a bug (a test checks)
+        if not _passes(kind, bound, value):
+            shown = list(value) if isinstance(value, tuple) else value
+            raise CaalError(f"setting {key} must be {_RULE_TEXT[kind].format(bound=bound)}, got {shown}", source)
+    if prefix == "" and isinstance(config, CalibrationConfig) and config.radar.range_min_m >= config.radar.range_max_m:
+        raise CaalError(f"setting radar.range_min_m ({config.radar.range_min_m}) must be below radar.range_max_m ({config.radar.range_max_m})", source)
+
+
+def _overridden(config, overrides: dict, source: str):
+    config = apply_overrides(config, overrides, source)
+    validate(config, source)
+    return config
+
+
 def load_calibration_config(path: str | Path | None = None, set_options: list[str] | None = None) -> CalibrationConfig:
-    """Defaults, then the YAML file at ``path``, then ``--set`` strings."""
+    """Defaults, then the YAML file at ``path``, then ``--set`` strings; every value checked (:data:`RULES`)."""
     config = CalibrationConfig()
     if path is not None:
-        config = apply_overrides(config, read_yaml_mapping(path, empty_ok=True), str(path))
+        config = _overridden(config, read_yaml_mapping(path, empty_ok=True), str(path))
     if set_options:
-        config = apply_overrides(config, parse_set_options(set_options), "--set")
+        config = _overridden(config, parse_set_options(set_options), "--set")
     from caal.calibration.methods import CALIBRATION_METHODS
 
     CALIBRATION_METHODS.get(config.method)  # CaalError naming the known methods
@@ -320,7 +408,7 @@ def load_labeling_config(preset: str = "full", path: str | Path | None = None, s
         raise CaalError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
     config = apply_overrides(LabelingConfig(), PRESETS[preset], f"preset {preset}")
     if path is not None:
-        config = apply_overrides(config, read_yaml_mapping(path, empty_ok=True), str(path))
+        config = _overridden(config, read_yaml_mapping(path, empty_ok=True), str(path))
     if set_options:
-        config = apply_overrides(config, parse_set_options(set_options), "--set")
+        config = _overridden(config, parse_set_options(set_options), "--set")
     return config

@@ -16,8 +16,8 @@ from caal.io.extrinsics import extrinsics_yaml_text
 from caal.io.kitti import kitti_calib_text
 
 
-def ros_static_transform_command(T_cam_radar: np.ndarray, camera_frame: str = "camera", radar_frame: str = "radar") -> str:
-    """ROS 2 ``static_transform_publisher`` line publishing the radar frame as a child of the camera."""
+def ros_static_transform_command(T_cam_radar: np.ndarray, camera_frame: str = "camera_optical_frame", radar_frame: str = "radar") -> str:
+    """ROS 2 ``static_transform_publisher`` line publishing the radar frame as a child of the camera's optical frame."""
     x, y, z = T_cam_radar[:3, 3]
     qx, qy, qz, qw = quaternion_xyzw(T_cam_radar[:3, :3])
     return (

@@ -15,6 +15,7 @@ from tqdm import tqdm
 
 from caal.calibration.methods import CALIBRATION_METHODS
 from caal.calibration.observations import CalibrationSession, PoseFrames
+from caal.calibration.quality import assess
 from caal.calibration.result import CalibrationResult
 from caal.calibration.windows import FoundWindow, choose_images, find_still_windows, spread, trim_edges
 from caal.config import CalibrationConfig
@@ -125,7 +126,8 @@ def calibrate(source: Source, config: CalibrationConfig | None = None, progress:
     "ml" (default) uses every chosen frame, the board pose and the reflector apex, weights by the
     measurement noise, rejects outlier poses and reports a covariance; "paper" is the paper's method.
     ``rng`` draws the method's random samples (deterministic by default). ``progress`` shows bars on an
-    interactive terminal.
+    interactive terminal. The result's ``extra["quality"]`` is "good" or "poor" (with
+    ``extra["quality_reasons"]``, :mod:`caal.calibration.quality`).
 
     Raises
     ------
@@ -141,7 +143,12 @@ def calibrate(source: Source, config: CalibrationConfig | None = None, progress:
     with tqdm(session.poses, desc="poses", unit="pose", disable=None if progress else True, leave=False) as bar:
         for pose in bar:
             observations.append(method.extract(pose, session, config, timings))
-    return method.solve(session, config, observations, timings, rng)
+    result = method.solve(session, config, observations, timings, rng)
+    reasons = assess(result)
+    result.extra["quality"] = "poor" if reasons else "good"
+    if reasons:
+        result.extra["quality_reasons"] = reasons
+    return result
 
 
 def read_session(path: str | Path, config: CalibrationConfig | None = None, options=None) -> CalibrationSession:

@@ -1,4 +1,8 @@
-"""Atomic file writes: write to a temporary name in the same folder, then rename."""
+"""Atomic file writes: write to a temporary name in the same folder, then rename.
+
+Temporary files and folders are created private (0600 / 0700) and given the modes the user's umask
+asks for when they take their final name, as files written directly would have.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +10,17 @@ import contextlib
 import os
 import tempfile
 from pathlib import Path
+
+
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
+def publish_mode(path: str | os.PathLike, folder: bool = False) -> None:
+    """Give a file (0666) or folder (0777) made private by ``tempfile`` the modes the umask allows."""
+    os.chmod(path, (0o777 if folder else 0o666) & ~_umask())
 
 
 @contextlib.contextmanager
@@ -20,6 +35,7 @@ def atomic_path(path: str | os.PathLike):
     os.close(fd)
     try:
         yield Path(tmp)
+        publish_mode(tmp)
         os.replace(tmp, path)
     except BaseException:
         with contextlib.suppress(OSError):
@@ -51,6 +67,7 @@ def write_files_atomic(folder: str | os.PathLike, contents: dict[str, str | byte
             fd, tmp = tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=folder)
             with os.fdopen(fd, "wb") as handle:
                 handle.write(content.encode("utf-8") if isinstance(content, str) else content)
+            publish_mode(tmp)
             staged.append((Path(tmp), path))
     except BaseException:
         for tmp, _ in staged:
@@ -79,6 +96,7 @@ def staging_folder(out_dir: str | os.PathLike):
     staging = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
     try:
         yield staging
+        publish_mode(staging, folder=True)
         if out_dir.exists():
             out_dir.rmdir()
         os.replace(staging, out_dir)

@@ -61,14 +61,15 @@ def read_camera_info(path: str | Path) -> CameraModel:
     """Read a ROS camera_info YAML (``camera_matrix``, ``distortion_model``, ``distortion_coefficients``, size)."""
     data = read_yaml_mapping(path)
     camera_matrix = _matrix(data, "camera_matrix", (3, 3), path)
-    dist = np.zeros(0)
-    if "distortion_coefficients" in data:
-        values = data["distortion_coefficients"]
-        values = values.get("data") if isinstance(values, dict) else values
-        try:
-            dist = np.asarray(values, dtype=float).ravel()
-        except (TypeError, ValueError) as exc:
-            raise CaalError("distortion_coefficients: values are not numbers", path) from exc
+    if "distortion_coefficients" not in data:
+        raise CaalError("no distortion_coefficients: state them (all zeros for an undistorted camera); "
+                        "a lens model left out would be taken as none and bias the extrinsic silently", path)
+    values = data["distortion_coefficients"]
+    values = values.get("data") if isinstance(values, dict) else values
+    try:
+        dist = np.asarray(values, dtype=float).ravel()
+    except (TypeError, ValueError) as exc:
+        raise CaalError("distortion_coefficients: values are not numbers", path) from exc
     try:
         width, height = int(require(data, "image_width", path)), int(require(data, "image_height", path))
     except (TypeError, ValueError) as exc:
