@@ -8,6 +8,7 @@ come from the registries.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import shutil
 import sys
 import time
@@ -366,11 +367,13 @@ def cmd_label(args) -> int:
         source = _labeling_source(args)
         start = time.perf_counter()
         try:
-            report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map)
+            report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map, args.force)
         finally:
             _print_skipped(source)
     elapsed = time.perf_counter() - start
     preset = f", preset {args.preset or method.default_preset}" if method.presets else ""
+    if report.resumed:
+        print(f"resumed: {report.resumed} of {report.total} frames already done (--force recomputes them)")
     print(f"labeled {len(report.done)} frames in {elapsed:.1f} s ({len(report.done) / max(elapsed, 1e-9):.1f} frames/s), method {method.name}{preset} -> {args.out}")
     code = _report_failures(report, "labeled")
     return 2 if source.skipped else code  # frames of unreadable messages are missing from the output
@@ -417,35 +420,51 @@ def cmd_ablate(args) -> int:
 
     method = LABELING_METHODS.get(args.method)()
     base = method.config(None, args.config, args.set)
-    source = _labeling_source(args)
-    try:
-        results, report = ablate(source, args.masks, args.truth, base, None, args.box_margin_m, args.workers, not args.quiet, method.name)
-    finally:
-        _print_skipped(source)
-    truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
-    print(f"ablation (paper Table IV) on {len(report.done)} frames of {args.source}; truth: {truth}")
-    print(ablation_table(results))
+    inputs = [args.source, args.masks, args.truth, args.calibration, args.boxes, args.camera, args.config, *args.msg]
+    with output_folder(args.out, inputs) if args.out else contextlib.nullcontext():
+        source = _labeling_source(args)
+        try:
+            results, report = ablate(source, args.masks, args.truth, base, None, args.box_margin_m, args.workers, not args.quiet, method.name,
+                                     args.out, args.force)
+        finally:
+            _print_skipped(source)
+        truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
+        title = f"ablation (paper Table IV) on {len(report.done)} frames of {args.source}; truth: {truth}"
+        table = ablation_table(results)
+        if args.out:
+            from caal.io.atomic import write_text_atomic
+
+            write_text_atomic(Path(args.out) / "ablation.md", f"{title}\n\n{table}\n")
+    if report.resumed:
+        print(f"resumed: {report.resumed} of {report.total} frames already scored (--force recomputes them)")
+    print(title)
+    print(table)
     return _report_failures(report, "scored")
 
 
 def cmd_segment(args) -> int:
+    from caal.io.manifest import file_signature
     from caal.model import IMAGE_SUFFIXES
     from caal.segmentation.mask2former import folder_images, segment_images
 
     start = time.perf_counter()
     path, source = Path(args.source), None
+    common = []
     if args.format is None and path.is_dir() and any(p.suffix.lower() in IMAGE_SUFFIXES for p in path.iterdir()):
         images = folder_images(path)  # a plain folder of images, masks named by file stem
         total = len(images)
     else:
         source = _open_source(args)
         images, total = source.mask_images(), None
+        common = [file_signature(source.path)] if source.name == "bag" else []
     with output_folder(args.out, [args.source, args.model, *args.msg]):
         try:
-            report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total)
+            report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total, common, args.force)
         finally:
             if source is not None:
                 _print_skipped(source)
+    if report.resumed:
+        print(f"resumed: {report.resumed} of {report.total} images already done (--force recomputes them)")
     print(f"segmented {len(report.done)} images in {time.perf_counter() - start:.1f} s -> {args.out}")
     code = _report_failures(report, "segmented")
     return 2 if source is not None and source.skipped else code
@@ -531,6 +550,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder for <frame_id>.label, <frame_id>.json and classes.json")
     p.add_argument("--preset", choices=list(PRESETS), help="Table IV row of the paper method (default full)")
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
+    p.add_argument("--force", action="store_true", help="recompute frames a previous run finished (default: resume, skipping them)")
     p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (all cores; default 1)")
     _add_config_options(p, "filter, completion")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
@@ -548,6 +568,8 @@ def build_parser() -> argparse.ArgumentParser:
     _add_labeling_options(p)
     p.add_argument("--truth", help="folder of per-point truth .label files; default: the dataset's 3D boxes")
     p.add_argument("--box-margin-m", type=float, default=0.25)
+    p.add_argument("--out", help="folder for the table (ablation.md) and each frame's scores, so that a rerun resumes")
+    p.add_argument("--force", action="store_true", help="with --out: recompute frames a previous run scored")
     p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (all cores; default 1)")
     _add_config_options(p, "filter, completion")
     p.add_argument("--quiet", action="store_true")
@@ -565,6 +587,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="masks folder to write <image_id>.json into")
     p.add_argument("--threshold", type=float, default=0.5, help="minimum instance score (default 0.5)")
     p.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    p.add_argument("--force", action="store_true", help="recompute images a previous run finished (default: resume, skipping them)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_segment)
 

@@ -86,6 +86,20 @@ class LabelingScores:
         self.truth += int(true_obj.sum())
         self.true_instances += len(np.unique(true_instance[true_obj]))
 
+    _COUNTS = ("correct", "correct_objects", "annotated", "predicted", "truth", "true_instances")
+
+    def to_dict(self) -> dict:
+        """The accumulated counts (JSON-ready), e.g. one frame's, for a resumable batch."""
+        return {name: int(getattr(self, name)) for name in self._COUNTS} | {"ious": [float(v) for v in self.ious]}
+
+    @classmethod
+    def from_dict(cls, data: dict) -> "LabelingScores":
+        scores = cls()
+        for name in cls._COUNTS:
+            setattr(scores, name, int(data[name]))
+        scores.ious = [float(v) for v in data["ious"]]
+        return scores
+
     def merge(self, other: "LabelingScores") -> None:
         """Add another accumulator's counts (a worker's share of the frames)."""
         self.correct += other.correct

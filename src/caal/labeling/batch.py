@@ -19,6 +19,7 @@ from caal.config import LabelingConfig, apply_overrides
 from caal.errors import CaalError
 from caal.io.atomic import write_text_atomic
 from caal.io.labels import classes_json_text, read_label_file, sidecar, write_label_file
+from caal.io.manifest import Manifest, file_signature, fingerprint, remove_stale_temporaries, settings_fingerprint
 from caal.io.masks import read_frame_masks
 from caal.labeling.classes import ClassMap
 from caal.labeling.methods import LABELING_METHODS
@@ -31,8 +32,27 @@ _MAX_CHUNK = 64
 
 @dataclass
 class BatchReport:
+    """What a batch did: the frames it finished, those it could not (with why), those already done before."""
+
     done: list[str] = field(default_factory=list)
     failed: dict[str, str] = field(default_factory=dict)
+    #: frames a previous, interrupted run had finished (same inputs and settings): left as they were
+    resumed: int = 0
+    total: int = 0
+
+
+def masks_inputs(masks_dir: Path, image_id: str) -> list[Path]:
+    """The files a frame's masks are read from (RLE JSON, or PNG id map + JSON)."""
+    return [masks_dir / f"{image_id}.json", masks_dir / f"{image_id}.png"]
+
+
+def frame_fingerprints(source, frame_ids: list[str], masks_dir: Path, settings: str) -> dict[str, str]:
+    """Per frame, a hash of the settings and of the signature of every file its outputs depend on."""
+    common = [file_signature(p) for p in source.common_inputs()]
+    return {
+        frame_id: fingerprint(settings, *common, *(file_signature(p) for p in source.frame_inputs(frame_id) + masks_inputs(masks_dir, source.image_id_of(frame_id))))
+        for frame_id in frame_ids
+    }
 
 
 def boxes_truth(frame: LabelingFrame, margin_m: float) -> np.ndarray:
@@ -79,6 +99,13 @@ def _run(function, context: dict, chunks: list[list[str]], workers: int):
             yield function(context, chunk)[:-1]
 
 
+def _existing_folder(path: str | Path, what: str) -> Path:
+    path = Path(path)
+    if not path.is_dir():
+        raise CaalError(f"{what} not found", path)
+    return path
+
+
 def _frame_ids(source) -> list[str]:
     frame_ids = source.frame_ids()
     if not frame_ids:
@@ -99,6 +126,7 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
             labels = method.label(frame, masks, config, class_map)
             write_label_file(Path(out_dir) / f"{frame_id}.label", labels.packed())
             write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(sidecar(labels, masks), indent=1) + "\n")
+            context["manifest"].record(frame_id, context["fingerprints"][frame_id])  # only once the outputs are in place
             done.append(frame_id)
         except CaalError as exc:
             failed[frame_id] = str(exc)
@@ -114,11 +142,14 @@ def label_dataset(
     progress: bool = True,
     method: str = "paper",
     class_map: ClassMap | None = None,
+    force: bool = False,
 ) -> BatchReport:
     """Label every frame of ``source`` (a :class:`caal.sources.base.Source`) from ``masks_dir``.
 
     Writes ``<frame_id>.label``, ``<frame_id>.json`` sidecars and ``classes.json`` (the class map's
-    fixed ids) into ``out_dir``; the masks of a frame are ``masks_dir/<image_id>.json``.
+    fixed ids) into ``out_dir``; the masks of a frame are ``masks_dir/<image_id>.json``. Resumable: frames
+    a previous run finished with the same inputs and settings are left as they are (``force`` redoes them;
+    :mod:`caal.io.manifest`).
     """
     masks_dir, out_dir = Path(masks_dir), Path(out_dir)
     if not masks_dir.is_dir():
@@ -127,11 +158,18 @@ def label_dataset(
     LABELING_METHODS.get(method)
     frame_ids = _frame_ids(source)
     out_dir.mkdir(parents=True, exist_ok=True)
-    write_text_atomic(out_dir / "classes.json", classes_json_text(class_map.names_by_id()))
-    report = BatchReport()
-    context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map}
-    with tqdm(total=len(frame_ids), desc="label", unit="frame", disable=None if progress else True, leave=False) as bar:
-        for done, failed in _run(_label_chunk, context, _chunks(frame_ids, workers), workers):
+    remove_stale_temporaries(out_dir)
+    classes = classes_json_text(class_map.names_by_id())
+    if not (out_dir / "classes.json").exists() or (out_dir / "classes.json").read_text(encoding="utf-8") != classes:
+        write_text_atomic(out_dir / "classes.json", classes)
+    manifest = Manifest(out_dir, force)
+    fingerprints = frame_fingerprints(source, frame_ids, masks_dir, settings_fingerprint(method, config, class_map))
+    todo = [f for f in frame_ids if not manifest.is_done(f, fingerprints[f], [out_dir / f"{f}.label", out_dir / f"{f}.json"])]
+    report = BatchReport(resumed=len(frame_ids) - len(todo), total=len(frame_ids))
+    context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map,
+               "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}}
+    with tqdm(total=len(todo), desc="label", unit="frame", disable=None if progress else True, leave=False) as bar:
+        for done, failed in _run(_label_chunk, context, _chunks(todo, workers), workers):
             report.done += done
             report.failed.update(failed)
             bar.update(len(done) + len(failed))
@@ -158,9 +196,16 @@ def _ablate_chunk(context: dict, frame_ids: list[str]):
                 raise frame
             masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size)
             truth = _truth_for(frame, None if truth_dir is None else Path(truth_dir), margin_m)
+            frame_scores = {name: LabelingScores() for name in configs}
             for name, config in configs.items():
                 labels = method.label(frame, masks, config, class_map)
-                scores[name].add(labels.instance_id.astype(np.int64), truth, labels.valid)
+                frame_scores[name].add(labels.instance_id.astype(np.int64), truth, labels.valid)
+            if context.get("out_dir") is not None:  # kept per frame: a rerun resumes from them
+                record = {name: frame_scores[name].to_dict() for name in configs}
+                write_text_atomic(context["out_dir"] / "frames" / f"{frame_id}.json", json.dumps(record) + "\n")
+                context["manifest"].record(frame_id, context["fingerprints"][frame_id])
+            for name in configs:
+                scores[name].merge(frame_scores[name])
         except CaalError as exc:
             failed[frame_id] = str(exc)
     return scores, failed, source.skipped[skipped_before:]
@@ -176,19 +221,48 @@ def ablate(
     workers: int = 1,
     progress: bool = True,
     method: str = "paper",
+    out_dir: str | Path | None = None,
+    force: bool = False,
 ) -> tuple[dict[str, dict], BatchReport]:
-    """Scores of each of the method's presets (default: all of them) on one source; frames read once."""
+    """Scores of each of the method's presets (default: all of them) on one source; frames read once.
+
+    With ``out_dir`` each frame's scores are kept there (``frames/<frame_id>.json``) and a rerun with the
+    same inputs and settings resumes from them (``force`` starts over).
+    """
     labeling = LABELING_METHODS.get(method)()
     base = base or labeling.config()
     presets = presets or list(labeling.presets)
     configs = {name: apply_overrides(base, labeling.presets[name], f"preset {name}") for name in presets}
+    masks_dir = _existing_folder(masks_dir, "masks folder")
+    truth_dir = None if truth_dir is None else _existing_folder(truth_dir, "truth folder")
     frame_ids = _frame_ids(source)
     totals = {name: LabelingScores() for name in presets}
-    report = BatchReport()
-    context = {"source": source, "masks_dir": Path(masks_dir), "truth_dir": None if truth_dir is None else Path(truth_dir),
-               "margin_m": box_margin_m, "method": method, "configs": configs}
-    chunks = _chunks(frame_ids, workers)
-    with tqdm(total=len(frame_ids), desc="ablate", unit="frame", disable=None if progress else True, leave=False) as bar:
+    report = BatchReport(total=len(frame_ids))
+    context = {"source": source, "masks_dir": masks_dir, "truth_dir": truth_dir, "margin_m": box_margin_m, "method": method, "configs": configs}
+    todo = frame_ids
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        (out_dir / "frames").mkdir(parents=True, exist_ok=True)
+        remove_stale_temporaries(out_dir / "frames")
+        manifest = Manifest(out_dir, force)
+        settings = settings_fingerprint(method, configs, box_margin_m)
+        fingerprints = frame_fingerprints(source, frame_ids, masks_dir, settings)
+        if truth_dir is not None:
+            fingerprints = {f: fingerprint(h, file_signature(truth_dir / f"{f}.label")) for f, h in fingerprints.items()}
+        todo = []
+        for frame_id in frame_ids:
+            kept = out_dir / "frames" / f"{frame_id}.json"
+            if manifest.is_done(frame_id, fingerprints[frame_id], [kept]):
+                record = json.loads(kept.read_text(encoding="utf-8"))
+                for name in presets:
+                    totals[name].merge(LabelingScores.from_dict(record[name]))
+                report.done.append(frame_id)
+            else:
+                todo.append(frame_id)
+        report.resumed = len(report.done)
+        context |= {"out_dir": out_dir, "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}}
+    chunks = _chunks(todo, workers)
+    with tqdm(total=len(todo), desc="ablate", unit="frame", disable=None if progress else True, leave=False) as bar:
         for (scores, failed), chunk in zip(_run(_ablate_chunk, context, chunks, workers), chunks):
             for name in presets:
                 totals[name].merge(scores[name])
@@ -207,11 +281,15 @@ def evaluate_labels(
 ) -> tuple[dict, BatchReport]:
     """Score written ``.label`` files against per-point truth (``truth_dir``) or the source's boxes.
 
-    Points are scored when they project into the image; its size comes from the frame's image or, for
-    frames without one, from ``masks_dir``. With neither, every point is scored.
+    The points scored are those that project into the image, as :func:`ablate` scores them: the image's
+    size comes from the frame's image, else from ``masks_dir``, else from the calibration's camera model;
+    a frame whose image size is known from none of them fails (give ``masks_dir``).
     """
     from caal.labeling.association import project_to_image
 
+    pred_dir = _existing_folder(pred_dir, "labels folder")
+    truth_dir = None if truth_dir is None else _existing_folder(truth_dir, "truth folder")
+    masks_dir = None if masks_dir is None else _existing_folder(masks_dir, "masks folder")
     scores = LabelingScores()
     report = BatchReport()
     for frame_id, frame in source.read_frames(_frame_ids(source)):
@@ -220,12 +298,17 @@ def evaluate_labels(
                 raise frame
             _, pred = read_label_file(Path(pred_dir) / f"{frame_id}.label", frame.num_points)
             truth = _truth_for(frame, None if truth_dir is None else Path(truth_dir), box_margin_m)
-            in_image = None
-            size = frame.image_size
+            size, no_instances = frame.image_size, False
             if size is None and masks_dir is not None:
                 height, width = read_frame_masks(masks_dir, frame.image_id).size
-                size = (width, height) if width else None
-            if size is not None:
+                size, no_instances = ((width, height) if width else None), not width
+            if size is None and frame.rig.camera.width_px:
+                size = frame.rig.camera.size
+            if size is None and no_instances:  # no image and an empty masks list: nothing is scored, as ablate scores it
+                in_image = np.zeros(frame.num_points, dtype=bool)
+            elif size is None:
+                raise CaalError("the image size is unknown (no image, no camera size): give --masks so the points in the image can be scored", frame.scan.source)
+            else:
                 _, _, in_image = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, size)
             scores.add(pred.astype(np.int64), truth, in_image)
             report.done.append(frame_id)

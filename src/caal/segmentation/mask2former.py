@@ -66,24 +66,40 @@ class Mask2FormerSegmenter:
         return encode_masks_json(masks, range(1, len(masks) + 1), labels, scores)
 
 
-def segment_images(images, model_dir: str | Path, out_dir: str | Path, threshold: float = 0.5, device: str = "cpu", progress: bool = True, total: int | None = None):
+def segment_images(images, model_dir: str | Path, out_dir: str | Path, threshold: float = 0.5, device: str = "cpu", progress: bool = True,
+                   total: int | None = None, common_inputs: list[str] = (), force: bool = False):
     """Segment every :class:`~caal.model.CameraImage` into ``out_dir/<image.frame_id>.json``.
 
-    Images that cannot be decoded are skipped and reported.
+    Images that cannot be decoded are skipped and reported. Resumable: an image whose masks a previous run
+    wrote with the same model, settings and input is skipped (``force`` redoes it; :mod:`caal.io.manifest`);
+    ``common_inputs`` are signatures every image depends on (a bag's file).
     """
+    from caal.io.manifest import Manifest, file_signature, fingerprint, remove_stale_temporaries, settings_fingerprint
     from caal.labeling.batch import BatchReport
 
     out_dir = Path(out_dir)
-    segmenter = Mask2FormerSegmenter(model_dir, device, threshold)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    remove_stale_temporaries(out_dir)
+    manifest = Manifest(out_dir, force)
+    settings = settings_fingerprint(file_signature(model_dir), threshold, device, *common_inputs)
+    segmenter = None
     report = BatchReport()
     for image in tqdm(images, total=total, desc="segment", unit="image", disable=None if progress else True, leave=False):
+        report.total += 1
+        frame_fingerprint = fingerprint(settings, image.frame_id, file_signature(image.path) if image.path is not None else "")
+        output = out_dir / f"{image.frame_id}.json"
+        if manifest.is_done(image.frame_id, frame_fingerprint, [output]):
+            report.resumed += 1
+            continue
         try:
             bgr = image.bgr()
         except CaalError as exc:
             report.failed[image.frame_id] = str(exc)
             continue
+        segmenter = segmenter or Mask2FormerSegmenter(model_dir, device, threshold)
         entries = segmenter.segment(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-        write_text_atomic(out_dir / f"{image.frame_id}.json", json.dumps(entries))
+        write_text_atomic(output, json.dumps(entries))
+        manifest.record(image.frame_id, frame_fingerprint)
         report.done.append(image.frame_id)
     return report
 

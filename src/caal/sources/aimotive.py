@@ -123,6 +123,10 @@ class AimotiveSource(DatasetSource):
             image.frame_id = frame_id  # masks are named after the frame, not the camera's file name
         return image
 
+    def frame_inputs(self, frame_id: str) -> list[Path]:
+        image = self.image_of(frame_id)
+        return [self.radar_dir / f"{self.radar_name}_{frame_id}.json", self.calibration_path] + ([image.path] if image else [])
+
     def read_frame(self, frame_id: str) -> LabelingFrame:
         path = self.radar_dir / f"{self.radar_name}_{frame_id}.json"
         targets = read_targets(path)

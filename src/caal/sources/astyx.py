@@ -100,6 +100,10 @@ class AstyxSource(DatasetSource):
     def image_of(self, frame_id: str):
         return find_image(self.path / "camera_front", frame_id)
 
+    def frame_inputs(self, frame_id: str) -> list[Path]:
+        image = self.image_of(frame_id)
+        return [self.path / "radar_6455" / f"{frame_id}.txt", self.path / "calibration" / f"{frame_id}.json"] + ([image.path] if image else [])
+
     def read_frame(self, frame_id: str) -> LabelingFrame:
         path = self.path / "radar_6455" / f"{frame_id}.txt"
         points = read_astyx_points(path)

@@ -169,6 +169,20 @@ class Source:
         """The images to segment, each with ``frame_id`` = the id its masks file must have."""
         raise NotImplementedError
 
+    # --- what a frame depends on (resumable batches) ------------------------------------------------
+    def image_id_of(self, frame_id: str) -> str:
+        """The id of the frame's image, which names its masks file (data sets: the frame id)."""
+        return frame_id
+
+    def frame_inputs(self, frame_id: str) -> list[Path]:
+        """The files a frame is read from; when any of them changes the frame is labeled again."""
+        return [self.path]
+
+    def common_inputs(self) -> list[Path]:
+        """Files every frame depends on (the ``--calibration`` folder)."""
+        calibration = self.options.calibration
+        return [Path(calibration.source)] if calibration is not None and calibration.source is not None else []
+
 
 class StreamSource(Source):
     """A source of two time-stamped streams (recording folders, bags): frames pair each scan with an image.
@@ -244,6 +258,10 @@ class StreamSource(Source):
 
     def mask_images(self) -> Iterator[CameraImage]:
         return self.images()
+
+    def image_id_of(self, frame_id: str) -> str:
+        pairs = self._pair()
+        return str(pairs[frame_id]) if frame_id in pairs else frame_id
 
     def scans_or_errors(self, stamps: list[int]) -> Iterator[RadarScan | tuple[str, CaalError]]:
         """Scans with the given stamps; a scan that cannot be read comes as ``(frame_id, CaalError)``."""

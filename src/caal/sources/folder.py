@@ -113,6 +113,10 @@ class FolderSource(StreamSource):
         for _, path in _select(self._radar_files(), stamps):
             yield read_radar_csv(path)
 
+    def frame_inputs(self, frame_id: str) -> list[Path]:
+        image = self._image_files().get(int(self.image_id_of(frame_id)))
+        return [self._radar_files()[int(frame_id)], self.path / "camera.yaml"] + ([image] if image is not None else [])
+
     def image_size(self, stamp_ns: int) -> tuple[int, int] | None:
         path = self._image_files().get(int(stamp_ns))
         return None if path is None else CameraImage(str(stamp_ns), stamp_ns, path=path).size()

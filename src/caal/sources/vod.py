@@ -89,6 +89,10 @@ class VodSource(DatasetSource):
     def image_of(self, frame_id: str):
         return find_image(self.path / "image_2", frame_id)
 
+    def frame_inputs(self, frame_id: str) -> list[Path]:
+        image = self.image_of(frame_id)
+        return [self.path / "velodyne" / f"{frame_id}.bin", self.path / "calib" / f"{frame_id}.txt"] + ([image.path] if image else [])
+
     def _scan(self, frame_id: str, points: np.ndarray, path: Path) -> RadarScan:
         return RadarScan.from_cartesian(
             frame_id, None, points[:, :3], velocity_mps=points[:, 4], velocity_compensated_mps=points[:, 5],
