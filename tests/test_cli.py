@@ -68,8 +68,9 @@ def test_nan_in_radar_csv(session_copy, tmp_path, capsys):
 
 def test_malformed_radar_csv(session_copy, tmp_path, capsys):
     radar = sorted((session_copy / "radar").glob("*.csv"))[0]
-    radar.write_text("range_m,azimuth_rad,elevation_rad,velocity_mps,rcs_dbsm\n1,2,three,4,5\n")
-    assert_bad(capsys, tmp_path / "out", ["calibrate", session_copy, "--out", tmp_path / "out"], radar.name, "malformed CSV")
+    radar.write_text("range_m,azimuth_rad,elevation_rad,velocity_mps,rcs_dbsm\n1,2,3,4,5\n\n1,2,three,4,5\n")
+    # the file's own line number and the column's name, not numpy's row/column of the body
+    assert_bad(capsys, tmp_path / "out", ["calibrate", session_copy, "--out", tmp_path / "out"], radar.name, "line 4, column elevation_rad: 'three' is not a number")
 
 
 def test_undecodable_image(session_copy, tmp_path, capsys):

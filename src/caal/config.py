@@ -186,7 +186,7 @@ def _coerce(value, like, key: str, source: str):
                 raise ValueError(value)
             return out
         return type(like)(value)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise CaalError(f"config key {key!r}: cannot use {value!r} as {type(like).__name__}", source) from exc
 
 

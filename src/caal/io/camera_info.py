@@ -22,7 +22,7 @@ def _matrix(data: dict, key: str, shape: tuple[int, int], path) -> np.ndarray:
     values = block.get("data") if isinstance(block, dict) else block
     try:
         array = np.asarray(values, dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise CaalError(f"{key}: values are not numbers", path) from exc
     if array.size != shape[0] * shape[1]:
         raise CaalError(f"{key}: expected {shape[0] * shape[1]} values, got {array.size}", path)
@@ -68,11 +68,11 @@ def read_camera_info(path: str | Path) -> CameraModel:
     values = values.get("data") if isinstance(values, dict) else values
     try:
         dist = np.asarray(values, dtype=float).ravel()
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise CaalError("distortion_coefficients: values are not numbers", path) from exc
     try:
         width, height = int(require(data, "image_width", path)), int(require(data, "image_height", path))
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise CaalError("image_width/image_height must be integers", path) from exc
     return camera_model(camera_matrix, data.get("distortion_model"), dist, width, height, data.get("camera_name", "camera"), path)
 

@@ -111,7 +111,7 @@ def _validate_entries(entries, path) -> tuple[np.ndarray, list[str], np.ndarray]
             instance_id = entry["id"]
             label = entry["label"]
             score = float(entry.get("score", 1.0))
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise CaalError(f"instance {k}: needs id, label and a numeric score ({exc})", path) from exc
         if not isinstance(instance_id, int) or isinstance(instance_id, bool) or not 1 <= instance_id <= 65535:
             raise CaalError(f"instance {k}: id must be an integer in 1..65535, got {instance_id!r}", path)
@@ -143,7 +143,7 @@ def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path:
         try:
             mask_size = tuple(int(v) for v in segmentation["size"])
             counts = segmentation["counts"]
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise CaalError(f"instance {k}: segmentation needs size [H, W] and counts", path) from exc
         if size is None:
             size = mask_size

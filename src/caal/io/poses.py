@@ -23,7 +23,7 @@ def read_pose_windows(path: str | Path) -> list[PoseWindow]:
     for line, row in enumerate(rows, start=2):
         try:
             window = PoseWindow(str(row["pose_id"]).strip(), int(row["start_ns"]), int(row["end_ns"]))
-        except (KeyError, TypeError, ValueError, AttributeError) as exc:
+        except (KeyError, TypeError, ValueError, AttributeError, OverflowError) as exc:
             raise CaalError(f"line {line}: expected pose_id,start_ns,end_ns integers", path) from exc
         if window.end_ns < window.start_ns:
             raise CaalError(f"line {line}: end_ns is before start_ns", path)

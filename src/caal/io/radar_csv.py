@@ -30,6 +30,20 @@ def _stamp(path: Path) -> int | None:
         return None
 
 
+def _first_bad_value(rows: list[tuple[int, str]], header: list[str]) -> str | None:
+    """Where a CSV body stops being numbers: "line N: ..." in the file's own line numbers."""
+    for number, line in rows:
+        fields = line.split(",")
+        if len(fields) != len(header):
+            return f"line {number} has {len(fields)} values, the header names {len(header)} columns"
+        for name, field in zip(header, fields):
+            try:
+                float(field)
+            except ValueError:
+                return f"line {number}, column {name}: {field.strip()!r} is not a number"
+    return None
+
+
 def read_radar_csv(path: str | Path) -> RadarScan:
     """Read one scan; its frame id is the file stem, its stamp the stem when it is an integer (ns).
 
@@ -54,13 +68,13 @@ def read_radar_csv(path: str | Path) -> RadarScan:
         coordinates, spherical = CARTESIAN_COLUMNS, False
     else:
         raise CaalError(f"unexpected header {','.join(header)!r} (expected {','.join(DEFAULT_HEADER)})", path)
-    rows = [line for line in body.splitlines() if line.strip()]
+    rows = [(number, line) for number, line in enumerate(body.splitlines(), start=2) if line.strip()]
     values = np.zeros((0, len(header)))
     if rows:
         try:
-            values = np.loadtxt(rows, delimiter=",", dtype=float, ndmin=2)
+            values = np.loadtxt([line for _, line in rows], delimiter=",", dtype=float, ndmin=2)
         except ValueError as exc:
-            raise CaalError(f"malformed CSV: {exc}", path) from exc
+            raise CaalError(_first_bad_value(rows, header) or f"malformed CSV: {str(exc).splitlines()[0]}", path) from exc
         if values.shape[1] != len(header):
             raise CaalError(f"expected {len(header)} columns, got {values.shape[1]}", path)
         if not np.all(np.isfinite(values)):

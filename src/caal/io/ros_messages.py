@@ -10,7 +10,7 @@ import numpy as np
 
 from caal.errors import CaalError
 from caal.io.camera_info import camera_model
-from caal.io.pointcloud2 import PointField, decode_fields
+from caal.io.pointcloud2 import CloudError, PointField, decode_fields
 from caal.io.radar_layouts import RadarLayout
 from caal.model import CameraImage, CameraModel, RawPixels
 
@@ -103,6 +103,16 @@ def radar_columns(msg, msgtype: str, names: list[str]) -> dict[str, np.ndarray]:
 
 
 def scan_from_message(msg, msgtype: str, layout: RadarLayout, where: str):
-    """A :class:`RadarScan` from a radar message with ``layout``; its frame id is the header stamp."""
+    """A :class:`RadarScan` from a radar message with ``layout``; its frame id is the header stamp.
+
+    Raises
+    ------
+    CaalError
+        When the message's layout or payload is inconsistent (the bag reader skips and reports it).
+    """
     stamp = header_stamp_ns(msg)
-    return layout.scan(radar_columns(msg, msgtype, layout.fields_used()), str(stamp), stamp, where)
+    try:
+        columns = radar_columns(msg, msgtype, layout.fields_used())
+    except CloudError as exc:
+        raise CaalError(f"cannot be decoded ({exc})", where) from exc
+    return layout.scan(columns, str(stamp), stamp, where)

@@ -53,7 +53,7 @@ def read_target(path: str | Path) -> TargetSpec:
         square = float(require(data, "square_size_m", path))
         board = tuple(float(v) for v in data.get("board_size_m", (0.297, 0.210)))
         offset = float(data.get("reflector_offset_m", 0.0))
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise CaalError(f"target values are not numbers: {exc}", path) from exc
     if len(corners) != 2 or min(corners) < 2:
         raise CaalError(f"inner_corners must be [cols, rows] with both >= 2, got {list(corners)}", path)

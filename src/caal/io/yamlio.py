@@ -33,7 +33,7 @@ def require_matrix(data: dict, key: str, shape: tuple[int, int], path, what: str
     name = f"{what}: {key}" if what else key
     try:
         matrix = np.asarray(require(data, key, path), dtype=float)
-    except (TypeError, ValueError) as exc:
+    except (TypeError, ValueError, OverflowError) as exc:
         raise CaalError(f"{name} is not a {shape[0]}x{shape[1]} matrix of numbers", path) from exc
     if matrix.shape != shape or not np.all(np.isfinite(matrix)):
         raise CaalError(f"{name} is not a finite {shape[0]}x{shape[1]} matrix", path)

@@ -59,6 +59,12 @@ def label_frame(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConf
     if camera.width_px and (camera.width_px, camera.height_px) != (width, height):
         raise CaalError(f"the camera model is {camera.width_px}x{camera.height_px} but the image is {width}x{height}: "
                         "a camera.yaml of another resolution would project every point wrongly", frame.rig.source)
+    if not camera.width_px and frame.image_size is None and len(masks):
+        # nothing to check the masks' size against: the principal point must at least lie near their middle
+        cx, cy = camera.camera_matrix[0, 2], camera.camera_matrix[1, 2]
+        if not (0.25 * width < cx < 0.75 * width and 0.25 * height < cy < 0.75 * height):
+            raise CaalError(f"masks are {width}x{height} but the calibration's principal point ({cx:.0f}, {cy:.0f}) is not near their centre: "
+                            "masks of another resolution?", masks.source)
     scan = frame.scan
     count = scan.num_points
     velocity = scan.velocity_or_zero(compensated=config.use_compensated_velocity)

@@ -45,7 +45,7 @@ def read_targets(path: Path) -> np.ndarray:
         raise CaalError("expected an object with a 'targets' list", path)
     try:
         values = np.array([[float(t[k]) for k in TARGET_KEYS] for t in targets], dtype=float).reshape(-1, len(TARGET_KEYS))
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise CaalError(f"every target needs {', '.join(TARGET_KEYS)} ({exc})", path) from exc
     return values
 
@@ -65,7 +65,7 @@ def read_body_boxes(path: Path) -> list[Box3D]:
             extent = [float(obj[f"BoundingBox3D Extent {a}"]) for a in "XYZ"]
             quat = [float(obj[f"BoundingBox3D Orientation Quat {a}"]) for a in "XYZW"]
             label = str(obj["ObjectType"]).lower()
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise CaalError(f"object {k}: needs BoundingBox3D Origin/Extent/Orientation Quat and ObjectType ({exc})", path) from exc
         boxes.append(Box3D(np.array(center), np.array(extent), Rotation.from_quat(quat).as_matrix(), label))
     return boxes
@@ -105,7 +105,7 @@ class AimotiveSource(DatasetSource):
                 cx, cy = (float(v) for v in camera["principal_point_px"])
                 width, height = (int(v) for v in camera["image_resolution_px"])
                 dist = np.asarray(camera.get("distortion_coeffs", np.zeros(5)), dtype=float)
-            except (KeyError, TypeError, ValueError) as exc:
+            except (KeyError, TypeError, ValueError, OverflowError) as exc:
                 raise CaalError(f"camera {self.camera_name} lacks focal_length_px, principal_point_px or image_resolution_px ({exc})", path) from exc
             model = camera_model([[fx, 0, cx], [0, fy, cy], [0, 0, 1]], "plumb_bob", dist, width, height, self.camera_name, path)
             T_cam_radar = require_matrix(camera, "RT_sensor_from_body", (4, 4), path, self.camera_name) @ require_matrix(radar, "RT_body_from_sensor", (4, 4), path, self.radar_name)

@@ -48,7 +48,7 @@ def read_astyx_calibration(path: Path) -> tuple[np.ndarray, np.ndarray]:
         camera = sensors["camera_front"]
         T_radar_cam = np.asarray(camera["T_to_ref_COS"], dtype=float)  # sensor -> reference (radar)
         camera_matrix = np.asarray(camera["K"], dtype=float)
-    except (KeyError, TypeError, ValueError) as exc:
+    except (KeyError, TypeError, ValueError, OverflowError) as exc:
         raise CaalError(f"calibration lacks camera_front K / T_to_ref_COS ({exc})", path) from exc
     if T_radar_cam.shape != (4, 4) or camera_matrix.shape != (3, 3) or not np.all(np.isfinite(T_radar_cam)):
         raise CaalError("camera_front K must be 3x3 and T_to_ref_COS 4x4, finite", path)
@@ -75,7 +75,7 @@ def read_astyx_boxes(path: Path) -> list[Box3D]:
                     str(obj["classname"]),
                 )
             )
-        except (KeyError, TypeError, ValueError) as exc:
+        except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise CaalError(f"object {k}: needs center3d, dimension3d, orientation_quat [w x y z] and classname ({exc})", path) from exc
     return boxes
 

@@ -22,7 +22,6 @@ from typing import Iterable, Iterator
 import numpy as np
 
 from caal.errors import CaalError
-from caal.io.pointcloud2 import CloudError
 from caal.io.radar_layouts import RadarLayout, resolve_layout
 from caal.io.ros_messages import (
     CAMERA_INFO_TYPE,
@@ -272,10 +271,7 @@ class BagSource(StreamSource):
                 stamp = header_stamp_ns(msg)
                 return RadarScan.from_cartesian(str(stamp), stamp, np.zeros((0, 3)), velocity_mps=np.zeros(0), source=where)
             raise CaalError(f"cannot be decoded ({getattr(self, '_layout_error', 'no field layout')})")
-        try:
-            return scan_from_message(msg, msgtype, self._layout, where)
-        except CloudError as exc:
-            raise CaalError(f"cannot be decoded ({exc})") from exc
+        return scan_from_message(msg, msgtype, self._layout, where)
 
     def radar_layout(self) -> RadarLayout:
         """The driver layout in use (resolved from the first radar message)."""
