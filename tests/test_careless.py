@@ -60,6 +60,25 @@ def test_calibrate_out_that_cannot_be_a_folder_is_refused_before_any_work(small_
     assert (tmp_path / "file").read_text() == "mine"
 
 
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root writes into read-only folders")
+def test_a_read_only_out_is_refused(small_session, tmp_path, capsys):
+    (tmp_path / "ro").mkdir(mode=0o555)
+    one_line(capsys, main(["calibrate", str(small_session), "--out", str(tmp_path / "ro"), "--quiet"]), "cannot write here")
+    one_line(capsys, main(["calibrate", str(small_session), "--out", str(tmp_path / "ro" / "sub"), "--quiet"]), "cannot create the folder")
+
+
+def test_an_unwritable_out_is_refused_whoever_runs_it(small_session, tmp_path, capsys, monkeypatch):
+    """The write probe's failure (what a read-only folder gives a non-root user) becomes one line, and the folder is removed."""
+    import caal.io.outputs
+
+    def denied(*args, **kwargs):
+        raise PermissionError(13, "Permission denied")
+
+    monkeypatch.setattr(caal.io.outputs.tempfile, "mkstemp", denied)
+    one_line(capsys, main(["calibrate", str(small_session), "--out", str(tmp_path / "new"), "--quiet"]), "cannot write here: Permission denied")
+    assert not (tmp_path / "new").exists()
+
+
 def test_target_out_checks(tmp_path, capsys):
     (tmp_path / "folder").mkdir()
     one_line(capsys, main(["target", "--out", str(tmp_path / "folder")]), "is a folder")
@@ -171,6 +190,22 @@ def test_radar_csv_messages_name_the_line_and_column(tmp_path):
     with pytest.raises(CaalError, match="line 3 has 4 values, the header names 5 columns") as info:
         read_radar_csv(path)
     assert "numpy" not in str(info.value) and "usecols" not in str(info.value)
+
+
+def test_radar_csv_columns_are_found_by_name(tmp_path):
+    """Reordered and extra columns are read; the values land in the right fields."""
+    from caal.io.radar_csv import read_radar_csv
+
+    path = tmp_path / "1.csv"
+    path.write_text("rcs_dbsm,snr_db,velocity_mps,elevation_rad,azimuth_rad,range_m\n12,30,0.5,0.1,-0.2,7\n")
+    scan = read_radar_csv(path)
+    assert np.allclose(scan.spherical[0], [7, -0.2, 0.1]) and scan.velocity_mps[0] == 0.5 and scan.strength[0] == 12
+
+
+def test_the_ros_line_names_the_users_frames(small_session, tmp_path, capsys):
+    assert main(["calibrate", str(small_session), "--out", str(tmp_path / "c"), "--camera-frame", "front_cam_optical", "--radar-frame", "radar_front"]) == 0
+    ros = [line for line in capsys.readouterr().out.splitlines() if line.startswith("ROS: ")]
+    assert len(ros) == 1 and ros[0].endswith("--frame-id front_cam_optical --child-frame-id radar_front")
 
 
 def test_evaluate_scores_the_points_ablate_scores(dataset, tmp_path, capsys):

@@ -29,11 +29,11 @@ class _Parser(argparse.ArgumentParser):
 
 
 def workers_arg(text: str) -> int:
-    """``--workers``: a whole number >= 1, or ``auto`` (all cores)."""
+    """``--workers``: a whole number >= 1, or ``auto`` (the cores this process may run on)."""
     import os
 
     if text == "auto":
-        return os.cpu_count() or 1
+        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     try:
         value = int(text)
     except ValueError:
@@ -551,7 +551,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=list(PRESETS), help="Table IV row of the paper method (default full)")
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
     p.add_argument("--force", action="store_true", help="recompute frames a previous run finished (default: resume, skipping them)")
-    p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (all cores; default 1)")
+    p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (the cores this process may use; default 1)")
     _add_config_options(p, "filter, completion")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_label)
@@ -570,7 +570,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--box-margin-m", type=float, default=0.25)
     p.add_argument("--out", help="folder for the table (ablation.md) and each frame's scores, so that a rerun resumes")
     p.add_argument("--force", action="store_true", help="with --out: recompute frames a previous run scored")
-    p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (all cores; default 1)")
+    p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (the cores this process may use; default 1)")
     _add_config_options(p, "filter, completion")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_ablate)
