@@ -70,6 +70,8 @@ def one_entry(**changes):
         ([one_entry(segmentation={"size": [10, 20], "counts": "\x7f\x7f"})], "invalid RLE"),
         ([one_entry(segmentation={"size": [12, 20], "counts": one_entry()["segmentation"]["counts"]})], "differs from the image"),
         ({"id": 1}, "expected a JSON list"),
+        ([one_entry(segmentation={"size": [], "counts": ""})], "segmentation size must be"),  # found by the fuzzer
+        ([one_entry(segmentation={"size": [0, 20], "counts": ""})], "segmentation size must be"),
     ],
 )
 def test_bad_masks(tmp_path, entries, message):

@@ -145,6 +145,8 @@ def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path:
             counts = segmentation["counts"]
         except (KeyError, TypeError, ValueError, OverflowError) as exc:
             raise CaalError(f"instance {k}: segmentation needs size [H, W] and counts", path) from exc
+        if len(mask_size) != 2 or min(mask_size) < 1:
+            raise CaalError(f"instance {k}: segmentation size must be [H, W] with H, W >= 1, got {list(mask_size)}", path)
         if size is None:
             size = mask_size
         if mask_size != size:
