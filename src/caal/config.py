@@ -277,6 +277,17 @@ RULES: dict[str, tuple[str, float]] = {
     "completion.tau_affinity": ("unit", 0.0),
     "completion.sigma_velocity_min_mps": ("gt", 0.0),
     "completion.sigma_rcs_min_dbsm": ("gt", 0.0),
+    "robust.angle_sigma_deg": ("gt", 0.0),
+    "robust.min_sigma_px": ("ge", 0.0),
+    "robust.max_sigma_px": ("gt", 0.0),
+    "robust.min_membership": ("unit", 0.0),
+    "robust.cluster_eps_m": ("gt", 0.0),
+    "robust.support_fraction": ("unit", 0.0),
+    "robust.min_support": ("ge", 0.0),
+    "robust.support_power": ("gt", 0.0),
+    "robust.core_membership": ("unit", 0.0),
+    "robust.attach_radius_m": ("gt", 0.0),
+    "robust.extent_scale": ("gt", 0.0),
 }
 _RULE_TEXT = {"gt": "> {bound}", "ge": ">= {bound}", "unit": "in [0, 1]", "scale": "in (0, 1]", "any": "a number"}
 
@@ -372,6 +383,30 @@ class PointCompletionConfig:
 
 
 @dataclass
+class RobustLabelingConfig:
+    """The ``robust`` labeling method (:mod:`caal.labeling.robust`); tuned on development frames."""
+
+    #: radar angle noise plus extrinsic rotation uncertainty, 1 sigma, deg: a point's pixel uncertainty
+    angle_sigma_deg: float = 0.8
+    min_sigma_px: float = 2.0
+    max_sigma_px: float = 40.0
+    #: a point is an instance's candidate at this soft membership
+    min_membership: float = 0.01
+    #: candidates within this distance are one 3D cluster, m
+    cluster_eps_m: float = 2.0
+    #: the chosen cluster holds at least this share of the strongest cluster's support, and this much
+    support_fraction: float = 0.3
+    min_support: float = 0.5
+    #: a cluster's support is the sum of its points' membership to this power (> 1 favours points well inside)
+    support_power: float = 4.0
+    #: points of the chosen cluster with less membership than this join only within attach_radius_m of one with more
+    core_membership: float = 0.4
+    attach_radius_m: float = 1.0
+    #: the class's extent (CLASS_EXTENT_M) times this bounds an object's points about its cluster's centre
+    extent_scale: float = 1.0
+
+
+@dataclass
 class LabelingConfig:
     """Everything ``caal label`` needs besides the data."""
 
@@ -379,6 +414,7 @@ class LabelingConfig:
     use_compensated_velocity: bool = True
     filter: OutlierFilterConfig = field(default_factory=OutlierFilterConfig)
     completion: PointCompletionConfig = field(default_factory=PointCompletionConfig)
+    robust: RobustLabelingConfig = field(default_factory=RobustLabelingConfig)
 
 
 #: the rows of the paper's Table IV

@@ -41,6 +41,14 @@ def normalise(label: str) -> str:
     return " ".join(str(label).lower().replace("_", " ").replace("-", " ").split())
 
 
+def canonical_class(label: str) -> str:
+    """The default class a segmenter label names (``other`` when none): what its physical size is looked up by,
+    whatever class map the labels are written with."""
+    name = normalise(label)
+    name = DEFAULT_ALIASES.get(name, name)
+    return name if name in DEFAULT_CLASSES else OTHER
+
+
 @dataclass
 class ClassMap:
     """Class names (id = position + 1; 0 is unlabeled) and label aliases.

@@ -45,3 +45,19 @@ class PaperLabeling(LabelingMethod):
 
     def label(self, frame, masks, config, class_map):
         return label_frame(frame, masks, config, class_map)
+
+
+@LABELING_METHODS.register
+class RobustLabeling(LabelingMethod):
+    name = "robust"
+    summary = "soft projection with the pixel uncertainty, the nearest substantial 3D cluster per mask, the class's extent, per-point confidence"
+    presets = {"default": {}}
+    default_preset = "default"
+
+    def config(self, preset=None, path=None, set_options=None) -> LabelingConfig:
+        return load_labeling_config("A0", path, set_options)
+
+    def label(self, frame, masks, config, class_map):
+        from caal.labeling.robust import label_frame_robust
+
+        return label_frame_robust(frame, masks, config, class_map)

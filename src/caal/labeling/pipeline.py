@@ -30,6 +30,7 @@ class FrameLabels:
     stage : (N,) uint8 STAGE_COARSE (kept from coarse association) or STAGE_COMPLETED (added by ITPC)
     removed : (N,) bool, associated by projection but removed by OTPF
     valid : (N,) bool, projects into the image
+    confidence : (N,) float32 in [0, 1], probability that the point's label is right; None when the method has none
     """
 
     instance_index: np.ndarray
@@ -38,18 +39,16 @@ class FrameLabels:
     stage: np.ndarray
     removed: np.ndarray
     valid: np.ndarray
+    confidence: np.ndarray | None = None
 
     def packed(self) -> np.ndarray:
         """SemanticKITTI uint32 per point: class id in the lower 16 bits, instance id in the upper."""
         return pack_labels(self.class_id, self.instance_id)
 
 
-def label_frame(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConfig, class_map: ClassMap) -> FrameLabels:
-    """Label one frame's radar points from its instance masks (the paper's method, Algorithm 3).
-
-    The image size comes from the masks (checked against the frame's image when it has one).
-    Projection uses the rig's full camera model, distortion included.
-    """
+def check_mask_size(frame: LabelingFrame, masks: InstanceMasks) -> tuple[int, int]:
+    """The (width, height) to project into: the masks' size, checked against the image, the camera model or
+    (when neither is known) the principal point; CaalError when they disagree."""
     height, width = masks.size
     if frame.image_size is not None and len(masks) and tuple(frame.image_size) != (width, height):
         raise CaalError(f"masks are {width}x{height} but the image is {frame.image_size[0]}x{frame.image_size[1]}", masks.source)
@@ -65,6 +64,16 @@ def label_frame(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConf
         if not (0.25 * width < cx < 0.75 * width and 0.25 * height < cy < 0.75 * height):
             raise CaalError(f"masks are {width}x{height} but the calibration's principal point ({cx:.0f}, {cy:.0f}) is not near their centre: "
                             "masks of another resolution?", masks.source)
+    return width, height
+
+
+def label_frame(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConfig, class_map: ClassMap) -> FrameLabels:
+    """Label one frame's radar points from its instance masks (the paper's method, Algorithm 3).
+
+    The image size comes from the masks (checked against the frame's image when it has one).
+    Projection uses the rig's full camera model, distortion included.
+    """
+    width, height = check_mask_size(frame, masks)
     scan = frame.scan
     count = scan.num_points
     velocity = scan.velocity_or_zero(compensated=config.use_compensated_velocity)

@@ -1,0 +1,93 @@
+"""The robust labeling method: soft membership by hand, the background-majority case the paper's median fails,
+and the simulator against its truth."""
+
+import numpy as np
+import pytest
+
+from caal.io.masks import encode_masks_json, masks_from_entries
+from caal.labeling.classes import ClassMap
+from caal.labeling.methods import LABELING_METHODS
+from caal.labeling.robust import soft_membership
+from caal.model import CameraModel, LabelingFrame, RadarScan, RigCalibration
+
+#: camera looking along the radar's x axis (radar x forward, y left, z up -> camera x right, y down, z forward)
+R_CAM_RADAR = np.array([[0.0, -1, 0], [0, 0, -1], [1, 0, 0]])
+
+
+def rectangle_masks(width=200, height=100, box=(80, 30, 120, 70), label="car"):
+    mask = np.zeros((height, width), np.uint8)
+    x0, y0, x1, y1 = box
+    mask[y0:y1, x0:x1] = 1
+    return masks_from_entries(encode_masks_json([mask], [7], [label], [0.9]))
+
+
+def test_soft_membership_by_hand():
+    masks = rectangle_masks()
+    pixels = np.array([[100, 50], [78, 50], [70, 50], [40, 50], [100, 50]])
+    valid = np.array([True, True, True, True, False])
+    prob = soft_membership(masks, pixels, valid, np.full(5, 5.0), (200, 100))[:, 0]
+    # deep inside: centre and the whole ring; 2 px outside the left edge (x=80): the ring's 3 right points
+    # (x = 83, 81.5, 81.5) are inside; 10 px outside: the ring reaches x <= 75; invalid: 0
+    assert prob[0] == pytest.approx(1.0)
+    assert prob[1] == pytest.approx(3 * 0.6 / 8)
+    assert prob[2] == 0 and prob[3] == 0 and prob[4] == 0
+
+
+def frame_of(points_radar, focal_px=1000.0, size=(2000, 1000)):
+    camera = CameraModel(np.array([[focal_px, 0, size[0] / 2], [0, focal_px, size[1] / 2], [0, 0, 1]]), np.zeros(5), *size)
+    T = np.eye(4)
+    T[:3, :3] = R_CAM_RADAR
+    scan = RadarScan.from_cartesian("f", None, points_radar, velocity_mps=np.zeros(len(points_radar)), strength=np.zeros(len(points_radar)),
+                                    strength_kind="rcs_dbsm")
+    return LabelingFrame("f", scan, RigCalibration(camera, T), "f", size)
+
+
+def test_background_outnumbering_the_object_inside_its_mask():
+    """8 returns of a car at 10 m and 20 of a wall at 30 m all project into the car's mask: the paper's depth
+    filter keeps the median's (the wall's) points; robust keeps the car's nearest surface and drops the wall."""
+    rng = np.random.default_rng(0)
+    # the mask spans +-0.2 rad horizontally and +-0.15 rad vertically about the optical axis
+    car = np.column_stack([10 + rng.uniform(0, 1.5, 8), rng.uniform(-0.9, 0.9, 8), rng.uniform(-0.6, 0.6, 8)])
+    wall = np.column_stack([30 + rng.uniform(0, 0.3, 20), rng.uniform(-4, 4, 20), rng.uniform(-3.5, 3.5, 20)])
+    frame = frame_of(np.vstack([car, wall]))
+    masks = rectangle_masks(2000, 1000, (800, 350, 1200, 650))
+    truth = np.r_[np.ones(8, bool), np.zeros(20, bool)]
+    paper = LABELING_METHODS.get("paper")()
+    labels_paper = paper.label(frame, masks, paper.config("A1"), ClassMap())
+    assert labels_paper.valid.all()
+    assert not (labels_paper.instance_id[:8] > 0).any() and (labels_paper.instance_id[8:] > 0).all()  # the failure
+    robust = LABELING_METHODS.get("robust")()
+    labels = robust.label(frame, masks, robust.config(), ClassMap())
+    np.testing.assert_array_equal(labels.instance_id > 0, truth)
+    assert (labels.instance_id[:8] == 7).all() and (labels.class_id[:8] == ClassMap().class_id("car")).all()
+    assert labels.confidence is not None and labels.confidence.dtype == np.float32
+    assert ((labels.confidence >= 0) & (labels.confidence <= 1)).all()
+
+
+def test_returns_just_outside_the_mask_join_their_object():
+    """A person's return 5 px outside its mask (within the 14 px pixel uncertainty of 0.8 deg) is labeled;
+    the paper's pixel lookup misses it; clutter 3 m to the side is not labeled."""
+    masks = rectangle_masks(2000, 1000, (960, 400, 1040, 600), label="person")  # 0.96 m x 2.4 m at 12 m
+    inside = np.array([[12.0, 0.0, 0.0], [12.3, 0.1, 0.3], [12.2, -0.1, -0.4]])
+    edge = np.array([[12.0, 0.48 + 0.06, 0.0]])  # 0.54 m left at 12 m: u = 1000 - 45 = 955, 5 px outside x = 960
+    far_side = np.array([[12.0, 3.0, 0.0]])
+    frame = frame_of(np.vstack([inside, edge, far_side]))
+    robust = LABELING_METHODS.get("robust")()
+    labels = robust.label(frame, masks, robust.config(), ClassMap())
+    np.testing.assert_array_equal(labels.instance_id > 0, [True, True, True, True, False])
+    paper = LABELING_METHODS.get("paper")()
+    assert paper.label(frame, masks, paper.config("A0"), ClassMap()).instance_id[3] == 0
+
+
+def test_robust_beats_the_paper_on_the_simulator(tmp_path):
+    from caal.labeling.batch import ablate
+    from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+    from caal.sources import open_source
+
+    simulate_labeling_dataset(tmp_path / "d", seed=21, spec=LabelingSceneSpec(num_frames=30), progress=False)
+    source = open_source(tmp_path / "d", "vod")
+    paper, _ = ablate(source, tmp_path / "d" / "masks", tmp_path / "d" / "truth", None, ["A0", "full"], 0.25, 1, False, "paper")
+    robust, _ = ablate(source, tmp_path / "d" / "masks", tmp_path / "d" / "truth", None, None, 0.25, 1, False, "robust")
+    best = max(paper.values(), key=lambda s: s["mIoU"])
+    (result,) = robust.values()
+    assert result["mIoU"] > best["mIoU"] and result["PA"] > best["PA"], (result, best)
