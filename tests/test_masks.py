@@ -90,3 +90,17 @@ def test_png_id_map(tmp_path):
     np.testing.assert_array_equal(member, [[True, False], [False, True], [False, False]])
     with pytest.raises(CaalError, match="id map is 20x10"):
         read_frame_masks(tmp_path, "f", (30, 10))
+
+
+def test_row_extents_match_the_decoded_masks():
+    """First and last covered row of random masks, RLE (runs crossing column boundaries included) and id maps."""
+    from caal.io.masks import encode_masks_json, masks_from_entries
+
+    rng = np.random.default_rng(1)
+    for _ in range(200):
+        height, width = rng.integers(1, 30, 2)
+        masks = [(rng.random((height, width)) < rng.random() * 0.3).astype(np.uint8) for _ in range(3)]
+        extents = masks_from_entries(encode_masks_json(masks, [1, 2, 3], ["car"] * 3, [1.0] * 3)).row_extents()
+        for j, mask in enumerate(masks):
+            rows = np.flatnonzero(mask.any(axis=1))
+            assert tuple(extents[j]) == ((rows[0], rows[-1]) if len(rows) else (-1, -1))

@@ -26,11 +26,13 @@ def test_soft_membership_by_hand():
     pixels = np.array([[100, 50], [78, 50], [70, 50], [40, 50], [100, 50]])
     valid = np.array([True, True, True, True, False])
     prob = soft_membership(masks, pixels, valid, np.full(5, 5.0), (200, 100))[:, 0]
-    # deep inside: centre and the whole ring; 2 px outside the left edge (x=80): the ring's 3 right points
-    # (x = 83, 81.5, 81.5) are inside; 10 px outside: the ring reaches x <= 75; invalid: 0
+    ring, outer = 0.58348079, 0.29361613  # Gaussian mass of the 0.5-1.5 and 1.5-2.5 sigma annuli, normalised
+    # deep inside: every sample; 2 px outside the left edge (x = 80): 3 of 8 samples on each ring reach x >= 80
+    # (x = 83, 81.5, 81.5 and 88, 85, 85); 10 px outside: only the outer ring's rightmost sample (x = 80); far, invalid: 0
     assert prob[0] == pytest.approx(1.0)
-    assert prob[1] == pytest.approx(3 * 0.6 / 8)
-    assert prob[2] == 0 and prob[3] == 0 and prob[4] == 0
+    assert prob[1] == pytest.approx(3 / 8 * ring + 3 / 8 * outer, rel=1e-6)
+    assert prob[2] == pytest.approx(outer / 8, rel=1e-6)
+    assert prob[3] == 0 and prob[4] == 0
 
 
 def frame_of(points_radar, focal_px=1000.0, size=(2000, 1000)):

@@ -288,6 +288,8 @@ RULES: dict[str, tuple[str, float]] = {
     "robust.core_membership": ("unit", 0.0),
     "robust.attach_radius_m": ("gt", 0.0),
     "robust.extent_scale": ("gt", 0.0),
+    "robust.max_depth_factor": ("ge", 0.0),
+    "robust.below_mask_sigmas": ("ge", 0.0),
 }
 _RULE_TEXT = {"gt": "> {bound}", "ge": ">= {bound}", "unit": "in [0, 1]", "scale": "in (0, 1]", "any": "a number"}
 
@@ -387,21 +389,27 @@ class RobustLabelingConfig:
     """The ``robust`` labeling method (:mod:`caal.labeling.robust`); tuned on development frames."""
 
     #: radar angle noise plus extrinsic rotation uncertainty, 1 sigma, deg: a point's pixel uncertainty
-    angle_sigma_deg: float = 0.8
+    angle_sigma_deg: float = 0.6
     min_sigma_px: float = 2.0
     max_sigma_px: float = 40.0
     #: a point is an instance's candidate at this soft membership
     min_membership: float = 0.01
     #: candidates within this distance are one 3D cluster, m
     cluster_eps_m: float = 2.0
-    #: the chosen cluster holds at least this share of the strongest cluster's support, and this much
+    #: a cluster qualifies with this much membership summed over its points
+    min_support: float = 0.3
+    #: the nearest qualifying cluster wins whose weight (sum of membership ** support_power: > 1 favours points
+    #: well inside the mask) is at least this share of the heaviest one's
     support_fraction: float = 0.3
-    min_support: float = 0.5
-    #: a cluster's support is the sum of its points' membership to this power (> 1 favours points well inside)
     support_power: float = 4.0
     #: points of the chosen cluster with less membership than this join only within attach_radius_m of one with more
     core_membership: float = 0.4
     attach_radius_m: float = 1.0
+    #: clusters farther than this times the depth the class's typical height gives the mask's pixel height
+    #: are not the object (0: no bound); on the tuning frames the true depth never exceeded 1.5 times it
+    max_depth_factor: float = 1.5
+    #: candidates projecting more than this many pixel sigmas below a mask's bottom row are dropped (0: kept)
+    below_mask_sigmas: float = 1.0
     #: the class's extent (CLASS_EXTENT_M) times this bounds an object's points about its cluster's centre
     extent_scale: float = 1.0
 

@@ -90,6 +90,27 @@ class InstanceMasks:
             member[:, j] = (np.searchsorted(ends, index, side="right") & 1) == 1
         return member
 
+    def row_extents(self) -> np.ndarray:
+        """(M, 2) int: the first and last image row each instance covers (-1, -1 for an empty mask)."""
+        extents = np.full((len(self.ids), 2), -1, dtype=np.int64)
+        height = self.size[0]
+        for j in range(len(self.ids)):
+            if self.id_map is not None:
+                rows = np.flatnonzero((self.id_map == self.ids[j]).any(axis=1))
+                if len(rows):
+                    extents[j] = rows[0], rows[-1]
+                continue
+            ends = self.run_ends[j]
+            starts = np.concatenate([[0], ends[:-1]])
+            first, last = starts[1::2], ends[1::2] - 1  # foreground runs are the odd ones
+            keep = last >= first
+            first, last = first[keep], last[keep]
+            if len(first) == 0:
+                continue
+            same_column = first // height == last // height  # a run across a column boundary covers the rows from 0 to H-1
+            extents[j] = np.where(same_column, first % height, 0).min(), np.where(same_column, last % height, height - 1).max()
+        return extents
+
     def decode(self, j: int) -> np.ndarray:
         """Full (H, W) uint8 mask of instance ``j`` (for pictures and reference checks, not for labeling)."""
         if self.id_map is not None:

@@ -39,32 +39,40 @@ CLASS_EXTENT_M = {
     "motorcycle": (1.3, 1.9),
     "other": (2.6, 2.5),
 }
+#: class -> typical height (m): with a mask's pixel height it bounds how far the object can be
+CLASS_HEIGHT_M = {"car": 1.5, "truck": 3.0, "bus": 3.0, "pedestrian": 1.7, "cyclist": 1.7, "motorcycle": 1.5}
 #: ring offsets (unit circle, 8 directions) for the soft membership
 _RING = np.stack([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi / 4)], axis=1)
+
+
+#: sample radii (in sigma) and the Gaussian mass each stands for: the disc r < 0.5, the annuli 0.5-1.5 and
+#: 1.5-2.5 (2D normal: 1 - exp(-r^2 / 2)), normalised to the 95.6 % they cover together
+_RADII = (0.0, 1.0, 2.0)
+_MASS = np.diff(1.0 - np.exp(-np.array([0.0, 0.5, 1.5, 2.5]) ** 2 / 2)) / (1.0 - np.exp(-2.5**2 / 2))
 
 
 def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray, sigma_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
     """(N, M) float: probability that point i's true pixel lies in mask j.
 
-    The pixel's uncertainty is an isotropic Gaussian of ``sigma_px`` (N,); its mass inside a mask is taken
-    from the mask at the pixel (weight 0.4) and at 8 points on the circle of radius ``sigma_px`` (0.6 / 8),
-    the circle that splits the Gaussian's mass about in half.
+    The pixel's uncertainty is an isotropic Gaussian of ``sigma_px`` (N,). Its mass inside a mask is read
+    from the mask at the pixel and at 8 points on each of the circles of radius ``sigma_px`` and
+    ``2 sigma_px``, each sample standing for its share of the Gaussian (:data:`_MASS`: 0.12, 0.58, 0.29).
     """
     width, height = size
-    count = len(pixels)
-    prob = np.zeros((count, len(masks)))
+    prob = np.zeros((len(pixels), len(masks)))
     index = np.flatnonzero(valid)
     if len(masks) == 0 or len(index) == 0:
         return prob
     centre = pixels[index].astype(float)
-    prob[index] = 0.4 * masks.lookup(pixels[index, 0], pixels[index, 1])
-    for offset in _RING:
-        ring = np.round(centre + sigma_px[index, None] * offset).astype(np.int64)
-        inside = (ring[:, 0] >= 0) & (ring[:, 0] < width) & (ring[:, 1] >= 0) & (ring[:, 1] < height)
-        hit = np.zeros((len(index), len(masks)))
-        if inside.any():
-            hit[inside] = masks.lookup(ring[inside, 0], ring[inside, 1])
-        prob[index] += (0.6 / 8) * hit
+    prob[index] = _MASS[0] * masks.lookup(pixels[index, 0], pixels[index, 1])
+    for radius, mass in zip(_RADII[1:], _MASS[1:]):
+        for offset in _RING:
+            ring = np.round(centre + radius * sigma_px[index, None] * offset).astype(np.int64)
+            inside = (ring[:, 0] >= 0) & (ring[:, 0] < width) & (ring[:, 1] >= 0) & (ring[:, 1] < height)
+            if inside.any():
+                hit = np.zeros((len(index), len(masks)))
+                hit[inside] = masks.lookup(ring[inside, 0], ring[inside, 1])
+                prob[index] += (mass / len(_RING)) * hit
     return prob
 
 
@@ -82,6 +90,20 @@ def _components(points: np.ndarray, eps_m: float) -> np.ndarray:
     return connected_components(graph, directed=False)[1]
 
 
+def _farthest_depths(masks: InstanceMasks, classes: list[str], focal_y_px: float, factor: float) -> np.ndarray:
+    """(M,) the farthest depth (m) at which each instance's mask is plausible: ``factor`` times the depth at
+    which the class's typical height spans the mask's rows. Occlusion and truncation only shorten a mask (the
+    bound grows), so it errs towards allowing; inf for classes of no typical height or when ``factor`` is 0."""
+    farthest = np.full(len(masks), np.inf)
+    if factor <= 0 or len(masks) == 0:
+        return farthest
+    rows = masks.row_extents()
+    for j, name in enumerate(classes):
+        if name in CLASS_HEIGHT_M and rows[j, 0] >= 0:
+            farthest[j] = factor * focal_y_px * CLASS_HEIGHT_M[name] / (rows[j, 1] - rows[j, 0] + 1)
+    return farthest
+
+
 def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConfig, class_map: ClassMap) -> FrameLabels:
     """Label one frame's radar points with the robust method (module docstring); confidence in ``labels.confidence``."""
     settings = config.robust
@@ -97,19 +119,31 @@ def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: Label
     classes = [canonical_class(label) for label in masks.labels]
     # per instance: which candidates are the object, and how likely each is in it
     claim = np.zeros((count, len(masks)))
+    rows = masks.row_extents() if len(masks) else np.zeros((0, 2), dtype=np.int64)
+    farthest = _farthest_depths(masks, classes, float(frame.rig.camera.camera_matrix[1, 1]), settings.max_depth_factor)
     for j in range(len(masks)):
         candidates = np.flatnonzero(prob[:, j] >= settings.min_membership)
+        if settings.below_mask_sigmas > 0 and rows[j, 1] >= 0:
+            # returns that project clearly below the mask's bottom edge are ground clutter or mirror images
+            candidates = candidates[pixels[candidates, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px[candidates]]
         if len(candidates) == 0:
             continue
         extent, tall = CLASS_EXTENT_M.get(classes[j], CLASS_EXTENT_M["other"])
         extent, tall = settings.extent_scale * extent, settings.extent_scale * tall
         groups = _components(points_cam[candidates], settings.cluster_eps_m)
-        support = np.bincount(groups, weights=prob[candidates, j] ** settings.support_power)
-        near = np.array([np.median(depth[candidates][groups == g]) for g in range(len(support))])
-        # the nearest group holding a fair share of the support: the surface the mask shows
-        if support.max() < settings.min_support:
+        # a cluster qualifies with enough membership in all (min_support); among those, its weight favours points
+        # well inside the mask (membership ** support_power)
+        mass = np.bincount(groups, weights=prob[candidates, j])
+        weight = np.bincount(groups, weights=prob[candidates, j] ** settings.support_power)
+        near = np.array([np.median(depth[candidates][groups == g]) for g in range(len(mass))])
+        eligible = (mass >= settings.min_support) & (near <= farthest[j])
+        if not eligible.any():
+            eligible = mass >= settings.min_support  # nothing fits the mask's size: keep the choice by support alone
+        if not eligible.any():
             continue
-        strong = support >= max(settings.min_support, settings.support_fraction * support.max())
+        weight = np.where(eligible, weight, 0.0)
+        # the nearest cluster holding a fair share of the weight: the surface the mask shows
+        strong = eligible & (weight >= settings.support_fraction * weight.max())
         chosen = np.flatnonzero(strong)[np.argmin(near[strong])]
         members = candidates[groups == chosen]
         core = members[prob[members, j] >= settings.core_membership]
