@@ -92,15 +92,21 @@ def test_png_id_map(tmp_path):
         read_frame_masks(tmp_path, "f", (30, 10))
 
 
-def test_row_extents_match_the_decoded_masks():
-    """First and last covered row of random masks, RLE (runs crossing column boundaries included) and id maps."""
-    from caal.io.masks import encode_masks_json, masks_from_entries
+def test_bounding_boxes_match_the_decoded_masks():
+    """First and last covered column and row of random masks, RLE (runs crossing column boundaries included) and id maps."""
+    from caal.io.masks import InstanceMasks, encode_masks_json, masks_from_entries
 
     rng = np.random.default_rng(1)
     for _ in range(200):
         height, width = rng.integers(1, 30, 2)
         masks = [(rng.random((height, width)) < rng.random() * 0.3).astype(np.uint8) for _ in range(3)]
-        extents = masks_from_entries(encode_masks_json(masks, [1, 2, 3], ["car"] * 3, [1.0] * 3)).row_extents()
+        from_rle = masks_from_entries(encode_masks_json(masks, [1, 2, 3], ["car"] * 3, [1.0] * 3)).bounding_boxes()
+        id_map = np.zeros((height, width), np.int32)
         for j, mask in enumerate(masks):
-            rows = np.flatnonzero(mask.any(axis=1))
-            assert tuple(extents[j]) == ((rows[0], rows[-1]) if len(rows) else (-1, -1))
+            id_map[(mask > 0) & (id_map == 0)] = j + 1
+        from_map = InstanceMasks(np.array([1, 2, 3]), ["car"] * 3, np.ones(3), (height, width), [], id_map).bounding_boxes()
+        for j, mask in enumerate(masks):
+            for boxes, covered in ((from_rle, mask > 0), (from_map, id_map == j + 1)):
+                rows, columns = np.flatnonzero(covered.any(axis=1)), np.flatnonzero(covered.any(axis=0))
+                want = (columns[0], rows[0], columns[-1], rows[-1]) if len(rows) else (-1, -1, -1, -1)
+                assert tuple(boxes[j]) == want

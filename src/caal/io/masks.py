@@ -90,15 +90,16 @@ class InstanceMasks:
             member[:, j] = (np.searchsorted(ends, index, side="right") & 1) == 1
         return member
 
-    def row_extents(self) -> np.ndarray:
-        """(M, 2) int: the first and last image row each instance covers (-1, -1 for an empty mask)."""
-        extents = np.full((len(self.ids), 2), -1, dtype=np.int64)
+    def bounding_boxes(self) -> np.ndarray:
+        """(M, 4) int: each instance's first and last column and row, ``[u0, v0, u1, v1]`` (-1s for an empty mask)."""
+        boxes = np.full((len(self.ids), 4), -1, dtype=np.int64)
         height = self.size[0]
         for j in range(len(self.ids)):
             if self.id_map is not None:
-                rows = np.flatnonzero((self.id_map == self.ids[j]).any(axis=1))
+                covered = self.id_map == self.ids[j]
+                rows, columns = np.flatnonzero(covered.any(axis=1)), np.flatnonzero(covered.any(axis=0))
                 if len(rows):
-                    extents[j] = rows[0], rows[-1]
+                    boxes[j] = columns[0], rows[0], columns[-1], rows[-1]
                 continue
             ends = self.run_ends[j]
             starts = np.concatenate([[0], ends[:-1]])
@@ -108,8 +109,9 @@ class InstanceMasks:
             if len(first) == 0:
                 continue
             same_column = first // height == last // height  # a run across a column boundary covers the rows from 0 to H-1
-            extents[j] = np.where(same_column, first % height, 0).min(), np.where(same_column, last % height, height - 1).max()
-        return extents
+            boxes[j] = (first[0] // height, np.where(same_column, first % height, 0).min(),
+                        last[-1] // height, np.where(same_column, last % height, height - 1).max())
+        return boxes
 
     def decode(self, j: int) -> np.ndarray:
         """Full (H, W) uint8 mask of instance ``j`` (for pictures and reference checks, not for labeling)."""

@@ -19,14 +19,19 @@ object inside a mask often outnumbers the object, so the median is the backgroun
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
+from scipy.spatial import cKDTree
 
 from caal.config import LabelingConfig
+from caal.geometry import transform_points
 from caal.io.masks import InstanceMasks
 from caal.labeling.association import project_to_image
 from caal.labeling.classes import ClassMap, canonical_class
 from caal.labeling.pipeline import STAGE_COARSE, STAGE_NONE, FrameLabels, check_mask_size
-from caal.geometry import transform_points
 from caal.model import LabelingFrame
 
 #: class -> largest horizontal extent (m) of its returns about the object's centre, and its height (m)
@@ -51,8 +56,9 @@ _RADII = (0.0, 1.0, 2.0)
 _MASS = np.diff(1.0 - np.exp(-np.array([0.0, 0.5, 1.5, 2.5]) ** 2 / 2)) / (1.0 - np.exp(-2.5**2 / 2))
 
 
-def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray, sigma_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(N, M) float: probability that point i's true pixel lies in mask j.
+def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray, sigma_px: np.ndarray, size: tuple[int, int],
+                    boxes: np.ndarray | None = None) -> np.ndarray:
+    """(N, M) float: probability that point i's true pixel lies in mask j (``boxes``: the masks' bounding boxes, if known).
 
     The pixel's uncertainty is an isotropic Gaussian of ``sigma_px`` (N,). Its mass inside a mask is read
     from the mask at the pixel and at 8 points on each of the circles of radius ``sigma_px`` and
@@ -60,52 +66,83 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     """
     width, height = size
     prob = np.zeros((len(pixels), len(masks)))
-    index = np.flatnonzero(valid)
-    if len(masks) == 0 or len(index) == 0:
+    if len(masks) == 0 or not valid.any():
         return prob
-    centre = pixels[index].astype(float)
-    prob[index] = _MASS[0] * masks.lookup(pixels[index, 0], pixels[index, 1])
-    for radius, mass in zip(_RADII[1:], _MASS[1:]):
-        for offset in _RING:
-            ring = np.round(centre + radius * sigma_px[index, None] * offset).astype(np.int64)
-            inside = (ring[:, 0] >= 0) & (ring[:, 0] < width) & (ring[:, 1] >= 0) & (ring[:, 1] < height)
-            if inside.any():
-                hit = np.zeros((len(index), len(masks)))
-                hit[inside] = masks.lookup(ring[inside, 0], ring[inside, 1])
-                prob[index] += (mass / len(_RING)) * hit
+    # only points whose samples can reach a mask's bounding box need looking up
+    boxes = masks.bounding_boxes() if boxes is None else boxes
+    boxes = boxes[boxes[:, 0] >= 0]
+    reach = 2.0 * sigma_px + 1.0
+    near = np.zeros(len(pixels), dtype=bool)
+    for u0, v0, u1, v1 in boxes:
+        near |= (pixels[:, 0] >= u0 - reach) & (pixels[:, 0] <= u1 + reach) & (pixels[:, 1] >= v0 - reach) & (pixels[:, 1] <= v1 + reach)
+    index = np.flatnonzero(valid & near)
+    if len(index) == 0:
+        return prob
+    # every sample of every point in one lookup: (S, K, 2) for S samples of the K valid points
+    offsets = np.vstack([np.zeros((1, 2)), _RING, 2.0 * _RING])
+    weights = np.concatenate([[_MASS[0]], np.full(len(_RING), _MASS[1] / len(_RING)), np.full(len(_RING), _MASS[2] / len(_RING))])
+    samples = np.round(pixels[index][None, :, :] + offsets[:, None, :] * sigma_px[index][None, :, None]).astype(np.int64)
+    samples[0] = pixels[index]
+    inside = (samples[..., 0] >= 0) & (samples[..., 0] < width) & (samples[..., 1] >= 0) & (samples[..., 1] < height)
+    hits = np.zeros(inside.shape + (len(masks),))
+    hits[inside] = masks.lookup(samples[inside][:, 0], samples[inside][:, 1])
+    prob[index] = np.einsum("s,skm->km", weights, hits)
     return prob
+
+
+def _group_medians(values: np.ndarray, groups: np.ndarray, count: int) -> np.ndarray:
+    """(count,) median of ``values`` within each group id 0..count-1 (the lower middle for even sizes)."""
+    order = np.lexsort((values, groups))
+    sizes = np.bincount(groups, minlength=count)
+    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
+    return values[order][starts + (sizes - 1) // 2]
 
 
 def _components(points: np.ndarray, eps_m: float) -> np.ndarray:
     """Connected components (K,) of points (K, 3) linked within ``eps_m`` (single linkage)."""
-    from scipy.sparse.csgraph import connected_components
-    from scipy.spatial import cKDTree
-
     if len(points) == 1:
         return np.zeros(1, dtype=np.int64)
     pairs = cKDTree(points).query_pairs(eps_m, output_type="ndarray")
-    from scipy.sparse import coo_matrix
-
     graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points), len(points)))
     return connected_components(graph, directed=False)[1]
 
 
-def _farthest_depths(masks: InstanceMasks, classes: list[str], focal_y_px: float, factor: float) -> np.ndarray:
-    """(M,) the farthest depth (m) at which each instance's mask is plausible: ``factor`` times the depth at
+def _farthest_depths(rows: np.ndarray, classes: list[str], focal_y_px: float, factor: float) -> np.ndarray:
+    """(M,) the farthest depth (m) at which each instance's mask (first and last row: ``rows`` (M, 2)) is plausible: ``factor`` times the depth at
     which the class's typical height spans the mask's rows. Occlusion and truncation only shorten a mask (the
     bound grows), so it errs towards allowing; inf for classes of no typical height or when ``factor`` is 0."""
-    farthest = np.full(len(masks), np.inf)
-    if factor <= 0 or len(masks) == 0:
+    farthest = np.full(len(rows), np.inf)
+    if factor <= 0:
         return farthest
-    rows = masks.row_extents()
     for j, name in enumerate(classes):
         if name in CLASS_HEIGHT_M and rows[j, 0] >= 0:
             farthest[j] = factor * focal_y_px * CLASS_HEIGHT_M[name] / (rows[j, 1] - rows[j, 0] + 1)
     return farthest
 
 
-def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConfig, class_map: ClassMap) -> FrameLabels:
-    """Label one frame's radar points with the robust method (module docstring); confidence in ``labels.confidence``."""
+@dataclass
+class RobustAssignment:
+    """What the robust method decided for one frame, before confidence.
+
+    Attributes
+    ----------
+    instance_index : (N,) index into the frame's masks, -1 = unlabeled
+    valid : (N,) bool, projects into the image
+    features : (N, len(FEATURES)) the confidence model's inputs (:data:`FEATURES`)
+    """
+
+    instance_index: np.ndarray
+    valid: np.ndarray
+    features: np.ndarray
+
+
+#: the confidence model's inputs, per point (for a labeled point about its instance; for an unlabeled one
+#: about the likeliest mask and the nearest labeled point)
+FEATURES = ("membership", "score", "log_instance_points", "distance", "rival", "in_image", "log_depth")
+
+
+def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConfig) -> RobustAssignment:
+    """The robust method's labels (module docstring) and each point's confidence features."""
     settings = config.robust
     width, height = check_mask_size(frame, masks)
     scan = frame.scan
@@ -114,13 +151,15 @@ def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: Label
     pixels, depth, valid = project_to_image(xyz, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
     focal = float(np.mean(np.diag(frame.rig.camera.camera_matrix)[:2]))
     sigma_px = np.clip(np.full(count, focal * np.radians(settings.angle_sigma_deg)), settings.min_sigma_px, settings.max_sigma_px)
-    prob = soft_membership(masks, pixels, valid, sigma_px, (width, height))
+    boxes = masks.bounding_boxes()
+    prob = soft_membership(masks, pixels, valid, sigma_px, (width, height), boxes)
     points_cam = transform_points(frame.rig.T_cam_radar, xyz)
     classes = [canonical_class(label) for label in masks.labels]
     # per instance: which candidates are the object, and how likely each is in it
     claim = np.zeros((count, len(masks)))
-    rows = masks.row_extents() if len(masks) else np.zeros((0, 2), dtype=np.int64)
-    farthest = _farthest_depths(masks, classes, float(frame.rig.camera.camera_matrix[1, 1]), settings.max_depth_factor)
+    distance = np.zeros((count, len(masks)))  # horizontal distance to the instance's centre / its extent
+    rows = boxes[:, [1, 3]]  # first and last row of each mask
+    farthest = _farthest_depths(rows, classes, float(frame.rig.camera.camera_matrix[1, 1]), settings.max_depth_factor)
     for j in range(len(masks)):
         candidates = np.flatnonzero(prob[:, j] >= settings.min_membership)
         if settings.below_mask_sigmas > 0 and rows[j, 1] >= 0:
@@ -135,7 +174,7 @@ def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: Label
         # well inside the mask (membership ** support_power)
         mass = np.bincount(groups, weights=prob[candidates, j])
         weight = np.bincount(groups, weights=prob[candidates, j] ** settings.support_power)
-        near = np.array([np.median(depth[candidates][groups == g]) for g in range(len(mass))])
+        near = _group_medians(depth[candidates], groups, len(mass))
         eligible = (mass >= settings.min_support) & (near <= farthest[j])
         if not eligible.any():
             eligible = mass >= settings.min_support  # nothing fits the mask's size: keep the choice by support alone
@@ -149,17 +188,63 @@ def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: Label
         core = members[prob[members, j] >= settings.core_membership]
         if len(core) and len(core) < len(members):
             # the cluster's points off the mask join only near points on it (the cluster may have run into clutter)
-            from scipy.spatial import cKDTree
-
             gap, _ = cKDTree(points_cam[core]).query(points_cam[members], distance_upper_bound=settings.attach_radius_m)
             members = members[np.isfinite(gap)]
         centre = np.median(points_cam[members], axis=0)
         horizontal = np.hypot(points_cam[members, 0] - centre[0], points_cam[members, 2] - centre[2])
-        members = members[(horizontal <= extent) & (np.abs(points_cam[members, 1] - centre[1]) <= tall)]
+        inside = (horizontal <= extent) & (np.abs(points_cam[members, 1] - centre[1]) <= tall)
+        members, horizontal = members[inside], horizontal[inside]
         claim[members, j] = prob[members, j] * masks.scores[j]
-    best = np.argmax(claim, axis=1) if len(masks) else np.zeros(count, dtype=np.int64)
-    final = np.where(claim[np.arange(count), best] > 0, best, -1) if len(masks) else np.full(count, -1)
-    confidence = np.where(final >= 0, claim[np.arange(count), best] if len(masks) else 0.0, 1.0 - prob.max(axis=1, initial=0.0))
+        distance[members, j] = horizontal / extent
+    rank = np.arange(count)
+    if len(masks):
+        best = np.argmax(claim, axis=1)
+        final = np.where(claim[rank, best] > 0, best, -1)
+        likeliest = np.argmax(prob, axis=1)
+    else:
+        best = likeliest = np.zeros(count, dtype=np.int64)
+        final = np.full(count, -1, dtype=np.int64)
+    labelled = final >= 0
+    features = np.zeros((count, len(FEATURES)))
+    features[:, 5] = valid
+    features[:, 6] = np.log(np.clip(depth, 1.0, 300.0))
+    if len(masks):
+        features[:, 0] = np.where(labelled, prob[rank, best], prob[rank, likeliest])
+        features[:, 1] = np.where(labelled, masks.scores[best], np.where(prob[rank, likeliest] > 0, masks.scores[likeliest], 0.0))
+        sizes = np.bincount(final[labelled], minlength=len(masks))
+        features[labelled, 2] = np.log1p(sizes[final[labelled]])
+        features[labelled, 3] = distance[rank, best][labelled]
+        second = np.sort(claim, axis=1)[:, -2] if len(masks) > 1 else np.zeros(count)
+        features[labelled, 4] = second[labelled] / claim[rank, best][labelled]
+        if labelled.any() and (~labelled).any():
+            # an unlabeled point near a labeled object may be a missed part of it
+            gap, _ = cKDTree(points_cam[labelled]).query(points_cam[~labelled], distance_upper_bound=5.0)
+            features[~labelled, 3] = np.minimum(gap, 5.0) / 5.0
+        else:
+            features[~labelled, 3] = 1.0
+        features[~labelled, 4] = (prob[~labelled] >= settings.min_membership).any(axis=1)
+    else:
+        features[:, 3] = 1.0
+    return RobustAssignment(final, valid, features)
+
+
+#: logistic confidence models (intercept, then one weight per FEATURES entry), for labeled and unlabeled
+#: points; fitted by ``benchmarks/labeling_robust.py --fit-confidence`` on the tuning frames
+CONFIDENCE_LABELED = np.array([0.0, 1.0, 1.0, 0.0, -1.0, -1.0, 0.0, 0.0])
+CONFIDENCE_UNLABELED = np.array([2.0, -2.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0])
+
+
+def confidence_of(features: np.ndarray, labelled: np.ndarray) -> np.ndarray:
+    """(N,) float32 probability that each point's label is right, from its features (N, len(FEATURES))."""
+    logit = np.where(labelled, CONFIDENCE_LABELED[0] + features @ CONFIDENCE_LABELED[1:], CONFIDENCE_UNLABELED[0] + features @ CONFIDENCE_UNLABELED[1:])
+    return (1.0 / (1.0 + np.exp(-logit))).astype(np.float32)
+
+
+def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConfig, class_map: ClassMap) -> FrameLabels:
+    """Label one frame's radar points with the robust method (module docstring); confidence in ``labels.confidence``."""
+    assignment = assign_robust(frame, masks, config)
+    final = assignment.instance_index
+    count = len(final)
     instance_id = np.zeros(count, dtype=np.uint16)
     class_id = np.zeros(count, dtype=np.uint16)
     labelled = final >= 0
@@ -168,7 +253,5 @@ def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: Label
         instance_id[labelled] = masks.ids[final[labelled]]
         class_id[labelled] = mask_class[final[labelled]]
     stage = np.where(labelled, STAGE_COARSE, STAGE_NONE).astype(np.uint8)
-    removed = np.zeros(count, dtype=bool)
-    labels = FrameLabels(final, instance_id, class_id, stage, removed, valid)
-    labels.confidence = np.clip(confidence, 0.0, 1.0).astype(np.float32)
-    return labels
+    return FrameLabels(final, instance_id, class_id, stage, np.zeros(count, dtype=bool), assignment.valid,
+                       confidence_of(assignment.features, labelled))

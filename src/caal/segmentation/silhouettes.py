@@ -25,6 +25,8 @@ from caal.segmentation.box_masks import MIN_CORNER_DEPTH_M
 _CORE_SCALE = 0.3
 #: GrabCut iterations
 _ITERATIONS = 4
+#: crops are cut at most this large (longer side, px)
+_MAX_CUT_SIDE_PX = 240
 #: crop margin around the hull, as a fraction of its size (GrabCut needs background to model)
 _CROP_MARGIN = 0.35
 
@@ -59,11 +61,18 @@ def _cut(image_bgr: np.ndarray, hull: np.ndarray, rng_seed: int) -> tuple[np.nda
     seeds[core > 0] = cv2.GC_FGD
     cv2.setRNGSeed(rng_seed)
     background, foreground = np.zeros((1, 65), np.float64), np.zeros((1, 65), np.float64)
+    # GrabCut's cost grows with the pixels: cut large crops at reduced size, then scale the labels back up
+    scale = min(1.0, _MAX_CUT_SIDE_PX / max(crop.shape[:2]))
+    small_crop = crop if scale == 1.0 else cv2.resize(crop, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
+    small_seeds = seeds if scale == 1.0 else cv2.resize(seeds, (small_crop.shape[1], small_crop.shape[0]), interpolation=cv2.INTER_NEAREST)
     try:
-        cv2.grabCut(crop, seeds, None, background, foreground, _ITERATIONS, cv2.GC_INIT_WITH_MASK)
+        cv2.grabCut(small_crop, small_seeds, None, background, foreground, _ITERATIONS, cv2.GC_INIT_WITH_MASK)
     except cv2.error:
         return None
-    cut = ((seeds == cv2.GC_FGD) | (seeds == cv2.GC_PR_FGD)) & (inside > 0)
+    foreground_px = ((small_seeds == cv2.GC_FGD) | (small_seeds == cv2.GC_PR_FGD)).astype(np.uint8)
+    if scale != 1.0:
+        foreground_px = cv2.resize(foreground_px, (crop.shape[1], crop.shape[0]), interpolation=cv2.INTER_NEAREST)
+    cut = (foreground_px > 0) & (inside > 0)
     # keep the component that holds the core (GrabCut leaves specks of look-alike background)
     count, components = cv2.connectedComponents(cut.astype(np.uint8), connectivity=8)
     if count > 2:
