@@ -89,7 +89,7 @@ def test_robust_beats_the_paper_on_the_simulator(tmp_path):
     simulate_labeling_dataset(tmp_path / "d", seed=21, spec=LabelingSceneSpec(num_frames=30), progress=False)
     source = open_source(tmp_path / "d", "vod")
     paper, _ = ablate(source, tmp_path / "d" / "masks", tmp_path / "d" / "truth", None, ["A0", "full"], 0.25, 1, False, "paper")
-    robust, _ = ablate(source, tmp_path / "d" / "masks", tmp_path / "d" / "truth", None, None, 0.25, 1, False, "robust")
+    robust, _ = ablate(source, tmp_path / "d" / "masks", tmp_path / "d" / "truth", None, ["default"], 0.25, 1, False, "robust")
     best = max(paper.values(), key=lambda s: s["mIoU"])
-    (result,) = robust.values()
+    result = robust["default"]
     assert result["mIoU"] > best["mIoU"] and result["PA"] > best["PA"], (result, best)

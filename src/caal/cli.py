@@ -398,19 +398,27 @@ def cmd_evaluate(args) -> int:
     return _report_failures(report, "evaluated")
 
 
-def ablation_table(results: dict) -> str:
-    from caal.config import PRESET_TITLES
+def _labeling_presets() -> list[str]:
+    from caal.labeling.methods import LABELING_METHODS
 
-    base = results.get("A0")
+    return list(dict.fromkeys(name for method in LABELING_METHODS.choices() for name in LABELING_METHODS.get(method).presets))
+
+
+def ablation_table(results: dict, method: str = "paper") -> str:
+    """Markdown table of a method's presets (rows titled by the method), with each row's change against its base row."""
+    from caal.labeling.methods import LABELING_METHODS
+
+    labeling = LABELING_METHODS.get(method)
+    base = results.get(labeling.ablation_base)
     lines = ["| Configuration | PA (%) | mIoU (%) | precision (%) | recall (%) |", "|---|---|---|---|---|"]
     for name, scores in results.items():
         pa, miou = 100 * scores["PA"], 100 * scores["mIoU"]
-        if base is not None and name != "A0":
+        if base is not None and name != labeling.ablation_base:
             pa_text = f"{pa:.2f} ({pa - 100 * base['PA']:+.2f})"
             miou_text = f"{miou:.2f} ({miou - 100 * base['mIoU']:+.2f})"
         else:
             pa_text, miou_text = f"{pa:.2f}", f"{miou:.2f}"
-        lines.append(f"| {PRESET_TITLES.get(name, name)} | {pa_text} | {miou_text} | {100 * scores['precision']:.2f} | {100 * scores['recall']:.2f} |")
+        lines.append(f"| {labeling.titles.get(name, name)} | {pa_text} | {miou_text} | {100 * scores['precision']:.2f} | {100 * scores['recall']:.2f} |")
     return "\n".join(lines)
 
 
@@ -430,7 +438,7 @@ def cmd_ablate(args) -> int:
             _print_skipped(source)
         truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
         title = f"ablation (paper Table IV) on {len(report.done)} frames of {args.source}; truth: {truth}"
-        table = ablation_table(results)
+        table = ablation_table(results, method.name)
         if args.out:
             from caal.io.atomic import write_text_atomic
 
@@ -492,7 +500,6 @@ def _add_sim_options(parser: argparse.ArgumentParser) -> None:
 
 def build_parser() -> argparse.ArgumentParser:
     from caal.calibration.methods import CALIBRATION_METHODS
-    from caal.config import PRESETS
     from caal.io.radar_layouts import PRESETS as RADAR_PRESETS
 
     parser = _Parser(prog="caal", description="4D radar-camera calibration and radar auto-labeling (4D-CAAL)")
@@ -548,11 +555,11 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("label", help="label every radar scan of a recording, bag or data set from camera instance masks")
     _add_labeling_options(p)
     p.add_argument("--out", required=True, help="output folder for <frame_id>.label, <frame_id>.json and classes.json")
-    p.add_argument("--preset", choices=list(PRESETS), help="Table IV row of the paper method (default full)")
+    p.add_argument("--preset", choices=_labeling_presets(), help="a preset of the method: the paper's Table IV rows A0-A5, full (its default); robust: default and its ablation rows")
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
     p.add_argument("--force", action="store_true", help="recompute frames a previous run finished (default: resume, skipping them)")
     p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (the cores this process may use; default 1)")
-    _add_config_options(p, "filter, completion")
+    _add_config_options(p, "filter, completion, robust")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_label)
 
@@ -571,7 +578,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="folder for the table (ablation.md) and each frame's scores, so that a rerun resumes")
     p.add_argument("--force", action="store_true", help="with --out: recompute frames a previous run scored")
     p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (the cores this process may use; default 1)")
-    _add_config_options(p, "filter, completion")
+    _add_config_options(p, "filter, completion, robust")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_ablate)
 

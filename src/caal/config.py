@@ -287,7 +287,6 @@ RULES: dict[str, tuple[str, float]] = {
     "robust.support_power": ("gt", 0.0),
     "robust.core_membership": ("unit", 0.0),
     "robust.attach_radius_m": ("gt", 0.0),
-    "robust.extent_scale": ("gt", 0.0),
     "robust.max_depth_factor": ("ge", 0.0),
     "robust.below_mask_sigmas": ("ge", 0.0),
 }
@@ -402,16 +401,18 @@ class RobustLabelingConfig:
     #: well inside the mask) is at least this share of the heaviest one's
     support_fraction: float = 0.3
     support_power: float = 4.0
-    #: points of the chosen cluster with less membership than this join only within attach_radius_m of one with more
-    core_membership: float = 0.4
+    #: points of the chosen cluster with less membership than this join only within attach_radius_m of one with
+    #: more (0: off; measured, it did not pay on the tuning frames)
+    core_membership: float = 0.0
     attach_radius_m: float = 1.0
     #: clusters farther than this times the depth the class's typical height gives the mask's pixel height
     #: are not the object (0: no bound); on the tuning frames the true depth never exceeded 1.5 times it
     max_depth_factor: float = 1.5
     #: candidates projecting more than this many pixel sigmas below a mask's bottom row are dropped (0: kept)
     below_mask_sigmas: float = 1.0
-    #: the class's extent (CLASS_EXTENT_M) times this bounds an object's points about its cluster's centre
-    extent_scale: float = 1.0
+    #: keep only the cluster's points within the class's extent (CLASS_EXTENT_M) of its centre (measured, it did
+    #: not pay on the tuning frames)
+    use_class_extent: bool = False
 
 
 @dataclass
@@ -446,11 +447,14 @@ PRESET_TITLES = {
 }
 
 
-def load_labeling_config(preset: str = "full", path: str | Path | None = None, set_options: list[str] | None = None) -> LabelingConfig:
-    """Defaults, then a Table IV preset, then the YAML file at ``path``, then ``--set`` strings."""
-    if preset not in PRESETS:
-        raise CaalError(f"unknown preset {preset!r} (known: {', '.join(PRESETS)})")
-    config = apply_overrides(LabelingConfig(), PRESETS[preset], f"preset {preset}")
+def load_labeling_config(preset: str = "full", path: str | Path | None = None, set_options: list[str] | None = None,
+                         presets: dict | None = None) -> LabelingConfig:
+    """Defaults, then a preset (of ``presets``, default the paper's Table IV rows), then the YAML file at
+    ``path``, then ``--set`` strings."""
+    presets = PRESETS if presets is None else presets
+    if preset not in presets:
+        raise CaalError(f"unknown preset {preset!r} (known: {', '.join(presets)})")
+    config = apply_overrides(LabelingConfig(), presets[preset], f"preset {preset}")
     if path is not None:
         config = _overridden(config, read_yaml_mapping(path, empty_ok=True), str(path))
     if set_options:

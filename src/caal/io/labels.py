@@ -35,6 +35,28 @@ def read_label_file(path: str | Path, num_points: int | None = None) -> tuple[np
     return (packed & 0xFFFF).astype(np.uint16), (packed >> 16).astype(np.uint16)
 
 
+def write_confidence_file(path: str | Path, confidence: np.ndarray) -> None:
+    """``<frame_id>.conf``: one little-endian float32 per point in [0, 1], the probability that its label is right."""
+    write_bytes_atomic(path, np.clip(np.asarray(confidence, dtype="<f4"), 0.0, 1.0).tobytes())
+
+
+def read_confidence_file(path: str | Path, num_points: int | None = None) -> np.ndarray:
+    """Read a .conf file -> (N,) float32 in [0, 1]."""
+    path = Path(path)
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError as exc:
+        raise CaalError("confidence file not found", path) from exc
+    if len(data) % 4:
+        raise CaalError(f"size {len(data)} bytes is not a whole number of float32 values", path)
+    confidence = np.frombuffer(data, dtype="<f4")
+    if num_points is not None and len(confidence) != num_points:
+        raise CaalError(f"{len(confidence)} confidences for {num_points} points", path)
+    if not np.all((confidence >= 0) & (confidence <= 1)):
+        raise CaalError("confidences must lie in [0, 1]", path)
+    return confidence.astype(np.float32)
+
+
 def classes_json_text(names_by_id: dict[int, str]) -> str:
     """``{"0": "unlabeled", "1": "car", ...}``: class id -> name."""
     return json.dumps({str(k): v for k, v in sorted(names_by_id.items())}, indent=2) + "\n"

@@ -18,7 +18,7 @@ from tqdm import tqdm
 from caal.config import LabelingConfig, apply_overrides
 from caal.errors import CaalError
 from caal.io.atomic import write_text_atomic
-from caal.io.labels import classes_json_text, read_label_file, sidecar, write_label_file
+from caal.io.labels import classes_json_text, read_label_file, sidecar, write_confidence_file, write_label_file
 from caal.io.manifest import Manifest, file_signature, fingerprint, remove_stale_temporaries, settings_fingerprint
 from caal.io.masks import read_frame_masks
 from caal.labeling.classes import ClassMap
@@ -125,6 +125,8 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
             masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size)
             labels = method.label(frame, masks, config, class_map)
             write_label_file(Path(out_dir) / f"{frame_id}.label", labels.packed())
+            if labels.confidence is not None:
+                write_confidence_file(Path(out_dir) / f"{frame_id}.conf", labels.confidence)
             write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(sidecar(labels, masks), indent=1) + "\n")
             context["manifest"].record(frame_id, context["fingerprints"][frame_id])  # only once the outputs are in place
             done.append(frame_id)
@@ -146,8 +148,8 @@ def label_dataset(
 ) -> BatchReport:
     """Label every frame of ``source`` (a :class:`caal.sources.base.Source`) from ``masks_dir``.
 
-    Writes ``<frame_id>.label``, ``<frame_id>.json`` sidecars and ``classes.json`` (the class map's
-    fixed ids) into ``out_dir``; the masks of a frame are ``masks_dir/<image_id>.json``. Resumable: frames
+    Writes ``<frame_id>.label``, ``<frame_id>.json`` sidecars, ``<frame_id>.conf`` (when the method gives a
+    confidence per point) and ``classes.json`` (the class map's fixed ids) into ``out_dir``; the masks of a frame are ``masks_dir/<image_id>.json``. Resumable: frames
     a previous run finished with the same inputs and settings are left as they are (``force`` redoes them;
     :mod:`caal.io.manifest`).
     """
@@ -164,7 +166,8 @@ def label_dataset(
         write_text_atomic(out_dir / "classes.json", classes)
     manifest = Manifest(out_dir, force)
     fingerprints = frame_fingerprints(source, frame_ids, masks_dir, settings_fingerprint(method, config, class_map))
-    todo = [f for f in frame_ids if not manifest.is_done(f, fingerprints[f], [out_dir / f"{f}.label", out_dir / f"{f}.json"])]
+    suffixes = (".label", ".json") + ((".conf",) if LABELING_METHODS.get(method).writes_confidence else ())
+    todo = [f for f in frame_ids if not manifest.is_done(f, fingerprints[f], [out_dir / f"{f}{suffix}" for suffix in suffixes])]
     report = BatchReport(resumed=len(frame_ids) - len(todo), total=len(frame_ids))
     context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map,
                "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}}

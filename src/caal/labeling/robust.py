@@ -168,7 +168,6 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         if len(candidates) == 0:
             continue
         extent, tall = CLASS_EXTENT_M.get(classes[j], CLASS_EXTENT_M["other"])
-        extent, tall = settings.extent_scale * extent, settings.extent_scale * tall
         groups = _components(points_cam[candidates], settings.cluster_eps_m)
         # a cluster qualifies with enough membership in all (min_support); among those, its weight favours points
         # well inside the mask (membership ** support_power)
@@ -185,15 +184,17 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         strong = eligible & (weight >= settings.support_fraction * weight.max())
         chosen = np.flatnonzero(strong)[np.argmin(near[strong])]
         members = candidates[groups == chosen]
-        core = members[prob[members, j] >= settings.core_membership]
-        if len(core) and len(core) < len(members):
-            # the cluster's points off the mask join only near points on it (the cluster may have run into clutter)
-            gap, _ = cKDTree(points_cam[core]).query(points_cam[members], distance_upper_bound=settings.attach_radius_m)
-            members = members[np.isfinite(gap)]
+        if settings.core_membership > 0:
+            core = members[prob[members, j] >= settings.core_membership]
+            if len(core) and len(core) < len(members):
+                # the cluster's points off the mask join only near points on it (the cluster may have run into clutter)
+                gap, _ = cKDTree(points_cam[core]).query(points_cam[members], distance_upper_bound=settings.attach_radius_m)
+                members = members[np.isfinite(gap)]
         centre = np.median(points_cam[members], axis=0)
         horizontal = np.hypot(points_cam[members, 0] - centre[0], points_cam[members, 2] - centre[2])
-        inside = (horizontal <= extent) & (np.abs(points_cam[members, 1] - centre[1]) <= tall)
-        members, horizontal = members[inside], horizontal[inside]
+        if settings.use_class_extent:
+            inside = (horizontal <= extent) & (np.abs(points_cam[members, 1] - centre[1]) <= tall)
+            members, horizontal = members[inside], horizontal[inside]
         claim[members, j] = prob[members, j] * masks.scores[j]
         distance[members, j] = horizontal / extent
     rank = np.arange(count)
@@ -229,9 +230,11 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
 
 
 #: logistic confidence models (intercept, then one weight per FEATURES entry), for labeled and unlabeled
-#: points; fitted by ``benchmarks/labeling_robust.py --fit-confidence`` on the tuning frames
-CONFIDENCE_LABELED = np.array([0.0, 1.0, 1.0, 0.0, -1.0, -1.0, 0.0, 0.0])
-CONFIDENCE_UNLABELED = np.array([2.0, -2.0, 0.0, 0.0, 1.0, -1.0, 0.0, 0.0])
+#: points; fitted by ``benchmarks/labeling_robust.py --fit-confidence`` on the tuning frames (the even
+#: astyx_extra frames, GrabCut silhouettes and perturbed masks: 5520 labeled points, 74.7 % right;
+#: 108360 unlabeled, 97.4 % right)
+CONFIDENCE_LABELED = np.array([0.0595, 1.2625, 0.5506, 0.2413, -0.2484, -1.9518, 0.0590, -0.2999])
+CONFIDENCE_UNLABELED = np.array([-3.5521, -1.3731, -0.5123, 0.0000, 3.8106, -0.6515, -0.5950, 1.5370])
 
 
 def confidence_of(features: np.ndarray, labelled: np.ndarray) -> np.ndarray:
