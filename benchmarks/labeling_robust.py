@@ -34,9 +34,10 @@ from caal.labeling.batch import boxes_truth
 from caal.labeling.classes import ClassMap
 from caal.labeling.methods import LABELING_METHODS
 from caal.labeling.robust import FEATURES, assign_robust, confidence_of
-from caal.metrics import LabelingScores, match_instances
+from caal.metrics import LabelingScores, correct_points, reliability
 from caal.segmentation.silhouettes import id_map_entries, perturb_silhouettes, silhouette_id_map
 from caal.sources import open_source
+from caal.viz import reliability_png
 
 SETS = {
     "vod": (Path("vod") / "radar" / "training", "vod"),
@@ -123,7 +124,7 @@ def comparison_table(items, kind: str, truth_of) -> str:
 
 
 def confidence_samples(items, kinds, truth_of):
-    """(features, labelled, correct) over every point of ``items`` (correct: its label is right)."""
+    """(features, labelled, correct) over the points of ``items`` in the image (correct: its label is right)."""
     labeling = LABELING_METHODS.get("robust")()
     config = labeling.config()
     features, labelled, correct = [], [], []
@@ -136,58 +137,32 @@ def confidence_samples(items, kinds, truth_of):
             pred = np.zeros(frame.num_points, dtype=np.int64)
             has = assignment.instance_index >= 0
             pred[has] = masks.ids[assignment.instance_index[has]]
-            valid = assignment.valid
-            mapped = np.zeros_like(pred)
-            for pred_id, (true_id, _) in match_instances(pred[valid], truth[valid]).items():
-                mapped[pred == pred_id] = true_id
-            right = np.where(pred > 0, (truth > 0) & (mapped == truth), truth == 0)
-            features.append(assignment.features)
-            labelled.append(has)
-            correct.append(right)
+            valid = assignment.valid  # scored points only, as caal evaluate scores them
+            features.append(assignment.features[valid])
+            labelled.append(has[valid])
+            correct.append(correct_points(pred[valid], truth[valid]))
     return np.vstack(features), np.concatenate(labelled), np.concatenate(correct)
 
 
-def fit_confidence(features, labelled, correct) -> None:
+def fit_confidence(items, truth_of) -> None:
+    """Print the confidence model fitted on ``items`` (paste into caal/labeling/robust.py)."""
     from sklearn.linear_model import LogisticRegression
 
+    features, labelled, correct = confidence_samples(items, KINDS, truth_of)
     for name, rows in (("CONFIDENCE_LABELED", labelled), ("CONFIDENCE_UNLABELED", ~labelled)):
-        model = LogisticRegression(C=10.0, max_iter=2000).fit(features[rows], correct[rows])
+        model = LogisticRegression(C=10.0, max_iter=5000).fit(features[rows], correct[rows])
         coefficients = np.concatenate([model.intercept_, model.coef_[0]])
-        print(f"{name} = np.array([{', '.join(f'{c:.4f}' for c in coefficients)}])  # {rows.sum()} points, right {100 * correct[rows].mean():.1f} %")
+        print(f"{name} = np.array([{', '.join(f'{c:.4f}' for c in coefficients)}])  # {rows.sum()} points, {100 * correct[rows].mean():.1f} % right")
+    outside = np.concatenate([truth_of(item)[~_in_image(item[2], item[3][KINDS[0]])] == 0 for item in items])
+    print(f"CONFIDENCE_OUT_OF_IMAGE = {outside.mean():.4f}  # {len(outside)} points outside the image")
 
 
-def reliability(confidence, correct, bins: int = 10):
-    """(bin rows [(low, high, count, mean confidence, accuracy)], expected calibration error)."""
-    edges = np.linspace(0.0, 1.0, bins + 1)
-    index = np.clip(np.digitize(confidence, edges[1:-1]), 0, bins - 1)
-    rows, ece = [], 0.0
-    for b in range(bins):
-        here = index == b
-        if here.any():
-            rows.append((edges[b], edges[b + 1], int(here.sum()), float(confidence[here].mean()), float(correct[here].mean())))
-            ece += here.mean() * abs(confidence[here].mean() - correct[here].mean())
-    return rows, float(ece)
+def _in_image(frame, entries) -> np.ndarray:
+    from caal.labeling.association import project_to_image
+    from caal.labeling.pipeline import check_mask_size
 
-
-def reliability_png(path: Path, curves: dict) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(5, 5))
-    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="perfect")
-    for title, (rows, ece) in curves.items():
-        ax.plot([r[3] for r in rows], [r[4] for r in rows], marker="o", label=f"{title} (ECE {100 * ece:.1f} %)")
-    ax.set_xlabel("confidence")
-    ax.set_ylabel("fraction of labels right")
-    ax.set_title("robust labeling: reliability on held-out frames")
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_xlim(0, 1)
-    ax.set_ylim(0, 1)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
+    size = check_mask_size(frame, masks_from_entries(entries, frame.image_size))
+    return project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, size)[2]
 
 
 def main() -> int:
@@ -206,7 +181,7 @@ def main() -> int:
         box_truth = {id(item[2]): boxes_truth(item[2], MARGIN_M) for item in items}
         real_truth = lambda item: box_truth[id(item[2])]  # noqa: E731
         if args.fit_confidence:
-            fit_confidence(*confidence_samples(tune, KINDS, real_truth))
+            fit_confidence(tune, real_truth)
             return 0
         sets = sorted({item[0] for item in held_out})
         print(f"# Robust vs paper labeling\n\nheld-out real frames: {len(held_out)} ({', '.join(f'{s} {sum(i[0] == s for i in held_out)}' for s in sets)}); "
@@ -227,11 +202,11 @@ def main() -> int:
             results = {name: score(group, kind, "robust", name, truth_of)[0] for name in labeling.presets}
             print(ablation_table(results, "robust"))
             print()
-        print("## Confidence (held-out real frames, both mask kinds; simulated frames)\n")
+        print("## Confidence (points in the image: held-out real frames, both mask kinds; simulated frames)\n")
         curves = {}
         for title, group, kinds, truth_of in (("real", held_out, KINDS, real_truth), ("simulated", sim, ("simulated",), sim_truth)):
             features, labelled, correct = confidence_samples(group, kinds, truth_of)
-            confidence = confidence_of(features, labelled)
+            confidence = confidence_of(features, labelled, np.ones(len(labelled), dtype=bool))
             rows, ece = reliability(confidence, correct)
             curves[title] = (rows, ece)
             sure = confidence >= 0.9
@@ -243,7 +218,7 @@ def main() -> int:
             print()
         out = Path(args.out)
         out.mkdir(parents=True, exist_ok=True)
-        reliability_png(out / "reliability.png", curves)
+        (out / "reliability.png").write_bytes(reliability_png(curves))
         print(f"reliability diagram: {out / 'reliability.png'} (features: {', '.join(FEATURES)})")
     return 0
 

@@ -212,9 +212,9 @@ def test_evaluate_scores_the_points_ablate_scores(dataset, tmp_path, capsys):
     assert main(["label", str(dataset), "--masks", str(dataset / "masks"), "--out", str(tmp_path / "l"), "--quiet"]) == 0
     capsys.readouterr()
     assert main(["evaluate", str(dataset), "--pred", str(tmp_path / "l"), "--truth", str(dataset / "truth"), "--masks", str(dataset / "masks")]) == 0
-    evaluated = capsys.readouterr().out.splitlines()[-1]
-    assert main(["ablate", str(dataset), "--masks", str(dataset / "masks"), "--truth", str(dataset / "truth"), "--quiet"]) == 0
-    full = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| 4D-CAAL (full)")][0]
+    evaluated = [line for line in capsys.readouterr().out.splitlines() if line.startswith("PA ")][0]
+    assert main(["ablate", str(dataset), "--masks", str(dataset / "masks"), "--truth", str(dataset / "truth"), "--method", "robust", "--quiet"]) == 0
+    full = [line for line in capsys.readouterr().out.splitlines() if line.startswith("| robust |")][0]  # caal label's default method
     pa, miou = full.split("|")[2].split()[0], full.split("|")[3].split()[0]
     assert f"PA {pa} %" in evaluated and f"mIoU {miou} %" in evaluated
     # without masks and without images the points in the image are unknown: said per frame, not scored differently

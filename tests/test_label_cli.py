@@ -43,7 +43,7 @@ def test_label_and_evaluate(sim_dataset, tmp_path, capsys):
         assert stats["points_labeled"] == int((instance_id > 0).sum())
     capsys.readouterr()
     assert main(["evaluate", str(sim_dataset), "--format", "vod", "--pred", str(out), "--truth", str(sim_dataset / "truth"), "--masks", str(sim_dataset / "masks")]) == 0
-    line = capsys.readouterr().out.splitlines()[-1]
+    line = [text for text in capsys.readouterr().out.splitlines() if text.startswith("PA ")][0]
     pa = float(line.split("PA ")[1].split(" %")[0])
     assert pa > 85.0
 

@@ -93,3 +93,57 @@ def test_robust_beats_the_paper_on_the_simulator(tmp_path):
     best = max(paper.values(), key=lambda s: s["mIoU"])
     result = robust["default"]
     assert result["mIoU"] > best["mIoU"] and result["PA"] > best["PA"], (result, best)
+
+
+def test_label_writes_confidence_and_picks_the_method_of_a_preset(tmp_path, capsys):
+    from caal.cli import main
+    from caal.io.labels import read_confidence_file, read_label_file
+    from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+
+    data = tmp_path / "d"
+    simulate_labeling_dataset(data, seed=3, spec=LabelingSceneSpec(num_frames=4), progress=False)
+    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "robust"), "--quiet"]) == 0
+    assert "method robust" in capsys.readouterr().out
+    for label_path in sorted((tmp_path / "robust").glob("*.label")):
+        count = len(read_label_file(label_path)[0])
+        confidence = read_confidence_file(label_path.with_suffix(".conf"), count)
+        assert len(confidence) == count and confidence.dtype == np.float32
+    # a paper preset without --method means the paper's method (no confidence); a preset the method lacks is refused
+    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "a0"), "--preset", "A0", "--quiet"]) == 0
+    assert "method paper, preset A0" in capsys.readouterr().out and not list((tmp_path / "a0").glob("*.conf"))
+    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "x"), "--method", "robust", "--preset", "full"]) == 2
+    assert "method robust has no preset 'full'" in capsys.readouterr().err
+
+
+def test_confidence_file_checks(tmp_path):
+    from caal.errors import CaalError
+    from caal.io.labels import read_confidence_file, write_confidence_file
+
+    write_confidence_file(tmp_path / "a.conf", np.array([0.0, 0.25, 1.0]))
+    np.testing.assert_array_equal(read_confidence_file(tmp_path / "a.conf", 3), np.float32([0.0, 0.25, 1.0]))
+    assert (tmp_path / "a.conf").read_bytes() == np.float32([0.0, 0.25, 1.0]).astype("<f4").tobytes()
+    with pytest.raises(CaalError, match="3 confidences for 4 points"):
+        read_confidence_file(tmp_path / "a.conf", 4)
+    (tmp_path / "b.conf").write_bytes(np.float32([1.5]).tobytes())
+    with pytest.raises(CaalError, match=r"must lie in \[0, 1\]"):
+        read_confidence_file(tmp_path / "b.conf")
+
+
+def test_evaluate_reports_the_confidences_calibration(tmp_path, capsys):
+    """On simulated frames (the confidence model was fitted on real ones) the confidences are calibrated:
+    a constant 0.5 would give an ECE near 0.45 here, a model that ignores its features several times 0.05."""
+    from caal.cli import main
+    from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+
+    data = tmp_path / "d"
+    simulate_labeling_dataset(data, seed=31, spec=LabelingSceneSpec(num_frames=30), progress=False)
+    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "l"), "--quiet"]) == 0
+    capsys.readouterr()
+    png = tmp_path / "reliability.png"
+    assert main(["evaluate", str(data), "--pred", str(tmp_path / "l"), "--truth", str(data / "truth"), "--masks", str(data / "masks"),
+                 "--reliability", str(png)]) == 0
+    line = [text for text in capsys.readouterr().out.splitlines() if text.startswith("confidence (.conf)")][0]
+    ece = float(line.split("expected calibration error ")[1].split(" %")[0]) / 100
+    right = float(line.split("points at >= 0.9, ")[1].split(" %")[0]) / 100
+    assert ece < 0.08 and right > 0.9, line
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -293,16 +293,16 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     spec = LabelingSceneSpec(num_frames=args.frames, calibration_error=T_estimated @ invert_transform(T_true))
     print(f"[4/4] labeling a simulated {args.frames}-frame drive ({drive}, ROS 1) with that extrinsic error -> {labels_dir}")
     simulate_labeling_bag(drive, sim, args.seed, spec, "ars548", progress=not args.quiet)
-    method = LABELING_METHODS.get("paper")()
-    config = method.config("full")
+    method = LABELING_METHODS.get(DEFAULT_LABELING_METHOD)()
+    config = method.config()
     options = SourceOptions(image_topic=IMAGE_TOPIC, radar_topic=RADAR_TOPIC, calibration=read_rig_calibration(sim / "calibration"))
     source = open_source(drive, None, options)
     print(f"  {source.pairing().summary()}")
-    report = label_dataset(source, sim / "masks", labels_dir, config, 1, not args.quiet)
-    results, _ = ablate(source, sim / "masks", sim / "truth", None, ["A0", "full"], progress=False)
-    for name, title in (("A0", "projection only (A0)"), ("full", "4D-CAAL full")):
-        s = results[name]
-        print(f"  {title:22s} PA {100 * s['PA']:.1f} %  mIoU {100 * s['mIoU']:.1f} %  precision {100 * s['precision']:.1f} %  recall {100 * s['recall']:.1f} %")
+    report = label_dataset(source, sim / "masks", labels_dir, config, 1, not args.quiet, method.name)
+    paper, _ = ablate(source, sim / "masks", sim / "truth", None, ["A0", "full"], progress=False)
+    robust, _ = ablate(source, sim / "masks", sim / "truth", None, [method.default_preset], progress=False, method=method.name)
+    for title, s in (("paper, projection (A0)", paper["A0"]), ("paper, 4D-CAAL full", paper["full"]), (f"{method.name} (written)", robust[method.default_preset])):
+        print(f"  {title:24s} PA {100 * s['PA']:.1f} %  mIoU {100 * s['mIoU']:.1f} %  precision {100 * s['precision']:.1f} %  recall {100 * s['recall']:.1f} %")
     frame_id = report.done[0]
     _, frame = next(iter(source.read_frames([frame_id])))
     masks = read_frame_masks(sim / "masks", frame.image_id)
@@ -357,7 +357,7 @@ def cmd_label(args) -> int:
     from caal.labeling.classes import ClassMap, read_class_map
     from caal.labeling.methods import LABELING_METHODS
 
-    method = LABELING_METHODS.get(args.method)()
+    method = LABELING_METHODS.get(_labeling_method_for(args.method, args.preset))()
     if args.preset is not None and args.preset not in method.presets:
         raise CaalError(f"method {method.name} has no preset {args.preset!r} (presets: {', '.join(method.presets) or 'none'})")
     config = method.config(args.preset, args.config, args.set)
@@ -379,6 +379,21 @@ def cmd_label(args) -> int:
     return 2 if source.skipped else code  # frames of unreadable messages are missing from the output
 
 
+#: ``caal label``'s method when none is named
+DEFAULT_LABELING_METHOD = "robust"
+
+
+def _labeling_method_for(method: str | None, preset: str | None) -> str:
+    """The named method; otherwise the default, or the method a named preset belongs to (``--preset A0``: paper)."""
+    from caal.labeling.methods import LABELING_METHODS
+
+    if method is not None:
+        return method
+    if preset is None or preset in LABELING_METHODS.get(DEFAULT_LABELING_METHOD).presets:
+        return DEFAULT_LABELING_METHOD
+    return next((name for name in LABELING_METHODS.choices() if preset in LABELING_METHODS.get(name).presets), DEFAULT_LABELING_METHOD)
+
+
 def _print_scores(scores: dict) -> None:
     print(f"PA {100 * scores['PA']:.2f} %  mIoU {100 * scores['mIoU']:.2f} %  precision {100 * scores['precision']:.2f} %  "
           f"recall {100 * scores['recall']:.2f} %  ({scores['matched_instances']} matched of {scores['true_instances']} true instances)")
@@ -387,6 +402,10 @@ def _print_scores(scores: dict) -> None:
 def cmd_evaluate(args) -> int:
     from caal.labeling.batch import evaluate_labels
 
+    if args.reliability:
+        from caal.io.outputs import check_output_file
+
+        check_output_file(args.reliability, [args.source, args.pred, args.truth, args.masks], "--reliability", suffix=".png")
     source = _labeling_source(args)
     try:
         scores, report = evaluate_labels(args.pred, source, args.truth, args.box_margin_m, args.masks)
@@ -395,6 +414,15 @@ def cmd_evaluate(args) -> int:
     truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
     print(f"{len(report.done)} frames, truth: {truth}")
     _print_scores(scores)
+    if "ece" in scores:
+        print(f"confidence (.conf): expected calibration error {100 * scores['ece']:.2f} %; {scores['confident_points']} points at >= 0.9, "
+              f"{100 * scores['confident_right']:.1f} % of them right")
+        if args.reliability:
+            from caal.io.atomic import write_bytes_atomic
+            from caal.viz import reliability_png
+
+            write_bytes_atomic(args.reliability, reliability_png({"caal evaluate": (scores["reliability"], scores["ece"])}))
+            print(f"wrote {args.reliability}")
     return _report_failures(report, "evaluated")
 
 
@@ -478,7 +506,7 @@ def cmd_segment(args) -> int:
     return 2 if source is not None and source.skipped else code
 
 
-def _add_labeling_options(parser: argparse.ArgumentParser, masks: bool = True) -> None:
+def _add_labeling_options(parser: argparse.ArgumentParser, masks: bool = True, method_default: str | None = "paper") -> None:
     from caal.labeling.methods import LABELING_METHODS
 
     _add_source_options(parser, "labeling")
@@ -487,7 +515,8 @@ def _add_labeling_options(parser: argparse.ArgumentParser, masks: bool = True) -
     parser.add_argument("--calibration", metavar="CALIB", help="rig calibration folder (extrinsics.yaml [+ camera.yaml]) written by caal calibrate; "
                         "required for recordings and bags, replaces a data set's own calibration")
     parser.add_argument("--boxes", help="folder of KITTI label_2 boxes when it is not beside the dataset (View-of-Delft)")
-    parser.add_argument("--method", default="paper", choices=LABELING_METHODS.choices(), help="labeling method (default paper)")
+    default_text = f"default {method_default}" if method_default else f"default {DEFAULT_LABELING_METHOD}, or paper for its --preset A0-A5/full"
+    parser.add_argument("--method", default=method_default, choices=LABELING_METHODS.choices(), help=f"labeling method ({default_text})")
 
 
 def _add_sim_options(parser: argparse.ArgumentParser) -> None:
@@ -553,8 +582,8 @@ def build_parser() -> argparse.ArgumentParser:
         k.set_defaults(func=cmd_simulate)
 
     p = sub.add_parser("label", help="label every radar scan of a recording, bag or data set from camera instance masks")
-    _add_labeling_options(p)
-    p.add_argument("--out", required=True, help="output folder for <frame_id>.label, <frame_id>.json and classes.json")
+    _add_labeling_options(p, method_default=None)
+    p.add_argument("--out", required=True, help="output folder for <frame_id>.label, .conf (robust), .json and classes.json")
     p.add_argument("--preset", choices=_labeling_presets(), help="a preset of the method: the paper's Table IV rows A0-A5, full (its default); robust: default and its ablation rows")
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
     p.add_argument("--force", action="store_true", help="recompute frames a previous run finished (default: resume, skipping them)")
@@ -569,6 +598,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--masks", help="masks folder: gives the image size for frames without an image")
     p.add_argument("--truth", help="folder of per-point truth .label files (simulated data); default: the dataset's 3D boxes")
     p.add_argument("--box-margin-m", type=float, default=0.25, help="box truth: grow boxes by this margin (default 0.25 m)")
+    p.add_argument("--reliability", metavar="PNG", help="write the confidences' reliability diagram here (labels with .conf files)")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("ablate", help="the paper's Table IV (A0-A5, full) for a dataset")

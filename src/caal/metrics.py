@@ -119,3 +119,32 @@ class LabelingScores:
             "matched_instances": len(self.ious),
             "true_instances": self.true_instances,
         }
+
+
+def correct_points(pred_instance: np.ndarray, true_instance: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points :class:`LabelingScores` counts as correct (background on both sides, or an object
+    point whose predicted instance is matched to its true instance), for one frame's scored points."""
+    mapped = np.zeros(len(pred_instance), dtype=np.int64)
+    for pred_id, (true_id, _) in match_instances(pred_instance, true_instance).items():
+        mapped[pred_instance == pred_id] = true_id
+    return np.where(pred_instance > 0, (true_instance > 0) & (mapped == true_instance), true_instance == 0)
+
+
+def reliability(confidence: np.ndarray, correct: np.ndarray, bins: int = 10) -> tuple[list[tuple], float]:
+    """Reliability of confidences (N,) against outcomes (N,) bool, in ``bins`` equal-width bins.
+
+    Returns
+    -------
+    rows : per non-empty bin ``(low, high, count, mean confidence, fraction correct)``
+    ece : expected calibration error, sum over bins of (bin share) * |mean confidence - fraction correct|
+    """
+    confidence, correct = np.asarray(confidence, dtype=float), np.asarray(correct, dtype=bool)
+    edges = np.linspace(0.0, 1.0, bins + 1)
+    index = np.clip(np.digitize(confidence, edges[1:-1]), 0, bins - 1)
+    rows, ece = [], 0.0
+    for b in range(bins):
+        here = index == b
+        if here.any():
+            rows.append((float(edges[b]), float(edges[b + 1]), int(here.sum()), float(confidence[here].mean()), float(correct[here].mean())))
+            ece += here.mean() * abs(confidence[here].mean() - correct[here].mean())
+    return rows, float(ece)

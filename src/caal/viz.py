@@ -122,6 +122,21 @@ def labeling_report_png(frame, masks, labels, truth_instance=None) -> bytes:
     return _figure_bytes(fig)
 
 
+def reliability_png(curves: dict) -> bytes:
+    """A reliability diagram: per curve title, ``(rows, ece)`` of :func:`caal.metrics.reliability`."""
+    fig, ax = plt.subplots(figsize=(5, 5))
+    ax.plot([0, 1], [0, 1], color="0.6", lw=1, ls="--", label="perfectly calibrated")
+    for title, (rows, ece) in curves.items():
+        ax.plot([r[3] for r in rows], [r[4] for r in rows], marker="o", label=f"{title} (ECE {100 * ece:.1f} %)")
+    ax.set_xlabel("confidence (mean in its bin)")
+    ax.set_ylabel("fraction of labels right")
+    ax.set_xlim(0, 1)
+    ax.set_ylim(0, 1)
+    ax.legend(loc="upper left", fontsize=8)
+    fig.tight_layout()
+    return _figure_bytes(fig)
+
+
 def target_pdf_bytes(target: TargetSpec) -> bytes:
     """A printable board at exact scale on an A4 page (landscape), with a 10 cm scale bar.
 

@@ -18,12 +18,12 @@ from tqdm import tqdm
 from caal.config import LabelingConfig, apply_overrides
 from caal.errors import CaalError
 from caal.io.atomic import write_text_atomic
-from caal.io.labels import classes_json_text, read_label_file, sidecar, write_confidence_file, write_label_file
+from caal.io.labels import classes_json_text, read_confidence_file, read_label_file, sidecar, write_confidence_file, write_label_file
 from caal.io.manifest import Manifest, file_signature, fingerprint, remove_stale_temporaries, settings_fingerprint
 from caal.io.masks import read_frame_masks
 from caal.labeling.classes import ClassMap
 from caal.labeling.methods import LABELING_METHODS
-from caal.metrics import LabelingScores
+from caal.metrics import LabelingScores, correct_points, reliability
 from caal.model import LabelingFrame
 
 #: frames per job handed to a worker: large enough to amortise the hand-over, small enough to balance
@@ -286,7 +286,10 @@ def evaluate_labels(
 
     The points scored are those that project into the image, as :func:`ablate` scores them: the image's
     size comes from the frame's image, else from ``masks_dir``, else from the calibration's camera model;
-    a frame whose image size is known from none of them fails (give ``masks_dir``).
+    a frame whose image size is known from none of them fails (give ``masks_dir``). When every frame has a
+    ``.conf`` file, the summary also holds the confidences' ``reliability`` (bins), ``ece`` (expected
+    calibration error) and how many points have confidence >= 0.9 (``confident_points``) and how many of
+    those are right (``confident_right``), over the scored points.
     """
     from caal.labeling.association import project_to_image
 
@@ -295,6 +298,7 @@ def evaluate_labels(
     masks_dir = None if masks_dir is None else _existing_folder(masks_dir, "masks folder")
     scores = LabelingScores()
     report = BatchReport()
+    confidences, outcomes, without_confidence = [], [], 0
     for frame_id, frame in source.read_frames(_frame_ids(source)):
         try:
             if isinstance(frame, CaalError):
@@ -314,7 +318,19 @@ def evaluate_labels(
             else:
                 _, _, in_image = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, size)
             scores.add(pred.astype(np.int64), truth, in_image)
+            conf_path = Path(pred_dir) / f"{frame_id}.conf"
+            if conf_path.exists():
+                confidences.append(read_confidence_file(conf_path, frame.num_points)[in_image])
+                outcomes.append(correct_points(pred.astype(np.int64)[in_image], truth[in_image]))
+            else:
+                without_confidence += 1
             report.done.append(frame_id)
         except CaalError as exc:
             report.failed[frame_id] = str(exc)
-    return scores.summary(), report
+    summary = scores.summary()
+    if confidences and not without_confidence:
+        confidence, correct = np.concatenate(confidences), np.concatenate(outcomes)
+        summary["reliability"], summary["ece"] = reliability(confidence, correct)
+        sure = confidence >= 0.9
+        summary["confident_points"], summary["confident_right"] = int(sure.sum()), float(correct[sure].mean()) if sure.any() else float("nan")
+    return summary, report

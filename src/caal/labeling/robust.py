@@ -138,7 +138,7 @@ class RobustAssignment:
 
 #: the confidence model's inputs, per point (for a labeled point about its instance; for an unlabeled one
 #: about the likeliest mask and the nearest labeled point)
-FEATURES = ("membership", "score", "log_instance_points", "distance", "rival", "in_image", "log_depth")
+FEATURES = ("membership", "score", "log_instance_points", "distance", "rival", "log_depth")
 
 
 def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConfig) -> RobustAssignment:
@@ -207,8 +207,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         final = np.full(count, -1, dtype=np.int64)
     labelled = final >= 0
     features = np.zeros((count, len(FEATURES)))
-    features[:, 5] = valid
-    features[:, 6] = np.log(np.clip(depth, 1.0, 300.0))
+    features[:, 5] = np.log(np.clip(depth, 1.0, 300.0))
     if len(masks):
         features[:, 0] = np.where(labelled, prob[rank, best], prob[rank, likeliest])
         features[:, 1] = np.where(labelled, masks.scores[best], np.where(prob[rank, likeliest] > 0, masks.scores[likeliest], 0.0))
@@ -229,18 +228,20 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
     return RobustAssignment(final, valid, features)
 
 
-#: logistic confidence models (intercept, then one weight per FEATURES entry), for labeled and unlabeled
-#: points; fitted by ``benchmarks/labeling_robust.py --fit-confidence`` on the tuning frames (the even
-#: astyx_extra frames, GrabCut silhouettes and perturbed masks: 5520 labeled points, 74.7 % right;
-#: 108360 unlabeled, 97.4 % right)
-CONFIDENCE_LABELED = np.array([0.0595, 1.2625, 0.5506, 0.2413, -0.2484, -1.9518, 0.0590, -0.2999])
-CONFIDENCE_UNLABELED = np.array([-3.5521, -1.3731, -0.5123, 0.0000, 3.8106, -0.6515, -0.5950, 1.5370])
+#: logistic confidence models (intercept, then one weight per FEATURES entry) for labeled and unlabeled points
+#: in the image, and the share of points outside the image that are background; fitted by
+#: ``benchmarks/labeling_robust.py --fit-confidence`` on the tuning frames (FITTED_ON)
+CONFIDENCE_LABELED = np.array([0.1184, 1.2622, 0.5502, 0.2416, -0.2494, -1.9609, -0.2999])  # 5520 points, 74.7 % right
+CONFIDENCE_UNLABELED = np.array([-3.2336, -1.1147, -0.4992, 0.0000, 3.4135, -0.6365, 1.3022])  # 48032 points, 96.8 % right
+CONFIDENCE_OUT_OF_IMAGE = 0.9793  # 30164 points outside the image
+FITTED_ON = "the even-numbered astyx_extra frames (24), GrabCut silhouettes and perturbed masks, truth = inside a box + 0.25 m"
 
 
-def confidence_of(features: np.ndarray, labelled: np.ndarray) -> np.ndarray:
-    """(N,) float32 probability that each point's label is right, from its features (N, len(FEATURES))."""
+def confidence_of(features: np.ndarray, labelled: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """(N,) float32 probability that each point's label is right, from its features (N, len(FEATURES)),
+    whether it is labeled and whether it projects into the image."""
     logit = np.where(labelled, CONFIDENCE_LABELED[0] + features @ CONFIDENCE_LABELED[1:], CONFIDENCE_UNLABELED[0] + features @ CONFIDENCE_UNLABELED[1:])
-    return (1.0 / (1.0 + np.exp(-logit))).astype(np.float32)
+    return np.where(valid, 1.0 / (1.0 + np.exp(-logit)), CONFIDENCE_OUT_OF_IMAGE).astype(np.float32)
 
 
 def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingConfig, class_map: ClassMap) -> FrameLabels:
@@ -257,4 +258,4 @@ def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: Label
         class_id[labelled] = mask_class[final[labelled]]
     stage = np.where(labelled, STAGE_COARSE, STAGE_NONE).astype(np.uint8)
     return FrameLabels(final, instance_id, class_id, stage, np.zeros(count, dtype=bool), assignment.valid,
-                       confidence_of(assignment.features, labelled))
+                       confidence_of(assignment.features, labelled, assignment.valid))
