@@ -288,6 +288,8 @@ RULES: dict[str, tuple[str, float]] = {
     "robust.core_membership": ("unit", 0.0),
     "robust.attach_radius_m": ("gt", 0.0),
     "robust.max_depth_factor": ("ge", 0.0),
+    "robust.grow_radius_m": ("ge", 0.0),
+    "robust.grow_weight": ("unit", 0.0),
     "robust.below_mask_sigmas": ("ge", 0.0),
 }
 _RULE_TEXT = {"gt": "> {bound}", "ge": ">= {bound}", "unit": "in [0, 1]", "scale": "in (0, 1]", "any": "a number"}
@@ -410,6 +412,10 @@ class RobustLabelingConfig:
     max_depth_factor: float = 1.5
     #: candidates projecting more than this many pixel sigmas below a mask's bottom row are dropped (0: kept)
     below_mask_sigmas: float = 1.0
+    #: points within this distance (m) of an instance's cluster join it with claim grow_weight * score, wherever
+    #: they project, unless below the mask (a partial mask misses parts of the object); 0: off
+    grow_radius_m: float = 0.3
+    grow_weight: float = 0.01
     #: keep only the cluster's points within the class's extent (CLASS_EXTENT_M) of its centre (measured, it did
     #: not pay on the tuning frames)
     use_class_extent: bool = False

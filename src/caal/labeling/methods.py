@@ -67,6 +67,7 @@ class RobustLabeling(LabelingMethod):
         "largest": {"robust": {"support_fraction": 1.0}},
         "no-size": {"robust": {"max_depth_factor": 0.0}},
         "no-below": {"robust": {"below_mask_sigmas": 0.0}},
+        "no-grow": {"robust": {"grow_radius_m": 0.0}},
         "plus-core": {"robust": {"core_membership": 0.4}},
         "plus-extent": {"robust": {"use_class_extent": True}},
     }
@@ -77,6 +78,7 @@ class RobustLabeling(LabelingMethod):
         "largest": "- nearest cluster (largest instead)",
         "no-size": "- depth bound from the mask's height",
         "no-below": "- drop returns below the mask",
+        "no-grow": "- grow the cluster by 0.3 m in 3D",
         "plus-core": "+ off-mask points only near on-mask ones",
         "plus-extent": "+ class extent about the cluster",
     }

@@ -197,6 +197,14 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
             members, horizontal = members[inside], horizontal[inside]
         claim[members, j] = prob[members, j] * masks.scores[j]
         distance[members, j] = horizontal / extent
+        if settings.grow_radius_m > 0 and len(members):
+            # an object's returns off a partial mask: points near its cluster in 3D, not below the mask, join weakly
+            others = np.flatnonzero(valid & (claim[:, j] == 0) & (pixels[:, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px))
+            if len(others):
+                gap, _ = cKDTree(points_cam[members]).query(points_cam[others], distance_upper_bound=settings.grow_radius_m)
+                grown = others[np.isfinite(gap)]
+                claim[grown, j] = settings.grow_weight * masks.scores[j]
+                distance[grown, j] = np.hypot(points_cam[grown, 0] - centre[0], points_cam[grown, 2] - centre[2]) / extent
     rank = np.arange(count)
     if len(masks):
         best = np.argmax(claim, axis=1)
@@ -231,8 +239,8 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
 #: logistic confidence models (intercept, then one weight per FEATURES entry) for labeled and unlabeled points
 #: in the image, and the share of points outside the image that are background; fitted by
 #: ``benchmarks/labeling_robust.py --fit-confidence`` on the tuning frames (FITTED_ON)
-CONFIDENCE_LABELED = np.array([0.1184, 1.2622, 0.5502, 0.2416, -0.2494, -1.9609, -0.2999])  # 5520 points, 74.7 % right
-CONFIDENCE_UNLABELED = np.array([-3.2336, -1.1147, -0.4992, 0.0000, 3.4135, -0.6365, 1.3022])  # 48032 points, 96.8 % right
+CONFIDENCE_LABELED = np.array([-0.1044, 1.1887, 0.5703, 0.3051, -0.3813, -1.6038, -0.2834])  # 5676 points, 74.5 % right
+CONFIDENCE_UNLABELED = np.array([-3.2061, -0.9754, -0.5570, 0.0000, 3.1941, -0.7149, 1.3577])  # 47876 points, 97.0 % right
 CONFIDENCE_OUT_OF_IMAGE = 0.9793  # 30164 points outside the image
 FITTED_ON = "the even-numbered astyx_extra frames (24), GrabCut silhouettes and perturbed masks, truth = inside a box + 0.25 m"
 
