@@ -67,7 +67,7 @@ def test_background_outnumbering_the_object_inside_its_mask():
 
 
 def test_returns_just_outside_the_mask_join_their_object():
-    """A person's return 5 px outside its mask (within the 14 px pixel uncertainty of 0.8 deg) is labeled;
+    """A person's return 5 px outside its mask (within the 10.5 px pixel uncertainty of 0.6 deg) is labeled;
     the paper's pixel lookup misses it; clutter 3 m to the side is not labeled."""
     masks = rectangle_masks(2000, 1000, (960, 400, 1040, 600), label="person")  # 0.96 m x 2.4 m at 12 m
     inside = np.array([[12.0, 0.0, 0.0], [12.3, 0.1, 0.3], [12.2, -0.1, -0.4]])
@@ -104,13 +104,21 @@ def test_label_writes_confidence_and_picks_the_method_of_a_preset(tmp_path, caps
     simulate_labeling_dataset(data, seed=3, spec=LabelingSceneSpec(num_frames=4), progress=False)
     assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "robust"), "--quiet"]) == 0
     assert "method robust" in capsys.readouterr().out
-    for label_path in sorted((tmp_path / "robust").glob("*.label")):
+    label_paths = sorted((tmp_path / "robust").glob("*.label"))
+    assert len(label_paths) == 4
+    for label_path in label_paths:
         count = len(read_label_file(label_path)[0])
         confidence = read_confidence_file(label_path.with_suffix(".conf"), count)
         assert len(confidence) == count and confidence.dtype == np.float32
     # a paper preset without --method means the paper's method (no confidence); a preset the method lacks is refused
     assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "a0"), "--preset", "A0", "--quiet"]) == 0
     assert "method paper, preset A0" in capsys.readouterr().out and not list((tmp_path / "a0").glob("*.conf"))
+    # the paper's labels into robust's folder: the old confidences go (they would describe other labels)
+    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "robust"), "--method", "paper", "--quiet"]) == 0
+    assert not list((tmp_path / "robust").glob("*.conf")) and len(list((tmp_path / "robust").glob("*.label"))) == 4
+    capsys.readouterr()
+    assert main(["evaluate", str(data), "--pred", str(tmp_path / "robust"), "--truth", str(data / "truth"), "--reliability", str(tmp_path / "r.png")]) == 2
+    assert "not every frame has a .conf file" in capsys.readouterr().err and not (tmp_path / "r.png").exists()
     assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "x"), "--method", "robust", "--preset", "full"]) == 2
     assert "method robust has no preset 'full'" in capsys.readouterr().err
 
@@ -147,3 +155,33 @@ def test_evaluate_reports_the_confidences_calibration(tmp_path, capsys):
     right = float(line.split("points at >= 0.9, ")[1].split(" %")[0]) / 100
     assert ece < 0.08 and right > 0.9, line
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_degenerate_frames():
+    """No points, no masks, an empty mask, points on the image border: labels of the right length, no error."""
+    robust = LABELING_METHODS.get("robust")()
+    config = robust.config()
+    empty = masks_from_entries(encode_masks_json([np.zeros((1000, 2000), np.uint8)], [3], ["car"], [0.8]))
+    for points in (np.zeros((0, 3)), np.array([[10.0, 0.0, 0.0]])):
+        frame = frame_of(points)
+        for masks in (rectangle_masks(2000, 1000, (800, 350, 1200, 650)), empty, masks_from_entries([])):
+            labels = robust.label(frame, masks, config, ClassMap())
+            assert len(labels.instance_id) == len(labels.confidence) == len(points)
+    # a car cut by the left image border: its returns at the border keep full membership
+    mask = np.zeros((1000, 2000), np.uint8)
+    mask[400:600, 0:300] = 1
+    masks = masks_from_entries(encode_masks_json([mask], [1], ["car"], [1.0]))
+    prob = soft_membership(masks, np.array([[0, 500]]), np.array([True]), np.array([10.0]), (2000, 1000))
+    assert prob[0, 0] == pytest.approx(1.0)  # the samples left of the image are not counted against it
+    border = frame_of(np.array([[10.0, 9.99, 0.0]]))  # u = 1000 - 1000 * 9.99 / 10 = 1
+    assert robust.label(border, masks, config, ClassMap()).instance_id[0] == 1
+
+
+def test_sigma_settings_are_checked():
+    from caal.errors import CaalError
+
+    robust = LABELING_METHODS.get("robust")()
+    with pytest.raises(CaalError, match="robust.min_sigma_px .* must not exceed robust.max_sigma_px"):
+        robust.config(set_options=["robust.min_sigma_px=50", "robust.max_sigma_px=10"])
+    with pytest.raises(CaalError, match="robust.min_membership"):
+        robust.config(set_options=["robust.min_membership=0"])

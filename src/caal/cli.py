@@ -414,6 +414,8 @@ def cmd_evaluate(args) -> int:
     truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
     print(f"{len(report.done)} frames, truth: {truth}")
     _print_scores(scores)
+    if args.reliability and "ece" not in scores:
+        raise CaalError("no reliability diagram: not every frame has a .conf file (label with --method robust)", args.pred)
     if "ece" in scores:
         print(f"confidence (.conf): expected calibration error {100 * scores['ece']:.2f} %; {scores['confident_points']} points at >= 0.9, "
               f"{100 * scores['confident_right']:.1f} % of them right")
@@ -465,7 +467,8 @@ def cmd_ablate(args) -> int:
         finally:
             _print_skipped(source)
         truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
-        title = f"ablation (paper Table IV) on {len(report.done)} frames of {args.source}; truth: {truth}"
+        what = "the paper's Table IV" if method.name == "paper" else f"the {method.name} method's parts"
+        title = f"ablation ({what}) on {len(report.done)} frames of {args.source}; truth: {truth}"
         table = ablation_table(results, method.name)
         if args.out:
             from caal.io.atomic import write_text_atomic
@@ -601,7 +604,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--reliability", metavar="PNG", help="write the confidences' reliability diagram here (labels with .conf files)")
     p.set_defaults(func=cmd_evaluate)
 
-    p = sub.add_parser("ablate", help="the paper's Table IV (A0-A5, full) for a dataset")
+    p = sub.add_parser("ablate", help="scores of every preset of a method: the paper's Table IV (A0-A5, full), or robust's parts")
     _add_labeling_options(p)
     p.add_argument("--truth", help="folder of per-point truth .label files; default: the dataset's 3D boxes")
     p.add_argument("--box-margin-m", type=float, default=0.25)

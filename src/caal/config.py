@@ -280,7 +280,7 @@ RULES: dict[str, tuple[str, float]] = {
     "robust.angle_sigma_deg": ("gt", 0.0),
     "robust.min_sigma_px": ("ge", 0.0),
     "robust.max_sigma_px": ("gt", 0.0),
-    "robust.min_membership": ("unit", 0.0),
+    "robust.min_membership": ("scale", 0.0),
     "robust.cluster_eps_m": ("gt", 0.0),
     "robust.support_fraction": ("unit", 0.0),
     "robust.min_support": ("ge", 0.0),
@@ -317,6 +317,8 @@ def validate(config, source: str = "config", prefix: str = "") -> None:
         if not _passes(kind, bound, value):
             shown = list(value) if isinstance(value, tuple) else value
             raise CaalError(f"setting {key} must be {_RULE_TEXT[kind].format(bound=bound)}, got {shown}", source)
+    if prefix == "" and isinstance(config, LabelingConfig) and config.robust.min_sigma_px > config.robust.max_sigma_px:
+        raise CaalError(f"setting robust.min_sigma_px ({config.robust.min_sigma_px}) must not exceed robust.max_sigma_px ({config.robust.max_sigma_px})", source)
     if prefix == "" and isinstance(config, CalibrationConfig) and config.radar.range_min_m >= config.radar.range_max_m:
         raise CaalError(f"setting radar.range_min_m ({config.radar.range_min_m}) must be below radar.range_max_m ({config.radar.range_max_m})", source)
 

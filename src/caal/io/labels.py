@@ -27,6 +27,8 @@ def read_label_file(path: str | Path, num_points: int | None = None) -> tuple[np
         data = path.read_bytes()
     except FileNotFoundError as exc:
         raise CaalError("label file not found", path) from exc
+    except OSError as exc:
+        raise CaalError(f"cannot read: {exc.strerror}", path) from exc
     if len(data) % 4:
         raise CaalError(f"size {len(data)} bytes is not a whole number of uint32 labels", path)
     packed = np.frombuffer(data, dtype="<u4")
@@ -47,6 +49,8 @@ def read_confidence_file(path: str | Path, num_points: int | None = None) -> np.
         data = path.read_bytes()
     except FileNotFoundError as exc:
         raise CaalError("confidence file not found", path) from exc
+    except OSError as exc:
+        raise CaalError(f"cannot read: {exc.strerror}", path) from exc
     if len(data) % 4:
         raise CaalError(f"size {len(data)} bytes is not a whole number of float32 values", path)
     confidence = np.frombuffer(data, dtype="<f4")

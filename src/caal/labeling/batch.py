@@ -125,8 +125,11 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
             masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size)
             labels = method.label(frame, masks, config, class_map)
             write_label_file(Path(out_dir) / f"{frame_id}.label", labels.packed())
+            conf_path = Path(out_dir) / f"{frame_id}.conf"
             if labels.confidence is not None:
-                write_confidence_file(Path(out_dir) / f"{frame_id}.conf", labels.confidence)
+                write_confidence_file(conf_path, labels.confidence)
+            else:
+                conf_path.unlink(missing_ok=True)  # a method without confidence: an earlier run's must not stay beside these labels
             write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(sidecar(labels, masks), indent=1) + "\n")
             context["manifest"].record(frame_id, context["fingerprints"][frame_id])  # only once the outputs are in place
             done.append(frame_id)

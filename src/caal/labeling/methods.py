@@ -57,7 +57,7 @@ class PaperLabeling(LabelingMethod):
 @LABELING_METHODS.register
 class RobustLabeling(LabelingMethod):
     name = "robust"
-    summary = "soft projection with the pixel uncertainty, the nearest substantial 3D cluster per mask, the class's extent, per-point confidence"
+    summary = "soft projection with the pixel uncertainty, the nearest substantial 3D cluster per mask bounded by the mask's height, per-point confidence"
     #: the whole method, each of its parts taken out, and candidates measured and left out (``caal ablate
     #: --method robust``: what each part adds)
     presets = {

@@ -1,20 +1,30 @@
-"""The ``robust`` labeling method: soft projection, per-instance 3D reasoning, occlusion, per-point confidence.
+"""The ``robust`` labeling method: soft projection, per-instance 3D clusters, occlusion, per-point confidence.
 
 The paper's method gives a point the instance whose mask holds its projected pixel and then keeps the points
 near the cluster's median depth. On real clutter both steps fail: an object's returns scatter around its
 mask (angular noise, calibration error, wheels and far sides), and the background seen through or past the
 object inside a mask often outnumbers the object, so the median is the background's. This method instead
 
-1. **soft membership**: each point's pixel is uncertain by ``σ_px = f · σ_angle`` (radar angle noise plus
-   the extrinsic's rotation uncertainty); the probability that it falls in a mask is estimated from the mask
-   at the pixel and on a ring of radius ``σ_px`` around it, so points just outside an edge are candidates;
-2. **the object is the nearest substantial depth cluster** of an instance's candidates: the mask shows the
-   nearest surface at its pixels, so points well behind that surface are the background (occlusion);
-   candidates are clustered in 3D and the nearest cluster that holds enough of the mask's support wins;
-3. **the class's extent** bounds the object: points of the cluster beyond the class's size from its centre
-   are dropped; a point claimed by two instances goes to the one it is likelier in;
-4. **confidence** per point: the probability that its label is right, from its mask membership, its place
-   in the cluster and the mask's score (a logistic model fitted on held-out development frames).
+1. **soft membership**: each point's pixel is uncertain by ``sigma_px = f * robust.angle_sigma_deg``; the
+   probability that it falls in a mask is read from the mask at the pixel and on rings of radius
+   ``sigma_px`` and ``2 sigma_px`` (:func:`soft_membership`), so points just outside an edge are candidates;
+   candidates projecting more than ``robust.below_mask_sigmas`` sigma below the mask's bottom row are
+   dropped (ground clutter, mirror images);
+2. **the object is the nearest substantial 3D cluster** of an instance's candidates: candidates are linked
+   within ``robust.cluster_eps_m``; a cluster qualifies with enough membership and when it is no farther than
+   ``robust.max_depth_factor`` times the depth at which the class's typical height fills the mask's rows;
+   the nearest cluster holding a fair share of the qualifying weight wins (the mask shows the nearest
+   surface, so points well behind it are background: occlusion);
+3. **growth**: points within ``robust.grow_radius_m`` of the cluster join it weakly wherever they project
+   (a partial mask misses parts of its object); a point claimed by several instances goes to the largest
+   membership x score;
+4. **confidence** per point (:func:`confidence_of`): the probability that its label is right, a logistic
+   model of its membership, the mask's score, its instance's size, its distance to the instance's centre, a
+   rival instance's claim and its depth, fitted on development frames that no reported figure uses.
+
+Measured and left off by default (``benchmarks/labeling_robust.py``): keeping only the class's extent about the
+cluster (``robust.use_class_extent``) and joining off-mask points only near on-mask ones
+(``robust.core_membership``).
 """
 
 from __future__ import annotations
@@ -22,8 +32,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from caal.config import LabelingConfig
@@ -63,6 +71,8 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     The pixel's uncertainty is an isotropic Gaussian of ``sigma_px`` (N,). Its mass inside a mask is read
     from the mask at the pixel and at 8 points on each of the circles of radius ``sigma_px`` and
     ``2 sigma_px``, each sample standing for its share of the Gaussian (:data:`_MASS`: 0.12, 0.58, 0.29).
+    Samples that fall outside the image are left out and the rest renormalised: the camera cannot tell
+    what lies beyond its border, so a point inside a mask that runs off the image is not penalised.
     """
     width, height = size
     prob = np.zeros((len(pixels), len(masks)))
@@ -81,12 +91,14 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     # every sample of every point in one lookup: (S, K, 2) for S samples of the K valid points
     offsets = np.vstack([np.zeros((1, 2)), _RING, 2.0 * _RING])
     weights = np.concatenate([[_MASS[0]], np.full(len(_RING), _MASS[1] / len(_RING)), np.full(len(_RING), _MASS[2] / len(_RING))])
-    samples = np.round(pixels[index][None, :, :] + offsets[:, None, :] * sigma_px[index][None, :, None]).astype(np.int64)
+    # the same rounding as project_to_image: pixel (0, 0) is the centre of the top-left pixel
+    samples = np.floor(pixels[index][None, :, :] + offsets[:, None, :] * sigma_px[index][None, :, None] + 0.5).astype(np.int64)
     samples[0] = pixels[index]
     inside = (samples[..., 0] >= 0) & (samples[..., 0] < width) & (samples[..., 1] >= 0) & (samples[..., 1] < height)
     hits = np.zeros(inside.shape + (len(masks),))
     hits[inside] = masks.lookup(samples[inside][:, 0], samples[inside][:, 1])
-    prob[index] = np.einsum("s,skm->km", weights, hits)
+    seen = np.einsum("s,sk->k", weights, inside.astype(float))  # > 0: the centre sample of a valid point is inside
+    prob[index] = np.einsum("s,skm->km", weights, hits) / seen[:, None]
     return prob
 
 
@@ -99,12 +111,24 @@ def _group_medians(values: np.ndarray, groups: np.ndarray, count: int) -> np.nda
 
 
 def _components(points: np.ndarray, eps_m: float) -> np.ndarray:
-    """Connected components (K,) of points (K, 3) linked within ``eps_m`` (single linkage)."""
-    if len(points) == 1:
-        return np.zeros(1, dtype=np.int64)
+    """Connected components (K,) of points (K, D) linked within ``eps_m`` (single linkage), numbered in the
+    order of their first point (as scipy's ``connected_components``; min-label propagation with pointer
+    jumping, ~10x faster than building a sparse graph for the few dozen points of a mask)."""
+    if len(points) == 1 or np.linalg.norm(np.ptp(points, axis=0)) <= eps_m:
+        return np.zeros(len(points), dtype=np.int64)  # all within reach of each other: one component
     pairs = cKDTree(points).query_pairs(eps_m, output_type="ndarray")
-    graph = coo_matrix((np.ones(len(pairs)), (pairs[:, 0], pairs[:, 1])), shape=(len(points), len(points)))
-    return connected_components(graph, directed=False)[1]
+    labels = np.arange(len(points))
+    if len(pairs) == 0:
+        return labels
+    while True:
+        low = np.minimum(labels[pairs[:, 0]], labels[pairs[:, 1]])
+        new = labels.copy()
+        np.minimum.at(new, pairs[:, 0], low)
+        np.minimum.at(new, pairs[:, 1], low)
+        new = new[new]
+        if np.array_equal(new, labels):
+            return np.unique(labels, return_inverse=True)[1]
+        labels = new
 
 
 def _farthest_depths(rows: np.ndarray, classes: list[str], focal_y_px: float, factor: float) -> np.ndarray:
@@ -155,13 +179,15 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
     prob = soft_membership(masks, pixels, valid, sigma_px, (width, height), boxes)
     points_cam = transform_points(frame.rig.T_cam_radar, xyz)
     classes = [canonical_class(label) for label in masks.labels]
-    # per instance: which candidates are the object, and how likely each is in it
+    # per instance: which candidates are the object, and how likely each is in it (prob x score; a mask of
+    # score 0 still labels, as in the paper's method, but loses every contested point)
+    score = np.maximum(masks.scores, 1e-6)
     claim = np.zeros((count, len(masks)))
     distance = np.zeros((count, len(masks)))  # horizontal distance to the instance's centre / its extent
     rows = boxes[:, [1, 3]]  # first and last row of each mask
     farthest = _farthest_depths(rows, classes, float(frame.rig.camera.camera_matrix[1, 1]), settings.max_depth_factor)
     for j in range(len(masks)):
-        candidates = np.flatnonzero(prob[:, j] >= settings.min_membership)
+        candidates = np.flatnonzero(valid & (prob[:, j] > 0) & (prob[:, j] >= settings.min_membership))
         if settings.below_mask_sigmas > 0 and rows[j, 1] >= 0:
             # returns that project clearly below the mask's bottom edge are ground clutter or mirror images
             candidates = candidates[pixels[candidates, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px[candidates]]
@@ -195,15 +221,18 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         if settings.use_class_extent:
             inside = (horizontal <= extent) & (np.abs(points_cam[members, 1] - centre[1]) <= tall)
             members, horizontal = members[inside], horizontal[inside]
-        claim[members, j] = prob[members, j] * masks.scores[j]
+        claim[members, j] = prob[members, j] * score[j]
         distance[members, j] = horizontal / extent
         if settings.grow_radius_m > 0 and len(members):
             # an object's returns off a partial mask: points near its cluster in 3D, not below the mask, join weakly
-            others = np.flatnonzero(valid & (claim[:, j] == 0) & (pixels[:, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px))
+            low, high = points_cam[members].min(axis=0) - settings.grow_radius_m, points_cam[members].max(axis=0) + settings.grow_radius_m
+            near = np.all((points_cam >= low) & (points_cam <= high), axis=1)  # a cheap box first, then the exact distance
+            above = pixels[:, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px if settings.below_mask_sigmas > 0 else True
+            others = np.flatnonzero(near & valid & (claim[:, j] == 0) & above)
             if len(others):
                 gap, _ = cKDTree(points_cam[members]).query(points_cam[others], distance_upper_bound=settings.grow_radius_m)
                 grown = others[np.isfinite(gap)]
-                claim[grown, j] = settings.grow_weight * masks.scores[j]
+                claim[grown, j] = settings.grow_weight * score[j]
                 distance[grown, j] = np.hypot(points_cam[grown, 0] - centre[0], points_cam[grown, 2] - centre[2]) / extent
     rank = np.arange(count)
     if len(masks):
@@ -239,8 +268,8 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
 #: logistic confidence models (intercept, then one weight per FEATURES entry) for labeled and unlabeled points
 #: in the image, and the share of points outside the image that are background; fitted by
 #: ``benchmarks/labeling_robust.py --fit-confidence`` on the tuning frames (FITTED_ON)
-CONFIDENCE_LABELED = np.array([-0.1044, 1.1887, 0.5703, 0.3051, -0.3813, -1.6038, -0.2834])  # 5676 points, 74.5 % right
-CONFIDENCE_UNLABELED = np.array([-3.2061, -0.9754, -0.5570, 0.0000, 3.1941, -0.7149, 1.3577])  # 47876 points, 97.0 % right
+CONFIDENCE_LABELED = np.array([-0.0966, 1.1502, 0.5488, 0.3081, -0.4319, -1.6050, -0.2689])  # 5655 points, 74.7 % right
+CONFIDENCE_UNLABELED = np.array([-3.2011, -0.9411, -0.5585, 0.0000, 3.1892, -0.7186, 1.3573])  # 47897 points, 97.0 % right
 CONFIDENCE_OUT_OF_IMAGE = 0.9793  # 30164 points outside the image
 FITTED_ON = "the even-numbered astyx_extra frames (24), GrabCut silhouettes and perturbed masks, truth = inside a box + 0.25 m"
 
