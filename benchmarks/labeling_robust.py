@@ -115,8 +115,11 @@ def score(items, kind: str, method: str, preset: str | None, truth_of) -> tuple[
 def comparison_table(items, kind: str, truth_of) -> str:
     rows = ["| method | PA (%) | mIoU (%) | instance precision (%) | instance recall (%) | ms / frame |", "|---|---|---|---|---|---|"]
     timings = {}
-    for title, method, preset in (("paper A0", "paper", "A0"), ("paper full", "paper", "full"), ("robust", "robust", None)):
-        summary, ms = score(items, kind, method, preset, truth_of)
+    paper = {preset: score(items, kind, "paper", preset, truth_of) for preset in LABELING_METHODS.get("paper").presets}
+    best = max((p for p in paper if p not in ("A0", "full")), key=lambda p: paper[p][0]["mIoU"])
+    for title, method, preset in (("paper A0", "paper", "A0"), ("paper full", "paper", "full"), (f"paper {best} (best other row)", "paper", best),
+                                  ("robust", "robust", None)):
+        summary, ms = paper[preset] if method == "paper" else score(items, kind, method, preset, truth_of)
         timings[title] = ms
         rows.append(f"| {title} | {100 * summary['PA']:.1f} | {100 * summary['mIoU']:.1f} | {100 * summary['precision']:.1f} | "
                     f"{100 * summary['recall']:.1f} | {ms:.2f} |")
