@@ -27,6 +27,7 @@ from caal.geometry import make_transform, rvec_to_matrix
 from caal.io.masks import InstanceMasks, encode_masks_json, rle_string_to_counts
 from caal.labeling.batch import label_dataset
 from caal.labeling.classes import ClassMap
+from caal.labeling.methods import LABELING_METHODS
 from caal.labeling.pipeline import label_frame
 from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
 from caal.model import CameraModel, LabelingFrame, RadarScan, RigCalibration
@@ -153,6 +154,9 @@ def main() -> int:
     ours_s, labels = best_of(lambda: label_frame(frame, instance_masks(entries), config, ClassMap()), args.repeats)
     lookup_s, _ = best_of(lambda: instance_masks(entries), args.repeats)
     decode_s, _ = best_of(lambda: [mask_utils.decode({"size": e["segmentation"]["size"], "counts": e["segmentation"]["counts"].encode()}) for e in entries], args.repeats)
+    robust = LABELING_METHODS.get("robust")()
+    robust_config = robust.config()
+    robust_s, _ = best_of(lambda: robust.label(frame, instance_masks(entries), robust_config, ClassMap()), args.repeats)
     reference_s, reference = best_of(lambda: reference_label(frame, entries, config), max(1, args.repeats // 2))
     same = np.array_equal(labels.instance_index, reference)
     print(f"one frame: {frame.num_points} points, {len(entries)} masks at 1920x1080, full preset; best of {args.repeats}")
@@ -161,6 +165,7 @@ def main() -> int:
     print(f"| literal reference (decode all masks, loops over points and masks) | {1000 * reference_s:.1f} |")
     print(f"| caal label_frame (RLE lookup at N pixels, vectorised) | {1000 * ours_s:.2f} |")
     print(f"| ... of which parsing the 20 RLE strings | {1000 * lookup_s:.2f} |")
+    print(f"| caal robust method (soft membership: 17 lookups per point, 3D clusters, confidence) | {1000 * robust_s:.2f} |")
     print(f"| (decoding the 20 masks with pycocotools alone) | {1000 * decode_s:.1f} |")
     print(f"ratio reference / caal: {reference_s / ours_s:.0f}x; identical labels: {same}")
 
@@ -170,15 +175,17 @@ def main() -> int:
         simulate_labeling_dataset(data, seed=1, spec=LabelingSceneSpec(num_frames=args.frames), progress=False)
         sim_s = time.perf_counter() - start
         print()
-        print(f"whole dataset: {args.frames} simulated frames (simulated in {sim_s:.0f} s), caal label --preset full")
-        print("| workers | seconds | frames/s |")
-        print("|---|---|---|")
-        for workers in sorted({1, args.workers}):
-            start = time.perf_counter()
-            report = label_dataset(open_source(data, "vod"), data / "masks", Path(tmp) / f"out{workers}", config, workers, progress=False)
-            elapsed = time.perf_counter() - start
-            assert not report.failed, report.failed
-            print(f"| {workers} | {elapsed:.1f} | {len(report.done) / elapsed:.0f} |")
+        print(f"whole dataset: {args.frames} simulated frames (simulated in {sim_s:.0f} s), caal label")
+        print("| method | workers | seconds | frames/s |")
+        print("|---|---|---|---|")
+        for method, method_config in (("paper", config), ("robust", robust_config)):
+            for workers in sorted({1, args.workers}):
+                start = time.perf_counter()
+                report = label_dataset(open_source(data, "vod"), data / "masks", Path(tmp) / f"{method}{workers}", method_config, workers,
+                                       progress=False, method=method)
+                elapsed = time.perf_counter() - start
+                assert not report.failed, report.failed
+                print(f"| {method}{' (full)' if method == 'paper' else ''} | {workers} | {elapsed:.1f} | {len(report.done) / elapsed:.0f} |")
     return 0
 
 

@@ -110,3 +110,19 @@ def test_bounding_boxes_match_the_decoded_masks():
                 rows, columns = np.flatnonzero(covered.any(axis=1)), np.flatnonzero(covered.any(axis=0))
                 want = (columns[0], rows[0], columns[-1], rows[-1]) if len(rows) else (-1, -1, -1, -1)
                 assert tuple(boxes[j]) == want
+
+
+def test_lookup_one_agrees_with_lookup():
+    from caal.io.masks import InstanceMasks, encode_masks_json, masks_from_entries
+
+    rng = np.random.default_rng(2)
+    masks = [(rng.random((40, 60)) < 0.3).astype(np.uint8) for _ in range(3)]
+    id_map = np.zeros((40, 60), np.int32)
+    for j, mask in enumerate(masks):
+        id_map[(mask > 0) & (id_map == 0)] = j + 1
+    u, v = rng.integers(0, 60, 500), rng.integers(0, 40, 500)
+    for instances in (masks_from_entries(encode_masks_json(masks, [1, 2, 3], ["car"] * 3, [1.0] * 3)),
+                      InstanceMasks(np.array([1, 2, 3]), ["car"] * 3, np.ones(3), (40, 60), [], id_map)):
+        every = instances.lookup(u, v)
+        for j in range(3):
+            np.testing.assert_array_equal(instances.lookup_one(j, u, v), every[:, j])

@@ -90,6 +90,14 @@ class InstanceMasks:
             member[:, j] = (np.searchsorted(ends, index, side="right") & 1) == 1
         return member
 
+    def lookup_one(self, j: int, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
+        """Membership (N,) bool of integer pixels in instance ``j`` alone (all inside the image)."""
+        u_px = np.asarray(u_px, dtype=np.int64)
+        v_px = np.asarray(v_px, dtype=np.int64)
+        if self.id_map is not None:
+            return self.id_map[v_px, u_px] == self.ids[j]
+        return (np.searchsorted(self.run_ends[j], u_px * self.size[0] + v_px, side="right") & 1) == 1
+
     def bounding_boxes(self) -> np.ndarray:
         """(M, 4) int: each instance's first and last column and row, ``[u0, v0, u1, v1]`` (-1s for an empty mask)."""
         boxes = np.full((len(self.ids), 4), -1, dtype=np.int64)

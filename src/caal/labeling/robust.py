@@ -80,10 +80,9 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
         return prob
     # only points whose samples can reach a mask's bounding box need looking up
     boxes = masks.bounding_boxes() if boxes is None else boxes
-    boxes = boxes[boxes[:, 0] >= 0]
     reach = 2.0 * sigma_px + 1.0
     near = np.zeros(len(pixels), dtype=bool)
-    for u0, v0, u1, v1 in boxes:
+    for u0, v0, u1, v1 in boxes[boxes[:, 0] >= 0]:
         near |= (pixels[:, 0] >= u0 - reach) & (pixels[:, 0] <= u1 + reach) & (pixels[:, 1] >= v0 - reach) & (pixels[:, 1] <= v1 + reach)
     index = np.flatnonzero(valid & near)
     if len(index) == 0:
@@ -95,10 +94,19 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     samples = np.floor(pixels[index][None, :, :] + offsets[:, None, :] * sigma_px[index][None, :, None] + 0.5).astype(np.int64)
     samples[0] = pixels[index]
     inside = (samples[..., 0] >= 0) & (samples[..., 0] < width) & (samples[..., 1] >= 0) & (samples[..., 1] < height)
-    hits = np.zeros(inside.shape + (len(masks),))
-    hits[inside] = masks.lookup(samples[inside][:, 0], samples[inside][:, 1])
     seen = np.einsum("s,sk->k", weights, inside.astype(float))  # > 0: the centre sample of a valid point is inside
-    prob[index] = np.einsum("s,skm->km", weights, hits) / seen[:, None]
+    sample_weight = np.broadcast_to(weights[:, None], inside.shape)
+    point_of = np.broadcast_to(np.arange(len(index))[None, :], inside.shape)
+    u, v = samples[..., 0], samples[..., 1]
+    for j, (u0, v0, u1, v1) in enumerate(boxes):
+        if u0 < 0:
+            continue
+        # only the samples inside the mask's bounding box can hit it
+        near_box = inside & (u >= u0) & (u <= u1) & (v >= v0) & (v <= v1)
+        if near_box.any():
+            hit = masks.lookup_one(j, u[near_box], v[near_box])
+            prob[index, j] = np.bincount(point_of[near_box][hit], weights=sample_weight[near_box][hit], minlength=len(index))
+    prob[index] /= seen[:, None]
     return prob
 
 
