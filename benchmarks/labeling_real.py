@@ -1,4 +1,5 @@
-"""Table IV on the real frames in ../shared/data (View-of-Delft, Astyx, aiMotive), with masks from their 3D boxes.
+"""Table IV on the real frames in ../shared/data (View-of-Delft, Astyx, aiMotive), with masks from their 3D boxes,
+and the robust method on the same masks (benchmarks/labeling_robust.py uses silhouette masks instead).
 
 The data sets ship no instance masks, so each frame's masks are the convex hulls of its projected
 ground-truth boxes, filled far-to-near (occlusion), score 1. Truth: radar points inside a box grown by
@@ -53,11 +54,14 @@ def main() -> int:
                 boxed += int(truth.sum())
                 boxed_in_image += int((truth & valid).sum())
             results, report = ablate(source, masks_dir, None, None, None, args.margin, 1, False)
+            robust, _ = ablate(source, masks_dir, None, None, ["default"], args.margin, 1, False, "robust")
         shown = ", ".join(ids) if len(ids) <= 12 else f"{', '.join(ids[:3])}, ..., {ids[-1]}"
         print(f"## {name} ({fmt}): {len(ids)} frames ({shown}); masks = projected 3D-box hulls; truth = inside a box + {args.margin} m")
         print(f"points {points}, in the image {in_image} ({100 * in_image / points:.0f} %), inside a box {boxed}, "
               f"inside a box and in the image {boxed_in_image} ({100 * boxed_in_image / max(in_image, 1):.0f} % of in-image points)")
         print(ablation_table(results))
+        r = robust["default"]
+        print(f"| robust (caal label's default) | {100 * r['PA']:.2f} | {100 * r['mIoU']:.2f} | {100 * r['precision']:.2f} | {100 * r['recall']:.2f} |")
         if report.failed:
             print("failed:", report.failed)
         print()
