@@ -185,3 +185,14 @@ def test_sigma_settings_are_checked():
         robust.config(set_options=["robust.min_sigma_px=50", "robust.max_sigma_px=10"])
     with pytest.raises(CaalError, match="robust.min_membership"):
         robust.config(set_options=["robust.min_membership=0"])
+
+
+def test_pixel_sigma_adds_the_extrinsics_rotation_uncertainty():
+    from caal.labeling.robust import pixel_sigma
+
+    settings = LABELING_METHODS.get("robust")().config().robust
+    camera = CameraModel(np.array([[1000.0, 0, 1000], [0, 1000.0, 500], [0, 0, 1]]), np.zeros(5), 2000, 1000)
+    alone = pixel_sigma(RigCalibration(camera, np.eye(4)), settings)
+    assert alone == pytest.approx(1000 * np.radians(settings.angle_sigma_deg))
+    covariance = np.diag([np.radians(0.8) ** 2, np.radians(0.8) ** 2, 1.0, 1e-4, 1e-4, 1e-4])  # z rotation: no effect
+    assert pixel_sigma(RigCalibration(camera, np.eye(4), covariance), settings) == pytest.approx(1000 * np.radians(np.hypot(settings.angle_sigma_deg, 0.8)))

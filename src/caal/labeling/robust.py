@@ -110,6 +110,20 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     return prob
 
 
+def pixel_sigma(rig, settings) -> float:
+    """A point's pixel uncertainty (px, 1 sigma): the focal length times the radar's angle noise
+    (``angle_sigma_deg``) and, when the calibration states it (``caal calibrate --method ml``), the extrinsic's
+    rotation uncertainty about the camera's x and y axes, added in quadrature; clipped to [min, max]_sigma_px.
+    (A rotation about the optical axis moves a point in proportion to its distance from the image centre; it is
+    left out: the calibration's is typically under 0.1 deg, a pixel or two at the image's edge, small beside the
+    angle noise.)"""
+    focal = float(np.mean(np.diag(rig.camera.camera_matrix)[:2]))
+    variance = np.radians(settings.angle_sigma_deg) ** 2
+    if rig.covariance is not None:
+        variance += 0.5 * (rig.covariance[0, 0] + rig.covariance[1, 1])  # rad^2: tilts that move a point across the image
+    return float(np.clip(focal * np.sqrt(variance), settings.min_sigma_px, settings.max_sigma_px))
+
+
 def _group_medians(values: np.ndarray, groups: np.ndarray, count: int) -> np.ndarray:
     """(count,) median of ``values`` within each group id 0..count-1 (the lower middle for even sizes)."""
     order = np.lexsort((values, groups))
@@ -181,8 +195,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
     count = scan.num_points
     xyz = scan.xyz_radar_m
     pixels, depth, valid = project_to_image(xyz, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
-    focal = float(np.mean(np.diag(frame.rig.camera.camera_matrix)[:2]))
-    sigma_px = np.clip(np.full(count, focal * np.radians(settings.angle_sigma_deg)), settings.min_sigma_px, settings.max_sigma_px)
+    sigma_px = np.full(count, pixel_sigma(frame.rig, settings))
     boxes = masks.bounding_boxes()
     prob = soft_membership(masks, pixels, valid, sigma_px, (width, height), boxes)
     points_cam = transform_points(frame.rig.T_cam_radar, xyz)
