@@ -208,7 +208,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
     rows = boxes[:, [1, 3]]  # first and last row of each mask
     farthest = _farthest_depths(rows, classes, float(frame.rig.camera.camera_matrix[1, 1]), settings.max_depth_factor)
     for j in range(len(masks)):
-        candidates = np.flatnonzero(valid & (prob[:, j] > 0) & (prob[:, j] >= settings.min_membership))
+        candidates = np.flatnonzero(valid & (prob[:, j] >= settings.min_membership))  # min_membership > 0 (config rule)
         if settings.below_mask_sigmas > 0 and rows[j, 1] >= 0:
             # returns that project clearly below the mask's bottom edge are ground clutter or mirror images
             candidates = candidates[pixels[candidates, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px[candidates]]
@@ -247,9 +247,9 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         if settings.grow_radius_m > 0 and len(members):
             # an object's returns off a partial mask: points near its cluster in 3D, not below the mask, join weakly
             low, high = points_cam[members].min(axis=0) - settings.grow_radius_m, points_cam[members].max(axis=0) + settings.grow_radius_m
-            near = np.all((points_cam >= low) & (points_cam <= high), axis=1)  # a cheap box first, then the exact distance
+            in_reach = np.all((points_cam >= low) & (points_cam <= high), axis=1)  # a cheap box first, then the exact distance
             above = pixels[:, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px if settings.below_mask_sigmas > 0 else True
-            others = np.flatnonzero(near & valid & (claim[:, j] == 0) & above)
+            others = np.flatnonzero(in_reach & valid & (claim[:, j] == 0) & above)
             if len(others):
                 gap, _ = cKDTree(points_cam[members]).query(points_cam[others], distance_upper_bound=settings.grow_radius_m)
                 grown = others[np.isfinite(gap)]
