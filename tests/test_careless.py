@@ -47,7 +47,25 @@ def test_label_out_into_the_masks_is_refused_and_the_masks_are_kept(dataset, tmp
     before = snapshot(masks)
     one_line(capsys, main(["label", str(dataset), "--masks", str(masks), "--out", str(masks)]), "--out is the input", "never writes into an input")
     one_line(capsys, main(["label", str(dataset), "--masks", str(masks), "--out", str(dataset / "labels")]), "--out lies inside the input")
-    assert snapshot(masks) == before and not (dataset / "labels").exists()
+    one_line(capsys, main(["label", str(dataset), "--masks", str(masks), "--out", str(tmp_path)]), "--out contains the input")
+    assert snapshot(masks) == before and not (dataset / "labels").exists() and not list(tmp_path.glob("*.label"))
+
+
+def test_a_batch_where_every_frame_fails_leaves_no_folder(dataset, tmp_path, capsys):
+    (tmp_path / "no_masks").mkdir()
+    code = main(["label", str(dataset), "--masks", str(tmp_path / "no_masks"), "--out", str(tmp_path / "out"), "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "every frame failed (40, reasons above): nothing was labeled" in err and "masks file not found" in err
+    assert not (tmp_path / "out").exists()
+
+
+def test_resume_does_not_depend_on_how_paths_are_spelled(dataset, tmp_path, capsys, monkeypatch):
+    assert main(["label", str(dataset), "--masks", str(dataset / "masks"), "--out", str(tmp_path / "l"), "--quiet"]) == 0
+    capsys.readouterr()
+    monkeypatch.chdir(dataset.parent)
+    relative = os.path.relpath(tmp_path / "l", dataset.parent)
+    assert main(["label", dataset.name, "--masks", f"{dataset.name}/masks", "--out", relative, "--quiet"]) == 0
+    assert "resumed: 40 of 40 frames already done" in capsys.readouterr().out
 
 
 @pytest.mark.parametrize("out, needle", [("file", "exists and is a file"), ("file/sub", "is a file"), ("/proc/caal_test", "cannot create the folder")])

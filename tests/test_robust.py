@@ -117,8 +117,9 @@ def test_label_writes_confidence_and_picks_the_method_of_a_preset(tmp_path, caps
     assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "robust"), "--method", "paper", "--quiet"]) == 0
     assert not list((tmp_path / "robust").glob("*.conf")) and len(list((tmp_path / "robust").glob("*.label"))) == 4
     capsys.readouterr()
-    assert main(["evaluate", str(data), "--pred", str(tmp_path / "robust"), "--truth", str(data / "truth"), "--reliability", str(tmp_path / "r.png")]) == 2
-    assert "not every frame has a .conf file" in capsys.readouterr().err and not (tmp_path / "r.png").exists()
+    assert main(["evaluate", str(data), "--pred", str(tmp_path / "robust"), "--truth", str(data / "truth"), "--masks", str(data / "masks"),
+                 "--reliability", str(tmp_path / "r.png")]) == 2
+    assert "the scored frames have no .conf files" in capsys.readouterr().err and not (tmp_path / "r.png").exists()
     assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "x"), "--method", "robust", "--preset", "full"]) == 2
     assert "method robust has no preset 'full'" in capsys.readouterr().err
 
@@ -196,3 +197,26 @@ def test_pixel_sigma_adds_the_extrinsics_rotation_uncertainty():
     assert alone == pytest.approx(1000 * np.radians(settings.angle_sigma_deg))
     covariance = np.diag([np.radians(0.8) ** 2, np.radians(0.8) ** 2, 1.0, 1e-4, 1e-4, 1e-4])  # z rotation: no effect
     assert pixel_sigma(RigCalibration(camera, np.eye(4), covariance), settings) == pytest.approx(1000 * np.radians(np.hypot(settings.angle_sigma_deg, 0.8)))
+
+
+def test_a_bad_conf_file_fails_its_frame_before_it_is_scored(tmp_path, capsys):
+    from caal.cli import main
+    from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+
+    data = tmp_path / "d"
+    simulate_labeling_dataset(data, seed=5, spec=LabelingSceneSpec(num_frames=6), progress=False)
+    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "l"), "--quiet"]) == 0
+    evaluate = ["evaluate", str(data), "--pred", str(tmp_path / "l"), "--truth", str(data / "truth"), "--masks", str(data / "masks")]
+    capsys.readouterr()
+    main(evaluate)
+    whole = [line for line in capsys.readouterr().out.splitlines() if line.startswith("PA ")][0]
+    conf = sorted((tmp_path / "l").glob("*.conf"))[0]
+    conf.write_bytes(conf.read_bytes()[:-4])  # one value short
+    assert main(evaluate) == 2
+    out, err = capsys.readouterr()
+    assert "1 of 6 frames failed" in err and "confidences for" in err
+    short = [line for line in out.splitlines() if line.startswith("PA ")][0]
+    assert short != whole  # the failed frame's labels are not in the scores
+    conf.unlink()
+    assert main(evaluate) == 0
+    assert "1 of 6 scored frames have no .conf file" in capsys.readouterr().out

@@ -43,10 +43,10 @@ def workers_arg(text: str) -> int:
     return value
 
 
-def _add_config_options(parser: argparse.ArgumentParser, sections: str) -> None:
+def _add_config_options(parser: argparse.ArgumentParser, sections: str, example: str = "radar.rcs_min_dbsm=12") -> None:
     parser.add_argument("--config", metavar="YAML", help=f"YAML file overriding the defaults (sections: {sections})")
     parser.add_argument(
-        "--set", metavar="SECTION.KEY=VALUE", action="append", default=[], help="override one setting, e.g. --set radar.rcs_min_dbsm=12 (repeatable)"
+        "--set", metavar="SECTION.KEY=VALUE", action="append", default=[], help=f"override one setting, e.g. --set {example} (repeatable)"
     )
 
 
@@ -370,6 +370,10 @@ def cmd_label(args) -> int:
             report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map, args.force)
         finally:
             _print_skipped(source)
+        if report.failed and not report.done and not report.resumed:
+            for frame_id, reason in sorted(report.failed.items()):
+                print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
+            raise CaalError(f"every frame failed ({len(report.failed)}, reasons above): nothing was labeled", args.out)  # no folder left behind
     elapsed = time.perf_counter() - start
     preset = f", preset {args.preset or method.default_preset}" if method.presets else ""
     if report.resumed:
@@ -411,11 +415,17 @@ def cmd_evaluate(args) -> int:
         scores, report = evaluate_labels(args.pred, source, args.truth, args.box_margin_m, args.masks)
     finally:
         _print_skipped(source)
+    if not report.done:
+        for frame_id, reason in sorted(report.failed.items()):
+            print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
+        raise CaalError(f"no frame could be scored ({len(report.failed)} failed, reasons above)", args.pred)
     truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
     print(f"{len(report.done)} frames, truth: {truth}")
     _print_scores(scores)
+    if scores.get("without_confidence"):
+        print(f"{scores['without_confidence']} of {len(report.done)} scored frames have no .conf file: no confidence figures")
     if args.reliability and "ece" not in scores:
-        raise CaalError("no reliability diagram: not every frame has a .conf file (label with --method robust)", args.pred)
+        raise CaalError("no reliability diagram: the scored frames have no .conf files (label with --method robust)", args.pred)
     if "ece" in scores:
         print(f"confidence (.conf): expected calibration error {100 * scores['ece']:.2f} %; {scores['confident_points']} points at >= 0.9, "
               f"{100 * scores['confident_right']:.1f} % of them right")
@@ -509,7 +519,7 @@ def cmd_segment(args) -> int:
     return 2 if source is not None and source.skipped else code
 
 
-def _add_labeling_options(parser: argparse.ArgumentParser, masks: bool = True, method_default: str | None = "paper") -> None:
+def _add_labeling_options(parser: argparse.ArgumentParser, masks: bool = True, method_default: str | None = "paper", method: bool = True) -> None:
     from caal.labeling.methods import LABELING_METHODS
 
     _add_source_options(parser, "labeling")
@@ -518,8 +528,9 @@ def _add_labeling_options(parser: argparse.ArgumentParser, masks: bool = True, m
     parser.add_argument("--calibration", metavar="CALIB", help="rig calibration folder (extrinsics.yaml [+ camera.yaml]) written by caal calibrate; "
                         "required for recordings and bags, replaces a data set's own calibration")
     parser.add_argument("--boxes", help="folder of KITTI label_2 boxes when it is not beside the dataset (View-of-Delft)")
-    default_text = f"default {method_default}" if method_default else f"default {DEFAULT_LABELING_METHOD}, or paper for its --preset A0-A5/full"
-    parser.add_argument("--method", default=method_default, choices=LABELING_METHODS.choices(), help=f"labeling method ({default_text})")
+    if method:
+        default_text = f"default {method_default}" if method_default else f"default {DEFAULT_LABELING_METHOD}, or paper for its --preset A0-A5/full"
+        parser.add_argument("--method", default=method_default, choices=LABELING_METHODS.choices(), help=f"labeling method ({default_text})")
 
 
 def _add_sim_options(parser: argparse.ArgumentParser) -> None:
@@ -591,12 +602,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
     p.add_argument("--force", action="store_true", help="recompute frames a previous run finished (default: resume, skipping them)")
     p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (the cores this process may use; default 1)")
-    _add_config_options(p, "filter, completion, robust")
+    _add_config_options(p, "filter, completion, robust", "robust.angle_sigma_deg=0.8")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_label)
 
     p = sub.add_parser("evaluate", help="PA, mIoU, precision and recall of written labels")
-    _add_labeling_options(p, masks=False)
+    _add_labeling_options(p, masks=False, method=False)
     p.add_argument("--pred", required=True, help="folder of .label files written by caal label")
     p.add_argument("--masks", help="masks folder: gives the image size for frames without an image")
     p.add_argument("--truth", help="folder of per-point truth .label files (simulated data); default: the dataset's 3D boxes")
@@ -611,7 +622,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="folder for the table (ablation.md) and each frame's scores, so that a rerun resumes")
     p.add_argument("--force", action="store_true", help="with --out: recompute frames a previous run scored")
     p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (the cores this process may use; default 1)")
-    _add_config_options(p, "filter, completion, robust")
+    _add_config_options(p, "filter, completion, robust", "robust.angle_sigma_deg=0.8")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_ablate)
 

@@ -27,7 +27,7 @@ def file_signature(path: str | os.PathLike) -> str:
     try:
         stat = path.stat()
     except OSError:
-        return f"{path}:missing"
+        return f"{path.resolve()}:missing"  # resolved as the present ones are: a rerun may spell the path differently
     return f"{path.resolve()}:{stat.st_size}:{stat.st_mtime_ns}"
 
 

@@ -1,8 +1,8 @@
 """Output folders and files, checked before any work: never a file, never unwritable, never an input.
 
 A command that writes a folder calls :func:`output_folder` first: it refuses a path that is a file, that
-cannot be created or written, or that is an input or lies inside one, and removes the folder again when the
-command fails before writing anything into it.
+cannot be created or written, or that is an input, lies inside one or contains one, and removes the folder
+again when the command fails before writing anything into it.
 """
 
 from __future__ import annotations
@@ -15,15 +15,19 @@ from pathlib import Path
 from caal.errors import CaalError
 
 
-def _overlap(out: Path, inputs) -> Path | None:
-    """The first input that ``out`` is, or lies inside of (resolved paths), or None."""
+def _overlap(out: Path, inputs) -> tuple[Path, str] | None:
+    """The first input that ``out`` is, lies inside of or contains (resolved paths), and which; or None."""
     target = out.resolve()
     for candidate in inputs:
         if candidate is None:
             continue
         source = Path(candidate).resolve()
-        if target == source or source in target.parents:
-            return Path(candidate)
+        if target == source:
+            return Path(candidate), "is"
+        if source in target.parents:
+            return Path(candidate), "lies inside"
+        if target in source.parents:
+            return Path(candidate), "contains"
     return None
 
 
@@ -36,9 +40,9 @@ def check_output_path(out: str | os.PathLike, inputs=(), flag: str = "--out", fo
         Naming the output and the reason.
     """
     out = Path(out)
-    inside = _overlap(out, inputs)
-    if inside is not None:
-        relation = "is" if out.resolve() == inside.resolve() else "lies inside"
+    overlap = _overlap(out, inputs)
+    if overlap is not None:
+        inside, relation = overlap
         raise CaalError(f"{flag} {relation} the input {inside}: caal never writes into an input; choose a folder outside it", out)
     if folder and out.exists() and not out.is_dir():
         raise CaalError(f"{flag} exists and is a file, not a folder", out)

@@ -164,9 +164,6 @@ def label_dataset(
     frame_ids = _frame_ids(source)
     out_dir.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(out_dir)
-    classes = classes_json_text(class_map.names_by_id())
-    if not (out_dir / "classes.json").exists() or (out_dir / "classes.json").read_text(encoding="utf-8") != classes:
-        write_text_atomic(out_dir / "classes.json", classes)
     manifest = Manifest(out_dir, force)
     fingerprints = frame_fingerprints(source, frame_ids, masks_dir, settings_fingerprint(method, config, class_map))
     suffixes = (".label", ".json") + ((".conf",) if LABELING_METHODS.get(method).writes_confidence else ())
@@ -179,6 +176,9 @@ def label_dataset(
             report.done += done
             report.failed.update(failed)
             bar.update(len(done) + len(failed))
+    classes = classes_json_text(class_map.names_by_id())
+    if (report.done or report.resumed) and (not (out_dir / "classes.json").exists() or (out_dir / "classes.json").read_text(encoding="utf-8") != classes):
+        write_text_atomic(out_dir / "classes.json", classes)  # once there are labels for it to describe
     return report
 
 
@@ -320,10 +320,11 @@ def evaluate_labels(
                 raise CaalError("the image size is unknown (no image, no camera size): give --masks so the points in the image can be scored", frame.scan.source)
             else:
                 _, _, in_image = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, size)
-            scores.add(pred.astype(np.int64), truth, in_image)
             conf_path = Path(pred_dir) / f"{frame_id}.conf"
-            if conf_path.exists():
-                confidences.append(read_confidence_file(conf_path, frame.num_points)[in_image])
+            confidence = read_confidence_file(conf_path, frame.num_points)[in_image] if conf_path.exists() else None  # before scoring: a bad file fails the frame
+            scores.add(pred.astype(np.int64), truth, in_image)
+            if confidence is not None:
+                confidences.append(confidence)
                 outcomes.append(correct_points(pred.astype(np.int64)[in_image], truth[in_image]))
             else:
                 without_confidence += 1
@@ -331,6 +332,7 @@ def evaluate_labels(
         except CaalError as exc:
             report.failed[frame_id] = str(exc)
     summary = scores.summary()
+    summary["without_confidence"] = without_confidence if confidences else 0
     if confidences and not without_confidence:
         confidence, correct = np.concatenate(confidences), np.concatenate(outcomes)
         summary["reliability"], summary["ece"] = reliability(confidence, correct)
