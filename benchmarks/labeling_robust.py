@@ -193,6 +193,14 @@ def main() -> int:
             print(f"## Real frames, {kind} masks\n")
             print(comparison_table(held_out, kind, real_truth))
             print()
+        print("## Per data set (held-out frames, silhouette masks): paper full -> robust\n")
+        print("| set | frames | PA (%) | mIoU (%) | instance precision (%) | instance recall (%) |\n|---|---|---|---|---|---|")
+        for name in sets:
+            group = [item for item in held_out if item[0] == name]
+            paper_scores, robust_scores = (score(group, "silhouette", method, preset, real_truth)[0] for method, preset in (("paper", "full"), ("robust", None)))
+            cells = [f"{100 * paper_scores[key]:.1f} -> {100 * robust_scores[key]:.1f}" for key in ("PA", "mIoU", "precision", "recall")]
+            print(f"| {name} | {len(group)} | {' | '.join(cells)} |")
+        print()
         sim = simulated_frames(args.sim_frames, Path(tmp) / "sim")
         sim_truth = lambda item: item[4]  # noqa: E731
         print(f"## Simulated frames ({args.sim_frames}, seed 11, the simulator's masks and per-point truth)\n")
