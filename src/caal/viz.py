@@ -82,8 +82,9 @@ def labeling_report_png(frame, masks, labels, truth_instance=None) -> bytes:
     """PNG bytes: the frame's masks with its radar points projected, coloured by assigned instance.
 
     ``frame`` is a :class:`caal.model.LabelingFrame`, ``masks`` its :class:`InstanceMasks`,
-    ``labels`` the :class:`caal.labeling.pipeline.FrameLabels`; with ``truth_instance`` (N,) points
-    whose object/background status is wrong are ringed in red.
+    ``labels`` the :class:`caal.labeling.pipeline.FrameLabels` (the paper's stages are marked, or, for a method
+    with confidence, the points below 0.5); with ``truth_instance`` (N,) points whose object/background status
+    is wrong are ringed in red.
     """
     from caal.labeling.association import project_to_image
 
@@ -106,10 +107,15 @@ def labeling_report_png(frame, masks, labels, truth_instance=None) -> bytes:
             ys, xs = np.nonzero(masks.decode(j))
             if len(xs):
                 ax.text(xs.min(), ys.min() - 4, f"{masks.labels[j]} #{masks.ids[j]} {masks.scores[j]:.2f}", color="white", fontsize=7)
-    removed = valid & labels.removed
-    ax.scatter(pixels[removed, 0], pixels[removed, 1], s=22, marker="x", c="orange", label="removed by OTPF")
-    completed = valid & (labels.stage == 2)
-    ax.scatter(pixels[completed, 0], pixels[completed, 1], s=40, marker="+", c="cyan", label="added by ITPC")
+    if labels.confidence is None:  # the paper's stages
+        removed = valid & labels.removed
+        ax.scatter(pixels[removed, 0], pixels[removed, 1], s=22, marker="x", c="orange", label="removed by OTPF")
+        completed = valid & (labels.stage == 2)
+        ax.scatter(pixels[completed, 0], pixels[completed, 1], s=40, marker="+", c="cyan", label="added by ITPC")
+    else:
+        unsure = valid & (labels.confidence < 0.5)
+        ax.scatter(pixels[unsure, 0], pixels[unsure, 1], s=90, facecolors="none", edgecolors="yellow", linewidths=0.6, linestyle=":",
+                   label="confidence < 0.5")
     if truth_instance is not None:
         wrong = valid & ((index >= 0) != (truth_instance > 0))
         ax.scatter(pixels[wrong, 0], pixels[wrong, 1], s=60, facecolors="none", edgecolors="red", linewidths=0.8, label="object/background wrong")
@@ -117,7 +123,8 @@ def labeling_report_png(frame, masks, labels, truth_instance=None) -> bytes:
     ax.set_ylim(height, 0)
     ax.set_axis_off()
     ax.legend(loc="lower right", fontsize=8)
-    ax.set_title(f"frame {frame.frame_id}: {int(valid.sum())} radar points in view, {int((index >= 0).sum())} labeled")
+    sure = "" if labels.confidence is None else f", {int((valid & (labels.confidence >= 0.9)).sum())} with confidence >= 0.9"
+    ax.set_title(f"frame {frame.frame_id}: {int(valid.sum())} radar points in view, {int((index >= 0).sum())} labeled{sure}")
     fig.tight_layout()
     return _figure_bytes(fig)
 
