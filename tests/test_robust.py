@@ -191,12 +191,23 @@ def test_sigma_settings_are_checked():
 def test_pixel_sigma_adds_the_extrinsics_rotation_uncertainty():
     from caal.labeling.robust import pixel_sigma
 
-    settings = LABELING_METHODS.get("robust")().config().robust
-    camera = CameraModel(np.array([[1000.0, 0, 1000], [0, 1000.0, 500], [0, 0, 1]]), np.zeros(5), 2000, 1000)
-    alone = pixel_sigma(RigCalibration(camera, np.eye(4)), settings)
-    assert alone == pytest.approx(1000 * np.radians(settings.angle_sigma_deg))
-    covariance = np.diag([np.radians(0.8) ** 2, np.radians(0.8) ** 2, 1.0, 1e-4, 1e-4, 1e-4])  # z rotation: no effect
-    assert pixel_sigma(RigCalibration(camera, np.eye(4), covariance), settings) == pytest.approx(1000 * np.radians(np.hypot(settings.angle_sigma_deg, 0.8)))
+    robust = LABELING_METHODS.get("robust")()
+    settings = robust.config(set_options=["robust.azimuth_sigma_deg=0.5", "robust.elevation_sigma_deg=1.0"]).robust
+    camera = CameraModel(np.array([[1000.0, 0, 1000], [0, 800.0, 500], [0, 0, 1]]), np.zeros(5), 2000, 1000)
+    np.testing.assert_allclose(pixel_sigma(RigCalibration(camera, np.eye(4)), settings), [1000 * np.radians(0.5), 800 * np.radians(1.0)])
+    # rotation about the camera's y axis moves points along the columns, about x along the rows; about z: left out
+    covariance = np.diag([np.radians(0.3) ** 2, np.radians(0.8) ** 2, 1.0, 1e-4, 1e-4, 1e-4])
+    np.testing.assert_allclose(pixel_sigma(RigCalibration(camera, np.eye(4), covariance), settings),
+                               [1000 * np.radians(np.hypot(0.5, 0.8)), 800 * np.radians(np.hypot(1.0, 0.3))])
+
+
+def test_elevation_noise_widens_membership_along_the_rows_only():
+    masks = rectangle_masks()  # x 80..119, y 30..69
+    below, beside = np.array([[100, 75]]), np.array([[75, 50]])  # 6 px below the bottom row, 5 px left of the edge
+    valid = np.array([True])
+    rows_only = np.array([[1.0, 6.0]])
+    assert soft_membership(masks, below, valid, rows_only, (200, 100))[0, 0] > 0
+    assert soft_membership(masks, beside, valid, rows_only, (200, 100))[0, 0] == 0
 
 
 def test_a_bad_conf_file_fails_its_frame_before_it_is_scored(tmp_path, capsys):

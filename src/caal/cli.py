@@ -602,7 +602,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
     p.add_argument("--force", action="store_true", help="recompute frames a previous run finished (default: resume, skipping them)")
     p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (the cores this process may use; default 1)")
-    _add_config_options(p, "filter, completion, robust", "robust.angle_sigma_deg=0.8")
+    _add_config_options(p, "filter, completion, robust", "robust.elevation_sigma_deg=1.0")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_label)
 
@@ -622,7 +622,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="folder for the table (ablation.md) and each frame's scores, so that a rerun resumes")
     p.add_argument("--force", action="store_true", help="with --out: recompute frames a previous run scored")
     p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (the cores this process may use; default 1)")
-    _add_config_options(p, "filter, completion, robust", "robust.angle_sigma_deg=0.8")
+    _add_config_options(p, "filter, completion, robust", "robust.elevation_sigma_deg=1.0")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_ablate)
 

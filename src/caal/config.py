@@ -277,7 +277,8 @@ RULES: dict[str, tuple[str, float]] = {
     "completion.tau_affinity": ("unit", 0.0),
     "completion.sigma_velocity_min_mps": ("gt", 0.0),
     "completion.sigma_rcs_min_dbsm": ("gt", 0.0),
-    "robust.angle_sigma_deg": ("gt", 0.0),
+    "robust.azimuth_sigma_deg": ("gt", 0.0),
+    "robust.elevation_sigma_deg": ("gt", 0.0),
     "robust.min_sigma_px": ("ge", 0.0),
     "robust.max_sigma_px": ("gt", 0.0),
     "robust.min_membership": ("scale", 0.0),
@@ -391,8 +392,10 @@ class PointCompletionConfig:
 class RobustLabelingConfig:
     """The ``robust`` labeling method (:mod:`caal.labeling.robust`); tuned on development frames."""
 
-    #: radar angle noise plus extrinsic rotation uncertainty, 1 sigma, deg: a point's pixel uncertainty
-    angle_sigma_deg: float = 0.6
+    #: the radar's azimuth and elevation noise, 1 sigma, deg: a point's pixel uncertainty along the image's columns
+    #: and rows (the calibration's rotation uncertainty is added when extrinsics.yaml states it)
+    azimuth_sigma_deg: float = 0.6
+    elevation_sigma_deg: float = 0.6
     min_sigma_px: float = 2.0
     max_sigma_px: float = 40.0
     #: a point is an instance's candidate at this soft membership

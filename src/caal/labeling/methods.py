@@ -62,7 +62,7 @@ class RobustLabeling(LabelingMethod):
     #: --method robust``: what each part adds)
     presets = {
         "default": {},
-        "no-soft": {"robust": {"angle_sigma_deg": 1e-9, "min_sigma_px": 0.0}},
+        "no-soft": {"robust": {"azimuth_sigma_deg": 1e-9, "elevation_sigma_deg": 1e-9, "min_sigma_px": 0.0}},
         "no-3d": {"robust": {"cluster_eps_m": 1000.0}},
         "largest": {"robust": {"support_fraction": 1.0}},
         "no-size": {"robust": {"max_depth_factor": 0.0}},

@@ -5,9 +5,10 @@ near the cluster's median depth. On real clutter both steps fail: an object's re
 mask (angular noise, calibration error, wheels and far sides), and the background seen through or past the
 object inside a mask often outnumbers the object, so the median is the background's. This method instead
 
-1. **soft membership**: each point's pixel is uncertain by ``sigma_px = f * robust.angle_sigma_deg``; the
-   probability that it falls in a mask is read from the mask at the pixel and on rings of radius
-   ``sigma_px`` and ``2 sigma_px`` (:func:`soft_membership`), so points just outside an edge are candidates;
+1. **soft membership**: each point's pixel is uncertain by ``f * robust.azimuth_sigma_deg`` along the columns
+   and ``f * robust.elevation_sigma_deg`` along the rows (:func:`pixel_sigma`); the probability that it falls
+   in a mask is read from the mask at the pixel and on the 1- and 2-sigma ellipses around it
+   (:func:`soft_membership`), so points just outside an edge are candidates;
    candidates projecting more than ``robust.below_mask_sigmas`` sigma below the mask's bottom row are
    dropped (ground clutter, mirror images);
 2. **the object is the nearest substantial 3D cluster** of an instance's candidates: candidates are linked
@@ -68,9 +69,9 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
                     boxes: np.ndarray | None = None) -> np.ndarray:
     """(N, M) float: probability that point i's true pixel lies in mask j (``boxes``: the masks' bounding boxes, if known).
 
-    The pixel's uncertainty is an isotropic Gaussian of ``sigma_px`` (N,). Its mass inside a mask is read
-    from the mask at the pixel and at 8 points on each of the circles of radius ``sigma_px`` and
-    ``2 sigma_px``, each sample standing for its share of the Gaussian (:data:`_MASS`: 0.12, 0.58, 0.29).
+    The pixel's uncertainty is a Gaussian of ``sigma_px`` (N,) px, or (N, 2) px along the image's columns and
+    rows. Its mass inside a mask is read from the mask at the pixel and at 8 points on each of the ellipses of
+    1 and 2 sigma, each sample standing for its share of the Gaussian (:data:`_MASS`: 0.12, 0.58, 0.29).
     Samples that fall outside the image are left out and the rest renormalised: the camera cannot tell
     what lies beyond its border, so a point inside a mask that runs off the image is not penalised.
     """
@@ -80,10 +81,12 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
         return prob
     # only points whose samples can reach a mask's bounding box need looking up
     boxes = masks.bounding_boxes() if boxes is None else boxes
+    sigma_px = np.broadcast_to(np.asarray(sigma_px, dtype=float).reshape(len(pixels), -1), (len(pixels), 2))
     reach = 2.0 * sigma_px + 1.0
     near = np.zeros(len(pixels), dtype=bool)
     for u0, v0, u1, v1 in boxes[boxes[:, 0] >= 0]:
-        near |= (pixels[:, 0] >= u0 - reach) & (pixels[:, 0] <= u1 + reach) & (pixels[:, 1] >= v0 - reach) & (pixels[:, 1] <= v1 + reach)
+        near |= ((pixels[:, 0] >= u0 - reach[:, 0]) & (pixels[:, 0] <= u1 + reach[:, 0])
+                 & (pixels[:, 1] >= v0 - reach[:, 1]) & (pixels[:, 1] <= v1 + reach[:, 1]))
     index = np.flatnonzero(valid & near)
     if len(index) == 0:
         return prob
@@ -91,7 +94,7 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     offsets = np.vstack([np.zeros((1, 2)), _RING, 2.0 * _RING])
     weights = np.concatenate([[_MASS[0]], np.full(len(_RING), _MASS[1] / len(_RING)), np.full(len(_RING), _MASS[2] / len(_RING))])
     # the same rounding as project_to_image: pixel (0, 0) is the centre of the top-left pixel
-    samples = np.floor(pixels[index][None, :, :] + offsets[:, None, :] * sigma_px[index][None, :, None] + 0.5).astype(np.int64)
+    samples = np.floor(pixels[index][None, :, :] + offsets[:, None, :] * sigma_px[index][None, :, :] + 0.5).astype(np.int64)
     samples[0] = pixels[index]
     inside = (samples[..., 0] >= 0) & (samples[..., 0] < width) & (samples[..., 1] >= 0) & (samples[..., 1] < height)
     seen = np.einsum("s,sk->k", weights, inside.astype(float))  # > 0: the centre sample of a valid point is inside
@@ -110,18 +113,19 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     return prob
 
 
-def pixel_sigma(rig, settings) -> float:
-    """A point's pixel uncertainty (px, 1 sigma): the focal length times the radar's angle noise
-    (``angle_sigma_deg``) and, when the calibration states it (``caal calibrate --method ml``), the extrinsic's
-    rotation uncertainty about the camera's x and y axes, added in quadrature; clipped to [min, max]_sigma_px.
+def pixel_sigma(rig, settings) -> np.ndarray:
+    """(2,) a point's pixel uncertainty (px, 1 sigma) along the image's columns and rows: the focal lengths times
+    the radar's azimuth and elevation noise (``azimuth_sigma_deg``, ``elevation_sigma_deg``) and, when the
+    calibration states it (``caal calibrate --method ml``), the extrinsic's rotation uncertainty about the
+    camera's y and x axes, added in quadrature; clipped to [min, max]_sigma_px.
     (A rotation about the optical axis moves a point in proportion to its distance from the image centre; it is
     left out: the calibration's is typically under 0.1 deg, a pixel or two at the image's edge, small beside the
     angle noise.)"""
-    focal = float(np.mean(np.diag(rig.camera.camera_matrix)[:2]))
-    variance = np.radians(settings.angle_sigma_deg) ** 2
+    focal = np.diag(rig.camera.camera_matrix)[:2]
+    variance = np.radians([settings.azimuth_sigma_deg, settings.elevation_sigma_deg]) ** 2
     if rig.covariance is not None:
-        variance += 0.5 * (rig.covariance[0, 0] + rig.covariance[1, 1])  # rad^2: tilts that move a point across the image
-    return float(np.clip(focal * np.sqrt(variance), settings.min_sigma_px, settings.max_sigma_px))
+        variance = variance + np.array([rig.covariance[1, 1], rig.covariance[0, 0]])  # rad^2: about y moves columns, about x rows
+    return np.clip(focal * np.sqrt(variance), settings.min_sigma_px, settings.max_sigma_px)
 
 
 def _group_medians(values: np.ndarray, groups: np.ndarray, count: int) -> np.ndarray:
@@ -195,7 +199,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
     count = scan.num_points
     xyz = scan.xyz_radar_m
     pixels, depth, valid = project_to_image(xyz, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
-    sigma_px = np.full(count, pixel_sigma(frame.rig, settings))
+    sigma_px = np.tile(pixel_sigma(frame.rig, settings), (count, 1))  # (N, 2): columns, rows
     boxes = masks.bounding_boxes()
     prob = soft_membership(masks, pixels, valid, sigma_px, (width, height), boxes)
     points_cam = transform_points(frame.rig.T_cam_radar, xyz)
@@ -211,7 +215,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         candidates = np.flatnonzero(valid & (prob[:, j] >= settings.min_membership))  # min_membership > 0 (config rule)
         if settings.below_mask_sigmas > 0 and rows[j, 1] >= 0:
             # returns that project clearly below the mask's bottom edge are ground clutter or mirror images
-            candidates = candidates[pixels[candidates, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px[candidates]]
+            candidates = candidates[pixels[candidates, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px[candidates, 1]]
         if len(candidates) == 0:
             continue
         extent, tall = CLASS_EXTENT_M.get(classes[j], CLASS_EXTENT_M["other"])
@@ -248,7 +252,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
             # an object's returns off a partial mask: points near its cluster in 3D, not below the mask, join weakly
             low, high = points_cam[members].min(axis=0) - settings.grow_radius_m, points_cam[members].max(axis=0) + settings.grow_radius_m
             in_reach = np.all((points_cam >= low) & (points_cam <= high), axis=1)  # a cheap box first, then the exact distance
-            above = pixels[:, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px if settings.below_mask_sigmas > 0 else True
+            above = pixels[:, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px[:, 1] if settings.below_mask_sigmas > 0 else True
             others = np.flatnonzero(in_reach & valid & (claim[:, j] == 0) & above)
             if len(others):
                 gap, _ = cKDTree(points_cam[members]).query(points_cam[others], distance_upper_bound=settings.grow_radius_m)
