@@ -4,7 +4,8 @@ and perturbations that make them err the way segmentation networks do.
 A box hull (:mod:`caal.segmentation.box_masks`) is far looser than a network's silhouette: it includes
 the box's empty corners, the road under a car and the sky over it. :func:`grabcut_silhouettes` cuts each
 object out of the real image instead — outside the hull is background, the hull is probable foreground,
-its core foreground — so that a labeling method is developed against the masks it will meet.
+its core foreground; crops are cut at reduced size, at most 240 px a side, then scaled back — so that a
+labeling method is developed against masks closer to the ones it will meet.
 :func:`perturb_silhouettes` then moves edges in or out, shifts masks, merges touching neighbours, drops
 instances, adds false ones and jitters scores, with all randomness from ``rng``.
 """
@@ -121,7 +122,8 @@ def grabcut_silhouettes(frame: LabelingFrame, image_bgr: np.ndarray | None = Non
 
 @dataclass(frozen=True)
 class SegmenterErrors:
-    """How strongly :func:`perturb_silhouettes` errs (defaults: a decent COCO instance segmenter on road scenes).
+    """How strongly :func:`perturb_silhouettes` errs (the defaults are a guess at a decent COCO instance
+    segmenter's errors on road scenes, not measured against one).
 
     Attributes
     ----------
