@@ -330,9 +330,13 @@ def cmd_target(args) -> int:
     return 0
 
 
-def _report_failures(report, what: str) -> int:
+def _print_failed_frames(report) -> None:
     for frame_id, reason in sorted(report.failed.items()):
         print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
+
+
+def _report_failures(report, what: str) -> int:
+    _print_failed_frames(report)
     if report.failed:
         print(f"caal: error: {len(report.failed)} of {len(report.done) + len(report.failed)} frames failed ({what} the rest)", file=sys.stderr)
         return 2
@@ -371,8 +375,7 @@ def cmd_label(args) -> int:
         finally:
             _print_skipped(source)
         if report.failed and not report.done and not report.resumed:
-            for frame_id, reason in sorted(report.failed.items()):
-                print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
+            _print_failed_frames(report)
             raise CaalError(f"every frame failed ({len(report.failed)}, reasons above): nothing was labeled", args.out)  # no folder left behind
     elapsed = time.perf_counter() - start
     preset = f", preset {args.preset or method.default_preset}" if method.presets else ""
@@ -416,8 +419,7 @@ def cmd_evaluate(args) -> int:
     finally:
         _print_skipped(source)
     if not report.done:
-        for frame_id, reason in sorted(report.failed.items()):
-            print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
+        _print_failed_frames(report)
         raise CaalError(f"no frame could be scored ({len(report.failed)} failed, reasons above)", args.pred)
     truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
     print(f"{len(report.done)} frames, truth: {truth}")
