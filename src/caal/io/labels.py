@@ -20,20 +20,27 @@ def write_label_file(path: str | Path, packed: np.ndarray) -> None:
     write_bytes_atomic(path, np.asarray(packed, dtype="<u4").tobytes())
 
 
-def read_label_file(path: str | Path, num_points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
-    """Read a .label file -> (class_id (N,) uint16, instance_id (N,) uint16)."""
+def _read_per_point(path: str | Path, dtype: str, what: str, values: str, num_points: int | None) -> np.ndarray:
+    """One 4-byte little-endian ``dtype`` value per point from ``path``; CaalError naming the file when it is
+    missing, unreadable, not a whole number of values, or of another length than ``num_points``."""
     path = Path(path)
     try:
         data = path.read_bytes()
     except FileNotFoundError as exc:
-        raise CaalError("label file not found", path) from exc
+        raise CaalError(f"{what} file not found", path) from exc
     except OSError as exc:
         raise CaalError(f"cannot read: {exc.strerror}", path) from exc
     if len(data) % 4:
-        raise CaalError(f"size {len(data)} bytes is not a whole number of uint32 labels", path)
-    packed = np.frombuffer(data, dtype="<u4")
-    if num_points is not None and len(packed) != num_points:
-        raise CaalError(f"{len(packed)} labels for {num_points} points", path)
+        raise CaalError(f"size {len(data)} bytes is not a whole number of {np.dtype(dtype).name} {values}", path)
+    array = np.frombuffer(data, dtype=dtype)
+    if num_points is not None and len(array) != num_points:
+        raise CaalError(f"{len(array)} {values} for {num_points} points", path)
+    return array
+
+
+def read_label_file(path: str | Path, num_points: int | None = None) -> tuple[np.ndarray, np.ndarray]:
+    """Read a .label file -> (class_id (N,) uint16, instance_id (N,) uint16)."""
+    packed = _read_per_point(path, "<u4", "label", "labels", num_points)
     return (packed & 0xFFFF).astype(np.uint16), (packed >> 16).astype(np.uint16)
 
 
@@ -44,18 +51,7 @@ def write_confidence_file(path: str | Path, confidence: np.ndarray) -> None:
 
 def read_confidence_file(path: str | Path, num_points: int | None = None) -> np.ndarray:
     """Read a .conf file -> (N,) float32 in [0, 1]."""
-    path = Path(path)
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError as exc:
-        raise CaalError("confidence file not found", path) from exc
-    except OSError as exc:
-        raise CaalError(f"cannot read: {exc.strerror}", path) from exc
-    if len(data) % 4:
-        raise CaalError(f"size {len(data)} bytes is not a whole number of float32 values", path)
-    confidence = np.frombuffer(data, dtype="<f4")
-    if num_points is not None and len(confidence) != num_points:
-        raise CaalError(f"{len(confidence)} confidences for {num_points} points", path)
+    confidence = _read_per_point(path, "<f4", "confidence", "confidences", num_points)
     if not np.all((confidence >= 0) & (confidence <= 1)):
         raise CaalError("confidences must lie in [0, 1]", path)
     return confidence.astype(np.float32)
