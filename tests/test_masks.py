@@ -6,7 +6,7 @@ import pytest
 from pycocotools import mask as mask_utils
 
 from caal.errors import CaalError
-from caal.io.masks import encode_masks_json, read_frame_masks, read_masks_json, rle_string_to_counts
+from caal.io.masks import encode_masks_json, masks_from_entries, read_frame_masks, read_masks_json, rle_string_to_counts, rle_strings_to_counts
 
 
 def random_masks(rng, count, size=(1080, 1920)):
@@ -44,6 +44,27 @@ def test_rle_decoding_matches_pycocotools_and_lookup_matches_pixels(tmp_path):
     np.testing.assert_array_equal(loaded.lookup(u, v), expected)
     for j, mask in enumerate(masks):
         np.testing.assert_array_equal(loaded.decode(j), mask)
+
+
+def test_many_strings_decode_at_once_as_one_by_one_and_small_masks_agree_with_their_pixels():
+    rng = np.random.default_rng(5)
+    for trial in range(40):
+        height, width = (int(n) for n in rng.integers(1, 40, 2))
+        masks = [(rng.random((height, width)) < rng.random()).astype(np.uint8) for _ in range(int(rng.integers(1, 7)))]
+        masks[0][:] = trial % 2  # an empty or a full mask: the first run has length 0 or H*W
+        entries = encode_masks_json(masks, range(1, len(masks) + 1), ["car"] * len(masks), [0.5] * len(masks))
+        strings = [e["segmentation"]["counts"] for e in entries]
+        counts, sizes = rle_strings_to_counts(strings)
+        np.testing.assert_array_equal(sizes, [len(rle_string_to_counts(s)) for s in strings])
+        np.testing.assert_array_equal(counts, np.concatenate([rle_string_to_counts(s) for s in strings]))
+        loaded = masks_from_entries(entries, (width, height))
+        u, v = rng.integers(0, width, 300), rng.integers(0, height, 300)
+        np.testing.assert_array_equal(loaded.lookup(u, v), np.stack([m[v, u] > 0 for m in masks], axis=1))
+        for j, mask in enumerate(masks):
+            rows, columns = np.flatnonzero(mask.any(axis=1)), np.flatnonzero(mask.any(axis=0))
+            expected = [columns[0], rows[0], columns[-1], rows[-1]] if len(rows) else [-1] * 4
+            np.testing.assert_array_equal(loaded.bounding_boxes()[j], expected)
+            np.testing.assert_array_equal(loaded.lookup_pairs(np.full(len(u), j), u, v), mask[v, u] > 0)
 
 
 def write(tmp_path, entries):

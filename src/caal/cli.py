@@ -28,12 +28,27 @@ class _Parser(argparse.ArgumentParser):
         self.exit(2, f"caal: error: {message} (see {self.prog} --help)\n")
 
 
+def usable_cores() -> int:
+    """The cores this process may run on: its CPU affinity, capped by a cgroup v2 CPU quota (containers)."""
+    import math
+    import os
+
+    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+    try:
+        quota, period = open("/sys/fs/cgroup/cpu.max", encoding="ascii").read().split()[:2]
+        if quota != "max":
+            cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
+    except (OSError, ValueError):
+        pass
+    return cores
+
+
 def workers_arg(text: str) -> int:
     """``--workers``: a whole number >= 1, or ``auto`` (the cores this process may run on)."""
     import os
 
     if text == "auto":
-        return len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
+        return usable_cores()
     try:
         value = int(text)
     except ValueError:
@@ -603,7 +618,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=_labeling_presets(), help="a preset of the method: the paper's Table IV rows A0-A5, full (its default); robust: default and its ablation rows")
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
     p.add_argument("--force", action="store_true", help="recompute frames a previous run finished (default: resume, skipping them)")
-    p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (the cores this process may use; default 1)")
+    p.add_argument("--workers", type=workers_arg, default="auto", help="processes: a number or auto (default: the cores this process may use)")
     _add_config_options(p, "filter, completion, robust", "robust.elevation_sigma_deg=1.0")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_label)

@@ -7,6 +7,7 @@ asks for when they take their final name, as files written directly would have.
 from __future__ import annotations
 
 import contextlib
+import itertools
 import os
 import tempfile
 from pathlib import Path
@@ -43,14 +44,46 @@ def atomic_path(path: str | os.PathLike):
         raise
 
 
-def write_text_atomic(path: str | os.PathLike, text: str) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_text(text, encoding="utf-8")
+#: numbers the temporary files of this process (with its pid: names no other writer uses)
+_TEMPORARY = itertools.count()
+
+
+def _open_temporary(path: Path) -> tuple[int, str]:
+    """A new private (0600) file beside ``path``, named as ``tempfile`` would (".<stem>.<unique>.tmp<suffix>") but
+    without its random names: a batch writes thousands."""
+    folder = os.fspath(path.parent)
+    name = os.path.join(folder, f".{path.stem}.{os.getpid()}-{next(_TEMPORARY)}.tmp{path.suffix}")
+    try:
+        return os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), name
+    except FileNotFoundError:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        return _open_temporary(path)
+    except FileExistsError:  # left by a killed process that had this pid
+        return tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=folder)
 
 
 def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
+    """Write ``data`` to a temporary file beside ``path``, give it the umask's modes, rename it onto ``path``."""
+    path = Path(path)
+    fd, tmp = _open_temporary(path)
+    try:
+        view = memoryview(data)
+        while view:
+            view = view[os.write(fd, view):]
+        os.fchmod(fd, 0o666 & ~_umask())
+        os.close(fd)
+        fd = -1
+        os.replace(tmp, path)
+    except BaseException:
+        if fd >= 0:
+            os.close(fd)
+        with contextlib.suppress(OSError):
+            os.unlink(tmp)
+        raise
+
+
+def write_text_atomic(path: str | os.PathLike, text: str) -> None:
+    write_bytes_atomic(path, text.encode("utf-8"))
 
 
 def write_files_atomic(folder: str | os.PathLike, contents: dict[str, str | bytes]) -> list[Path]:

@@ -64,19 +64,17 @@ def classes_json_text(names_by_id: dict[int, str]) -> str:
 
 def sidecar(labels, masks) -> dict:
     """Per-instance statistics of one labeled frame: points, score, how many each stage added/removed."""
-    instances = []
-    for j, instance_id in enumerate(masks.ids):
-        here = labels.instance_index == j
-        instances.append(
-            {
-                "id": int(instance_id),
-                "label": masks.labels[j],
-                "score": float(masks.scores[j]),
-                "points": int(here.sum()),
-                "points_coarse": int((here & (labels.stage == 1)).sum()),
-                "points_completed": int((here & (labels.stage == 2)).sum()),
-            }
-        )
+    count = len(masks.ids)
+    index = np.asarray(labels.instance_index)
+    labelled = index >= 0
+    per_stage = {stage: np.bincount(index[labelled & (labels.stage == stage)], minlength=count) for stage in (1, 2)}
+    totals = np.bincount(index[labelled], minlength=count)
+    instances = [
+        {"id": int(instance_id), "label": label, "score": float(score), "points": int(points),
+         "points_coarse": int(coarse), "points_completed": int(completed)}
+        for instance_id, label, score, points, coarse, completed
+        in zip(masks.ids, masks.labels, masks.scores, totals, per_stage[1], per_stage[2])
+    ]
     return {
         "num_points": int(len(labels.stage)),
         "points_in_image": int(labels.valid.sum()),

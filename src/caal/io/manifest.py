@@ -9,6 +9,7 @@ rest; outputs are written atomically, so a frame is either complete or absent. A
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
@@ -19,16 +20,23 @@ MANIFEST_NAME = ".caal_manifest.jsonl"
 STALE_TEMPORARIES = ".*.tmp*"
 
 
+@functools.lru_cache(maxsize=256)
+def _resolved_folder(folder: str) -> str:
+    return os.fspath(Path(folder).resolve())
+
+
 def file_signature(path: str | os.PathLike) -> str:
-    """``path:size:mtime_ns`` of a file (or of every file in a folder), ``path:missing`` when absent."""
+    """``path:size:mtime_ns`` of a file (or of every file in a folder), ``path:missing`` when absent; the path
+    resolved (its folder, once per folder), so a rerun may spell it differently."""
     path = Path(path)
     if path.is_dir():
         return ";".join(file_signature(p) for p in sorted(path.rglob("*")) if p.is_file())
+    resolved = os.path.join(_resolved_folder(os.path.abspath(path.parent)), path.name)  # absolute first: the cache outlives a chdir
     try:
-        stat = path.stat()
+        stat = os.stat(resolved)
     except OSError:
-        return f"{path.resolve()}:missing"  # resolved as the present ones are: a rerun may spell the path differently
-    return f"{path.resolve()}:{stat.st_size}:{stat.st_mtime_ns}"
+        return f"{resolved}:missing"
+    return f"{resolved}:{stat.st_size}:{stat.st_mtime_ns}"
 
 
 def fingerprint(*parts) -> str:

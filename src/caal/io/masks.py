@@ -16,22 +16,39 @@ from caal.errors import CaalError
 from caal.io.atomic import read_json
 
 
-def rle_string_to_counts(counts: str | bytes) -> np.ndarray:
-    """Decode COCO's compressed RLE string into run lengths (vectorised pycocotools ``rleFrString``).
+def _segmented_cumsum(values: np.ndarray, first: np.ndarray, segment: np.ndarray) -> np.ndarray:
+    """Running sums of ``values`` restarting at each segment: ``first`` (S,) the index where segment s starts,
+    ``segment`` (len(values),) the segment of each value (values sorted by segment)."""
+    total = np.cumsum(values)
+    return total - (total[first] - values[first])[segment]
+
+
+def rle_strings_to_counts(strings: list[str | bytes]) -> tuple[np.ndarray, np.ndarray]:
+    """Decode many of COCO's compressed RLE strings at once (vectorised pycocotools ``rleFrString``).
 
     Each count is a little-endian base-32 number written as chars 48 + 5-bit groups, 0x20 = "more
     groups follow", 0x10 in the last group = negative; counts after the second are deltas to the count
     two places back.
+
+    Returns
+    -------
+    counts : (C,) int64, the run lengths of every string, one after the other
+    sizes : (len(strings),) int64, how many of ``counts`` each string holds
+
+    ValueError for a character outside the alphabet, a truncated string or a count too large.
     """
-    data = np.frombuffer(counts.encode("ascii") if isinstance(counts, str) else counts, dtype=np.uint8).astype(np.int64) - 48
+    encoded = [s.encode("ascii") if isinstance(s, str) else bytes(s) for s in strings]
+    chars = np.array([len(b) for b in encoded], dtype=np.int64)
+    data = np.frombuffer(b"".join(encoded), dtype=np.uint8).astype(np.int64) - 48
     if data.size == 0:
-        return np.zeros(0, np.int64)
+        return np.zeros(0, np.int64), np.zeros(len(encoded), np.int64)
     if np.any((data < 0) | (data > 63)):
         raise ValueError("character outside the RLE alphabet")
     more = (data & 0x20) != 0
-    if more[-1]:
+    last_char = np.cumsum(chars)[chars > 0] - 1
+    if more[last_char].any():
         raise ValueError("truncated RLE string")
-    ends = np.flatnonzero(~more)
+    ends = np.flatnonzero(~more)  # a count's last char; no count spans two strings (each ends on one)
     starts = np.concatenate([[0], ends[:-1] + 1])
     group = np.repeat(np.arange(len(ends)), ends - starts + 1)
     shift = 5 * (np.arange(data.size) - starts[group])
@@ -41,13 +58,27 @@ def rle_string_to_counts(counts: str | bytes) -> np.ndarray:
     lengths = ends - starts + 1
     negative = (data[ends] & 0x10) != 0
     values[negative] -= np.left_shift(1, 5 * lengths[negative])
-    # counts[m] += counts[m - 2] for m > 2: running sums over the two interleaved sequences from index 1
+    sizes = np.diff(np.searchsorted(ends, np.concatenate([[0], np.cumsum(chars)])))
+    # counts[m] += counts[m - 2] for m > 2: running sums, per string, over its odd places and over its even places from 2
+    string = np.repeat(np.arange(len(sizes)), sizes)
+    place = np.arange(len(values)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
     out = values.copy()
-    if len(out) > 3:
-        out[3::2] = np.cumsum(values[3::2]) + out[1]
-    if len(out) > 4:
-        out[4::2] = np.cumsum(values[4::2]) + out[2]
-    return out
+    for chosen in ((place & 1) == 1, ((place & 1) == 0) & (place >= 2)):
+        index = np.flatnonzero(chosen)
+        if len(index):
+            owner = string[index]
+            first = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
+            out[index] = _segmented_cumsum(values[index], first, np.repeat(np.arange(len(first)), np.diff(np.append(first, len(index)))))
+    return out, sizes
+
+
+def rle_string_to_counts(counts: str | bytes) -> np.ndarray:
+    """Decode one of COCO's compressed RLE strings into its run lengths (:func:`rle_strings_to_counts`)."""
+    return rle_strings_to_counts([counts])[0]
+
+
+#: lookups of more pixels than this sort them first (measured: 3.6 ms -> 1.2 ms for 50,000 pixels in 20 masks)
+_SORT_QUERIES_ABOVE = 4096
 
 
 @dataclass
@@ -71,9 +102,45 @@ class InstanceMasks:
     run_ends: list[np.ndarray] = field(default_factory=list)
     id_map: np.ndarray | None = None
     source: Path | None = None
+    _flat: tuple | None = field(default=None, repr=False, compare=False)
+    _boxes: np.ndarray | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.ids)
+
+    def _flat_run_ends(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every instance's run ends in one sorted array, instance j's shifted by j * H * W, and where each
+        instance's part starts ((M + 1,) offsets); computed once."""
+        if self._flat is None:
+            pixels = self.size[0] * self.size[1]
+            sizes = np.array([len(e) for e in self.run_ends], dtype=np.int64)
+            shifted = [ends + j * pixels for j, ends in enumerate(self.run_ends)]
+            self._flat = (np.concatenate(shifted) if shifted else np.zeros(0, np.int64), np.concatenate([[0], np.cumsum(sizes)]))
+        return self._flat
+
+    def lookup_pairs(self, mask_index: np.ndarray, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
+        """(K,) bool: whether pixel k (column ``u_px[k]``, row ``v_px[k]``, inside the image) is in instance
+        ``mask_index[k]``; one binary search for all pairs."""
+        u_px = np.asarray(u_px, dtype=np.int64)
+        v_px = np.asarray(v_px, dtype=np.int64)
+        mask_index = np.asarray(mask_index, dtype=np.int64)
+        if self.id_map is not None:
+            return self.id_map[v_px, u_px] == self.ids[mask_index]
+        if len(mask_index) == 0:
+            return np.zeros(0, dtype=bool)
+        flat, offsets = self._flat_run_ends()
+        height, width = self.size
+        # column-major (Fortran) pixel index, as COCO RLE counts, in instance j's part of the flat array;
+        # runs alternate 0, 1, 0, ...: the pixel is set when it falls in an odd run of its instance
+        keys = mask_index * (height * width) + u_px * height + v_px
+        if len(keys) > _SORT_QUERIES_ABOVE:
+            # a binary search per key is several times faster over sorted keys (each starts where the last ended)
+            order = np.argsort(keys)
+            position = np.empty(len(keys), dtype=np.int64)
+            position[order] = np.searchsorted(flat, keys[order], side="right")
+        else:
+            position = np.searchsorted(flat, keys, side="right")
+        return ((position - offsets[mask_index]) & 1) == 1
 
     def lookup(self, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
         """Membership (N, M) bool of integer pixels (column ``u_px``, row ``v_px``), all inside the image."""
@@ -82,43 +149,51 @@ class InstanceMasks:
         if self.id_map is not None:
             values = self.id_map[v_px, u_px]
             return values[:, None] == self.ids[None, :]
-        height = self.size[0]
-        index = u_px * height + v_px  # column-major (Fortran) pixel index, as COCO RLE counts
-        member = np.zeros((len(index), len(self.ids)), dtype=bool)
-        for j, ends in enumerate(self.run_ends):
-            # runs alternate 0, 1, 0, ...: the pixel is set when it falls in an odd run
-            member[:, j] = (np.searchsorted(ends, index, side="right") & 1) == 1
+        member = np.zeros((len(u_px), len(self.ids)), dtype=bool)
+        boxes = self.bounding_boxes()
+        # only pixels inside an instance's bounding box can be in it
+        point, mask = np.nonzero((u_px[:, None] >= boxes[None, :, 0]) & (u_px[:, None] <= boxes[None, :, 2])
+                                 & (v_px[:, None] >= boxes[None, :, 1]) & (v_px[:, None] <= boxes[None, :, 3]))
+        member[point, mask] = self.lookup_pairs(mask, u_px[point], v_px[point])
         return member
 
     def lookup_one(self, j: int, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
         """Membership (N,) bool of integer pixels in instance ``j`` alone (all inside the image)."""
-        u_px = np.asarray(u_px, dtype=np.int64)
-        v_px = np.asarray(v_px, dtype=np.int64)
-        if self.id_map is not None:
-            return self.id_map[v_px, u_px] == self.ids[j]
-        return (np.searchsorted(self.run_ends[j], u_px * self.size[0] + v_px, side="right") & 1) == 1
+        return self.lookup_pairs(np.full(len(np.atleast_1d(u_px)), j), u_px, v_px)
 
     def bounding_boxes(self) -> np.ndarray:
-        """(M, 4) int: each instance's first and last column and row, ``[u0, v0, u1, v1]`` (-1s for an empty mask)."""
+        """(M, 4) int: each instance's first and last column and row, ``[u0, v0, u1, v1]`` (-1s for an empty mask); computed once."""
+        if self._boxes is not None:
+            return self._boxes
         boxes = np.full((len(self.ids), 4), -1, dtype=np.int64)
-        height = self.size[0]
-        for j in range(len(self.ids)):
-            if self.id_map is not None:
+        height, width = self.size
+        if self.id_map is not None:
+            for j in range(len(self.ids)):
                 covered = self.id_map == self.ids[j]
                 rows, columns = np.flatnonzero(covered.any(axis=1)), np.flatnonzero(covered.any(axis=0))
                 if len(rows):
                     boxes[j] = columns[0], rows[0], columns[-1], rows[-1]
-                continue
-            ends = self.run_ends[j]
-            starts = np.concatenate([[0], ends[:-1]])
-            first, last = starts[1::2], ends[1::2] - 1  # foreground runs are the odd ones
+        elif len(self.ids):
+            flat, offsets = self._flat_run_ends()
+            # foreground runs are each instance's odd ones: from the previous end (instance j's own start is j*H*W,
+            # the end before it) to its end - 1, as pixel indices within the instance
+            place = np.arange(len(flat)) - np.repeat(offsets[:-1], np.diff(offsets))
+            mask = np.repeat(np.arange(len(self.ids)), np.diff(offsets))
+            odd = np.flatnonzero((place & 1) == 1)
+            base = mask[odd] * (height * width)
+            first, last = np.concatenate([[0], flat[:-1]])[odd] - base, flat[odd] - 1 - base
             keep = last >= first
-            first, last = first[keep], last[keep]
-            if len(first) == 0:
-                continue
-            same_column = first // height == last // height  # a run across a column boundary covers the rows from 0 to H-1
-            boxes[j] = (first[0] // height, np.where(same_column, first % height, 0).min(),
-                        last[-1] // height, np.where(same_column, last % height, height - 1).max())
+            first, last, owner = first[keep], last[keep], mask[odd][keep]
+            if len(owner):
+                same_column = first // height == last // height  # a run across a column boundary covers the rows from 0 to H-1
+                top, bottom = np.where(same_column, first % height, 0), np.where(same_column, last % height, height - 1)
+                group = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
+                present = owner[group]
+                boxes[present, 0] = first[group] // height
+                boxes[present, 2] = last[np.append(group[1:], len(owner)) - 1] // height
+                boxes[present, 1] = np.minimum.reduceat(top, group)
+                boxes[present, 3] = np.maximum.reduceat(bottom, group)
+        self._boxes = boxes
         return boxes
 
     def decode(self, j: int) -> np.ndarray:
@@ -168,7 +243,7 @@ def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path:
     """:class:`InstanceMasks` of a masks JSON list (already parsed); ``path`` names it in errors."""
     ids, labels, scores = _validate_entries(entries, path)
     size = None if image_size is None else (int(image_size[1]), int(image_size[0]))
-    run_ends = []
+    runs_of = []  # per instance: its counts, a string (decoded below, all at once) or a list
     for k, entry in enumerate(entries):
         segmentation = entry.get("segmentation")
         try:
@@ -182,16 +257,47 @@ def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path:
             size = mask_size
         if mask_size != size:
             raise CaalError(f"instance {k}: mask size {list(mask_size)} differs from the image ({size[0]}x{size[1]} HxW)", path)
-        try:
-            runs = np.asarray(counts, dtype=np.int64) if isinstance(counts, list) else rle_string_to_counts(counts)
-        except (ValueError, TypeError, UnicodeEncodeError) as exc:
-            raise CaalError(f"instance {k}: invalid RLE counts ({exc})", path) from exc
-        if np.any(runs < 0) or runs.sum() != size[0] * size[1]:
-            raise CaalError(f"instance {k}: invalid RLE: runs sum to {int(runs.sum())}, not H*W = {size[0] * size[1]}", path)
-        run_ends.append(np.cumsum(runs))
-    if size is None:
-        size = (0, 0)
-    return InstanceMasks(ids, labels, scores, size, run_ends, None, path)
+        if not isinstance(counts, (list, str, bytes)):
+            raise CaalError(f"instance {k}: invalid RLE counts (a string or a list of numbers, not {type(counts).__name__})", path)
+        runs_of.append(counts)
+    if not runs_of:
+        return InstanceMasks(ids, labels, scores, size or (0, 0), [], None, path)
+    strings = [k for k, counts in enumerate(runs_of) if not isinstance(counts, list)]
+    try:
+        decoded, sizes = rle_strings_to_counts([runs_of[k] for k in strings])
+    except (ValueError, UnicodeEncodeError):
+        decoded = None
+    if decoded is None:  # name the instance at fault
+        for k in strings:
+            try:
+                rle_string_to_counts(runs_of[k])
+            except (ValueError, UnicodeEncodeError) as exc:
+                raise CaalError(f"instance {k}: invalid RLE counts ({exc})", path) from exc
+    for k, part in zip(strings, np.split(decoded, np.cumsum(sizes)[:-1]) if strings else []):
+        runs_of[k] = part
+    for k, counts in enumerate(runs_of):
+        if isinstance(counts, list):
+            try:
+                runs_of[k] = np.asarray(counts, dtype=np.int64).reshape(-1)
+            except (ValueError, TypeError, OverflowError) as exc:
+                raise CaalError(f"instance {k}: invalid RLE counts ({exc})", path) from exc
+    lengths = np.array([len(r) for r in runs_of], dtype=np.int64)
+    runs = np.concatenate(runs_of) if runs_of else np.zeros(0, np.int64)
+    pixels = size[0] * size[1]
+    owner = np.repeat(np.arange(len(runs_of)), lengths)
+    offsets = np.concatenate([[0], np.cumsum(lengths)])
+    nonempty = lengths > 0
+    totals = np.zeros(len(runs_of), dtype=np.int64)
+    totals[nonempty] = np.add.reduceat(runs, offsets[:-1][nonempty])
+    negative = np.bincount(owner[runs < 0], minlength=len(runs_of)) > 0
+    bad = np.flatnonzero(negative | (totals != pixels))
+    if len(bad):
+        k = int(bad[0])
+        raise CaalError(f"instance {k}: invalid RLE: runs sum to {int(runs_of[k].sum())}, not H*W = {pixels}", path)
+    ends = _segmented_cumsum(runs, offsets[:-1][nonempty], np.repeat(np.arange(int(nonempty.sum())), lengths[nonempty])) if len(runs) else runs
+    masks = InstanceMasks(ids, labels, scores, size, np.split(ends, offsets[1:-1]), None, path)
+    masks._flat = (ends + owner * pixels, offsets)
+    return masks
 
 
 def read_masks_png(png_path: str | Path, json_path: str | Path, image_size: tuple[int, int] | None = None) -> InstanceMasks:

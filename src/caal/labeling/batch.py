@@ -7,7 +7,12 @@ the batch with a CaalError.
 
 from __future__ import annotations
 
+import contextlib
+import ctypes
 import json
+import os
+import signal
+import sys
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,6 +33,8 @@ from caal.model import LabelingFrame
 
 #: frames per job handed to a worker: large enough to amortise the hand-over, small enough to balance
 _MAX_CHUNK = 64
+#: batches of fewer frames than this run in the calling process whatever --workers says
+_FEWEST_FRAMES_FOR_WORKERS = 16
 
 
 @dataclass
@@ -69,13 +76,27 @@ def _chunks(items: list[str], workers: int) -> list[list[str]]:
     return [items[i : i + size] for i in range(0, len(items), size)]
 
 
+#: prctl option: the signal a process gets when its parent dies (linux/prctl.h)
+_PR_SET_PDEATHSIG = 1
+
 #: what every chunk of a batch shares (the source, folders, settings), set once per worker process
 _CONTEXT: dict = {}
 
 
 def _set_context(context: dict) -> None:
+    """A worker's start: die with the batch's process (a ``kill -9`` of it must not leave workers writing into
+    the output while a rerun starts), then keep the batch's context."""
+    if sys.platform.startswith("linux"):
+        with contextlib.suppress(OSError, AttributeError):
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     _CONTEXT.clear()
     _CONTEXT.update(context)
+    _CONTEXT["parent"] = os.getppid()
+
+
+def _orphaned() -> bool:
+    """In a worker whose batch process has gone (where the death signal is not to be had): stop."""
+    return "parent" in _CONTEXT and os.getppid() != _CONTEXT["parent"]
 
 
 def _call(job):
@@ -119,6 +140,8 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
     done, failed = [], {}
     skipped_before = len(source.skipped)
     for frame_id, frame in source.read_frames(frame_ids):
+        if _orphaned():
+            os._exit(1)
         try:
             if isinstance(frame, CaalError):
                 raise frame
@@ -130,7 +153,7 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
                 write_confidence_file(conf_path, labels.confidence)
             else:
                 conf_path.unlink(missing_ok=True)  # a method without confidence: an earlier run's must not stay beside these labels
-            write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(sidecar(labels, masks), indent=1) + "\n")
+            write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(sidecar(labels, masks)) + "\n")  # no indent: the C encoder
             context["manifest"].record(frame_id, context["fingerprints"][frame_id])  # only once the outputs are in place
             done.append(frame_id)
         except CaalError as exc:
@@ -171,6 +194,7 @@ def label_dataset(
     report = BatchReport(resumed=len(frame_ids) - len(todo), total=len(frame_ids))
     context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map,
                "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}}
+    workers = 1 if len(todo) < _FEWEST_FRAMES_FOR_WORKERS else workers  # a few frames: starting processes costs more than they save
     with tqdm(total=len(todo), desc="label", unit="frame", disable=None if progress else True, leave=False) as bar:
         for done, failed in _run(_label_chunk, context, _chunks(todo, workers), workers):
             report.done += done
@@ -197,6 +221,8 @@ def _ablate_chunk(context: dict, frame_ids: list[str]):
     class_map = ClassMap()
     skipped_before = len(source.skipped)
     for frame_id, frame in source.read_frames(frame_ids):
+        if _orphaned():
+            os._exit(1)
         try:
             if isinstance(frame, CaalError):
                 raise frame

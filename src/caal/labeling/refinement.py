@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from caal.config import OutlierFilterConfig, PointCompletionConfig
+from caal.labeling.groups import group_mean, group_median, group_sizes, group_std
 
 
 def filter_outliers(
@@ -27,22 +28,27 @@ def filter_outliers(
     keep : (N,) bool, False for associated points that fail an enabled check (True elsewhere)
     """
     keep = np.ones(len(instance), dtype=bool)
-    for cluster in np.unique(instance[instance >= 0]):
-        members = np.flatnonzero(instance == cluster)
-        if len(members) < config.min_cluster_points:
-            continue
-        ok = np.ones(len(members), dtype=bool)
-        if config.use_depth:  # Eq. 22: depth close to the cluster median
-            ok &= np.abs(depth_m[members] - np.median(depth_m[members])) < config.tau_depth_m
-        if config.use_rcs:  # Eq. 23: RCS within kappa_rho sigma of the mean
-            rcs = rcs_dbsm[members]
-            ok &= np.abs(rcs - rcs.mean()) <= config.kappa_rcs * rcs.std()
-        if config.use_velocity:  # Eq. 24: static clusters pass; moving ones must agree in Doppler
-            velocity = velocity_mps[members]
-            mean = velocity.mean()
-            if abs(mean) > config.velocity_static_mps:
-                ok &= np.abs(velocity - mean) <= config.kappa_velocity * max(velocity.std(), config.sigma_velocity_min_mps)
-        keep[members] = ok
+    members = np.flatnonzero(instance >= 0)
+    if len(members) == 0:
+        return keep
+    clusters, group = np.unique(instance[members], return_inverse=True)
+    count = len(clusters)
+    ok = np.ones(len(members), dtype=bool)
+    if config.use_depth:  # Eq. 22: depth close to the cluster median
+        depth = depth_m[members]
+        ok &= np.abs(depth - group_median(depth, group, count)[group]) < config.tau_depth_m
+    if config.use_rcs:  # Eq. 23: RCS within kappa_rho sigma of the mean
+        rcs = rcs_dbsm[members]
+        mean = group_mean(rcs, group, count)
+        ok &= np.abs(rcs - mean[group]) <= config.kappa_rcs * group_std(rcs, group, count, mean)[group]
+    if config.use_velocity:  # Eq. 24: static clusters pass; moving ones must agree in Doppler
+        velocity = velocity_mps[members]
+        mean = group_mean(velocity, group, count)
+        spread = np.maximum(group_std(velocity, group, count, mean), config.sigma_velocity_min_mps)
+        moving = np.abs(mean) > config.velocity_static_mps
+        ok &= ~moving[group] | (np.abs(velocity - mean[group]) <= config.kappa_velocity * spread[group])
+    small = group_sizes(group, count) < config.min_cluster_points  # too few points to judge: all kept
+    keep[members] = ok | small[group]
     return keep
 
 
@@ -70,11 +76,14 @@ def complete_points(
     pool = np.flatnonzero(candidates & (instance < 0))
     if len(clusters) == 0 or len(pool) == 0:
         return out
-    centroids = np.array([xyz_radar_m[instance == c].mean(axis=0) for c in clusters])  # mu_pos (M, 3)
-    mean_v = np.array([velocity_mps[instance == c].mean() for c in clusters])
-    sigma_v = np.array([max(velocity_mps[instance == c].std(), config.sigma_velocity_min_mps) for c in clusters])
-    mean_rcs = np.array([rcs_dbsm[instance == c].mean() for c in clusters])
-    sigma_rcs = np.array([max(rcs_dbsm[instance == c].std(), config.sigma_rcs_min_dbsm) for c in clusters])
+    inside = np.flatnonzero(instance >= 0)
+    group = np.searchsorted(clusters, instance[inside])
+    count = len(clusters)
+    centroids = np.column_stack([group_mean(xyz_radar_m[inside, k], group, count) for k in range(3)])  # mu_pos (M, 3)
+    mean_v = group_mean(velocity_mps[inside], group, count)
+    sigma_v = np.maximum(group_std(velocity_mps[inside], group, count, mean_v), config.sigma_velocity_min_mps)
+    mean_rcs = group_mean(rcs_dbsm[inside], group, count)
+    sigma_rcs = np.maximum(group_std(rcs_dbsm[inside], group, count, mean_rcs), config.sigma_rcs_min_dbsm)
     d_pos = np.linalg.norm(xyz_radar_m[pool, None, :] - centroids[None, :, :], axis=2)  # (|U|, M)
     d_v = velocity_mps[pool, None] - mean_v[None, :]
     d_rcs = rcs_dbsm[pool, None] - mean_rcs[None, :]

@@ -33,6 +33,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from caal.config import LabelingConfig
@@ -40,6 +42,7 @@ from caal.geometry import transform_points
 from caal.io.masks import InstanceMasks
 from caal.labeling.association import project_to_image
 from caal.labeling.classes import ClassMap, canonical_class
+from caal.labeling.groups import group_median
 from caal.labeling.pipeline import STAGE_COARSE, STAGE_NONE, FrameLabels, check_mask_size
 from caal.model import LabelingFrame
 
@@ -76,40 +79,38 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     what lies beyond its border, so a point inside a mask that runs off the image is not penalised.
     """
     width, height = size
-    prob = np.zeros((len(pixels), len(masks)))
+    count = len(pixels)
+    prob = np.zeros((count, len(masks)))
     if len(masks) == 0 or not valid.any():
         return prob
-    # only points whose samples can reach a mask's bounding box need looking up
     boxes = masks.bounding_boxes() if boxes is None else boxes
-    sigma_px = np.broadcast_to(np.asarray(sigma_px, dtype=float).reshape(len(pixels), -1), (len(pixels), 2))
-    reach = 2.0 * sigma_px + 1.0
-    near = np.zeros(len(pixels), dtype=bool)
-    for u0, v0, u1, v1 in boxes[boxes[:, 0] >= 0]:
-        near |= ((pixels[:, 0] >= u0 - reach[:, 0]) & (pixels[:, 0] <= u1 + reach[:, 0])
-                 & (pixels[:, 1] >= v0 - reach[:, 1]) & (pixels[:, 1] <= v1 + reach[:, 1]))
-    index = np.flatnonzero(valid & near)
-    if len(index) == 0:
+    sigma_px = np.broadcast_to(np.asarray(sigma_px, dtype=float).reshape(count, -1), (count, 2))
+    # only (point, mask) pairs whose samples can reach the mask's bounding box need looking up; the samples lie
+    # within 2 sigma of the pixel, and rounding moves them by at most half a pixel
+    index = np.flatnonzero(valid)
+    reach = 2.0 * sigma_px[index] + 1.0
+    u_px, v_px = pixels[index, 0, None], pixels[index, 1, None]
+    k, j = np.nonzero((boxes[None, :, 0] >= 0) & (u_px >= boxes[None, :, 0] - reach[:, :1]) & (u_px <= boxes[None, :, 2] + reach[:, :1])
+                      & (v_px >= boxes[None, :, 1] - reach[:, 1:]) & (v_px <= boxes[None, :, 3] + reach[:, 1:]))
+    if len(k) == 0:
         return prob
-    # every sample of every point in one lookup: (S, K, 2) for S samples of the K valid points
+    near = np.unique(k)  # the points some mask may hold, and their samples: (S, K, 2)
     offsets = np.vstack([np.zeros((1, 2)), _RING, 2.0 * _RING])
     weights = np.concatenate([[_MASS[0]], np.full(len(_RING), _MASS[1] / len(_RING)), np.full(len(_RING), _MASS[2] / len(_RING))])
     # the same rounding as project_to_image: pixel (0, 0) is the centre of the top-left pixel
-    samples = np.floor(pixels[index][None, :, :] + offsets[:, None, :] * sigma_px[index][None, :, :] + 0.5).astype(np.int64)
-    samples[0] = pixels[index]
+    samples = np.floor(pixels[index[near]][None, :, :] + offsets[:, None, :] * sigma_px[index[near]][None, :, :] + 0.5).astype(np.int64)
+    samples[0] = pixels[index[near]]
     inside = (samples[..., 0] >= 0) & (samples[..., 0] < width) & (samples[..., 1] >= 0) & (samples[..., 1] < height)
-    seen = np.einsum("s,sk->k", weights, inside.astype(float))  # > 0: the centre sample of a valid point is inside
-    sample_weight = np.broadcast_to(weights[:, None], inside.shape)
-    point_of = np.broadcast_to(np.arange(len(index))[None, :], inside.shape)
-    u, v = samples[..., 0], samples[..., 1]
-    for j, (u0, v0, u1, v1) in enumerate(boxes):
-        if u0 < 0:
-            continue
-        # only the samples inside the mask's bounding box can hit it
-        near_box = inside & (u >= u0) & (u <= u1) & (v >= v0) & (v <= v1)
-        if near_box.any():
-            hit = masks.lookup_one(j, u[near_box], v[near_box])
-            prob[index, j] = np.bincount(point_of[near_box][hit], weights=sample_weight[near_box][hit], minlength=len(index))
-    prob[index] /= seen[:, None]
+    seen = weights @ inside  # (K,) > 0: the centre sample of a valid point is inside
+    # every sample of every (point, mask) pair: inside the image and the mask's box, then one lookup for all
+    pair = np.searchsorted(near, k)
+    u, v = samples[:, pair, 0], samples[:, pair, 1]  # (S, P)
+    box = boxes[j]
+    test = inside[:, pair] & (u >= box[:, 0]) & (u <= box[:, 2]) & (v >= box[:, 1]) & (v <= box[:, 3])
+    sample, which = np.nonzero(test)
+    hit = masks.lookup_pairs(j[which], u[sample, which], v[sample, which])
+    mass = np.bincount(which[hit], weights=weights[sample[hit]], minlength=len(pair))
+    prob[index[k], j] = mass / seen[pair]
     return prob
 
 
@@ -128,33 +129,28 @@ def pixel_sigma(rig, settings) -> np.ndarray:
     return np.clip(focal * np.sqrt(variance), settings.min_sigma_px, settings.max_sigma_px)
 
 
-def _group_medians(values: np.ndarray, groups: np.ndarray, count: int) -> np.ndarray:
-    """(count,) median of ``values`` within each group id 0..count-1 (the lower middle for even sizes)."""
-    order = np.lexsort((values, groups))
-    sizes = np.bincount(groups, minlength=count)
-    starts = np.concatenate([[0], np.cumsum(sizes)[:-1]])
-    return values[order][starts + (sizes - 1) // 2]
+def _instance_components(points: np.ndarray, candidate: np.ndarray, eps_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Each instance's candidates (``candidate`` (N, M) bool) split into 3D clusters: points (N, 3) linked within
+    ``eps_m`` (single linkage), among the candidates of the same instance only. One neighbour search and one
+    connected-components pass for all instances.
 
-
-def _components(points: np.ndarray, eps_m: float) -> np.ndarray:
-    """Connected components (K,) of points (K, D) linked within ``eps_m`` (single linkage), numbered in the
-    order of their first point (as scipy's ``connected_components``; min-label propagation with pointer
-    jumping, ~10x faster than building a sparse graph for the few dozen points of a mask)."""
-    if len(points) == 1 or np.linalg.norm(np.ptp(points, axis=0)) <= eps_m:
-        return np.zeros(len(points), dtype=np.int64)  # all within reach of each other: one component
-    pairs = cKDTree(points).query_pairs(eps_m, output_type="ndarray")
-    labels = np.arange(len(points))
+    Returns (point, instance, cluster) per candidate pair, in point order; cluster numbers are global (no
+    cluster spans two instances).
+    """
+    point, instance = np.nonzero(candidate)
+    if len(point) == 0:
+        return point, instance, point
+    node = np.full(candidate.shape, -1, dtype=np.int64)
+    node[point, instance] = np.arange(len(point))
+    union = np.unique(point)
+    if np.linalg.norm(np.ptp(points[union], axis=0)) <= eps_m:
+        return point, instance, instance  # all within reach of each other: one cluster per instance
+    pairs = union[cKDTree(points[union]).query_pairs(eps_m, output_type="ndarray")]
     if len(pairs) == 0:
-        return labels
-    while True:
-        low = np.minimum(labels[pairs[:, 0]], labels[pairs[:, 1]])
-        new = labels.copy()
-        np.minimum.at(new, pairs[:, 0], low)
-        np.minimum.at(new, pairs[:, 1], low)
-        new = new[new]
-        if np.array_equal(new, labels):
-            return np.unique(labels, return_inverse=True)[1]
-        labels = new
+        return point, instance, np.arange(len(point))
+    linked, shared = np.nonzero(candidate[pairs[:, 0]] & candidate[pairs[:, 1]])  # pairs linked within one instance
+    graph = coo_matrix((np.ones(len(linked)), (node[pairs[linked, 0], shared], node[pairs[linked, 1], shared])), shape=(len(point), len(point)))
+    return point, instance, connected_components(graph, directed=False)[1]
 
 
 def _farthest_depths(rows: np.ndarray, classes: list[str], focal_y_px: float, factor: float) -> np.ndarray:
@@ -168,6 +164,19 @@ def _farthest_depths(rows: np.ndarray, classes: list[str], focal_y_px: float, fa
         if name in CLASS_HEIGHT_M and rows[j, 0] >= 0:
             farthest[j] = factor * focal_y_px * CLASS_HEIGHT_M[name] / (rows[j, 1] - rows[j, 0] + 1)
     return farthest
+
+
+def _attach_to_core(points_cam: np.ndarray, prob: np.ndarray, point: np.ndarray, instance: np.ndarray, settings) -> tuple[np.ndarray, np.ndarray]:
+    """``robust.core_membership`` (off by default): an instance's members off its mask (membership below the
+    core's) stay only within ``attach_radius_m`` of a member on it (the cluster may have run into clutter)."""
+    keep = np.ones(len(point), dtype=bool)
+    for j in np.unique(instance):
+        mine = np.flatnonzero(instance == j)
+        core = prob[point[mine], j] >= settings.core_membership
+        if core.any() and not core.all():
+            gap, _ = cKDTree(points_cam[point[mine[core]]]).query(points_cam[point[mine]], distance_upper_bound=settings.attach_radius_m)
+            keep[mine] = np.isfinite(gap)
+    return point[keep], instance[keep]
 
 
 @dataclass
@@ -211,54 +220,63 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
     distance = np.zeros((count, len(masks)))  # horizontal distance to the instance's centre / its extent
     rows = boxes[:, [1, 3]]  # first and last row of each mask
     farthest = _farthest_depths(rows, classes, float(frame.rig.camera.camera_matrix[1, 1]), settings.max_depth_factor)
-    for j in range(len(masks)):
-        candidates = np.flatnonzero(valid & (prob[:, j] >= settings.min_membership))  # min_membership > 0 (config rule)
-        if settings.below_mask_sigmas > 0 and rows[j, 1] >= 0:
-            # returns that project clearly below the mask's bottom edge are ground clutter or mirror images
-            candidates = candidates[pixels[candidates, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px[candidates, 1]]
-        if len(candidates) == 0:
-            continue
-        extent, tall = CLASS_EXTENT_M.get(classes[j], CLASS_EXTENT_M["other"])
-        groups = _components(points_cam[candidates], settings.cluster_eps_m)
-        # a cluster qualifies with enough membership in all (min_support); among those, its weight favours points
-        # well inside the mask (membership ** support_power)
-        mass = np.bincount(groups, weights=prob[candidates, j])
-        weight = np.bincount(groups, weights=prob[candidates, j] ** settings.support_power)
-        near = _group_medians(depth[candidates], groups, len(mass))
-        eligible = (mass >= settings.min_support) & (near <= farthest[j])
-        if not eligible.any():
-            eligible = mass >= settings.min_support  # nothing fits the mask's size: keep the choice by support alone
-        if not eligible.any():
-            continue
+    candidate = valid[:, None] & (prob >= settings.min_membership)  # min_membership > 0 (config rule)
+    if settings.below_mask_sigmas > 0:
+        # returns that project clearly below the mask's bottom edge are ground clutter or mirror images
+        candidate &= (pixels[:, 1, None] <= rows[None, :, 1] + settings.below_mask_sigmas * sigma_px[:, 1, None]) | (rows[None, :, 1] < 0)
+    point, instance, cluster = _instance_components(points_cam, candidate, settings.cluster_eps_m)
+    if len(point):
+        # per cluster: a cluster qualifies with enough membership in all (min_support); among those, its weight
+        # favours points well inside the mask (membership ** support_power)
+        clusters, group = np.unique(cluster, return_inverse=True)
+        clusters = len(clusters)
+        owner = np.zeros(clusters, dtype=np.int64)
+        owner[group] = instance
+        first = np.full(clusters, count)
+        np.minimum.at(first, group, point)  # tie-break: the cluster whose first point comes first
+        p = prob[point, instance]
+        mass = np.bincount(group, weights=p, minlength=clusters)
+        weight = np.bincount(group, weights=p**settings.support_power, minlength=clusters)
+        near = group_median(depth[point], group, clusters, lower=True)
+        supported = mass >= settings.min_support
+        eligible = supported & (near <= farthest[owner])
+        # nothing of an instance fits the mask's size: keep its choice by support alone
+        fits = np.bincount(owner, weights=eligible, minlength=len(masks)) > 0
+        eligible = np.where(fits[owner], eligible, supported)
         weight = np.where(eligible, weight, 0.0)
+        heaviest = np.zeros(len(masks))
+        np.maximum.at(heaviest, owner, weight)
         # the nearest cluster holding a fair share of the weight: the surface the mask shows
-        strong = eligible & (weight >= settings.support_fraction * weight.max())
-        chosen = np.flatnonzero(strong)[np.argmin(near[strong])]
-        members = candidates[groups == chosen]
+        strong = np.flatnonzero(eligible & (weight >= settings.support_fraction * heaviest[owner]))
+        order = strong[np.lexsort((first[strong], near[strong], owner[strong]))]
+        chosen = order[np.concatenate([[True], owner[order][1:] != owner[order][:-1]])] if len(order) else order
+        is_chosen = np.zeros(clusters, dtype=bool)
+        is_chosen[chosen] = True
+        member = is_chosen[group]
+        point, instance = point[member], instance[member]
         if settings.core_membership > 0:
-            core = members[prob[members, j] >= settings.core_membership]
-            if len(core) and len(core) < len(members):
-                # the cluster's points off the mask join only near points on it (the cluster may have run into clutter)
-                gap, _ = cKDTree(points_cam[core]).query(points_cam[members], distance_upper_bound=settings.attach_radius_m)
-                members = members[np.isfinite(gap)]
-        centre = np.median(points_cam[members], axis=0)
-        horizontal = np.hypot(points_cam[members, 0] - centre[0], points_cam[members, 2] - centre[2])
+            point, instance = _attach_to_core(points_cam, prob, point, instance, settings)
+        # each instance's centre and its members' horizontal distance from it
+        centre = np.column_stack([group_median(points_cam[point, axis], instance, len(masks)) for axis in range(3)])
+        horizontal = np.hypot(points_cam[point, 0] - centre[instance, 0], points_cam[point, 2] - centre[instance, 2])
+        extent, tall = (np.array([CLASS_EXTENT_M.get(name, CLASS_EXTENT_M["other"])[axis] for name in classes]) for axis in (0, 1))
         if settings.use_class_extent:
-            inside = (horizontal <= extent) & (np.abs(points_cam[members, 1] - centre[1]) <= tall)
-            members, horizontal = members[inside], horizontal[inside]
-        claim[members, j] = prob[members, j] * score[j]
-        distance[members, j] = horizontal / extent
-        if settings.grow_radius_m > 0 and len(members):
+            inside = (horizontal <= extent[instance]) & (np.abs(points_cam[point, 1] - centre[instance, 1]) <= tall[instance])
+            point, instance, horizontal = point[inside], instance[inside], horizontal[inside]
+        claim[point, instance] = prob[point, instance] * score[instance]
+        distance[point, instance] = horizontal / extent[instance]
+        if settings.grow_radius_m > 0 and len(point):
             # an object's returns off a partial mask: points near its cluster in 3D, not below the mask, join weakly
-            low, high = points_cam[members].min(axis=0) - settings.grow_radius_m, points_cam[members].max(axis=0) + settings.grow_radius_m
-            in_reach = np.all((points_cam >= low) & (points_cam <= high), axis=1)  # a cheap box first, then the exact distance
-            above = pixels[:, 1] <= rows[j, 1] + settings.below_mask_sigmas * sigma_px[:, 1] if settings.below_mask_sigmas > 0 else True
-            others = np.flatnonzero(in_reach & valid & (claim[:, j] == 0) & above)
-            if len(others):
-                gap, _ = cKDTree(points_cam[members]).query(points_cam[others], distance_upper_bound=settings.grow_radius_m)
-                grown = others[np.isfinite(gap)]
-                claim[grown, j] = settings.grow_weight * score[j]
-                distance[grown, j] = np.hypot(points_cam[grown, 0] - centre[0], points_cam[grown, 2] - centre[2]) / extent
+            reach = np.flatnonzero(valid)
+            near_pairs = cKDTree(points_cam[reach]).sparse_distance_matrix(cKDTree(points_cam[point]), settings.grow_radius_m, output_type="ndarray")
+            near_pairs = near_pairs[near_pairs["v"] < settings.grow_radius_m]
+            grown, to = reach[near_pairs["i"]], instance[near_pairs["j"]]
+            keep = claim[grown, to] == 0
+            if settings.below_mask_sigmas > 0:
+                keep &= pixels[grown, 1] <= rows[to, 1] + settings.below_mask_sigmas * sigma_px[grown, 1]
+            grown, to = grown[keep], to[keep]
+            claim[grown, to] = settings.grow_weight * score[to]
+            distance[grown, to] = np.hypot(points_cam[grown, 0] - centre[to, 0], points_cam[grown, 2] - centre[to, 2]) / extent[to]
     rank = np.arange(count)
     if len(masks):
         best = np.argmax(claim, axis=1)
