@@ -330,8 +330,10 @@ def test_kill_9_then_rerun_gives_the_clean_runs_outputs(tmp_path):
     resumed = int(rerun.stdout.split("resumed: ")[1].split()[0])
     assert resumed >= len(finished) - 2  # the frames on record (a kill between rename and record costs a redo)
     clean, killed = snapshot(tmp_path / "clean"), snapshot(out)
-    manifest = Path(".caal_manifest.jsonl")
+    manifest, report = Path(".caal_manifest.jsonl"), Path("report.md")
     clean.pop(manifest), killed.pop(manifest)
+    # the report tells the runs apart (time, frames resumed); its figures over all frames are the same
+    assert killed.pop(report).split(b"## Points per class")[1] == clean.pop(report).split(b"## Points per class")[1]
     assert killed == clean  # byte-identical, no leftovers
     untouched = sum((out / name).stat().st_mtime_ns == mtime for name, mtime in finished.items())
     assert untouched >= resumed  # frames finished before the kill were not rewritten

@@ -386,7 +386,8 @@ def cmd_label(args) -> int:
         source = _labeling_source(args)
         start = time.perf_counter()
         try:
-            report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map, args.force)
+            report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map, args.force,
+                                   args.preset or method.default_preset)
         finally:
             _print_skipped(source)
         if report.failed and not report.done and not report.resumed:
@@ -397,6 +398,8 @@ def cmd_label(args) -> int:
     if report.resumed:
         print(f"resumed: {report.resumed} of {report.total} frames already done (--force recomputes them)")
     print(f"labeled {len(report.done)} frames in {elapsed:.1f} s ({len(report.done) / max(elapsed, 1e-9):.1f} frames/s), method {method.name}{preset} -> {args.out}")
+    if (Path(args.out) / "report.md").exists():
+        print(f"report: {Path(args.out) / 'report.md'} (points per class and stage, skipped frames), {Path(args.out) / 'report.png'} (overlays)")
     code = _report_failures(report, "labeled")
     return 2 if source.skipped else code  # frames of unreadable messages are missing from the output
 

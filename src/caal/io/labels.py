@@ -63,7 +63,8 @@ def classes_json_text(names_by_id: dict[int, str]) -> str:
 
 
 def sidecar(labels, masks) -> dict:
-    """Per-instance statistics of one labeled frame: points, score, how many each stage added/removed."""
+    """Per-instance statistics of one labeled frame: points, score, how many each stage added/removed; with a
+    confidence, how many points in the image have confidence >= 0.9 (``points_confident``) and < 0.5 (``points_doubtful``)."""
     count = len(masks.ids)
     index = np.asarray(labels.instance_index)
     labelled = index >= 0
@@ -75,10 +76,14 @@ def sidecar(labels, masks) -> dict:
         for instance_id, label, score, points, coarse, completed
         in zip(masks.ids, masks.labels, masks.scores, totals, per_stage[1], per_stage[2])
     ]
-    return {
+    out = {
         "num_points": int(len(labels.stage)),
         "points_in_image": int(labels.valid.sum()),
         "points_labeled": int((labels.stage > 0).sum()),
         "points_removed_by_filter": int(labels.removed.sum()),
         "instances": instances,
     }
+    if labels.confidence is not None:  # of the points in the image
+        out["points_confident"] = int((labels.valid & (labels.confidence >= 0.9)).sum())
+        out["points_doubtful"] = int((labels.valid & (labels.confidence < 0.5)).sum())
+    return out

@@ -50,25 +50,29 @@ def rle_strings_to_counts(strings: list[str | bytes]) -> tuple[np.ndarray, np.nd
         raise ValueError("truncated RLE string")
     ends = np.flatnonzero(~more)  # a count's last char; no count spans two strings (each ends on one)
     starts = np.concatenate([[0], ends[:-1] + 1])
-    group = np.repeat(np.arange(len(ends)), ends - starts + 1)
-    shift = 5 * (np.arange(data.size) - starts[group])
+    # each char's place within its count: its index less its count's first char's
+    first_char = np.zeros(data.size, dtype=np.int64)
+    first_char[starts] = starts
+    shift = 5 * (np.arange(data.size) - np.maximum.accumulate(first_char))
     if shift.max() > 55:
         raise ValueError("RLE count too large")
     values = np.add.reduceat((data & 0x1F) << shift, starts)
-    lengths = ends - starts + 1
-    negative = (data[ends] & 0x10) != 0
-    values[negative] -= np.left_shift(1, 5 * lengths[negative])
+    values -= ((data[ends] & 0x10) != 0) * np.left_shift(1, shift[ends] + 5)  # 0x10 in the last group: negative
     sizes = np.diff(np.searchsorted(ends, np.concatenate([[0], np.cumsum(chars)])))
-    # counts[m] += counts[m - 2] for m > 2: running sums, per string, over its odd places and over its even places from 2
-    string = np.repeat(np.arange(len(sizes)), sizes)
-    place = np.arange(len(values)) - np.repeat(np.cumsum(sizes) - sizes, sizes)
-    out = values.copy()
-    for chosen in ((place & 1) == 1, ((place & 1) == 0) & (place >= 2)):
-        index = np.flatnonzero(chosen)
-        if len(index):
-            owner = string[index]
-            first = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
-            out[index] = _segmented_cumsum(values[index], first, np.repeat(np.arange(len(first)), np.diff(np.append(first, len(index)))))
+    # counts[m] += counts[m - 2] for m > 2: per string, running sums over its odd places and over its even places
+    # from 2; one running sum over the whole array, reset at each string by taking the string before's total
+    # off its first count (place 0, in neither sum)
+    firsts = (np.cumsum(sizes) - sizes)[sizes > 0]
+    first_value = np.zeros(len(values), dtype=np.int64)
+    first_value[firsts] = firsts
+    place = np.arange(len(values)) - np.maximum.accumulate(first_value)
+    odd = (place & 1) == 1
+    out = values
+    for chosen in (odd, ~odd & (place >= 2)):
+        summed = np.where(chosen, values, 0)
+        if len(firsts) > 1:
+            summed[firsts[1:]] -= np.add.reduceat(summed, firsts)[:-1]
+        out = np.where(chosen, np.cumsum(summed), out)
     return out, sizes
 
 
@@ -79,6 +83,8 @@ def rle_string_to_counts(counts: str | bytes) -> np.ndarray:
 
 #: lookups of more pixels than this sort them first (measured: 3.6 ms -> 1.2 ms for 50,000 pixels in 20 masks)
 _SORT_QUERIES_ABOVE = 4096
+#: columns holding at most this many run ends are searched by stepping over them, not by bisection
+_SCAN_RUNS_UP_TO = 12
 
 
 @dataclass
@@ -104,6 +110,7 @@ class InstanceMasks:
     source: Path | None = None
     _flat: tuple | None = field(default=None, repr=False, compare=False)
     _boxes: np.ndarray | None = field(default=None, repr=False, compare=False)
+    _columns: tuple | None = field(default=None, repr=False, compare=False)
 
     def __len__(self) -> int:
         return len(self.ids)
@@ -118,9 +125,45 @@ class InstanceMasks:
             self._flat = (np.concatenate(shifted) if shifted else np.zeros(0, np.int64), np.concatenate([[0], np.cumsum(sizes)]))
         return self._flat
 
+    def _column_table(self) -> tuple[np.ndarray, np.ndarray]:
+        """Per instance, for each column u of its bounding box and the one after, how many of its run ends (in
+        the flat array) lie before the column's first pixel: ``table`` and each instance's start in it
+        ((M,); computed once). The ends inside column u are then ``flat[table[c]:table[c + 1]]``."""
+        if self._columns is None:
+            boxes = self.bounding_boxes()
+            widths = np.where(boxes[:, 0] >= 0, boxes[:, 2] - boxes[:, 0] + 2, 0)
+            start = np.cumsum(widths) - widths
+            mask = np.repeat(np.arange(len(widths)), widths)
+            column = boxes[mask, 0] + np.arange(int(widths.sum())) - start[mask]
+            flat, _ = self._flat_run_ends()
+            height, width = self.size
+            self._columns = (np.searchsorted(flat, mask * (height * width) + column * height, side="left"), start)
+        return self._columns
+
     def lookup_pairs(self, mask_index: np.ndarray, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
         """(K,) bool: whether pixel k (column ``u_px[k]``, row ``v_px[k]``, inside the image) is in instance
-        ``mask_index[k]``; one binary search for all pairs."""
+        ``mask_index[k]``, for all pairs at once.
+
+        Pixels outside the instance's bounding box are not in it; for the rest, the column's run ends are read
+        from a per-column table and the few of them above the pixel counted (a binary search, over sorted
+        pixels, where a column holds many runs).
+        """
+        u_px = np.asarray(u_px, dtype=np.int64)
+        v_px = np.asarray(v_px, dtype=np.int64)
+        mask_index = np.asarray(mask_index, dtype=np.int64)
+        if self.id_map is not None:
+            return self.id_map[v_px, u_px] == self.ids[mask_index]
+        member = np.zeros(len(mask_index), dtype=bool)
+        if len(mask_index) == 0:
+            return member
+        boxes = self.bounding_boxes()
+        box = boxes[mask_index]
+        pick = np.flatnonzero((u_px >= box[:, 0]) & (u_px <= box[:, 2]) & (v_px >= box[:, 1]) & (v_px <= box[:, 3]))
+        member[pick] = self.lookup_in_boxes(mask_index[pick], u_px[pick], v_px[pick])
+        return member
+
+    def lookup_in_boxes(self, mask_index: np.ndarray, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
+        """:meth:`lookup_pairs` for pixels known to lie inside their instance's bounding box."""
         u_px = np.asarray(u_px, dtype=np.int64)
         v_px = np.asarray(v_px, dtype=np.int64)
         mask_index = np.asarray(mask_index, dtype=np.int64)
@@ -129,14 +172,24 @@ class InstanceMasks:
         if len(mask_index) == 0:
             return np.zeros(0, dtype=bool)
         flat, offsets = self._flat_run_ends()
+        table, start = self._column_table()
         height, width = self.size
         # column-major (Fortran) pixel index, as COCO RLE counts, in instance j's part of the flat array;
         # runs alternate 0, 1, 0, ...: the pixel is set when it falls in an odd run of its instance
         keys = mask_index * (height * width) + u_px * height + v_px
-        if len(keys) > _SORT_QUERIES_ABOVE:
+        column = start[mask_index] + u_px - self.bounding_boxes()[mask_index, 0]
+        position, limit = table[column], table[column + 1]
+        if len(keys) and int((limit - position).max()) <= _SCAN_RUNS_UP_TO:
+            active = np.arange(len(keys))
+            while len(active):  # count the column's ends at or before the pixel (end <= key): a few at most
+                at = position[active]
+                more = at < limit[active]
+                more[more] = flat[at[more]] <= keys[active[more]]
+                active = active[more]
+                position[active] += 1
+        elif len(keys) > _SORT_QUERIES_ABOVE:
             # a binary search per key is several times faster over sorted keys (each starts where the last ended)
             order = np.argsort(keys)
-            position = np.empty(len(keys), dtype=np.int64)
             position[order] = np.searchsorted(flat, keys[order], side="right")
         else:
             position = np.searchsorted(flat, keys, side="right")
@@ -154,7 +207,7 @@ class InstanceMasks:
         # only pixels inside an instance's bounding box can be in it
         point, mask = np.nonzero((u_px[:, None] >= boxes[None, :, 0]) & (u_px[:, None] <= boxes[None, :, 2])
                                  & (v_px[:, None] >= boxes[None, :, 1]) & (v_px[:, None] <= boxes[None, :, 3]))
-        member[point, mask] = self.lookup_pairs(mask, u_px[point], v_px[point])
+        member[point, mask] = self.lookup_in_boxes(mask, u_px[point], v_px[point])
         return member
 
     def lookup_one(self, j: int, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:

@@ -13,6 +13,7 @@ import json
 import os
 import signal
 import sys
+import time
 from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -22,12 +23,13 @@ from tqdm import tqdm
 
 from caal.config import LabelingConfig, apply_overrides
 from caal.errors import CaalError
-from caal.io.atomic import write_text_atomic
+from caal.io.atomic import write_bytes_atomic, write_text_atomic
 from caal.io.labels import classes_json_text, read_confidence_file, read_label_file, sidecar, write_confidence_file, write_label_file
 from caal.io.manifest import Manifest, file_signature, fingerprint, remove_stale_temporaries, settings_fingerprint
 from caal.io.masks import read_frame_masks
 from caal.labeling.classes import ClassMap
 from caal.labeling.methods import LABELING_METHODS
+from caal.labeling.report import ClassNames, LabelingStatistics, WrittenLabels, overlay_bgr, overlay_grid_png, report_markdown, spread
 from caal.metrics import LabelingScores, correct_points, reliability
 from caal.model import LabelingFrame
 
@@ -138,6 +140,7 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
     source, masks_dir, out_dir, config, class_map = (context[k] for k in ("source", "masks_dir", "out_dir", "config", "class_map"))
     method = LABELING_METHODS.get(context["method"])()
     done, failed = [], {}
+    stats, class_names = LabelingStatistics(), ClassNames(class_map)
     skipped_before = len(source.skipped)
     for frame_id, frame in source.read_frames(frame_ids):
         if _orphaned():
@@ -153,12 +156,14 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
                 write_confidence_file(conf_path, labels.confidence)
             else:
                 conf_path.unlink(missing_ok=True)  # a method without confidence: an earlier run's must not stay beside these labels
-            write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(sidecar(labels, masks)) + "\n")  # no indent: the C encoder
+            statistics = sidecar(labels, masks)
+            write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(statistics) + "\n")  # no indent: the C encoder
             context["manifest"].record(frame_id, context["fingerprints"][frame_id])  # only once the outputs are in place
+            stats.add(statistics, class_names)
             done.append(frame_id)
         except CaalError as exc:
             failed[frame_id] = str(exc)
-    return done, failed, source.skipped[skipped_before:]
+    return done, failed, stats, source.skipped[skipped_before:]
 
 
 def label_dataset(
@@ -171,6 +176,7 @@ def label_dataset(
     method: str = "paper",
     class_map: ClassMap | None = None,
     force: bool = False,
+    preset: str | None = None,
 ) -> BatchReport:
     """Label every frame of ``source`` (a :class:`caal.sources.base.Source`) from ``masks_dir``.
 
@@ -195,15 +201,48 @@ def label_dataset(
     context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map,
                "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}}
     workers = 1 if len(todo) < _FEWEST_FRAMES_FOR_WORKERS else workers  # a few frames: starting processes costs more than they save
+    start = time.perf_counter()
+    stats = LabelingStatistics()
     with tqdm(total=len(todo), desc="label", unit="frame", disable=None if progress else True, leave=False) as bar:
-        for done, failed in _run(_label_chunk, context, _chunks(todo, workers), workers):
+        for done, failed, chunk_stats in _run(_label_chunk, context, _chunks(todo, workers), workers):
             report.done += done
             report.failed.update(failed)
+            stats.merge(chunk_stats)
             bar.update(len(done) + len(failed))
     classes = classes_json_text(class_map.names_by_id())
     if (report.done or report.resumed) and (not (out_dir / "classes.json").exists() or (out_dir / "classes.json").read_text(encoding="utf-8") != classes):
         write_text_atomic(out_dir / "classes.json", classes)  # once there are labels for it to describe
+    if report.done or report.resumed:
+        resumed = [f for f in frame_ids if f not in context["fingerprints"]]
+        run = {"method": method, "preset": preset, "source": source.path, "masks": masks_dir, "seconds": time.perf_counter() - start,
+               "done": len(report.done), "resumed": report.resumed, "total": report.total}
+        write_labeling_report(source, masks_dir, out_dir, stats, run, report, resumed, class_map)
     return report
+
+
+def write_labeling_report(source, masks_dir: Path, out_dir: Path, stats: LabelingStatistics, run: dict, report: BatchReport,
+                          resumed: list[str], class_map: ClassMap) -> None:
+    """``report.md`` and ``report.png`` in ``out_dir`` (:mod:`caal.labeling.report`): this run's statistics, plus
+    those of the frames an earlier run finished (read back from their sidecars); overlays of a few frames
+    drawn from what was written (labels and confidences read back)."""
+    class_names = ClassNames(class_map)
+    for frame_id in resumed:
+        with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
+            stats.add(json.loads((out_dir / f"{frame_id}.json").read_text(encoding="utf-8")), class_names)
+    write_text_atomic(out_dir / "report.md", report_markdown(stats, run, report.failed))
+    labeled = [f for f in source.frame_ids() if f not in report.failed]
+    panels = []
+    for frame_id, frame in source.read_frames(spread(labeled)):
+        if isinstance(frame, CaalError):
+            continue
+        with contextlib.suppress(CaalError):
+            masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size)
+            _, instance_id = read_label_file(out_dir / f"{frame_id}.label", frame.num_points)
+            conf_path = out_dir / f"{frame_id}.conf"
+            confidence = read_confidence_file(conf_path, frame.num_points) if conf_path.exists() else None
+            panels.append(overlay_bgr(frame, masks, WrittenLabels.of(instance_id, masks, confidence)))
+    if panels:
+        write_bytes_atomic(out_dir / "report.png", overlay_grid_png(panels))
 
 
 def _truth_for(frame: LabelingFrame, truth_dir: Path | None, margin_m: float) -> np.ndarray:

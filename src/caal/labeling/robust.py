@@ -33,8 +33,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from caal.config import LabelingConfig
@@ -94,7 +92,9 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
                       & (v_px >= boxes[None, :, 1] - reach[:, 1:]) & (v_px <= boxes[None, :, 3] + reach[:, 1:]))
     if len(k) == 0:
         return prob
-    near = np.unique(k)  # the points some mask may hold, and their samples: (S, K, 2)
+    held = np.zeros(len(index), dtype=bool)
+    held[k] = True
+    near = np.flatnonzero(held)  # the points some mask may hold, and their samples: (S, K, 2)
     offsets = np.vstack([np.zeros((1, 2)), _RING, 2.0 * _RING])
     weights = np.concatenate([[_MASS[0]], np.full(len(_RING), _MASS[1] / len(_RING)), np.full(len(_RING), _MASS[2] / len(_RING))])
     # the same rounding as project_to_image: pixel (0, 0) is the centre of the top-left pixel
@@ -103,12 +103,12 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     inside = (samples[..., 0] >= 0) & (samples[..., 0] < width) & (samples[..., 1] >= 0) & (samples[..., 1] < height)
     seen = weights @ inside  # (K,) > 0: the centre sample of a valid point is inside
     # every sample of every (point, mask) pair: inside the image and the mask's box, then one lookup for all
-    pair = np.searchsorted(near, k)
+    pair = (np.cumsum(held) - 1)[k]
     u, v = samples[:, pair, 0], samples[:, pair, 1]  # (S, P)
     box = boxes[j]
     test = inside[:, pair] & (u >= box[:, 0]) & (u <= box[:, 2]) & (v >= box[:, 1]) & (v <= box[:, 3])
     sample, which = np.nonzero(test)
-    hit = masks.lookup_pairs(j[which], u[sample, which], v[sample, which])
+    hit = masks.lookup_in_boxes(j[which], u[sample, which], v[sample, which])
     mass = np.bincount(which[hit], weights=weights[sample[hit]], minlength=len(pair))
     prob[index[k], j] = mass / seen[pair]
     return prob
@@ -149,8 +149,25 @@ def _instance_components(points: np.ndarray, candidate: np.ndarray, eps_m: float
     if len(pairs) == 0:
         return point, instance, np.arange(len(point))
     linked, shared = np.nonzero(candidate[pairs[:, 0]] & candidate[pairs[:, 1]])  # pairs linked within one instance
-    graph = coo_matrix((np.ones(len(linked)), (node[pairs[linked, 0], shared], node[pairs[linked, 1], shared])), shape=(len(point), len(point)))
-    return point, instance, connected_components(graph, directed=False)[1]
+    return point, instance, _min_label_components(node[pairs[linked, 0], shared], node[pairs[linked, 1], shared], len(point))
+
+
+def _min_label_components(a: np.ndarray, b: np.ndarray, count: int) -> np.ndarray:
+    """(count,) a component label per node of the undirected graph with edges ``a[e] - b[e]`` (the smallest node
+    of each component; min-label propagation with pointer jumping, some times faster than building a sparse
+    graph for the few thousand edges of a frame)."""
+    labels = np.arange(count)
+    if len(a) == 0:
+        return labels
+    while True:
+        low = np.minimum(labels[a], labels[b])
+        new = labels.copy()
+        np.minimum.at(new, a, low)
+        np.minimum.at(new, b, low)
+        new = new[new]
+        if np.array_equal(new, labels):
+            return labels
+        labels = new
 
 
 def _farthest_depths(rows: np.ndarray, classes: list[str], focal_y_px: float, factor: float) -> np.ndarray:
