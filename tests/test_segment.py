@@ -87,3 +87,46 @@ def test_segment_a_bag_names_masks_by_image_stamp(tiny_model, tmp_path):
     assert main(["segment", str(tmp_path / "b.mcap"), "--image-topic", "/cam/compressed", "--model", str(tiny_model), "--out", str(out), "--threshold", "0", "--quiet"]) == 0
     assert sorted(p.stem for p in out.glob("*.json")) == sorted(str(s) for s in stamps)
     assert read_masks_json(out / f"{stamps[0]}.json", (128, 72)).size == (72, 128)
+
+
+def same_masks(a, b):
+    """Two masks files hold the same instances (labels, scores within float noise, pixels)."""
+    first, second = json.loads(a.read_text()), json.loads(b.read_text())
+    assert [e["label"] for e in first] == [e["label"] for e in second]
+    np.testing.assert_allclose([e["score"] for e in first], [e["score"] for e in second], atol=1e-4)
+    assert [e["segmentation"] for e in first] == [e["segmentation"] for e in second]
+
+
+def test_batches_give_the_masks_of_one_image_at_a_time(tiny_model, tmp_path):
+    images = tmp_path / "images"
+    images.mkdir()
+    rng = np.random.default_rng(2)
+    for k in range(5):  # four of one size (batched together), one of another (a batch of its own)
+        size = (90, 160) if k < 4 else (120, 200)
+        cv2.imwrite(str(images / f"{k:05d}.png"), rng.integers(0, 255, size + (3,), dtype=np.uint8))
+    for batch in ("1", "4"):
+        assert main(["segment", str(images), "--model", str(tiny_model), "--out", str(tmp_path / f"b{batch}"), "--threshold", "0",
+                     "--batch-size", batch, "--decode-threads", "2", "--quiet"]) == 0
+    for k in range(5):
+        same_masks(tmp_path / "b1" / f"{k:05d}.json", tmp_path / "b4" / f"{k:05d}.json")
+
+
+def test_ray_data_segments_as_the_local_executor(tiny_model, tmp_path):
+    ray = pytest.importorskip("ray", reason="the ray extra is not installed")
+    pytest.importorskip("ray.data", reason="the ray extra (ray[data]) is not installed")
+    images = tmp_path / "images"
+    images.mkdir()
+    rng = np.random.default_rng(3)
+    for k in range(6):
+        cv2.imwrite(str(images / f"{k:05d}.png"), rng.integers(0, 255, (90, 160, 3), dtype=np.uint8))
+    (images / "00099.jpg").write_bytes(b"broken")
+    assert main(["segment", str(images), "--model", str(tiny_model), "--out", str(tmp_path / "local"), "--threshold", "0",
+                 "--batch-size", "2", "--quiet"]) == 2
+    try:
+        assert main(["segment", str(images), "--model", str(tiny_model), "--out", str(tmp_path / "ray"), "--threshold", "0",
+                     "--batch-size", "2", "--executor", "ray", "--workers", "2", "--quiet"]) == 2  # the broken image again
+    finally:
+        ray.shutdown()
+    assert sorted(p.name for p in (tmp_path / "ray").glob("*.json")) == sorted(p.name for p in (tmp_path / "local").glob("*.json"))
+    for k in range(6):
+        same_masks(tmp_path / "local" / f"{k:05d}.json", tmp_path / "ray" / f"{k:05d}.json")

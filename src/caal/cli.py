@@ -43,6 +43,17 @@ def usable_cores() -> int:
     return cores
 
 
+def count_arg(text: str) -> int:
+    """A whole number >= 1."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
+    return value
+
+
 def workers_arg(text: str) -> int:
     """``--workers``: a whole number >= 1, or ``auto`` (the cores this process may run on)."""
     import os
@@ -327,6 +338,46 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     print(f"wrote {len(report.done)} .label and .conf files, classes.json and {labels_dir / 'report.png'}")
 
 
+def cmd_view(args) -> int:
+    from caal.io.outputs import check_output_file
+    from caal.labeling.classes import ClassMap, read_class_map
+    from caal.review import pick_frames, review_frames, write_html, write_recording
+
+    if (args.out is None) == (args.html is None):
+        raise CaalError("give --out REVIEW.rrd (a Rerun recording) or --html FOLDER (a static page), one of them")
+    labels = Path(args.labels)
+    if not labels.is_dir():
+        raise CaalError("labels folder not found", labels)
+    masks = Path(args.masks) if args.masks else None
+    if masks is not None and not masks.is_dir():
+        raise CaalError("masks folder not found", masks)
+    inputs = [args.source, args.labels, args.masks, args.calibration, args.boxes, args.camera, args.classes, *args.msg]
+    class_map = read_class_map(args.classes) if args.classes else ClassMap()
+    if args.out is not None:
+        try:
+            import rerun  # noqa: F401
+        except ImportError as exc:
+            raise CaalError("a Rerun recording needs the optional extra: pip install 'caal[view]' (or use --html FOLDER, no extra)") from exc
+        out = check_output_file(args.out, inputs, suffix=".rrd")
+        source = _labeling_source(args)
+        frame_ids = pick_frames(source.frame_ids(), args.frames)
+        done, failed = write_recording(review_frames(source, labels, masks, frame_ids), out, class_map.names_by_id())
+        where = out
+    else:
+        with output_folder(args.html, inputs, "--html"):
+            source = _labeling_source(args)
+            frame_ids = pick_frames(source.frame_ids(), args.frames or 24)
+            done, failed = write_html(review_frames(source, labels, masks, frame_ids), Path(args.html), f"{labels} on {args.source}")
+        where = Path(args.html) / "index.html"
+    _print_skipped(source)
+    for frame_id, reason in sorted(failed.items()):
+        print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
+    print(f"wrote {where}: {done} frames{f', {len(failed)} skipped' if failed else ''}")
+    if args.out is not None:
+        print(f"open it with: rerun {where}")
+    return 2 if failed or source.skipped else 0
+
+
 def cmd_target(args) -> int:
     from caal.io.outputs import check_output_file
     from caal.io.target import TargetSpec, read_target
@@ -387,7 +438,7 @@ def cmd_label(args) -> int:
         start = time.perf_counter()
         try:
             report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map, args.force,
-                                   args.preset or method.default_preset)
+                                   args.preset or method.default_preset, args.executor, args.ray_address)
         finally:
             _print_skipped(source)
         if report.failed and not report.done and not report.resumed:
@@ -528,13 +579,16 @@ def cmd_segment(args) -> int:
         common = [file_signature(source.path)] if source.name == "bag" else []
     with output_folder(args.out, [args.source, args.model, *args.msg]):
         try:
-            report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total, common, args.force)
+            report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total, common, args.force,
+                                    args.batch_size, args.decode_threads, {"on": True, "off": False}.get(args.half), args.executor,
+                                    args.ray_address, args.workers)
         finally:
             if source is not None:
                 _print_skipped(source)
     if report.resumed:
         print(f"resumed: {report.resumed} of {report.total} images already done (--force recomputes them)")
-    print(f"segmented {len(report.done)} images in {time.perf_counter() - start:.1f} s -> {args.out}")
+    elapsed = time.perf_counter() - start
+    print(f"segmented {len(report.done)} images in {elapsed:.1f} s ({len(report.done) / max(elapsed, 1e-9):.2f} images/s, start-up included) -> {args.out}")
     code = _report_failures(report, "segmented")
     return 2 if source is not None and source.skipped else code
 
@@ -551,6 +605,13 @@ def _add_labeling_options(parser: argparse.ArgumentParser, masks: bool = True, m
     if method:
         default_text = f"default {method_default}" if method_default else f"default {DEFAULT_LABELING_METHOD}, or paper for its --preset A0-A5/full"
         parser.add_argument("--method", default=method_default, choices=LABELING_METHODS.choices(), help=f"labeling method ({default_text})")
+
+
+def _add_executor_options(parser: argparse.ArgumentParser) -> None:
+    group = parser.add_argument_group("beyond one machine (optional extra: pip install 'caal[ray]')")
+    group.add_argument("--executor", choices=["local", "ray"], default="local",
+                       help="local: processes on this machine (default); ray: Ray tasks (inputs and --out on storage every node sees)")
+    group.add_argument("--ray-address", metavar="ADDRESS", help="a running Ray cluster (auto, or ray://HOST:10001); default: a local Ray of --workers CPUs")
 
 
 def _add_sim_options(parser: argparse.ArgumentParser) -> None:
@@ -622,6 +683,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
     p.add_argument("--force", action="store_true", help="recompute frames a previous run finished (default: resume, skipping them)")
     p.add_argument("--workers", type=workers_arg, default="auto", help="processes: a number or auto (default: the cores this process may use)")
+    _add_executor_options(p)
     _add_config_options(p, "filter, completion, robust", "robust.elevation_sigma_deg=1.0")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_label)
@@ -657,10 +719,27 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--model", required=True, help="local checkpoint folder (config.json, weights, preprocessor_config.json)")
     p.add_argument("--out", required=True, help="masks folder to write <image_id>.json into")
     p.add_argument("--threshold", type=float, default=0.5, help="minimum instance score (default 0.5)")
-    p.add_argument("--device", default="cpu", help="torch device (default cpu)")
+    p.add_argument("--device", default="cpu", help="torch device: cpu (default), cuda, cuda:1, ...")
+    p.add_argument("--batch-size", type=count_arg, default=1, help="images per forward pass (default 1; 4-8 on a GPU)")
+    p.add_argument("--half", choices=["auto", "on", "off"], default="auto", help="float16 model: auto = on for cuda, off for cpu")
+    p.add_argument("--decode-threads", type=count_arg, default=4, help="threads decoding images while the model runs (default 4)")
+    p.add_argument("--workers", type=workers_arg, default=1, help="--executor ray on CPUs: model actors (default 1)")
+    _add_executor_options(p)
     p.add_argument("--force", action="store_true", help="recompute images a previous run finished (default: resume, skipping them)")
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_segment)
+
+    p = sub.add_parser("view", help="review written labels: a Rerun recording (extra: caal[view]) or a static HTML page of overlays",
+                       description="Per frame: the image, the masks, the radar points in 3D and in the image, coloured by class and "
+                       "instance, points the method removed (in a mask, unlabeled) or added (labeled off its mask), and confidence.")
+    _add_labeling_options(p, masks=False, method=False)
+    p.add_argument("--labels", required=True, help="folder written by caal label (.label, .conf)")
+    p.add_argument("--masks", help="the masks folder the labels were made from (shows masks, removed and added points)")
+    p.add_argument("--classes", metavar="FILE", help="class map the labels were written with (default: docs/classes.md)")
+    p.add_argument("--out", metavar="REVIEW.rrd", help="write a Rerun recording (open it with: rerun REVIEW.rrd)")
+    p.add_argument("--html", metavar="FOLDER", help="write a static page (FOLDER/index.html) of overlay images instead")
+    p.add_argument("--frames", type=count_arg, metavar="N", help="this many frames spread over the source (default: all for --out, 24 for --html)")
+    p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("target", help="write the printable calibration board (PDF, exact scale)")
     p.add_argument("--out", required=True, help="PDF path")

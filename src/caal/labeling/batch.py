@@ -106,13 +106,20 @@ def _call(job):
     return function(_CONTEXT, chunk)
 
 
-def _run(function, context: dict, chunks: list[list[str]], workers: int):
-    """``function(context, chunk)`` for each chunk of frame ids, in a process pool when ``workers`` > 1.
+def _run(function, context: dict, chunks: list[list[str]], workers: int, executor: str = "local", ray_address: str | None = None):
+    """``function(context, chunk)`` for each chunk of frame ids, in a process pool when ``workers`` > 1, or as
+    Ray tasks (``executor`` "ray", :mod:`caal.ray_executor`; results then come as they finish).
 
     The context (with the source and its indexes) travels to each worker once, not with every chunk.
     Lines the source adds to ``skipped`` in a worker come back with the chunk's result.
     """
-    if workers > 1:
+    if executor == "ray":
+        from caal.ray_executor import run_chunks
+
+        for result in run_chunks(function, context, chunks, workers, ray_address):
+            context["source"].skipped.extend(result[-1])
+            yield result[:-1]
+    elif workers > 1:
         with ProcessPoolExecutor(workers, initializer=_set_context, initargs=(context,)) as pool:
             for result in pool.map(_call, [(function, chunk) for chunk in chunks]):
                 context["source"].skipped.extend(result[-1])
@@ -177,13 +184,16 @@ def label_dataset(
     class_map: ClassMap | None = None,
     force: bool = False,
     preset: str | None = None,
+    executor: str = "local",
+    ray_address: str | None = None,
 ) -> BatchReport:
     """Label every frame of ``source`` (a :class:`caal.sources.base.Source`) from ``masks_dir``.
 
     Writes ``<frame_id>.label``, ``<frame_id>.json`` sidecars, ``<frame_id>.conf`` (when the method gives a
     confidence per point) and ``classes.json`` (the class map's fixed ids) into ``out_dir``; the masks of a frame are ``masks_dir/<image_id>.json``. Resumable: frames
     a previous run finished with the same inputs and settings are left as they are (``force`` redoes them;
-    :mod:`caal.io.manifest`).
+    :mod:`caal.io.manifest`). ``executor`` "ray" runs the frames as Ray tasks (:mod:`caal.ray_executor`; a
+    local Ray of ``workers`` CPUs, or the cluster at ``ray_address``); the outputs are the same.
     """
     masks_dir, out_dir = Path(masks_dir), Path(out_dir)
     if not masks_dir.is_dir():
@@ -200,11 +210,12 @@ def label_dataset(
     report = BatchReport(resumed=len(frame_ids) - len(todo), total=len(frame_ids))
     context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map,
                "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}}
-    workers = 1 if len(todo) < _FEWEST_FRAMES_FOR_WORKERS else workers  # a few frames: starting processes costs more than they save
+    if executor == "local" and len(todo) < _FEWEST_FRAMES_FOR_WORKERS:
+        workers = 1  # a few frames: starting processes costs more than they save
     start = time.perf_counter()
     stats = LabelingStatistics()
     with tqdm(total=len(todo), desc="label", unit="frame", disable=None if progress else True, leave=False) as bar:
-        for done, failed, chunk_stats in _run(_label_chunk, context, _chunks(todo, workers), workers):
+        for done, failed, chunk_stats in _run(_label_chunk, context, _chunks(todo, workers), workers, executor, ray_address):
             report.done += done
             report.failed.update(failed)
             stats.merge(chunk_stats)

@@ -25,9 +25,13 @@ from caal.model import IMAGE_SUFFIXES
 
 
 class Mask2FormerSegmenter:
-    """Loads a Mask2Former checkpoint from ``model_dir`` and turns images into caal masks entries."""
+    """Loads a Mask2Former checkpoint from ``model_dir`` and turns images into caal masks entries.
 
-    def __init__(self, model_dir: str | Path, device: str = "cpu", threshold: float = 0.5):
+    ``half``: run the model in float16 (default: on a CUDA device, where it is about twice as fast; CPUs gain
+    nothing from it).
+    """
+
+    def __init__(self, model_dir: str | Path, device: str = "cpu", threshold: float = 0.5, half: bool | None = None):
         os.environ.setdefault("HF_HUB_OFFLINE", "1")
         try:
             import torch
@@ -42,6 +46,11 @@ class Mask2FormerSegmenter:
             self.model = Mask2FormerForUniversalSegmentation.from_pretrained(model_dir, local_files_only=True).to(device).eval()
         except (OSError, ValueError) as exc:
             raise CaalError(f"cannot load Mask2Former: {str(exc).splitlines()[0]}", model_dir) from exc
+        except RuntimeError as exc:  # e.g. a CUDA device that is not there
+            raise CaalError(f"cannot put the model on {device}: {str(exc).splitlines()[0]}") from exc
+        self.half = str(device).startswith("cuda") if half is None else half
+        if self.half:
+            self.model = self.model.half()
         self.torch = torch
         self.device = device
         self.threshold = threshold
@@ -49,11 +58,23 @@ class Mask2FormerSegmenter:
 
     def segment(self, image_rgb: np.ndarray) -> list[dict]:
         """Masks JSON entries for one (H, W, 3) uint8 RGB image; ids 1..M in descending score."""
-        height, width = image_rgb.shape[:2]
-        inputs = self.processor(images=image_rgb, return_tensors="pt").to(self.device)
-        with self.torch.no_grad():
+        return self.segment_batch([image_rgb])[0]
+
+    def segment_batch(self, images_rgb: list[np.ndarray]) -> list[list[dict]]:
+        """:meth:`segment` of several images in one forward pass (images of one size: the processor pads
+        others to a common size, which post-processing does not undo)."""
+        inputs = self.processor(images=list(images_rgb), return_tensors="pt").to(self.device)
+        if self.half:
+            inputs["pixel_values"] = inputs["pixel_values"].half()
+        with self.torch.inference_mode():
             outputs = self.model(**inputs)
-        result = self.processor.post_process_instance_segmentation(outputs, threshold=self.threshold, target_sizes=[(height, width)])[0]
+            outputs.class_queries_logits = outputs.class_queries_logits.float()
+            outputs.masks_queries_logits = outputs.masks_queries_logits.float()
+            results = self.processor.post_process_instance_segmentation(
+                outputs, threshold=self.threshold, target_sizes=[image.shape[:2] for image in images_rgb])
+        return [self._entries(result) for result in results]
+
+    def _entries(self, result: dict) -> list[dict]:
         segmentation = result["segmentation"].cpu().numpy()
         infos = sorted(result["segments_info"], key=lambda s: -float(s["score"]))
         masks, labels, scores = [], [], []
@@ -66,13 +87,41 @@ class Mask2FormerSegmenter:
         return encode_masks_json(masks, range(1, len(masks) + 1), labels, scores)
 
 
+def _decoded(image) -> tuple[object, np.ndarray | CaalError]:
+    """(image, its RGB pixels) or (image, the CaalError that decoding raised); runs in the decoding threads."""
+    try:
+        return image, cv2.cvtColor(image.bgr(), cv2.COLOR_BGR2RGB)
+    except CaalError as exc:
+        return image, exc
+
+
+def _prefetched(images, threads: int, ahead: int):
+    """:func:`_decoded` of each image, decoded ``threads`` at a time in a thread pool while the caller runs the
+    model (OpenCV releases the GIL), at most ``ahead`` images ahead of it; in order."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max(1, threads), thread_name_prefix="caal-decode") as pool:
+        queue = deque()
+        for image in images:
+            queue.append(pool.submit(_decoded, image))
+            if len(queue) >= ahead:
+                yield queue.popleft().result()
+        while queue:
+            yield queue.popleft().result()
+
+
 def segment_images(images, model_dir: str | Path, out_dir: str | Path, threshold: float = 0.5, device: str = "cpu", progress: bool = True,
-                   total: int | None = None, common_inputs: list[str] = (), force: bool = False):
+                   total: int | None = None, common_inputs: list[str] = (), force: bool = False, batch_size: int = 1,
+                   decode_threads: int = 4, half: bool | None = None, executor: str = "local", ray_address: str | None = None,
+                   workers: int = 1):
     """Segment every :class:`~caal.model.CameraImage` into ``out_dir/<image.frame_id>.json``.
 
-    Images that cannot be decoded are skipped and reported. Resumable: an image whose masks a previous run
-    wrote with the same model, settings and input is skipped (``force`` redoes it; :mod:`caal.io.manifest`);
-    ``common_inputs`` are signatures every image depends on (a bag's file).
+    Images go through the model ``batch_size`` at a time (images of one size batched together), decoded in
+    ``decode_threads`` threads while the model runs. Images that cannot be decoded are skipped and reported.
+    Resumable: an image whose masks a previous run wrote with the same model, settings and input is skipped
+    (``force`` redoes it; :mod:`caal.io.manifest`); ``common_inputs`` are signatures every image depends on
+    (a bag's file). ``executor`` "ray" runs the model in a pool of Ray Data actors (:func:`segment_with_ray`).
     """
     from caal.io.manifest import Manifest, file_signature, fingerprint, remove_stale_temporaries, settings_fingerprint
     from caal.labeling.batch import BatchReport
@@ -81,27 +130,107 @@ def segment_images(images, model_dir: str | Path, out_dir: str | Path, threshold
     out_dir.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(out_dir)
     manifest = Manifest(out_dir, force)
-    settings = settings_fingerprint(file_signature(model_dir), threshold, device, *common_inputs)
-    segmenter = None
+    # batch size and precision are left out: they do not change which masks an image gets, beyond float noise
+    settings = settings_fingerprint(file_signature(model_dir), threshold, *common_inputs)
     report = BatchReport()
-    for image in tqdm(images, total=total, desc="segment", unit="image", disable=None if progress else True, leave=False):
-        report.total += 1
-        frame_fingerprint = fingerprint(settings, image.frame_id, file_signature(image.path) if image.path is not None else "")
-        output = out_dir / f"{image.frame_id}.json"
-        if manifest.is_done(image.frame_id, frame_fingerprint, [output]):
-            report.resumed += 1
-            continue
-        try:
-            bgr = image.bgr()
-        except CaalError as exc:
-            report.failed[image.frame_id] = str(exc)
-            continue
-        segmenter = segmenter or Mask2FormerSegmenter(model_dir, device, threshold)
-        entries = segmenter.segment(cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB))
-        write_text_atomic(output, json.dumps(entries))
-        manifest.record(image.frame_id, frame_fingerprint)
+    fingerprints = {}
+
+    def todo():
+        for image in images:
+            report.total += 1
+            fingerprints[image.frame_id] = fingerprint(settings, image.frame_id, file_signature(image.path) if image.path is not None else "")
+            if manifest.is_done(image.frame_id, fingerprints[image.frame_id], [out_dir / f"{image.frame_id}.json"]):
+                report.resumed += 1
+                bar.update(1)
+                continue
+            yield image
+
+    def write(image, entries) -> None:
+        write_text_atomic(out_dir / f"{image.frame_id}.json", json.dumps(entries))
+        manifest.record(image.frame_id, fingerprints[image.frame_id])
         report.done.append(image.frame_id)
+
+    with tqdm(total=total, desc="segment", unit="image", disable=None if progress else True, leave=False) as bar:
+        if executor == "ray":
+            for image, result in segment_with_ray(todo(), model_dir, threshold, device, batch_size, half, ray_address, workers):
+                if isinstance(result, str):
+                    report.failed[image.frame_id] = result
+                else:
+                    write(image, result)
+                bar.update(1)
+            return report
+        segmenter = None
+        waiting: dict[tuple, list] = {}  # image size -> decoded images waiting for a batch
+
+        def run(batch) -> None:
+            nonlocal segmenter
+            segmenter = segmenter or Mask2FormerSegmenter(model_dir, device, threshold, half)
+            for (image, _), entries in zip(batch, segmenter.segment_batch([rgb for _, rgb in batch])):
+                write(image, entries)
+            bar.update(len(batch))
+
+        for image, rgb in _prefetched(todo(), decode_threads, max(2 * batch_size, decode_threads)):
+            if isinstance(rgb, CaalError):
+                report.failed[image.frame_id] = str(rgb)
+                bar.update(1)
+                continue
+            batch = waiting.setdefault(rgb.shape, [])
+            batch.append((image, rgb))
+            if len(batch) >= batch_size:
+                run(waiting.pop(rgb.shape))
+        for batch in waiting.values():
+            run(batch)
     return report
+
+
+class _RaySegmenter:
+    """A Ray Data actor: loads the model once, then segments batches of ``{"frame_id", "path", "encoded"}`` rows."""
+
+    def __init__(self, model_dir: str, device: str, threshold: float, half: bool | None):
+        self.segmenter = Mask2FormerSegmenter(model_dir, device, threshold, half)
+
+    def __call__(self, batch: dict) -> dict:
+        from caal.model import CameraImage
+
+        results, decoded = [], []
+        for frame_id, path, encoded in zip(batch["frame_id"], batch["path"], batch["encoded"]):
+            image = CameraImage(str(frame_id), None, path=Path(path) if path else None, encoded=bytes(encoded) if not path else None)
+            _, rgb = _decoded(image)
+            decoded.append(rgb)
+        good = [k for k, rgb in enumerate(decoded) if not isinstance(rgb, CaalError)]
+        by_size: dict[tuple, list[int]] = {}
+        for k in good:
+            by_size.setdefault(decoded[k].shape, []).append(k)
+        entries = {}
+        for members in by_size.values():
+            for k, result in zip(members, self.segmenter.segment_batch([decoded[k] for k in members])):
+                entries[k] = json.dumps(result)
+        results = [entries[k] if k in entries else "!" + str(decoded[k]) for k in range(len(decoded))]
+        return {"frame_id": list(batch["frame_id"]), "result": results}
+
+
+def segment_with_ray(images, model_dir: str | Path, threshold: float, device: str, batch_size: int, half: bool | None,
+                     address: str | None, workers: int):
+    """(image, masks entries or the reason it failed) of each image, segmented by a pool of Ray Data actors
+    (one per GPU with ``device`` cuda, else ``workers`` CPU actors); the images travel as paths (storage every
+    node sees) or as encoded bytes (a bag's)."""
+    from caal.ray_executor import connect
+
+    ray = connect(address, workers)
+    images = list(images)
+    if not images:
+        return
+    rows = [{"frame_id": image.frame_id, "path": str(image.path) if image.path is not None else "",
+             "encoded": b"" if image.path is not None else bytes(image.encoded or b"")} for image in images]
+    gpu = str(device).startswith("cuda")
+    pool = max(1, int(ray.cluster_resources().get("GPU", 0))) if gpu else max(1, workers)
+    dataset = ray.data.from_items(rows).map_batches(
+        _RaySegmenter, fn_constructor_args=(str(model_dir), device, threshold, half), batch_size=batch_size, batch_format="numpy",
+        num_gpus=1 if gpu else 0, concurrency=pool)
+    by_id = {image.frame_id: image for image in images}
+    for row in dataset.iter_rows():
+        result = row["result"]
+        yield by_id[str(row["frame_id"])], (result[1:] if result.startswith("!") else json.loads(result))
 
 
 def folder_images(images_dir: str | Path) -> list:

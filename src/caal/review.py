@@ -1,0 +1,227 @@
+"""``caal view``: what a person reviews of written labels, frame by frame, as a Rerun recording or a static page.
+
+Per frame (:class:`ReviewFrame`): the radar points with their written class, instance and confidence; where
+they project; and what the method changed against a plain projection into the masks: points **removed**
+(inside a mask, left unlabeled) and points **added** (labeled, but outside their instance's mask). The
+labels are read back from the files ``caal label`` wrote, so the review shows what a training job will read.
+
+- :func:`write_recording`: a Rerun ``.rrd`` (optional extra ``caal[view]``): the image (JPEG logged encoded),
+  the masks as a segmentation image, the points in 3D (radar frame) and projected into the image, coloured by
+  class through an AnnotationContext and, on a second entity, by instance; confidence and instance id ride
+  along each point.
+- :func:`write_html`: a static page of overlay images for a few frames, with a table of counts (no extra).
+"""
+
+from __future__ import annotations
+
+import html
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Iterator
+
+import cv2
+import numpy as np
+
+from caal.errors import CaalError
+from caal.geometry import invert_transform
+from caal.io.atomic import write_bytes_atomic, write_text_atomic
+from caal.io.labels import read_confidence_file, read_label_file
+from caal.io.masks import InstanceMasks, read_frame_masks
+from caal.labeling.association import project_to_image
+from caal.labeling.report import WrittenLabels, overlay_bgr, spread
+from caal.model import LabelingFrame
+
+
+@dataclass
+class ReviewFrame:
+    """One frame's written labels, ready to look at.
+
+    Attributes
+    ----------
+    frame : the source's frame (points in the radar frame, rig, image)
+    masks : its instance masks
+    class_id, instance_id : (N,) uint16, as written (0 = unlabeled)
+    confidence : (N,) float32 or None (a method without confidence)
+    pixels : (N, 2) int projected pixel (column, row); valid : (N,) bool, in the image
+    removed : (N,) bool, in the image inside a mask but unlabeled
+    added : (N,) bool, labeled but not inside its own instance's mask
+    """
+
+    frame: LabelingFrame
+    masks: InstanceMasks
+    class_id: np.ndarray
+    instance_id: np.ndarray
+    confidence: np.ndarray | None
+    pixels: np.ndarray
+    valid: np.ndarray
+    removed: np.ndarray
+    added: np.ndarray
+
+    @property
+    def written(self) -> WrittenLabels:
+        return WrittenLabels.of(self.instance_id, self.masks, self.confidence)
+
+
+def review_frame(frame: LabelingFrame, masks: InstanceMasks, labels_dir: Path) -> ReviewFrame:
+    """Read a frame's ``.label`` (and ``.conf``, if any) from ``labels_dir`` and compare them with its masks."""
+    class_id, instance_id = read_label_file(labels_dir / f"{frame.frame_id}.label", frame.num_points)
+    conf_path = labels_dir / f"{frame.frame_id}.conf"
+    confidence = read_confidence_file(conf_path, frame.num_points) if conf_path.exists() else None
+    height, width = masks.size if len(masks) else (frame.rig.camera.height_px, frame.rig.camera.width_px)
+    if frame.image_size is not None:
+        width, height = frame.image_size
+    pixels, _, valid = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
+    index = WrittenLabels.of(instance_id, masks).instance_index
+    in_any = np.zeros(frame.num_points, dtype=bool)
+    in_own = np.zeros(frame.num_points, dtype=bool)
+    if len(masks) and valid.any():
+        inside = np.flatnonzero(valid)
+        member = masks.lookup(pixels[inside, 0], pixels[inside, 1])
+        in_any[inside] = member.any(axis=1)
+        mine = index[inside] >= 0
+        in_own[inside[mine]] = member[np.flatnonzero(mine), index[inside[mine]]]
+    removed = valid & in_any & (instance_id == 0)
+    added = (instance_id > 0) & ~in_own
+    return ReviewFrame(frame, masks, class_id, instance_id, confidence, pixels, valid, removed, added)
+
+
+def review_frames(source, labels_dir: Path, masks_dir: Path | None, frame_ids: list[str]) -> Iterator[ReviewFrame | tuple[str, CaalError]]:
+    """:class:`ReviewFrame` of each frame id, or (frame id, the error) for a frame that cannot be read."""
+    for frame_id, frame in source.read_frames(frame_ids):
+        try:
+            if isinstance(frame, CaalError):
+                raise frame
+            masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size) if masks_dir is not None else InstanceMasks(
+                np.zeros(0, np.int64), [], np.zeros(0), (0, 0))
+            yield review_frame(frame, masks, labels_dir)
+        except CaalError as exc:
+            yield frame_id, exc
+
+
+def pick_frames(frame_ids: list[str], count: int | None) -> list[str]:
+    """All frames (``count`` None), or ``count`` of them spread over the sequence."""
+    return list(frame_ids) if count is None else spread(frame_ids, count)
+
+
+def _id_image(masks: InstanceMasks) -> np.ndarray:
+    """(H, W) uint16 instance index + 1 per pixel (0 = none; a later mask over an earlier one)."""
+    image = np.zeros(masks.size, dtype=np.uint16)
+    for j in range(len(masks)):
+        image[masks.decode(j) > 0] = j + 1
+    return image
+
+
+def _class_colours(names_by_id: dict[int, str]) -> list[tuple[int, str, tuple[int, int, int]]]:
+    from caal.labeling.report import _palette
+
+    colours = _palette(max(names_by_id) + 1 if names_by_id else 1)
+    return [(class_id, name, tuple(int(c) for c in colours[class_id][::-1])) for class_id, name in sorted(names_by_id.items())]
+
+
+def write_recording(frames: Iterator, out: Path, names_by_id: dict[int, str], application_id: str = "caal") -> tuple[int, dict[str, str]]:
+    """Write the frames' review to the Rerun recording ``out`` (.rrd); returns (frames written, frames failed: why).
+
+    Entities: ``world/radar`` holds the points (radar frame, metres), ``world/camera`` the camera's pose in
+    it (``T_radar_cam``) and its pinhole, ``world/camera/image`` the image, its ``masks`` and the projected
+    points; timeline ``frame`` (sequence) and, where the scan has one, ``time`` (the scan's stamp).
+    """
+    import rerun as rr
+
+    recording = rr.RecordingStream(application_id)
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    recording.save(str(tmp))
+    recording.log("/", rr.AnnotationContext(_class_colours(names_by_id)), static=True)
+    recording.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the radar frame: x forward, z up
+    done, failed = 0, {}
+    from caal.labeling.report import _palette
+
+    for k, item in enumerate(frames):
+        if isinstance(item, tuple):
+            failed[item[0]] = str(item[1])
+            continue
+        frame = item.frame
+        recording.set_time("frame", sequence=k)
+        if frame.scan.stamp_ns is not None:
+            recording.set_time("time", timestamp=np.datetime64(int(frame.scan.stamp_ns), "ns"))
+        T_radar_cam = invert_transform(frame.rig.T_cam_radar)
+        recording.log("world/camera", rr.Transform3D(translation=T_radar_cam[:3, 3], mat3x3=T_radar_cam[:3, :3]))
+        height, width = item.masks.size if len(item.masks) else (frame.rig.camera.height_px, frame.rig.camera.width_px)
+        if frame.image_size is not None:
+            width, height = frame.image_size
+        recording.log("world/camera/image", rr.Pinhole(image_from_camera=frame.rig.camera.camera_matrix, resolution=[width, height]))
+        image = frame.image
+        if image is not None:
+            if image.path is not None and Path(image.path).suffix.lower() in (".jpg", ".jpeg"):
+                recording.log("world/camera/image", rr.EncodedImage(contents=Path(image.path).read_bytes(), media_type="image/jpeg"))
+            elif image.encoded is not None:
+                recording.log("world/camera/image", rr.EncodedImage(contents=bytes(image.encoded)))
+            else:
+                recording.log("world/camera/image", rr.Image(image.bgr(), color_model="BGR"))
+        if len(item.masks):
+            recording.log("world/camera/image/masks", rr.SegmentationImage(_id_image(item.masks)),
+                          rr.AnnotationContext([(j + 1, f"{item.masks.labels[j]} #{item.masks.ids[j]}") for j in range(len(item.masks))]))
+        xyz = frame.scan.xyz_radar_m
+        extras = {"instance_id": item.instance_id.astype(np.int64)}
+        if item.confidence is not None:
+            extras["confidence"] = item.confidence.astype(np.float64)
+        recording.log("world/radar/by_class", rr.Points3D(xyz, class_ids=item.class_id.astype(np.int64), radii=0.12), rr.AnyValues(**extras))
+        palette = _palette(max(int(item.instance_id.max()) + 1, 1))[:, ::-1]
+        colours = np.where(item.instance_id[:, None] > 0, palette[item.instance_id], 160).astype(np.uint8)
+        recording.log("world/radar/by_instance", rr.Points3D(xyz, colors=colours, radii=0.12), rr.AnyValues(**extras))
+        recording.log("world/radar/removed", rr.Points3D(xyz[item.removed], colors=(255, 140, 0), radii=0.2))
+        recording.log("world/radar/added", rr.Points3D(xyz[item.added], colors=(0, 230, 255), radii=0.2))
+        seen = item.valid
+        recording.log("world/camera/image/radar", rr.Points2D(item.pixels[seen], class_ids=item.class_id[seen].astype(np.int64), radii=3.0),
+                      rr.AnyValues(**{name: value[seen] for name, value in extras.items()}))
+        done += 1
+    recording.flush()
+    recording.disconnect()
+    tmp.replace(out)
+    return done, failed
+
+
+_PAGE = """<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>caal review: {title}</title>
+<style>
+body {{ font-family: system-ui, sans-serif; margin: 1.5em; background: #111; color: #ddd; }}
+h1 {{ font-size: 1.3em; }} h2 {{ font-size: 1.1em; }} table {{ border-collapse: collapse; margin: 1em 0; }}
+td, th {{ border: 1px solid #444; padding: 0.25em 0.6em; text-align: right; }}
+figure {{ display: inline-block; margin: 0.4em; }} img {{ width: {width}px; display: block; }}
+figcaption {{ font-size: 0.85em; color: #aaa; }} .legend span {{ margin-right: 1.2em; }}
+</style></head><body>
+<h1>caal review: {title}</h1>
+<p class="legend"><span>● coloured: labeled, by instance</span><span>● grey: unlabeled</span>
+<span>○ yellow ring: confidence &lt; 0.5</span><span>tinted: the instance masks</span></p>
+{figures}
+<h2>Counts per frame</h2>
+<table><tr><th>frame</th><th>points in view</th><th>labeled</th><th>removed (in a mask, unlabeled)</th>
+<th>added (labeled off its mask)</th><th>confidence &ge; 0.9</th></tr>
+{rows}
+</table>
+{failed}
+</body></html>
+"""
+
+
+def write_html(frames: Iterator, out_dir: Path, title: str, panel_width_px: int = 640) -> tuple[int, dict[str, str]]:
+    """``out_dir/index.html`` and ``out_dir/frames/<frame_id>.jpg``: an overlay per frame and a table of counts."""
+    rows, figures, failed = [], [], {}
+    for item in frames:
+        if isinstance(item, tuple):
+            failed[item[0]] = str(item[1])
+            continue
+        frame_id = item.frame.frame_id
+        picture = overlay_bgr(item.frame, item.masks, item.written, panel_width_px)
+        ok, encoded = cv2.imencode(".jpg", picture, [cv2.IMWRITE_JPEG_QUALITY, 90])
+        write_bytes_atomic(out_dir / "frames" / f"{frame_id}.jpg", encoded.tobytes())
+        seen = item.valid
+        sure = "-" if item.confidence is None else str(int((seen & (item.confidence >= 0.9)).sum()))
+        rows.append(f"<tr><td>{html.escape(frame_id)}</td><td>{int(seen.sum())}</td><td>{int((seen & (item.instance_id > 0)).sum())}</td>"
+                    f"<td>{int(item.removed.sum())}</td><td>{int(item.added.sum())}</td><td>{sure}</td></tr>")
+        figures.append(f'<figure><img src="frames/{html.escape(frame_id)}.jpg" alt="frame {html.escape(frame_id)}">'
+                       f"<figcaption>{html.escape(frame_id)}</figcaption></figure>")
+    failed_html = "" if not failed else "<h2>Frames that could not be shown</h2><ul>" + "".join(
+        f"<li>{html.escape(f)}: {html.escape(r)}</li>" for f, r in sorted(failed.items())) + "</ul>"
+    write_text_atomic(out_dir / "index.html", _PAGE.format(title=html.escape(title), width=panel_width_px, rows="\n".join(rows),
+                                                           failed=failed_html, figures="\n".join(figures)))
+    return len(rows), failed

@@ -1,0 +1,102 @@
+"""caal view: the static page (counts checked against edits made by hand, rendered in headless Chromium where
+installed) and the Rerun recording (read back: points, classes and confidences as written)."""
+
+import re
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from caal.cli import main
+from caal.io.labels import read_confidence_file, read_label_file, write_label_file
+from caal.io.masks import read_frame_masks
+from caal.labeling.association import project_to_image
+from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+from caal.sources import open_source
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser") or shutil.which("google-chrome")
+
+
+@pytest.fixture(scope="module")
+def labeled(tmp_path_factory):
+    root = tmp_path_factory.mktemp("view")
+    data, labels = root / "data", root / "labels"
+    simulate_labeling_dataset(data, seed=8, spec=LabelingSceneSpec(num_frames=6), progress=False)
+    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(labels), "--quiet"]) == 0
+    return data, labels
+
+
+def counts(page: str, frame_id: str) -> list[int]:
+    row = re.search(rf"<tr><td>{frame_id}</td>(.*?)</tr>", page).group(1)
+    return [int(v) for v in re.findall(r"<td>(\d+)</td>", row)]
+
+
+def test_the_page_counts_points_removed_and_added_and_renders(labeled, tmp_path):
+    data, labels = labeled
+    edited = tmp_path / "edited"
+    shutil.copytree(labels, edited)
+    # by hand: unlabel one point that projects inside a mask, label one point that projects inside none
+    frame = dict(open_source(data).read_frames(["00001"]))["00001"]
+    masks = read_frame_masks(data / "masks", frame.image_id)
+    pixels, _, valid = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, (masks.size[1], masks.size[0]))
+    member = np.zeros((frame.num_points, len(masks)), bool)
+    member[valid] = masks.lookup(pixels[valid, 0], pixels[valid, 1])
+    class_id, instance_id = read_label_file(labels / "00001.label", frame.num_points)
+    inside_labeled = np.flatnonzero(valid & member.any(axis=1) & (instance_id > 0))[0]
+    outside_unlabeled = np.flatnonzero(valid & ~member.any(axis=1) & (instance_id == 0))[0]
+    class_id, instance_id = class_id.copy(), instance_id.copy()
+    class_id[inside_labeled], instance_id[inside_labeled] = 0, 0
+    class_id[outside_unlabeled], instance_id[outside_unlabeled] = 1, masks.ids[0]
+    write_label_file(edited / "00001.label", (instance_id.astype(np.uint32) << 16) | class_id)
+
+    pages = {}
+    for name, folder in (("written", labels), ("edited", edited)):
+        out = tmp_path / f"page_{name}"
+        assert main(["view", str(data), "--labels", str(folder), "--masks", str(data / "masks"), "--html", str(out)]) == 0
+        pages[name] = (out / "index.html").read_text()
+        assert len(list((out / "frames").glob("*.jpg"))) == 6
+    in_view, labeled_before, removed, added, _ = counts(pages["written"], "00001")
+    assert in_view == int(valid.sum())
+    assert counts(pages["edited"], "00001")[1:4] == [labeled_before, removed + 1, added + 1]  # one off, one on
+
+    if CHROMIUM is None:
+        pytest.skip("no chromium to render the page (Debian: apt-get install chromium)")
+    shot = tmp_path / "shot.png"
+    subprocess.run([CHROMIUM, "--headless", "--no-sandbox", "--disable-gpu", "--disable-background-networking", "--disable-component-update",
+                    "--no-first-run", f"--user-data-dir={tmp_path / 'profile'}", "--window-size=1400,1200", f"--screenshot={shot}",
+                    (tmp_path / "page_written" / "index.html").as_uri()], check=True, capture_output=True, timeout=60)
+    import cv2
+
+    picture = cv2.imread(str(shot))
+    assert picture.shape[:2] == (1200, 1400)
+    # the overlays are drawn: far more colours than a page of text on a dark background
+    assert len(np.unique(picture.reshape(-1, 3) // 16, axis=0)) > 50
+
+
+def test_the_recording_holds_the_written_points_classes_and_confidences(labeled, tmp_path):
+    rerun = pytest.importorskip("rerun", reason="the view extra (rerun-sdk) is not installed")
+    from rerun.chunk import RrdReader
+
+    data, labels = labeled
+    out = tmp_path / "review.rrd"
+    assert main(["view", str(data), "--labels", str(labels), "--masks", str(data / "masks"), "--out", str(out)]) == 0
+    columns = {}
+    for chunk in RrdReader(str(out)).store().stream():
+        if str(chunk.entity_path) == "/world/radar/by_class":
+            batch = chunk.to_record_batch()
+            for name in batch.schema.names:
+                if name == "frame" or name.endswith(("positions", "class_ids", "confidence")):
+                    columns.setdefault(name, []).extend(batch.column(name).to_pylist())
+    frames = columns[next(n for n in columns if n == "frame")]
+    position_column = next(n for n in columns if n.endswith("Points3D:positions"))
+    class_column = next(n for n in columns if n.endswith("Points3D:class_ids"))
+    confidence_column = next(n for n in columns if n.endswith("confidence"))
+    assert sorted(frames) == list(range(6))
+    source = open_source(data)
+    for frame_id, frame in source.read_frames(source.frame_ids()):
+        row = frames.index(int(frame_id))
+        class_id, _ = read_label_file(labels / f"{frame_id}.label", frame.num_points)
+        np.testing.assert_allclose(np.array(columns[position_column][row]), frame.scan.xyz_radar_m, atol=1e-5)
+        np.testing.assert_array_equal(columns[class_column][row], class_id)
+        np.testing.assert_allclose(columns[confidence_column][row], read_confidence_file(labels / f"{frame_id}.conf"), atol=1e-6)
