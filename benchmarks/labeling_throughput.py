@@ -88,6 +88,19 @@ def run_label(data: Path, masks: Path, out: Path, extra: list[str]) -> float:
     return elapsed
 
 
+#: stages of a frame, by the function that does each (file suffix, name); cumulative times
+STAGES = {
+    "read the frame (points, calib)": ("sources/vod.py", "read_frame"),
+    "read and decode the masks": ("io/masks.py", "read_frame_masks"),
+    "label (the method)": ("labeling/methods.py", "label"),
+    "sidecar statistics": ("io/labels.py", "sidecar"),
+    "write .label/.conf/.json": ("io/atomic.py", "write_bytes_atomic"),
+    "manifest line": ("io/manifest.py", "record"),
+    "report.md/png": ("labeling/batch.py", "write_labeling_report"),
+    "fingerprints (resume)": ("labeling/batch.py", "frame_fingerprints"),
+}
+
+
 def profile(data: Path, masks: Path, out: Path, method: str, top: int = 18) -> str:
     from caal.labeling.batch import label_dataset
     from caal.labeling.methods import LABELING_METHODS
@@ -98,9 +111,19 @@ def profile(data: Path, masks: Path, out: Path, method: str, top: int = 18) -> s
     profiler.enable()
     label_dataset(open_source(data, "vod"), masks, out, LABELING_METHODS.get(method)().config(), 1, progress=False, method=method)
     profiler.disable()
+    stats = pstats.Stats(profiler)
+    total = sum(entry[2] for entry in stats.stats.values())  # own times add up to the whole
+    cumulative = {}
+    for (filename, _, name), entry in stats.stats.items():
+        for stage, (where, function) in STAGES.items():
+            if filename.endswith(where) and name == function:
+                cumulative[stage] = cumulative.get(stage, 0.0) + entry[3]
+    lines = [f"| stage ({method}, 1 worker, under cProfile) | share of the time |", "|---|---|"]
+    lines += [f"| {stage} | {100 * cumulative.get(stage, 0.0) / total:.0f} % |" for stage in STAGES]
     stream = io.StringIO()
-    pstats.Stats(profiler, stream=stream).sort_stats("tottime").print_stats(top)
-    return stream.getvalue()
+    stats.stream = stream
+    stats.sort_stats("tottime").print_stats(top)
+    return "\n".join(lines) + "\n\n" + stream.getvalue()
 
 
 def main() -> int:

@@ -100,3 +100,45 @@ def test_the_recording_holds_the_written_points_classes_and_confidences(labeled,
         np.testing.assert_allclose(np.array(columns[position_column][row]), frame.scan.xyz_radar_m, atol=1e-5)
         np.testing.assert_array_equal(columns[class_column][row], class_id)
         np.testing.assert_allclose(columns[confidence_column][row], read_confidence_file(labels / f"{frame_id}.conf"), atol=1e-6)
+
+
+def test_the_calibration_recording_puts_boards_and_apexes_where_the_simulator_had_them(tmp_path):
+    pytest.importorskip("rerun", reason="the view extra (rerun-sdk) is not installed")
+    import yaml
+    from rerun.chunk import RrdReader
+
+    from caal.io.target import read_target
+
+    session, calibration, out = tmp_path / "session", tmp_path / "calib", tmp_path / "calib.rrd"
+    assert main(["simulate", "calibration", "--out", str(session), "--seed", "2", "--quiet"]) == 0
+    assert main(["calibrate", str(session), "--out", str(calibration), "--quiet"]) == 0
+    assert main(["view", str(session), "--calibration", str(calibration), "--out", str(out)]) == 0
+    logged = {}
+    for chunk in RrdReader(str(out)).store().stream():
+        path = str(chunk.entity_path)
+        if path.startswith("/world/boards/") and path.endswith(("/corners", "/apex")):
+            batch = chunk.to_record_batch()
+            column = next(n for n in batch.schema.names if n.endswith("Points3D:positions"))
+            logged[path] = np.array(batch.column(column).to_pylist()[0])
+    truth = yaml.safe_load((session / "truth.yaml").read_text())
+    T_true = np.array(truth["T_cam_radar"])
+    grid = read_target(session / "target.yaml").corner_grid_board_m()
+    boards, apexes = 0, []
+    for pose in truth["poses"]:
+        T_cam_board = np.array(pose["T_cam_board"])
+        corners = logged.get(f"/world/boards/{pose['pose_id']}/corners")
+        if corners is not None:  # the board's corners from PnP, against the simulator's board pose
+            boards += 1
+            true_corners = grid @ T_cam_board[:3, :3].T + T_cam_board[:3, 3]
+            # as sets (a detector may number the corners from either end of the board); a PnP depth of a small board far
+            # off is good to ~2 % (seen: 0.02-2.0 %, along the viewing ray)
+            gaps = np.linalg.norm(corners[:, None] - true_corners[None], axis=2)
+            tolerance = 0.01 + 0.03 * np.linalg.norm(T_cam_board[:3, 3])
+            assert gaps.min(axis=0).max() < tolerance and gaps.min(axis=1).max() < tolerance
+        apex = logged.get(f"/world/boards/{pose['pose_id']}/apex")
+        if apex is not None:  # the radar's reflector under the estimated extrinsic, against the true apex
+            true_apex = T_true[:3, :3] @ np.array(pose["apex_radar_m"]) + T_true[:3, 3]
+            apexes.append(np.linalg.norm(apex[0] - true_apex))
+    # the reflector as detected (its strongest return, radar noise) lies near the true apex; a wrong or inverted
+    # transform would put it metres away
+    assert boards >= 18 and len(apexes) >= 18 and np.median(apexes) < 0.1 and max(apexes) < 0.3

@@ -338,6 +338,38 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     print(f"wrote {len(report.done)} .label and .conf files, classes.json and {labels_dir / 'report.png'}")
 
 
+def _require_rerun() -> None:
+    try:
+        import rerun  # noqa: F401
+    except ImportError as exc:
+        raise CaalError("a Rerun recording needs the optional extra: pip install 'caal[view]' (or use --html FOLDER, no extra)") from exc
+
+
+def _view_calibration(args) -> int:
+    """``caal view SESSION --calibration CALIB --out REVIEW.rrd``: boards, apexes and residuals."""
+    from caal.calibration.pipeline import TIMING_STAGES, collect_session
+    from caal.config import CalibrationConfig
+    from caal.io.extrinsics import read_rig_calibration
+    from caal.io.outputs import check_output_file
+    from caal.review import calibration_poses, write_calibration_recording
+
+    if args.calibration is None:
+        raise CaalError("give --labels LABELS (review labels) or --calibration CALIB (review a calibration session)")
+    if args.out is None:
+        raise CaalError("a calibration is reviewed as a Rerun recording (--out REVIEW.rrd); its picture is CALIB/report.png")
+    _require_rerun()
+    out = check_output_file(args.out, [args.source, args.calibration, *args.msg], suffix=".rrd")
+    rig = read_rig_calibration(args.calibration)
+    session = collect_session(_open_source(args), CalibrationConfig(), {stage: 0.0 for stage in TIMING_STAGES}, progress=False)
+    reviews = calibration_poses(session, rig.T_cam_radar)
+    write_calibration_recording(session, reviews, rig.T_cam_radar, out)
+    used = [r for r in reviews if r.residual_px is not None]
+    mean = f", mean residual {np.mean([r.residual_px for r in used]):.2f} px" if used else ""
+    print(f"wrote {out}: {len(reviews)} poses, {len(used)} with board and reflector{mean}")
+    print(f"open it with: rerun {out}")
+    return 0
+
+
 def cmd_view(args) -> int:
     from caal.io.outputs import check_output_file
     from caal.labeling.classes import ClassMap, read_class_map
@@ -345,6 +377,8 @@ def cmd_view(args) -> int:
 
     if (args.out is None) == (args.html is None):
         raise CaalError("give --out REVIEW.rrd (a Rerun recording) or --html FOLDER (a static page), one of them")
+    if args.labels is None:
+        return _view_calibration(args)
     labels = Path(args.labels)
     if not labels.is_dir():
         raise CaalError("labels folder not found", labels)
@@ -354,10 +388,7 @@ def cmd_view(args) -> int:
     inputs = [args.source, args.labels, args.masks, args.calibration, args.boxes, args.camera, args.classes, *args.msg]
     class_map = read_class_map(args.classes) if args.classes else ClassMap()
     if args.out is not None:
-        try:
-            import rerun  # noqa: F401
-        except ImportError as exc:
-            raise CaalError("a Rerun recording needs the optional extra: pip install 'caal[view]' (or use --html FOLDER, no extra)") from exc
+        _require_rerun()
         out = check_output_file(args.out, inputs, suffix=".rrd")
         source = _labeling_source(args)
         frame_ids = pick_frames(source.frame_ids(), args.frames)
@@ -729,11 +760,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true")
     p.set_defaults(func=cmd_segment)
 
-    p = sub.add_parser("view", help="review written labels: a Rerun recording (extra: caal[view]) or a static HTML page of overlays",
+    p = sub.add_parser("view", help="review written labels (a Rerun recording, extra caal[view], or a static HTML page) or a calibration",
                        description="Per frame: the image, the masks, the radar points in 3D and in the image, coloured by class and "
                        "instance, points the method removed (in a mask, unlabeled) or added (labeled off its mask), and confidence.")
     _add_labeling_options(p, masks=False, method=False)
-    p.add_argument("--labels", required=True, help="folder written by caal label (.label, .conf)")
+    p.add_argument("--labels", help="folder written by caal label (.label, .conf); without it, PATH is a calibration session and "
+                   "--calibration CALIB the result to review (boards, reflector apexes, residuals)")
     p.add_argument("--masks", help="the masks folder the labels were made from (shows masks, removed and added points)")
     p.add_argument("--classes", metavar="FILE", help="class map the labels were written with (default: docs/classes.md)")
     p.add_argument("--out", metavar="REVIEW.rrd", help="write a Rerun recording (open it with: rerun REVIEW.rrd)")

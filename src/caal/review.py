@@ -225,3 +225,110 @@ def write_html(frames: Iterator, out_dir: Path, title: str, panel_width_px: int 
     write_text_atomic(out_dir / "index.html", _PAGE.format(title=html.escape(title), width=panel_width_px, rows="\n".join(rows),
                                                            failed=failed_html, figures="\n".join(figures)))
     return len(rows), failed
+
+
+@dataclass
+class PoseReview:
+    """One calibration pose as a person checks it.
+
+    Attributes
+    ----------
+    pose_id : the pose
+    image : the image its features came from (None when the pose has none)
+    corners_px : (N, 2) detected board corners, or None
+    T_cam_board : (4, 4) the board's pose from its corners (PnP with the camera model), or None
+    apex_cam_m : (3,) the reflector as the radar saw it, in the camera frame under the extrinsic, or None
+    apex_px : (2,) that point projected into the image; target_px : (2,) where it should be (the board's centre)
+    residual_px : |apex_px - target_px|, or None
+    reason : why the pose gave no correspondence (None when it did)
+    """
+
+    pose_id: str
+    image: object
+    corners_px: np.ndarray | None
+    T_cam_board: np.ndarray | None
+    apex_cam_m: np.ndarray | None
+    apex_px: np.ndarray | None
+    target_px: np.ndarray | None
+    residual_px: float | None
+    reason: str | None
+
+
+def calibration_poses(session, T_cam_radar: np.ndarray, config=None) -> list[PoseReview]:
+    """:class:`PoseReview` of every pose of a session (features found as ``caal calibrate --method paper``
+    finds them: the first frames where they are) under the extrinsic ``T_cam_radar``."""
+    from caal.calibration.observations import extract_first_frames
+    from caal.calibration.pipeline import TIMING_STAGES
+    from caal.config import CalibrationConfig
+
+    config = config or CalibrationConfig()
+    camera, target = session.camera, session.target
+    timings = {stage: 0.0 for stage in TIMING_STAGES}
+    reviews = []
+    for pose in session.poses:
+        observation = extract_first_frames(pose, session, config, timings)
+        corners = None if observation.chessboard is None else observation.chessboard.corners_px
+        T_cam_board = None
+        if corners is not None:
+            ok, rvec, tvec = cv2.solvePnP(target.corner_grid_board_m(), corners.astype(np.float64), camera.camera_matrix, camera.dist_coeffs)
+            if ok:
+                T_cam_board = np.eye(4)
+                T_cam_board[:3, :3], T_cam_board[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()
+        apex_cam = apex_px = residual = None
+        if observation.radar_point_m is not None:
+            apex_cam = T_cam_radar[:3, :3] @ observation.radar_point_m + T_cam_radar[:3, 3]
+            apex_px = camera.project(apex_cam[None])[0] if apex_cam[2] > 0 else None
+        target_px = observation.image_point_px
+        if apex_px is not None and target_px is not None:
+            residual = float(np.linalg.norm(apex_px - target_px))
+        reviews.append(PoseReview(pose.pose_id, observation.image, corners, T_cam_board, apex_cam, apex_px, target_px, residual, observation.reason))
+    return reviews
+
+
+def write_calibration_recording(session, reviews: list[PoseReview], T_cam_radar: np.ndarray, out: Path, application_id: str = "caal") -> None:
+    """A Rerun recording of a calibration: the camera at the origin of ``world`` (its optical frame), every
+    board (its outline and corners, from PnP) and every reflector apex (under the extrinsic) in 3D, the radar's
+    origin; per pose (timeline ``pose``) its image, detected corners, the board centre and the projected apex
+    with the residual between them."""
+    import rerun as rr
+
+    recording = rr.RecordingStream(application_id)
+    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
+    recording.save(str(tmp))
+    camera, target = session.camera, session.target
+    recording.log("world", rr.ViewCoordinates.RDF, static=True)  # the camera's optical frame: x right, y down, z forward
+    recording.log("world/camera/image", rr.Pinhole(image_from_camera=camera.camera_matrix, resolution=[camera.width_px, camera.height_px]), static=True)
+    # the radar's frame in the camera's: T_cam_radar maps radar points into it
+    recording.log("world/radar", rr.Transform3D(translation=T_cam_radar[:3, 3], mat3x3=T_cam_radar[:3, :3]), rr.TransformAxes3D(0.3), static=True)
+    half_w, half_h = (s / 2 for s in target.board_size_m)
+    outline_board = np.array([[-half_w, -half_h, 0], [half_w, -half_h, 0], [half_w, half_h, 0], [-half_w, half_h, 0], [-half_w, -half_h, 0]])
+    for review in reviews:
+        path = f"world/boards/{review.pose_id}"
+        if review.T_cam_board is not None:
+            outline = outline_board @ review.T_cam_board[:3, :3].T + review.T_cam_board[:3, 3]
+            corners = target.corner_grid_board_m() @ review.T_cam_board[:3, :3].T + review.T_cam_board[:3, 3]
+            recording.log(f"{path}/outline", rr.LineStrips3D([outline], colors=(230, 230, 230)), static=True)
+            recording.log(f"{path}/corners", rr.Points3D(corners, radii=0.004, colors=(255, 255, 0)), static=True)
+        if review.apex_cam_m is not None:
+            colour = (0, 200, 255) if review.reason is None else (255, 80, 80)
+            recording.log(f"{path}/apex", rr.Points3D([review.apex_cam_m], radii=0.02, colors=colour, labels=[review.pose_id]),
+                          rr.AnyValues(residual_px=[review.residual_px if review.residual_px is not None else float("nan")]), static=True)
+    for k, review in enumerate(reviews):
+        recording.set_time("pose", sequence=k)
+        image = review.image
+        if image is not None and image.path is not None and Path(image.path).suffix.lower() in (".jpg", ".jpeg"):
+            recording.log("world/camera/image", rr.EncodedImage(contents=Path(image.path).read_bytes(), media_type="image/jpeg"))
+        elif image is not None and image.encoded is not None:
+            recording.log("world/camera/image", rr.EncodedImage(contents=bytes(image.encoded)))
+        elif image is not None:
+            recording.log("world/camera/image", rr.Image(image.bgr(), color_model="BGR"))
+        if review.corners_px is not None:
+            recording.log("world/camera/image/corners", rr.Points2D(review.corners_px, radii=2.0, colors=(255, 255, 0)))
+        if review.target_px is not None and review.apex_px is not None:
+            recording.log("world/camera/image/residual", rr.LineStrips2D([[review.target_px, review.apex_px]], colors=(255, 80, 80)),
+                          rr.Points2D([review.target_px, review.apex_px], radii=4.0, colors=[(255, 255, 0), (0, 200, 255)],
+                                      labels=["board centre", f"reflector {review.residual_px:.1f} px"]))
+        recording.log("world/camera/image/status", rr.TextLog(f"pose {review.pose_id}: " + (review.reason or f"residual {review.residual_px:.2f} px")))
+    recording.flush()
+    recording.disconnect()
+    tmp.replace(out)

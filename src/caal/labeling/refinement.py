@@ -84,15 +84,18 @@ def complete_points(
     sigma_v = np.maximum(group_std(velocity_mps[inside], group, count, mean_v), config.sigma_velocity_min_mps)
     mean_rcs = group_mean(rcs_dbsm[inside], group, count)
     sigma_rcs = np.maximum(group_std(rcs_dbsm[inside], group, count, mean_rcs), config.sigma_rcs_min_dbsm)
-    d_pos = np.linalg.norm(xyz_radar_m[pool, None, :] - centroids[None, :, :], axis=2)  # (|U|, M)
-    d_v = velocity_mps[pool, None] - mean_v[None, :]
-    d_rcs = rcs_dbsm[pool, None] - mean_rcs[None, :]
-    affinity = (  # Eq. 28
-        np.exp(-(d_pos**2) / (2 * config.sigma_position_m**2))
-        * np.exp(-(d_v**2) / (2 * sigma_v[None, :] ** 2))
-        * np.exp(-(d_rcs**2) / (2 * sigma_rcs[None, :] ** 2))
+    offset = xyz_radar_m[pool, None, :] - centroids[None, :, :]
+    d_pos = np.sqrt(np.add.reduce(offset * offset, axis=2))  # (|U|, M), as np.linalg.norm computes it
+    # Eq. 27: only neighbours within r_search; the affinity is computed for those pairs alone
+    point, cluster = np.nonzero(d_pos <= config.search_radius_m)
+    d_v = velocity_mps[pool[point]] - mean_v[cluster]
+    d_rcs = rcs_dbsm[pool[point]] - mean_rcs[cluster]
+    affinity = np.zeros(d_pos.shape)
+    affinity[point, cluster] = (  # Eq. 28
+        np.exp(-(d_pos[point, cluster] ** 2) / (2 * config.sigma_position_m**2))
+        * np.exp(-(d_v**2) / (2 * sigma_v[cluster] ** 2))
+        * np.exp(-(d_rcs**2) / (2 * sigma_rcs[cluster] ** 2))
     )
-    affinity[d_pos > config.search_radius_m] = 0.0  # Eq. 27: only neighbours within r_search
     best = np.argmax(affinity, axis=1)  # Eq. 31
     accepted = affinity[np.arange(len(pool)), best] >= config.tau_affinity  # Eq. 30
     out[pool[accepted]] = clusters[best[accepted]]
