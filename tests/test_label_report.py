@@ -59,3 +59,16 @@ def test_the_report_counts_what_the_labels_and_masks_hold_and_survives_a_resume(
     again = (out / "report.md").read_text()
     assert "0 labeled in this run" in again and "29 kept from an earlier run" in again
     assert class_table(again) == table
+
+
+def test_a_frame_without_masks_and_without_a_known_image_size_is_reported_not_drawn(tmp_path):
+    data = tmp_path / "data"
+    simulate_labeling_dataset(data, seed=5, spec=LabelingSceneSpec(num_frames=3), progress=False)
+    for path in (data / "masks").glob("*.json"):
+        path.write_text("[]")  # no instances: nothing tells the image size (no images, a camera model without one)
+    out = tmp_path / "labels"
+    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(out), "--quiet", "--workers", "1"]) == 0
+    assert "3 labeled in this run" in (out / "report.md").read_text()
+    assert not (out / "report.png").exists()
+    for label_file in out.glob("*.label"):
+        assert not read_label_file(label_file)[1].any()  # no masks: nothing labeled

@@ -35,7 +35,7 @@ def usable_cores() -> int:
 
     cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
     try:
-        quota, period = open("/sys/fs/cgroup/cpu.max", encoding="ascii").read().split()[:2]
+        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text(encoding="ascii").split()[:2]
         if quota != "max":
             cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
     except (OSError, ValueError):
@@ -453,11 +453,20 @@ def _labeling_source(args):
     return source
 
 
+def _absolute_paths_for_ray(args, names: tuple[str, ...]) -> None:
+    """With ``--executor ray`` every path is made absolute: tasks on other nodes start in other folders."""
+    if getattr(args, "executor", "local") == "ray":
+        for name in names:
+            if getattr(args, name, None):
+                setattr(args, name, str(Path(getattr(args, name)).absolute()))
+
+
 def cmd_label(args) -> int:
     from caal.labeling.batch import label_dataset
     from caal.labeling.classes import ClassMap, read_class_map
     from caal.labeling.methods import LABELING_METHODS
 
+    _absolute_paths_for_ray(args, ("source", "masks", "out", "calibration", "classes", "boxes", "camera", "config"))
     method = LABELING_METHODS.get(_labeling_method_for(args.method, args.preset))()
     if args.preset is not None and args.preset not in method.presets:
         raise CaalError(f"method {method.name} has no preset {args.preset!r} (presets: {', '.join(method.presets) or 'none'})")
@@ -598,6 +607,7 @@ def cmd_segment(args) -> int:
     from caal.model import IMAGE_SUFFIXES
     from caal.segmentation.mask2former import folder_images, segment_images
 
+    _absolute_paths_for_ray(args, ("source", "model", "out"))
     start = time.perf_counter()
     path, source = Path(args.source), None
     common = []
@@ -761,8 +771,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_segment)
 
     p = sub.add_parser("view", help="review written labels (a Rerun recording, extra caal[view], or a static HTML page) or a calibration",
-                       description="Per frame: the image, the masks, the radar points in 3D and in the image, coloured by class and "
-                       "instance, points the method removed (in a mask, unlabeled) or added (labeled off its mask), and confidence.")
+                       description="Labels (--labels): per frame the image, the masks, the radar points in 3D and in the image, coloured by "
+                       "class and instance, points the method removed (in a mask, unlabeled) or added (labeled off its mask), and confidence. "
+                       "A calibration (PATH a session, recording or bag, --calibration CALIB, --out): every board and reflector in 3D, "
+                       "per pose the image, the corners and the reflector's residual.")
     _add_labeling_options(p, masks=False, method=False)
     p.add_argument("--labels", help="folder written by caal label (.label, .conf); without it, PATH is a calibration session and "
                    "--calibration CALIB the result to review (boards, reflector apexes, residuals)")

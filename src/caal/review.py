@@ -81,7 +81,7 @@ def review_frame(frame: LabelingFrame, masks: InstanceMasks, labels_dir: Path) -
         mine = index[inside] >= 0
         in_own[inside[mine]] = member[np.flatnonzero(mine), index[inside[mine]]]
     removed = valid & in_any & (instance_id == 0)
-    added = (instance_id > 0) & ~in_own
+    added = (instance_id > 0) & ~in_own if len(masks) else np.zeros(frame.num_points, dtype=bool)  # no masks: nothing to tell
     return ReviewFrame(frame, masks, class_id, instance_id, confidence, pixels, valid, removed, added)
 
 
@@ -127,9 +127,36 @@ def write_recording(frames: Iterator, out: Path, names_by_id: dict[int, str], ap
     """
     import rerun as rr
 
+    recording, tmp = _open_recording(rr, out, application_id)
+    try:
+        return _log_frames(rr, recording, frames, names_by_id, out, tmp)
+    finally:
+        recording.disconnect()
+        Path(tmp).unlink(missing_ok=True)  # renamed onto ``out`` when all went well
+
+
+def _open_recording(rr, out: Path, application_id: str):
+    """A recording streaming into a temporary file beside ``out`` (its folder made if needed)."""
+    out.parent.mkdir(parents=True, exist_ok=True)
     recording = rr.RecordingStream(application_id)
     tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
     recording.save(str(tmp))
+    return recording, tmp
+
+
+def _image_archetype(rr, image):
+    """The archetype that logs a :class:`~caal.model.CameraImage` (a JPEG file or bytes encoded, else pixels)."""
+    if image.path is not None and Path(image.path).suffix.lower() in (".jpg", ".jpeg"):
+        try:
+            return rr.EncodedImage(contents=Path(image.path).read_bytes(), media_type="image/jpeg")
+        except OSError as exc:
+            raise CaalError(f"cannot read the image: {exc.strerror}", image.path) from exc
+    if image.encoded is not None:
+        return rr.EncodedImage(contents=bytes(image.encoded))
+    return rr.Image(image.bgr(), color_model="BGR")
+
+
+def _log_frames(rr, recording, frames: Iterator, names_by_id: dict[int, str], out: Path, tmp: Path) -> tuple[int, dict[str, str]]:
     recording.log("/", rr.AnnotationContext(_class_colours(names_by_id)), static=True)
     recording.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the radar frame: x forward, z up
     done, failed = 0, {}
@@ -149,14 +176,12 @@ def write_recording(frames: Iterator, out: Path, names_by_id: dict[int, str], ap
         if frame.image_size is not None:
             width, height = frame.image_size
         recording.log("world/camera/image", rr.Pinhole(image_from_camera=frame.rig.camera.camera_matrix, resolution=[width, height]))
-        image = frame.image
-        if image is not None:
-            if image.path is not None and Path(image.path).suffix.lower() in (".jpg", ".jpeg"):
-                recording.log("world/camera/image", rr.EncodedImage(contents=Path(image.path).read_bytes(), media_type="image/jpeg"))
-            elif image.encoded is not None:
-                recording.log("world/camera/image", rr.EncodedImage(contents=bytes(image.encoded)))
-            else:
-                recording.log("world/camera/image", rr.Image(image.bgr(), color_model="BGR"))
+        if frame.image is not None:
+            try:
+                recording.log("world/camera/image", _image_archetype(rr, frame.image))
+            except CaalError as exc:
+                failed[frame.frame_id] = str(exc)
+                continue
         if len(item.masks):
             recording.log("world/camera/image/masks", rr.SegmentationImage(_id_image(item.masks)),
                           rr.AnnotationContext([(j + 1, f"{item.masks.labels[j]} #{item.masks.ids[j]}") for j in range(len(item.masks))]))
@@ -212,16 +237,20 @@ def write_html(frames: Iterator, out_dir: Path, title: str, panel_width_px: int 
             continue
         frame_id = item.frame.frame_id
         picture = overlay_bgr(item.frame, item.masks, item.written, panel_width_px)
-        ok, encoded = cv2.imencode(".jpg", picture, [cv2.IMWRITE_JPEG_QUALITY, 90])
-        write_bytes_atomic(out_dir / "frames" / f"{frame_id}.jpg", encoded.tobytes())
+        if picture is not None:
+            ok, encoded = cv2.imencode(".jpg", picture, [cv2.IMWRITE_JPEG_QUALITY, 90])
+            write_bytes_atomic(out_dir / "frames" / f"{frame_id}.jpg", encoded.tobytes())
         seen = item.valid
         sure = "-" if item.confidence is None else str(int((seen & (item.confidence >= 0.9)).sum()))
         rows.append(f"<tr><td>{html.escape(frame_id)}</td><td>{int(seen.sum())}</td><td>{int((seen & (item.instance_id > 0)).sum())}</td>"
                     f"<td>{int(item.removed.sum())}</td><td>{int(item.added.sum())}</td><td>{sure}</td></tr>")
-        figures.append(f'<figure><img src="frames/{html.escape(frame_id)}.jpg" alt="frame {html.escape(frame_id)}">'
-                       f"<figcaption>{html.escape(frame_id)}</figcaption></figure>")
+        if picture is not None:
+            figures.append(f'<figure><img src="frames/{html.escape(frame_id)}.jpg" alt="frame {html.escape(frame_id)}">'
+                           f"<figcaption>{html.escape(frame_id)}</figcaption></figure>")
     failed_html = "" if not failed else "<h2>Frames that could not be shown</h2><ul>" + "".join(
         f"<li>{html.escape(f)}: {html.escape(r)}</li>" for f, r in sorted(failed.items())) + "</ul>"
+    if rows and not figures:
+        figures.append("<p>No pictures: the frames have no images and the image size is unknown (give --masks).</p>")
     write_text_atomic(out_dir / "index.html", _PAGE.format(title=html.escape(title), width=panel_width_px, rows="\n".join(rows),
                                                            failed=failed_html, figures="\n".join(figures)))
     return len(rows), failed
@@ -292,9 +321,18 @@ def write_calibration_recording(session, reviews: list[PoseReview], T_cam_radar:
     with the residual between them."""
     import rerun as rr
 
-    recording = rr.RecordingStream(application_id)
-    tmp = out.with_name(f".{out.stem}.tmp{out.suffix}")
-    recording.save(str(tmp))
+    recording, tmp = _open_recording(rr, out, application_id)
+    try:
+        _log_calibration(rr, recording, session, reviews, T_cam_radar)
+        recording.flush()
+        recording.disconnect()
+        tmp.replace(out)
+    finally:
+        recording.disconnect()
+        Path(tmp).unlink(missing_ok=True)
+
+
+def _log_calibration(rr, recording, session, reviews: list[PoseReview], T_cam_radar: np.ndarray) -> None:
     camera, target = session.camera, session.target
     recording.log("world", rr.ViewCoordinates.RDF, static=True)  # the camera's optical frame: x right, y down, z forward
     recording.log("world/camera/image", rr.Pinhole(image_from_camera=camera.camera_matrix, resolution=[camera.width_px, camera.height_px]), static=True)
@@ -315,13 +353,8 @@ def write_calibration_recording(session, reviews: list[PoseReview], T_cam_radar:
                           rr.AnyValues(residual_px=[review.residual_px if review.residual_px is not None else float("nan")]), static=True)
     for k, review in enumerate(reviews):
         recording.set_time("pose", sequence=k)
-        image = review.image
-        if image is not None and image.path is not None and Path(image.path).suffix.lower() in (".jpg", ".jpeg"):
-            recording.log("world/camera/image", rr.EncodedImage(contents=Path(image.path).read_bytes(), media_type="image/jpeg"))
-        elif image is not None and image.encoded is not None:
-            recording.log("world/camera/image", rr.EncodedImage(contents=bytes(image.encoded)))
-        elif image is not None:
-            recording.log("world/camera/image", rr.Image(image.bgr(), color_model="BGR"))
+        if review.image is not None:
+            recording.log("world/camera/image", _image_archetype(rr, review.image))
         if review.corners_px is not None:
             recording.log("world/camera/image/corners", rr.Points2D(review.corners_px, radii=2.0, colors=(255, 255, 0)))
         if review.target_px is not None and review.apex_px is not None:
@@ -329,6 +362,3 @@ def write_calibration_recording(session, reviews: list[PoseReview], T_cam_radar:
                           rr.Points2D([review.target_px, review.apex_px], radii=4.0, colors=[(255, 255, 0), (0, 200, 255)],
                                       labels=["board centre", f"reflector {review.residual_px:.1f} px"]))
         recording.log("world/camera/image/status", rr.TextLog(f"pose {review.pose_id}: " + (review.reason or f"residual {review.residual_px:.2f} px")))
-    recording.flush()
-    recording.disconnect()
-    tmp.replace(out)

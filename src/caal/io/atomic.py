@@ -44,7 +44,7 @@ def atomic_path(path: str | os.PathLike):
         raise
 
 
-#: numbers the temporary files of this process (with its pid: names no other writer uses)
+#: numbers the temporary files of this process (with its pid: names no other process on this host uses; O_EXCL guards the rest)
 _TEMPORARY = itertools.count()
 
 

@@ -93,7 +93,8 @@ class Manifest:
         return self.finished.get(frame_id) == frame_fingerprint and all(Path(p).exists() for p in outputs)
 
     def record(self, frame_id: str, frame_fingerprint: str) -> None:
-        """Append the frame's line (one write, so lines from several processes never interleave)."""
+        """Append the frame's line (one write, so lines from several processes of one host never interleave;
+        network file systems do not promise that, so a Ray batch records from its own process only)."""
         line = json.dumps({"frame": frame_id, "fingerprint": frame_fingerprint}) + "\n"
         fd = os.open(self.path, os.O_WRONLY | os.O_APPEND | os.O_CREAT, 0o666)
         try:

@@ -93,7 +93,6 @@ def _set_context(context: dict) -> None:
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
     _CONTEXT.clear()
     _CONTEXT.update(context)
-    _CONTEXT["parent"] = os.getppid()
 
 
 def _orphaned() -> bool:
@@ -120,7 +119,8 @@ def _run(function, context: dict, chunks: list[list[str]], workers: int, executo
             context["source"].skipped.extend(result[-1])
             yield result[:-1]
     elif workers > 1:
-        with ProcessPoolExecutor(workers, initializer=_set_context, initargs=(context,)) as pool:
+        # the batch's pid, taken here: a worker that reads its parent's after the parent died would never notice
+        with ProcessPoolExecutor(workers, initializer=_set_context, initargs=(context | {"parent": os.getpid()},)) as pool:
             for result in pool.map(_call, [(function, chunk) for chunk in chunks]):
                 context["source"].skipped.extend(result[-1])
                 yield result[:-1]
@@ -143,7 +143,7 @@ def _frame_ids(source) -> list[str]:
     return frame_ids
 
 
-def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[str, str], list[str]]:
+def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[str, str], LabelingStatistics, list[str]]:
     source, masks_dir, out_dir, config, class_map = (context[k] for k in ("source", "masks_dir", "out_dir", "config", "class_map"))
     method = LABELING_METHODS.get(context["method"])()
     done, failed = [], {}
@@ -165,7 +165,8 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
                 conf_path.unlink(missing_ok=True)  # a method without confidence: an earlier run's must not stay beside these labels
             statistics = sidecar(labels, masks)
             write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(statistics) + "\n")  # no indent: the C encoder
-            context["manifest"].record(frame_id, context["fingerprints"][frame_id])  # only once the outputs are in place
+            if context.get("record_in_worker", True):  # only once the outputs are in place
+                context["manifest"].record(frame_id, context["fingerprints"][frame_id])
             stats.add(statistics, class_names)
             done.append(frame_id)
         except CaalError as exc:
@@ -210,12 +211,18 @@ def label_dataset(
     report = BatchReport(resumed=len(frame_ids) - len(todo), total=len(frame_ids))
     context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map,
                "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}}
+    # Ray's workers may be on other hosts, whose appends to one file on a network file system can be lost:
+    # the batch's process keeps the manifest there
+    context["record_in_worker"] = executor != "ray"
     if executor == "local" and len(todo) < _FEWEST_FRAMES_FOR_WORKERS:
         workers = 1  # a few frames: starting processes costs more than they save
     start = time.perf_counter()
     stats = LabelingStatistics()
     with tqdm(total=len(todo), desc="label", unit="frame", disable=None if progress else True, leave=False) as bar:
         for done, failed, chunk_stats in _run(_label_chunk, context, _chunks(todo, workers), workers, executor, ray_address):
+            if not context["record_in_worker"]:
+                for frame_id in done:
+                    manifest.record(frame_id, fingerprints[frame_id])
             report.done += done
             report.failed.update(failed)
             stats.merge(chunk_stats)
@@ -251,9 +258,13 @@ def write_labeling_report(source, masks_dir: Path, out_dir: Path, stats: Labelin
             _, instance_id = read_label_file(out_dir / f"{frame_id}.label", frame.num_points)
             conf_path = out_dir / f"{frame_id}.conf"
             confidence = read_confidence_file(conf_path, frame.num_points) if conf_path.exists() else None
-            panels.append(overlay_bgr(frame, masks, WrittenLabels.of(instance_id, masks, confidence)))
+            panel = overlay_bgr(frame, masks, WrittenLabels.of(instance_id, masks, confidence))
+            if panel is not None:
+                panels.append(panel)
     if panels:
         write_bytes_atomic(out_dir / "report.png", overlay_grid_png(panels))
+    else:
+        (out_dir / "report.png").unlink(missing_ok=True)  # an earlier run's would not show these labels
 
 
 def _truth_for(frame: LabelingFrame, truth_dir: Path | None, margin_m: float) -> np.ndarray:

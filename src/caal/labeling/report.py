@@ -80,9 +80,12 @@ class WrittenLabels:
 
     @classmethod
     def of(cls, instance_id: np.ndarray, masks, confidence: np.ndarray | None = None) -> WrittenLabels:
-        """From the instance ids of a .label file (0 = none) and the frame's masks."""
+        """From the instance ids of a .label file (0 = none) and the frame's masks (without masks: the ids ranked)."""
         index = np.full(len(instance_id), -1, dtype=np.int64)
-        if len(masks):
+        if not len(masks):  # no masks to point into: number the written instances among themselves
+            present = instance_id > 0
+            index[present] = np.unique(instance_id[present], return_inverse=True)[1]
+        else:
             order = np.argsort(masks.ids)
             position = np.minimum(np.searchsorted(masks.ids[order], instance_id), len(order) - 1)
             found = (instance_id > 0) & (masks.ids[order][position] == instance_id)
@@ -145,14 +148,17 @@ def _palette(count: int) -> np.ndarray:
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0]
 
 
-def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX) -> np.ndarray:
+def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX) -> np.ndarray | None:
     """(h, width_px, 3) uint8: the frame's image (or a dark canvas), its masks tinted by instance, the radar
-    points in the image coloured by instance (grey: unlabeled; a ring: confidence < 0.5)."""
+    points in the image coloured by instance (grey: unlabeled; a ring: confidence < 0.5). None when the image's
+    size is known from nothing (no masks, no image, a camera model without a size)."""
     from caal.labeling.association import project_to_image
 
     height, width = masks.size if len(masks) else (frame.image_size[1], frame.image_size[0]) if frame.image_size else (0, 0)
     if not width:
         height, width = frame.rig.camera.height_px, frame.rig.camera.width_px
+    if not width or not height:
+        return None
     scale = width_px / width
     size = (width_px, max(1, round(height * scale)))
     canvas = np.full((size[1], size[0], 3), 30, np.uint8)
@@ -161,7 +167,8 @@ def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX) -> np.ndar
             canvas = cv2.resize(frame.image.bgr(), size, interpolation=cv2.INTER_AREA) // 2 + 20
         except Exception:  # a picture only: a frame whose image does not decode is drawn on the canvas
             pass
-    colours = _palette(max(len(masks), 1))
+    index = labels.instance_index
+    colours = _palette(max(len(masks), int(index.max()) + 1 if len(index) else 0, 1))
     boxes = masks.bounding_boxes() if len(masks) else np.zeros((0, 4), int)
     for j in np.flatnonzero(boxes[:, 0] >= 0):
         # the panel's pixels inside the mask's box, looked up in the masks at full resolution (no full decode)
@@ -175,7 +182,6 @@ def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX) -> np.ndar
         canvas[rows, columns] = (0.55 * canvas[rows, columns] + 0.45 * colours[j]).astype(np.uint8)
     pixels, _, valid = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
     at = np.round(pixels * scale).astype(int)
-    index = labels.instance_index
     for i in np.flatnonzero(valid):
         centre = (int(at[i, 0]), int(at[i, 1]))
         if index[i] >= 0:

@@ -66,9 +66,8 @@ _RADII = (0.0, 1.0, 2.0)
 _MASS = np.diff(1.0 - np.exp(-np.array([0.0, 0.5, 1.5, 2.5]) ** 2 / 2)) / (1.0 - np.exp(-2.5**2 / 2))
 
 
-def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray, sigma_px: np.ndarray, size: tuple[int, int],
-                    boxes: np.ndarray | None = None) -> np.ndarray:
-    """(N, M) float: probability that point i's true pixel lies in mask j (``boxes``: the masks' bounding boxes, if known).
+def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray, sigma_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """(N, M) float: probability that point i's true pixel lies in mask j.
 
     The pixel's uncertainty is a Gaussian of ``sigma_px`` (N,) px, or (N, 2) px along the image's columns and
     rows. Its mass inside a mask is read from the mask at the pixel and at 8 points on each of the ellipses of
@@ -81,7 +80,7 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     prob = np.zeros((count, len(masks)))
     if len(masks) == 0 or not valid.any():
         return prob
-    boxes = masks.bounding_boxes() if boxes is None else boxes
+    boxes = masks.bounding_boxes()
     sigma_px = np.broadcast_to(np.asarray(sigma_px, dtype=float).reshape(count, -1), (count, 2))
     # only (point, mask) pairs whose samples can reach the mask's bounding box need looking up; the samples lie
     # within 2 sigma of the pixel, and rounding moves them by at most half a pixel
@@ -101,7 +100,7 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     samples = np.floor(pixels[index[near]][None, :, :] + offsets[:, None, :] * sigma_px[index[near]][None, :, :] + 0.5).astype(np.int64)
     samples[0] = pixels[index[near]]
     inside = (samples[..., 0] >= 0) & (samples[..., 0] < width) & (samples[..., 1] >= 0) & (samples[..., 1] < height)
-    seen = weights @ inside  # (K,) > 0: the centre sample of a valid point is inside
+    seen = np.einsum("s,sk->k", weights, inside.astype(float))  # (K,) > 0: the centre sample of a valid point is inside
     # every sample of every (point, mask) pair: inside the image and the mask's box, then one lookup for all
     pair = (np.cumsum(held) - 1)[k]
     u, v = samples[:, pair, 0], samples[:, pair, 1]  # (S, P)
@@ -227,7 +226,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
     pixels, depth, valid = project_to_image(xyz, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
     sigma_px = np.tile(pixel_sigma(frame.rig, settings), (count, 1))  # (N, 2): columns, rows
     boxes = masks.bounding_boxes()
-    prob = soft_membership(masks, pixels, valid, sigma_px, (width, height), boxes)
+    prob = soft_membership(masks, pixels, valid, sigma_px, (width, height))
     points_cam = transform_points(frame.rig.T_cam_radar, xyz)
     classes = [canonical_class(label) for label in masks.labels]
     # per instance: which candidates are the object, and how likely each is in it (prob x score; a mask of

@@ -178,6 +178,8 @@ def segment_images(images, model_dir: str | Path, out_dir: str | Path, threshold
             batch.append((image, rgb))
             if len(batch) >= batch_size:
                 run(waiting.pop(rgb.shape))
+            elif sum(len(b) for b in waiting.values()) >= 2 * batch_size:
+                run(waiting.pop(next(iter(waiting))))  # images of many sizes: the oldest group goes as it is, memory stays bounded
         for batch in waiting.values():
             run(batch)
     return report
@@ -217,20 +219,37 @@ def segment_with_ray(images, model_dir: str | Path, threshold: float, device: st
     from caal.ray_executor import connect
 
     ray = connect(address, workers)
-    images = list(images)
+    images = list(images)  # a bag's images are held here as encoded bytes until the pool has them
     if not images:
         return
-    rows = [{"frame_id": image.frame_id, "path": str(image.path) if image.path is not None else "",
-             "encoded": b"" if image.path is not None else bytes(image.encoded or b"")} for image in images]
     gpu = str(device).startswith("cuda")
-    pool = max(1, int(ray.cluster_resources().get("GPU", 0))) if gpu else max(1, workers)
+    gpus = int(ray.cluster_resources().get("GPU", 0))
+    if gpu and gpus == 0:
+        raise CaalError(f"--device {device} with --executor ray: the Ray cluster has no GPUs")
+    rows = [{"frame_id": image.frame_id, "path": str(Path(image.path).absolute()) if image.path is not None else "",
+             "encoded": b"" if image.path is not None else _encoded_bytes(image)} for image in images]
+    # each GPU actor sees its own GPU as the only one: "cuda:1" would name a device it does not have
+    actor_device = "cuda" if gpu else device
     dataset = ray.data.from_items(rows).map_batches(
-        _RaySegmenter, fn_constructor_args=(str(model_dir), device, threshold, half), batch_size=batch_size, batch_format="numpy",
-        num_gpus=1 if gpu else 0, concurrency=pool)
+        _RaySegmenter, fn_constructor_args=(str(Path(model_dir).absolute()), actor_device, threshold, half), batch_size=batch_size,
+        batch_format="numpy", num_gpus=1 if gpu else 0, concurrency=gpus if gpu else max(1, workers))
     by_id = {image.frame_id: image for image in images}
-    for row in dataset.iter_rows():
-        result = row["result"]
-        yield by_id[str(row["frame_id"])], (result[1:] if result.startswith("!") else json.loads(result))
+    try:
+        for row in dataset.iter_rows():
+            result = row["result"]
+            yield by_id[str(row["frame_id"])], (result[1:] if result.startswith("!") else json.loads(result))
+    except ray.exceptions.RayError as exc:  # a worker's CaalError (a model folder a node lacks, ...) comes wrapped
+        cause = getattr(exc, "cause", None)
+        message = str(cause) if isinstance(cause, CaalError) else str(exc).strip().splitlines()[-1]
+        raise CaalError(f"the Ray segmentation failed: {message}") from exc
+
+
+def _encoded_bytes(image) -> bytes:
+    """An image without a file as encoded bytes for the cluster: its own (a CompressedImage's), or raw pixels as PNG."""
+    if image.encoded is not None:
+        return bytes(image.encoded)
+    ok, png = cv2.imencode(".png", image.bgr())
+    return png.tobytes()
 
 
 def folder_images(images_dir: str | Path) -> list:
