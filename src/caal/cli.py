@@ -56,17 +56,12 @@ def count_arg(text: str) -> int:
 
 def workers_arg(text: str) -> int:
     """``--workers``: a whole number >= 1, or ``auto`` (the cores this process may run on)."""
-    import os
-
     if text == "auto":
         return usable_cores()
     try:
-        value = int(text)
-    except ValueError:
-        value = 0
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"must be a whole number >= 1 or auto, got {text!r}")
-    return value
+        return count_arg(text)
+    except argparse.ArgumentTypeError:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 1 or auto, got {text!r}") from None
 
 
 def _add_config_options(parser: argparse.ArgumentParser, sections: str, example: str = "radar.rcs_min_dbsm=12") -> None:
