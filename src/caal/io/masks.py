@@ -326,16 +326,21 @@ def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path:
                 rle_string_to_counts(runs_of[k])
             except (ValueError, UnicodeEncodeError) as exc:
                 raise CaalError(f"instance {k}: invalid RLE counts ({exc})", path) from exc
-    for k, part in zip(strings, np.split(decoded, np.cumsum(sizes)[:-1]) if strings else []):
-        runs_of[k] = part
-    for k, counts in enumerate(runs_of):
-        if isinstance(counts, list):
-            try:
-                runs_of[k] = np.asarray(counts, dtype=np.int64).reshape(-1)
-            except (ValueError, TypeError, OverflowError) as exc:
-                raise CaalError(f"instance {k}: invalid RLE counts ({exc})", path) from exc
-    lengths = np.array([len(r) for r in runs_of], dtype=np.int64)
-    runs = np.concatenate(runs_of) if runs_of else np.zeros(0, np.int64)
+        raise CaalError("invalid RLE counts", path)  # together but not one by one: not expected
+    if len(strings) == len(runs_of):  # every instance a string (what pycocotools writes): already in order
+        runs, lengths = decoded, sizes
+    else:
+        starts = np.cumsum(sizes) - sizes
+        for k, start, size_k in zip(strings, starts, sizes):
+            runs_of[k] = decoded[start : start + size_k]
+        for k, counts in enumerate(runs_of):
+            if isinstance(counts, list):
+                try:
+                    runs_of[k] = np.asarray(counts, dtype=np.int64).reshape(-1)
+                except (ValueError, TypeError, OverflowError) as exc:
+                    raise CaalError(f"instance {k}: invalid RLE counts ({exc})", path) from exc
+        lengths = np.array([len(r) for r in runs_of], dtype=np.int64)
+        runs = np.concatenate(runs_of)
     pixels = size[0] * size[1]
     owner = np.repeat(np.arange(len(runs_of)), lengths)
     offsets = np.concatenate([[0], np.cumsum(lengths)])
@@ -346,9 +351,9 @@ def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path:
     bad = np.flatnonzero(negative | (totals != pixels))
     if len(bad):
         k = int(bad[0])
-        raise CaalError(f"instance {k}: invalid RLE: runs sum to {int(runs_of[k].sum())}, not H*W = {pixels}", path)
+        raise CaalError(f"instance {k}: invalid RLE: runs sum to {int(totals[k])}, not H*W = {pixels}", path)
     ends = _segmented_cumsum(runs, offsets[:-1][nonempty], np.repeat(np.arange(int(nonempty.sum())), lengths[nonempty])) if len(runs) else runs
-    masks = InstanceMasks(ids, labels, scores, size, np.split(ends, offsets[1:-1]), None, path)
+    masks = InstanceMasks(ids, labels, scores, size, [ends[a:b] for a, b in zip(offsets[:-1], offsets[1:])], None, path)
     masks._flat = (ends + owner * pixels, offsets)
     return masks
 

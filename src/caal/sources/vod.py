@@ -46,11 +46,15 @@ def points_from_bytes(raw: bytes, columns: int, path: Path) -> np.ndarray:
     return points
 
 
+#: points a frame's layout check reads (a View-of-Delft velocity equal to the range at all of them does not happen)
+_LAYOUT_CHECK_POINTS = 64
+
+
 def _range_column_matches(raw: bytes) -> bool | None:
-    """Whether the bytes read as N x 8 floats have a 5th column equal to |xyz| (None: cannot tell)."""
+    """Whether the bytes read as N x 8 floats have a 5th column equal to |xyz| at their first points (None: cannot tell)."""
     if len(raw) == 0 or len(raw) % 32:
         return False if len(raw) else None
-    points = np.frombuffer(raw, dtype="<f4").reshape(-1, 8).astype(np.float64)
+    points = np.frombuffer(raw, dtype="<f4", count=8 * min(len(raw) // 32, _LAYOUT_CHECK_POINTS)).reshape(-1, 8).astype(np.float64)
     norm = np.linalg.norm(points[:, :3], axis=1)
     with np.errstate(invalid="ignore"):
         return bool(np.all(np.abs(points[:, 4] - norm) <= _RANGE_TOLERANCE * np.maximum(norm, 1.0)))
