@@ -35,4 +35,8 @@ def test_an_unreachable_cluster_is_one_line(tmp_path, capsys):
     code = main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "o"), "--executor", "ray",
                  "--ray-address", "127.0.0.1:1", "--quiet"])
     assert code == 2
-    assert "cannot start or reach Ray" in capsys.readouterr().err
+    assert "cannot reach Ray at 127.0.0.1:1" in capsys.readouterr().err
+    for address, message in (("bogus", "expected auto, HOST:PORT"), (None, "")):
+        flags = ["--executor", "ray", "--ray-address", address] if address else ["--ray-address", "auto"]
+        assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "o"), *flags, "--quiet"]) == 2
+        assert (message or "--ray-address is for --executor ray") in capsys.readouterr().err

@@ -142,3 +142,25 @@ def test_the_calibration_recording_puts_boards_and_apexes_where_the_simulator_ha
     # the reflector as detected (its strongest return, radar noise) lies near the true apex; a wrong or inverted
     # transform would put it metres away
     assert boards >= 18 and len(apexes) >= 18 and np.median(apexes) < 0.1 and max(apexes) < 0.3
+
+
+def test_a_bag_review_shows_each_frame_with_its_paired_image(tmp_path):
+    pytest.importorskip("rerun", reason="the view extra (rerun-sdk) is not installed")
+    from rerun.chunk import RrdReader
+
+    bag, sim, labels = tmp_path / "drive.bag", tmp_path / "sim", tmp_path / "labels"
+    assert main(["simulate", "labeling", "--bag", str(bag), "--out", str(sim), "--frames", "5", "--quiet"]) == 0
+    calibration = ["--calibration", str(sim / "calibration")]
+    assert main(["label", str(bag), *calibration, "--masks", str(sim / "masks"), "--out", str(labels), "--quiet"]) == 0
+    out = tmp_path / "bag.rrd"
+    assert main(["view", str(bag), *calibration, "--labels", str(labels), "--masks", str(sim / "masks"), "--out", str(out)]) == 0
+    frames_with_image = set()
+    for chunk in RrdReader(str(out)).store().stream():
+        if str(chunk.entity_path) == "/world/camera/image":
+            batch = chunk.to_record_batch()
+            blob = next((n for n in batch.schema.names if n.endswith("EncodedImage:blob")), None)
+            if blob is not None:
+                for frame, value in zip(batch.column("frame").to_pylist(), batch.column(blob).to_pylist()):
+                    if value:
+                        frames_with_image.add(frame)
+    assert frames_with_image == set(range(5))  # every frame's JPEG, as the bag carries it

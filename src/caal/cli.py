@@ -344,7 +344,7 @@ def _view_calibration(args) -> int:
     """``caal view SESSION --calibration CALIB --out REVIEW.rrd``: boards, apexes and residuals."""
     from caal.calibration.pipeline import TIMING_STAGES, collect_session
     from caal.config import CalibrationConfig
-    from caal.io.extrinsics import read_rig_calibration
+    from caal.io.extrinsics import read_pose_results, read_rig_calibration
     from caal.io.outputs import check_output_file
     from caal.review import calibration_poses, write_calibration_recording
 
@@ -355,18 +355,26 @@ def _view_calibration(args) -> int:
     _require_rerun()
     out = check_output_file(args.out, [args.source, args.calibration, *args.msg], suffix=".rrd")
     rig = read_rig_calibration(args.calibration)
+    method, stated = read_pose_results(args.calibration)
     session = collect_session(_open_source(args), CalibrationConfig(), {stage: 0.0 for stage in TIMING_STAGES}, progress=False)
     reviews = calibration_poses(session, rig.T_cam_radar)
-    write_calibration_recording(session, reviews, rig.T_cam_radar, out)
-    used = [r for r in reviews if r.residual_px is not None]
-    mean = f", mean residual {np.mean([r.residual_px for r in used]):.2f} px" if used else ""
-    print(f"wrote {out}: {len(reviews)} poses, {len(used)} with board and reflector{mean}")
+    for review in reviews:
+        review.calibration = stated.get(review.pose_id, {})
+    write_calibration_recording(session, reviews, rig.T_cam_radar, out, method=method)
+    found = [r for r in reviews if r.residual_px is not None]
+    own = [p["residual_px"] for p in stated.values() if p.get("used") and isinstance(p.get("residual_px"), (int, float))]
+    if own:
+        print(f"the calibration ({method or 'its method'}): {len(own)} of {len(stated)} poses used, mean residual {np.mean(own):.2f} px")
+    mean = f", mean residual {np.mean([r.residual_px for r in found]):.2f} px under the calibration" if found else ""
+    print(f"wrote {out}: {len(reviews)} poses; re-detected from each pose's first frames (as --method paper finds them): "
+          f"{len(found)} with board and reflector{mean}")
     print(f"open it with: rerun {out}")
     return 0
 
 
 def cmd_view(args) -> int:
     from caal.io.outputs import check_output_file
+    from caal.labeling.batch import BatchReport
     from caal.labeling.classes import ClassMap, read_class_map
     from caal.review import pick_frames, review_frames, write_html, write_recording
 
@@ -389,15 +397,21 @@ def cmd_view(args) -> int:
         frame_ids = pick_frames(source.frame_ids(), args.frames)
         done, failed = write_recording(review_frames(source, labels, masks, frame_ids), out, class_map.names_by_id())
         where = out
+        if not done:
+            out.unlink(missing_ok=True)
     else:
         with output_folder(args.html, inputs, "--html"):
             source = _labeling_source(args)
             frame_ids = pick_frames(source.frame_ids(), args.frames or 24)
             done, failed = write_html(review_frames(source, labels, masks, frame_ids), Path(args.html), f"{labels} on {args.source}")
-        where = Path(args.html) / "index.html"
+            where = Path(args.html) / "index.html"
+            if not done:  # inside the folder's block: a folder this run made is removed again
+                _print_failed_frames(BatchReport(failed=failed))
+                raise CaalError(f"no frame could be shown ({len(failed)} skipped, reasons above)", args.html)
     _print_skipped(source)
-    for frame_id, reason in sorted(failed.items()):
-        print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
+    _print_failed_frames(BatchReport(failed=failed))
+    if not done:
+        raise CaalError(f"no frame could be shown ({len(failed)} skipped, reasons above)", where)
     print(f"wrote {where}: {done} frames{f', {len(failed)} skipped' if failed else ''}")
     if args.out is not None:
         print(f"open it with: rerun {where}")
@@ -422,9 +436,16 @@ def cmd_target(args) -> int:
     return 0
 
 
+#: skipped frames listed one per line; the rest are counted (a label run lists them all in report.md)
+_FAILED_FRAMES_SHOWN = 20
+
+
 def _print_failed_frames(report) -> None:
-    for frame_id, reason in sorted(report.failed.items()):
+    failed = sorted(report.failed.items())
+    for frame_id, reason in failed[:_FAILED_FRAMES_SHOWN]:
         print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
+    if len(failed) > _FAILED_FRAMES_SHOWN:
+        print(f"  ... and {len(failed) - _FAILED_FRAMES_SHOWN} more frames skipped", file=sys.stderr)
 
 
 def _report_failures(report, what: str) -> int:
@@ -449,7 +470,10 @@ def _labeling_source(args):
 
 
 def _absolute_paths_for_ray(args, names: tuple[str, ...]) -> None:
-    """With ``--executor ray`` every path is made absolute: tasks on other nodes start in other folders."""
+    """With ``--executor ray`` every path is made absolute: tasks on other nodes start in other folders.
+    ``--ray-address`` without it is refused (it would be ignored)."""
+    if getattr(args, "ray_address", None) and getattr(args, "executor", "local") != "ray":
+        raise CaalError("--ray-address is for --executor ray; add --executor ray (or drop --ray-address to run locally)")
     if getattr(args, "executor", "local") == "ray":
         for name in names:
             if getattr(args, name, None):

@@ -36,7 +36,10 @@ def connect(address: str | None, workers: int):
             else:
                 ray.init(address=address, log_to_driver=False, configure_logging=False)
         except (ConnectionError, RuntimeError, ValueError, SystemExit) as exc:  # Ray exits when it gives up on a cluster
-            raise CaalError(f"cannot start or reach Ray{' at ' + address if address else ''}: {exc}") from exc
+            if address == "auto":
+                raise CaalError("--ray-address auto: no running Ray cluster found on this machine (start one with `ray start --head`, "
+                                "or leave --ray-address out for a local Ray of --workers CPUs)") from exc
+            raise CaalError(f"cannot start or reach Ray{' at ' + address if address else ''}: {str(exc).strip().splitlines()[-1] if str(exc).strip() else type(exc).__name__}") from exc
     return ray
 
 
@@ -45,10 +48,12 @@ def _check_reachable(address: str, timeout_s: float = 5.0) -> None:
     import socket
 
     host, _, port = address.removeprefix("ray://").rpartition(":")
+    if not port.isdigit():
+        raise CaalError(f"--ray-address {address!r}: expected auto, HOST:PORT (the head's GCS, 6379) or ray://HOST:10001 (Ray Client)")
     try:
         socket.create_connection((host or "127.0.0.1", int(port)), timeout=timeout_s).close()
-    except (OSError, ValueError) as exc:
-        raise CaalError(f"cannot start or reach Ray at {address}: {exc}") from exc
+    except OSError as exc:
+        raise CaalError(f"cannot reach Ray at {address}: {exc.strerror or exc}") from exc
 
 
 def _call(function: Callable, context: dict, chunk: list[str]):

@@ -15,7 +15,7 @@ labels are read back from the files ``caal label`` wrote, so the review shows wh
 from __future__ import annotations
 
 import html
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
 
@@ -28,7 +28,7 @@ from caal.io.atomic import write_bytes_atomic, write_text_atomic
 from caal.io.labels import read_confidence_file, read_label_file
 from caal.io.masks import InstanceMasks, read_frame_masks
 from caal.labeling.association import project_to_image
-from caal.labeling.report import WrittenLabels, overlay_bgr, spread
+from caal.labeling.report import WrittenLabels, attach_images, overlay_bgr, spread
 from caal.model import LabelingFrame
 
 
@@ -70,6 +70,8 @@ def review_frame(frame: LabelingFrame, masks: InstanceMasks, labels_dir: Path) -
     height, width = masks.size if len(masks) else (frame.rig.camera.height_px, frame.rig.camera.width_px)
     if frame.image_size is not None:
         width, height = frame.image_size
+    if not width or not height:
+        raise CaalError("the image size is unknown (no image, no camera size): give --masks, the masks the labels were made from", frame.scan.source)
     pixels, _, valid = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
     index = WrittenLabels.of(instance_id, masks).instance_index
     in_any = np.zeros(frame.num_points, dtype=bool)
@@ -85,17 +87,25 @@ def review_frame(frame: LabelingFrame, masks: InstanceMasks, labels_dir: Path) -
     return ReviewFrame(frame, masks, class_id, instance_id, confidence, pixels, valid, removed, added)
 
 
+#: frames read (and their images fetched from a stream source) together
+_REVIEW_BLOCK = 64
+
+
 def review_frames(source, labels_dir: Path, masks_dir: Path | None, frame_ids: list[str]) -> Iterator[ReviewFrame | tuple[str, CaalError]]:
-    """:class:`ReviewFrame` of each frame id, or (frame id, the error) for a frame that cannot be read."""
-    for frame_id, frame in source.read_frames(frame_ids):
-        try:
-            if isinstance(frame, CaalError):
-                raise frame
-            masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size) if masks_dir is not None else InstanceMasks(
-                np.zeros(0, np.int64), [], np.zeros(0), (0, 0))
-            yield review_frame(frame, masks, labels_dir)
-        except CaalError as exc:
-            yield frame_id, exc
+    """:class:`ReviewFrame` of each frame id, or (frame id, the error) for a frame that cannot be read; frames
+    of bags and recordings get their paired image (:func:`~caal.labeling.report.attach_images`)."""
+    for start in range(0, len(frame_ids), _REVIEW_BLOCK):
+        block = list(source.read_frames(frame_ids[start : start + _REVIEW_BLOCK]))
+        attach_images(source, [frame for _, frame in block if not isinstance(frame, CaalError)])
+        for frame_id, frame in block:
+            try:
+                if isinstance(frame, CaalError):
+                    raise frame
+                masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size) if masks_dir is not None else InstanceMasks(
+                    np.zeros(0, np.int64), [], np.zeros(0), (0, 0))
+                yield review_frame(frame, masks, labels_dir)
+            except CaalError as exc:
+                yield frame_id, exc
 
 
 def pick_frames(frame_ids: list[str], count: int | None) -> list[str]:
@@ -152,7 +162,10 @@ def _image_archetype(rr, image):
         except OSError as exc:
             raise CaalError(f"cannot read the image: {exc.strerror}", image.path) from exc
     if image.encoded is not None:
-        return rr.EncodedImage(contents=bytes(image.encoded))
+        data = bytes(image.encoded)
+        media_type = "image/jpeg" if data[:2] == b"\xff\xd8" else "image/png" if data[:4] == b"\x89PNG" else None
+        if media_type is not None:
+            return rr.EncodedImage(contents=data, media_type=media_type)
     return rr.Image(image.bgr(), color_model="BGR")
 
 
@@ -230,7 +243,7 @@ figcaption {{ font-size: 0.85em; color: #aaa; }} .legend span {{ margin-right: 1
 
 def write_html(frames: Iterator, out_dir: Path, title: str, panel_width_px: int = 640) -> tuple[int, dict[str, str]]:
     """``out_dir/index.html`` and ``out_dir/frames/<frame_id>.jpg``: an overlay per frame and a table of counts."""
-    rows, figures, failed = [], [], {}
+    rows, figures, failed, shown = [], [], {}, set()
     for item in frames:
         if isinstance(item, tuple):
             failed[item[0]] = str(item[1])
@@ -240,6 +253,7 @@ def write_html(frames: Iterator, out_dir: Path, title: str, panel_width_px: int 
         if picture is not None:
             ok, encoded = cv2.imencode(".jpg", picture, [cv2.IMWRITE_JPEG_QUALITY, 90])
             write_bytes_atomic(out_dir / "frames" / f"{frame_id}.jpg", encoded.tobytes())
+            shown.add(f"{frame_id}.jpg")
         seen = item.valid
         sure = "-" if item.confidence is None else str(int((seen & (item.confidence >= 0.9)).sum()))
         rows.append(f"<tr><td>{html.escape(frame_id)}</td><td>{int(seen.sum())}</td><td>{int((seen & (item.instance_id > 0)).sum())}</td>"
@@ -249,7 +263,12 @@ def write_html(frames: Iterator, out_dir: Path, title: str, panel_width_px: int 
                            f"<figcaption>{html.escape(frame_id)}</figcaption></figure>")
     failed_html = "" if not failed else "<h2>Frames that could not be shown</h2><ul>" + "".join(
         f"<li>{html.escape(f)}: {html.escape(r)}</li>" for f, r in sorted(failed.items())) + "</ul>"
-    if rows and not figures:
+    if not rows:
+        return 0, failed  # nothing to show: no page
+    for old in (out_dir / "frames").glob("*.jpg"):
+        if old.name not in shown:
+            old.unlink()  # an earlier page's pictures: this page does not show them
+    if not figures:
         figures.append("<p>No pictures: the frames have no images and the image size is unknown (give --masks).</p>")
     write_text_atomic(out_dir / "index.html", _PAGE.format(title=html.escape(title), width=panel_width_px, rows="\n".join(rows),
                                                            failed=failed_html, figures="\n".join(figures)))
@@ -269,7 +288,8 @@ class PoseReview:
     apex_cam_m : (3,) the reflector as the radar saw it, in the camera frame under the extrinsic, or None
     apex_px : (2,) that point projected into the image; target_px : (2,) where it should be (the board's centre)
     residual_px : |apex_px - target_px|, or None
-    reason : why the pose gave no correspondence (None when it did)
+    reason : why the pose gave no correspondence here (None when it did)
+    calibration : what the calibration itself stated for the pose (extrinsics.yaml: used, reason, residual_px), or {}
     """
 
     pose_id: str
@@ -281,6 +301,23 @@ class PoseReview:
     target_px: np.ndarray | None
     residual_px: float | None
     reason: str | None
+    calibration: dict = field(default_factory=dict)
+
+    def status(self, method: str | None) -> str:
+        """One line: the calibration's own result for the pose, then what was found here."""
+        stated = self.calibration
+        own = ""
+        if stated:
+            value, why = stated.get("residual_px"), stated.get("reason")
+            own = f"calibration ({method or 'its method'}): {'used' if stated.get('used') else 'not used'}"
+            own += f", {value:.2f} px" if isinstance(value, (int, float)) else ""
+            own += f" ({why})" if why else ""
+            own += "; "
+        if self.residual_px is not None:
+            here = f"{self.residual_px:.2f} px"
+        else:
+            here = self.reason or "no correspondence"
+        return f"pose {self.pose_id}: {own}re-detected from its first frames: {here}"
 
 
 def calibration_poses(session, T_cam_radar: np.ndarray, config=None) -> list[PoseReview]:
@@ -314,7 +351,8 @@ def calibration_poses(session, T_cam_radar: np.ndarray, config=None) -> list[Pos
     return reviews
 
 
-def write_calibration_recording(session, reviews: list[PoseReview], T_cam_radar: np.ndarray, out: Path, application_id: str = "caal") -> None:
+def write_calibration_recording(session, reviews: list[PoseReview], T_cam_radar: np.ndarray, out: Path, application_id: str = "caal",
+                                method: str | None = None) -> None:
     """A Rerun recording of a calibration: the camera at the origin of ``world`` (its optical frame), every
     board (its outline and corners, from PnP) and every reflector apex (under the extrinsic) in 3D, the radar's
     origin; per pose (timeline ``pose``) its image, detected corners, the board centre and the projected apex
@@ -323,7 +361,7 @@ def write_calibration_recording(session, reviews: list[PoseReview], T_cam_radar:
 
     recording, tmp = _open_recording(rr, out, application_id)
     try:
-        _log_calibration(rr, recording, session, reviews, T_cam_radar)
+        _log_calibration(rr, recording, session, reviews, T_cam_radar, method)
         recording.flush()
         recording.disconnect()
         tmp.replace(out)
@@ -332,7 +370,7 @@ def write_calibration_recording(session, reviews: list[PoseReview], T_cam_radar:
         Path(tmp).unlink(missing_ok=True)
 
 
-def _log_calibration(rr, recording, session, reviews: list[PoseReview], T_cam_radar: np.ndarray) -> None:
+def _log_calibration(rr, recording, session, reviews: list[PoseReview], T_cam_radar: np.ndarray, method: str | None) -> None:
     camera, target = session.camera, session.target
     recording.log("world", rr.ViewCoordinates.RDF, static=True)  # the camera's optical frame: x right, y down, z forward
     recording.log("world/camera/image", rr.Pinhole(image_from_camera=camera.camera_matrix, resolution=[camera.width_px, camera.height_px]), static=True)
@@ -361,4 +399,4 @@ def _log_calibration(rr, recording, session, reviews: list[PoseReview], T_cam_ra
             recording.log("world/camera/image/residual", rr.LineStrips2D([[review.target_px, review.apex_px]], colors=(255, 80, 80)),
                           rr.Points2D([review.target_px, review.apex_px], radii=4.0, colors=[(255, 255, 0), (0, 200, 255)],
                                       labels=["board centre", f"reflector {review.residual_px:.1f} px"]))
-        recording.log("world/camera/image/status", rr.TextLog(f"pose {review.pose_id}: " + (review.reason or f"residual {review.residual_px:.2f} px")))
+        recording.log("world/camera/image/status", rr.TextLog(review.status(method)))

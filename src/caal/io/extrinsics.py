@@ -74,12 +74,35 @@ def extrinsics_yaml_text(record: ExtrinsicsRecord) -> str:
         data["sigma_rotation_deg"] = _floats(np.degrees(np.sqrt(np.diag(covariance)[:3])))
         data["sigma_translation_m"] = _floats(np.sqrt(np.diag(covariance)[3:]))
     data.update(record.extra)
-    return yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
+    return yaml.dump(data, Dumper=_QuotingDumper, sort_keys=False, default_flow_style=None)
+
+
+class _QuotingDumper(yaml.SafeDumper):
+    """PyYAML's safe dumper, quoting strings that a YAML 1.2 reader would take for numbers (pose ids such as
+    ``008``: PyYAML, a YAML 1.1 writer, quotes ``007`` but not ``008``)."""
+
+
+def _represent_str(dumper: yaml.SafeDumper, value: str):
+    numeric = value[:1].isdigit() or value[:1] in "+-." and value[1:2].isdigit()
+    return dumper.represent_scalar("tag:yaml.org,2002:str", value, style="'" if numeric else None)
+
+
+_QuotingDumper.add_representer(str, _represent_str)
 
 
 def read_extrinsics_yaml(path: str | Path) -> np.ndarray:
     """Read ``T_cam_radar`` (4, 4) from an extrinsics.yaml."""
     return require_matrix(read_yaml_mapping(path), "T_cam_radar", (4, 4), path)
+
+
+def read_pose_results(path: str | Path) -> tuple[str | None, dict[str, dict]]:
+    """The method and the per-pose results (``{pose_id: {used, reason, residual_px}}``) an extrinsics.yaml states
+    (``path``: the file or its folder); empty for a hand-written one without them."""
+    path = Path(path)
+    data = read_yaml_mapping(path / "extrinsics.yaml" if path.is_dir() else path)
+    poses = data.get("poses") if isinstance(data.get("poses"), list) else []
+    results = {str(p["pose_id"]): p for p in poses if isinstance(p, dict) and "pose_id" in p}
+    return (str(data["method"]) if data.get("method") else None), results
 
 
 def read_rig_calibration(path: str | Path):

@@ -29,7 +29,7 @@ from caal.io.manifest import Manifest, file_signature, fingerprint, remove_stale
 from caal.io.masks import read_frame_masks
 from caal.labeling.classes import ClassMap
 from caal.labeling.methods import LABELING_METHODS
-from caal.labeling.report import ClassNames, LabelingStatistics, WrittenLabels, overlay_bgr, overlay_grid_png, report_markdown, spread
+from caal.labeling.report import ClassNames, LabelingStatistics, WrittenLabels, attach_images, overlay_bgr, overlay_grid_png, report_markdown, spread
 from caal.metrics import LabelingScores, correct_points, reliability
 from caal.model import LabelingFrame
 
@@ -250,9 +250,10 @@ def write_labeling_report(source, masks_dir: Path, out_dir: Path, stats: Labelin
     write_text_atomic(out_dir / "report.md", report_markdown(stats, run, report.failed))
     labeled = [f for f in source.frame_ids() if f not in report.failed]
     panels = []
-    for frame_id, frame in source.read_frames(spread(labeled)):
-        if isinstance(frame, CaalError):
-            continue
+    frames = [frame for _, frame in source.read_frames(spread(labeled)) if not isinstance(frame, CaalError)]
+    attach_images(source, frames)
+    for frame in frames:
+        frame_id = frame.frame_id
         with contextlib.suppress(CaalError):
             masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size)
             _, instance_id = read_label_file(out_dir / f"{frame_id}.label", frame.num_points)

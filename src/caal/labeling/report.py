@@ -15,6 +15,7 @@ from dataclasses import dataclass, field
 import cv2
 import numpy as np
 
+from caal.errors import CaalError
 from caal.labeling.classes import ClassMap
 
 #: points per instance: histogram bin edges (the last bin is open)
@@ -124,7 +125,7 @@ def report_markdown(stats: LabelingStatistics, run: dict, failed: dict[str, str]
     if stats.with_confidence:
         lines.append(f"- confidence (points in the image): {_percent(stats.confident, stats.with_confidence)} at 0.9 or more, "
                      f"{_percent(stats.doubtful, stats.with_confidence)} below 0.5 (ringed in report.png)")
-    lines += ["", "## Points per class and stage", "", "| class | instances | points from the masks | points added by completion | points per instance |",
+    lines += ["", "## Points per class and stage", "", "| class | instances | points from the masks | points added (completion; robust: growth) | points per instance |",
               "|---|---|---|---|---|"]
     for name, (coarse, completed, instances) in sorted(stats.per_class.items(), key=lambda item: -item[1][0] - item[1][1]):
         lines.append(f"| {name} | {instances} | {coarse} | {completed} | {(coarse + completed) / max(instances, 1):.1f} |")
@@ -208,6 +209,21 @@ def overlay_grid_png(panels: list[np.ndarray], columns: int = 3) -> bytes:
         grid[r * height : r * height + panel.shape[0], c * width : (c + 1) * width] = panel
     ok, encoded = cv2.imencode(".png", grid)
     return encoded.tobytes()
+
+
+def attach_images(source, frames: list) -> None:
+    """Give frames of a stream source (a bag, a recording: their frames carry no image, labeling needs none) the
+    image they were paired with, read in one pass; frames of data sets already have theirs."""
+    missing = [frame for frame in frames if frame.image is None and frame.image_id.isdigit()]
+    if not missing:
+        return
+    try:
+        by_stamp = {int(image.stamp_ns if image.stamp_ns is not None else image.frame_id): image
+                    for image in source.images([int(frame.image_id) for frame in missing])}
+    except (CaalError, NotImplementedError, ValueError):
+        return  # a picture only: without the image the overlay is drawn on a plain canvas
+    for frame in missing:
+        frame.image = by_stamp.get(int(frame.image_id))
 
 
 def spread(items: list[str], count: int = OVERLAY_FRAMES) -> list[str]:

@@ -41,7 +41,7 @@ from caal.io.masks import InstanceMasks
 from caal.labeling.association import project_to_image
 from caal.labeling.classes import ClassMap, canonical_class
 from caal.labeling.groups import group_median
-from caal.labeling.pipeline import STAGE_COARSE, STAGE_NONE, FrameLabels, check_mask_size
+from caal.labeling.pipeline import STAGE_COARSE, STAGE_COMPLETED, STAGE_NONE, FrameLabels, check_mask_size
 from caal.model import LabelingFrame
 
 #: class -> largest horizontal extent (m) of its returns about the object's centre, and its height (m)
@@ -204,11 +204,14 @@ class RobustAssignment:
     instance_index : (N,) index into the frame's masks, -1 = unlabeled
     valid : (N,) bool, projects into the image
     features : (N, len(FEATURES)) the confidence model's inputs (:data:`FEATURES`)
+    grown : (N,) bool, labeled by growth (step 3), not from the mask
     """
 
     instance_index: np.ndarray
     valid: np.ndarray
     features: np.ndarray
+    #: (N,) bool, labeled by growth (near the chosen cluster in 3D), not from the mask
+    grown: np.ndarray | None = None
 
 
 #: the confidence model's inputs, per point (for a labeled point about its instance; for an unlabeled one
@@ -236,6 +239,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
     distance = np.zeros((count, len(masks)))  # horizontal distance to the instance's centre / its extent
     rows = boxes[:, [1, 3]]  # first and last row of each mask
     farthest = _farthest_depths(rows, classes, float(frame.rig.camera.camera_matrix[1, 1]), settings.max_depth_factor)
+    joined = np.zeros((count, len(masks)), dtype=bool)  # claims from growth, not from the mask
     candidate = valid[:, None] & (prob >= settings.min_membership)  # min_membership > 0 (config rule)
     if settings.below_mask_sigmas > 0:
         # returns that project clearly below the mask's bottom edge are ground clutter or mirror images
@@ -292,6 +296,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
                 keep &= pixels[grown, 1] <= rows[to, 1] + settings.below_mask_sigmas * sigma_px[grown, 1]
             grown, to = grown[keep], to[keep]
             claim[grown, to] = settings.grow_weight * score[to]
+            joined[grown, to] = True
             distance[grown, to] = np.hypot(points_cam[grown, 0] - centre[to, 0], points_cam[grown, 2] - centre[to, 2]) / extent[to]
     rank = np.arange(count)
     if len(masks):
@@ -321,7 +326,9 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         features[~labelled, 4] = (prob[~labelled] >= settings.min_membership).any(axis=1)
     else:
         features[:, 3] = 1.0
-    return RobustAssignment(final, valid, features)
+    grown_points = np.zeros(count, dtype=bool)
+    grown_points[labelled] = joined[np.flatnonzero(labelled), final[labelled]]
+    return RobustAssignment(final, valid, features, grown_points)
 
 
 #: logistic confidence models (intercept, then one weight per FEATURES entry) for labeled and unlabeled points
@@ -352,6 +359,8 @@ def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: Label
         mask_class = class_map.class_ids(masks.labels)
         instance_id[labelled] = masks.ids[final[labelled]]
         class_id[labelled] = mask_class[final[labelled]]
-    stage = np.where(labelled, STAGE_COARSE, STAGE_NONE).astype(np.uint8)
+    # growth is this method's completion: points joined near the cluster wherever they project
+    grown = assignment.grown if assignment.grown is not None else np.zeros(count, dtype=bool)
+    stage = np.where(labelled, np.where(grown, STAGE_COMPLETED, STAGE_COARSE), STAGE_NONE).astype(np.uint8)
     return FrameLabels(final, instance_id, class_id, stage, np.zeros(count, dtype=bool), assignment.valid,
                        confidence_of(assignment.features, labelled, assignment.valid))

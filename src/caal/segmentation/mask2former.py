@@ -24,6 +24,18 @@ from caal.model import IMAGE_SUFFIXES
 
 
 
+def check_model_folder(model_dir: str | Path) -> Path:
+    """The checkpoint folder, or a one-line CaalError naming the file it lacks (before torch or Ray start)."""
+    model_dir = Path(model_dir)
+    if not (model_dir / "config.json").exists():
+        raise CaalError("not a model folder (no config.json); download the checkpoint first, see caal segment --help", model_dir)
+    if not (model_dir / "preprocessor_config.json").exists():
+        raise CaalError("the model folder has no preprocessor_config.json (the image processor's settings): download the whole checkpoint", model_dir)
+    if not any(model_dir.glob("*.safetensors")) and not any(model_dir.glob("*.bin")):
+        raise CaalError("the model folder has no weights (*.safetensors or *.bin): download the whole checkpoint", model_dir)
+    return model_dir
+
+
 class Mask2FormerSegmenter:
     """Loads a Mask2Former checkpoint from ``model_dir`` and turns images into caal masks entries.
 
@@ -38,9 +50,7 @@ class Mask2FormerSegmenter:
             from transformers import AutoImageProcessor, Mask2FormerForUniversalSegmentation
         except ImportError as exc:
             raise CaalError("caal segment needs the optional extra: pip install 'caal[segment]' (torch, transformers)") from exc
-        model_dir = Path(model_dir)
-        if not (model_dir / "config.json").exists():
-            raise CaalError("not a model folder (no config.json); download the checkpoint first, see caal segment --help", model_dir)
+        model_dir = check_model_folder(model_dir)
         try:
             self.processor = AutoImageProcessor.from_pretrained(model_dir, local_files_only=True)
             self.model = Mask2FormerForUniversalSegmentation.from_pretrained(model_dir, local_files_only=True).to(device).eval()
@@ -150,6 +160,7 @@ def segment_images(images, model_dir: str | Path, out_dir: str | Path, threshold
         manifest.record(image.frame_id, fingerprints[image.frame_id])
         report.done.append(image.frame_id)
 
+    check_model_folder(model_dir)
     with tqdm(total=total, desc="segment", unit="image", disable=None if progress else True, leave=False) as bar:
         if executor == "ray":
             for image, result in segment_with_ray(todo(), model_dir, threshold, device, batch_size, half, ray_address, workers):
