@@ -5,7 +5,7 @@ calib file, and 20 instance masks at 1920x1080 in COCO RLE (``masks/*.json``); n
 same run:
 
 - **read limit**: one process reading every frame's inputs (point bytes -> float32 array, calib text
-  parsed, masks JSON parsed) and nothing else;
+  parsed, masks JSON parsed) and nothing else, best of 3 (files in the page cache, as for the runs);
 - ``caal label DATA --masks M --out O`` with defaults, and with ``--method paper``: wall time of the whole
   process (start-up, resume bookkeeping, every output a default run writes).
 
@@ -142,7 +142,7 @@ def main() -> int:
         data, masks = root / "data", root / "masks"
         frames = len(list((data / "velodyne").glob("*.bin")))
         extra = [] if args.workers is None else ["--workers", args.workers]
-        read_s = read_limit(data, masks)
+        read_s = min(read_limit(data, masks) for _ in range(3))  # warm: the label runs read the files from the page cache too
         rows = [("read limit: points + calib + masks JSON, 1 process", read_s)]
         for title, flags in (("caal label (defaults: robust)", []), ("caal label --method paper", ["--method", "paper"])):
             rows.append((f"{title}{' --workers ' + args.workers if args.workers else ''}", run_label(data, masks, root / "out", flags + extra)))
