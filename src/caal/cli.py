@@ -330,7 +330,7 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     _, truth = read_label_file(sim / "truth" / f"{frame_id}.label", frame.num_points)
     picture = labeling_report_png(frame, masks, method.label(frame, masks, config, ClassMap()), truth.astype(int))
     write_bytes_atomic(labels_dir / "report.png", picture)
-    print(f"wrote {len(report.done)} .label and .conf files, classes.json and {labels_dir / 'report.png'}")
+    print(f"wrote {len(report.done)} .label and .conf files, classes.json, {labels_dir / 'report.md'} and {labels_dir / 'report.png'} (one frame against the truth)")
 
 
 def _require_rerun() -> None:
