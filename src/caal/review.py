@@ -121,11 +121,17 @@ def _id_image(masks: InstanceMasks) -> np.ndarray:
     return image
 
 
+#: colour of unlabeled points (class 0) in a recording
+_UNLABELED_RGB = (150, 150, 150)
+
+
 def _class_colours(names_by_id: dict[int, str]) -> list[tuple[int, str, tuple[int, int, int]]]:
+    """AnnotationContext entries (class id, name, RGB): class 0 (unlabeled) grey, the others from the palette."""
     from caal.labeling.report import _palette
 
     colours = _palette(max(names_by_id) + 1 if names_by_id else 1)
-    return [(class_id, name, tuple(int(c) for c in colours[class_id][::-1])) for class_id, name in sorted(names_by_id.items())]
+    return [(class_id, name, _UNLABELED_RGB if class_id == 0 else tuple(int(c) for c in colours[class_id][::-1]))
+            for class_id, name in sorted(names_by_id.items())]
 
 
 def write_recording(frames: Iterator, out: Path, names_by_id: dict[int, str], application_id: str = "caal") -> tuple[int, dict[str, str]]:
@@ -197,7 +203,8 @@ def _log_frames(rr, recording, frames: Iterator, names_by_id: dict[int, str], ou
                 continue
         if len(item.masks):
             recording.log("world/camera/image/masks", rr.SegmentationImage(_id_image(item.masks)),
-                          rr.AnnotationContext([(j + 1, f"{item.masks.labels[j]} #{item.masks.ids[j]}") for j in range(len(item.masks))]))
+                          rr.AnnotationContext([(0, "no instance", (0, 0, 0, 0))]  # transparent: the image shows through
+                                               + [(j + 1, f"{item.masks.labels[j]} #{item.masks.ids[j]}") for j in range(len(item.masks))]))
         xyz = frame.scan.xyz_radar_m
         extras = {"instance_id": item.instance_id.astype(np.int64)}
         if item.confidence is not None:
