@@ -315,14 +315,14 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         sizes = np.bincount(final[labelled], minlength=len(masks))
         features[labelled, 2] = np.log1p(sizes[final[labelled]])
         features[labelled, 3] = distance[rank, best][labelled]
-        second = np.sort(claim, axis=1)[:, -2] if len(masks) > 1 else np.zeros(count)
-        features[labelled, 4] = second[labelled] / claim[rank, best][labelled]
-        if labelled.any() and (~labelled).any():
+        second = np.partition(claim[labelled], -2, axis=1)[:, -2] if len(masks) > 1 else np.zeros(int(labelled.sum()))
+        features[labelled, 4] = second / claim[rank, best][labelled]
+        features[~labelled, 3] = 1.0
+        asked = ~labelled & valid  # the confidence of a point outside the image does not use its features
+        if labelled.any() and asked.any():
             # an unlabeled point near a labeled object may be a missed part of it
-            gap, _ = cKDTree(points_cam[labelled]).query(points_cam[~labelled], distance_upper_bound=5.0)
-            features[~labelled, 3] = np.minimum(gap, 5.0) / 5.0
-        else:
-            features[~labelled, 3] = 1.0
+            gap, _ = cKDTree(points_cam[labelled]).query(points_cam[asked], distance_upper_bound=5.0)
+            features[asked, 3] = np.minimum(gap, 5.0) / 5.0
         features[~labelled, 4] = (prob[~labelled] >= settings.min_membership).any(axis=1)
     else:
         features[:, 3] = 1.0
