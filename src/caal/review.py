@@ -28,7 +28,7 @@ from caal.io.atomic import write_bytes_atomic, write_text_atomic
 from caal.io.labels import read_confidence_file, read_label_file
 from caal.io.masks import InstanceMasks, read_frame_masks
 from caal.labeling.association import project_to_image
-from caal.labeling.report import WrittenLabels, attach_images, overlay_bgr, spread
+from caal.labeling.report import WrittenLabels, attach_images, overlay_bgr, palette_bgr, spread
 from caal.model import LabelingFrame
 
 
@@ -45,6 +45,7 @@ class ReviewFrame:
     pixels : (N, 2) int projected pixel (column, row); valid : (N,) bool, in the image
     removed : (N,) bool, in the image inside a mask but unlabeled
     added : (N,) bool, labeled but not inside its own instance's mask
+    written : the labels as :func:`~caal.labeling.report.overlay_bgr` draws them
     """
 
     frame: LabelingFrame
@@ -56,10 +57,7 @@ class ReviewFrame:
     valid: np.ndarray
     removed: np.ndarray
     added: np.ndarray
-
-    @property
-    def written(self) -> WrittenLabels:
-        return WrittenLabels.of(self.instance_id, self.masks, self.confidence)
+    written: WrittenLabels
 
 
 def review_frame(frame: LabelingFrame, masks: InstanceMasks, labels_dir: Path) -> ReviewFrame:
@@ -73,7 +71,8 @@ def review_frame(frame: LabelingFrame, masks: InstanceMasks, labels_dir: Path) -
     if not width or not height:
         raise CaalError("the image size is unknown (no image, no camera size): give --masks, the masks the labels were made from", frame.scan.source)
     pixels, _, valid = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
-    index = WrittenLabels.of(instance_id, masks).instance_index
+    written = WrittenLabels.of(instance_id, masks, confidence)
+    index = written.instance_index
     in_any = np.zeros(frame.num_points, dtype=bool)
     in_own = np.zeros(frame.num_points, dtype=bool)
     if len(masks) and valid.any():
@@ -84,7 +83,7 @@ def review_frame(frame: LabelingFrame, masks: InstanceMasks, labels_dir: Path) -
         in_own[inside[mine]] = member[np.flatnonzero(mine), index[inside[mine]]]
     removed = valid & in_any & (instance_id == 0)
     added = (instance_id > 0) & ~in_own if len(masks) else np.zeros(frame.num_points, dtype=bool)  # no masks: nothing to tell
-    return ReviewFrame(frame, masks, class_id, instance_id, confidence, pixels, valid, removed, added)
+    return ReviewFrame(frame, masks, class_id, instance_id, confidence, pixels, valid, removed, added, written)
 
 
 #: frames read (and their images fetched from a stream source) together
@@ -127,9 +126,7 @@ _UNLABELED_RGB = (150, 150, 150)
 
 def _class_colours(names_by_id: dict[int, str]) -> list[tuple[int, str, tuple[int, int, int]]]:
     """AnnotationContext entries (class id, name, RGB): class 0 (unlabeled) grey, the others from the palette."""
-    from caal.labeling.report import _palette
-
-    colours = _palette(max(names_by_id) + 1 if names_by_id else 1)
+    colours = palette_bgr(max(names_by_id) + 1 if names_by_id else 1)
     return [(class_id, name, _UNLABELED_RGB if class_id == 0 else tuple(int(c) for c in colours[class_id][::-1]))
             for class_id, name in sorted(names_by_id.items())]
 
@@ -179,8 +176,6 @@ def _log_frames(rr, recording, frames: Iterator, names_by_id: dict[int, str], ou
     recording.log("/", rr.AnnotationContext(_class_colours(names_by_id)), static=True)
     recording.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)  # the radar frame: x forward, z up
     done, failed = 0, {}
-    from caal.labeling.report import _palette
-
     for k, item in enumerate(frames):
         if isinstance(item, tuple):
             failed[item[0]] = str(item[1])
@@ -210,7 +205,7 @@ def _log_frames(rr, recording, frames: Iterator, names_by_id: dict[int, str], ou
         if item.confidence is not None:
             extras["confidence"] = item.confidence.astype(np.float64)
         recording.log("world/radar/by_class", rr.Points3D(xyz, class_ids=item.class_id.astype(np.int64), radii=0.12), rr.AnyValues(**extras))
-        palette = _palette(max(int(item.instance_id.max()) + 1, 1))[:, ::-1]
+        palette = palette_bgr(max(int(item.instance_id.max()) + 1, 1))[:, ::-1]
         colours = np.where(item.instance_id[:, None] > 0, palette[item.instance_id], 160).astype(np.uint8)
         recording.log("world/radar/by_instance", rr.Points3D(xyz, colors=colours, radii=0.12), rr.AnyValues(**extras))
         recording.log("world/radar/removed", rr.Points3D(xyz[item.removed], colors=(255, 140, 0), radii=0.2))

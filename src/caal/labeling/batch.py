@@ -234,12 +234,12 @@ def label_dataset(
         resumed = [f for f in frame_ids if f not in context["fingerprints"]]
         run = {"method": method, "preset": preset, "source": source.path, "masks": masks_dir, "seconds": time.perf_counter() - start,
                "done": len(report.done), "resumed": report.resumed, "total": report.total}
-        write_labeling_report(source, masks_dir, out_dir, stats, run, report, resumed, class_map)
+        write_labeling_report(source, masks_dir, out_dir, stats, run, report, frame_ids, resumed, class_map)
     return report
 
 
 def write_labeling_report(source, masks_dir: Path, out_dir: Path, stats: LabelingStatistics, run: dict, report: BatchReport,
-                          resumed: list[str], class_map: ClassMap) -> None:
+                          frame_ids: list[str], resumed: list[str], class_map: ClassMap) -> None:
     """``report.md`` and ``report.png`` in ``out_dir`` (:mod:`caal.labeling.report`): this run's statistics, plus
     those of the frames an earlier run finished (read back from their sidecars); overlays of a few frames
     drawn from what was written (labels and confidences read back)."""
@@ -248,7 +248,7 @@ def write_labeling_report(source, masks_dir: Path, out_dir: Path, stats: Labelin
         with contextlib.suppress(OSError, ValueError, KeyError, TypeError):
             stats.add(json.loads((out_dir / f"{frame_id}.json").read_text(encoding="utf-8")), class_names)
     write_text_atomic(out_dir / "report.md", report_markdown(stats, run, report.failed))
-    labeled = [f for f in source.frame_ids() if f not in report.failed]
+    labeled = [f for f in frame_ids if f not in report.failed]
     panels = []
     frames = [frame for _, frame in source.read_frames(spread(labeled)) if not isinstance(frame, CaalError)]
     attach_images(source, frames)

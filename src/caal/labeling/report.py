@@ -142,7 +142,7 @@ def report_markdown(stats: LabelingStatistics, run: dict, failed: dict[str, str]
     return "\n".join(lines) + "\n"
 
 
-def _palette(count: int) -> np.ndarray:
+def palette_bgr(count: int) -> np.ndarray:
     """(count, 3) uint8 BGR colours, distinct for neighbouring instance indices."""
     hues = (np.arange(count) * 47) % 180
     hsv = np.stack([hues, np.full(count, 200), np.full(count, 255)], axis=1).astype(np.uint8)[None]
@@ -169,7 +169,7 @@ def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX) -> np.ndar
         except Exception:  # a picture only: a frame whose image does not decode is drawn on the canvas
             pass
     index = labels.instance_index
-    colours = _palette(max(len(masks), int(index.max()) + 1 if len(index) else 0, 1))
+    colours = palette_bgr(max(len(masks), int(index.max()) + 1 if len(index) else 0, 1))
     boxes = masks.bounding_boxes() if len(masks) else np.zeros((0, 4), int)
     for j in np.flatnonzero(boxes[:, 0] >= 0):
         # the panel's pixels inside the mask's box, looked up in the masks at full resolution (no full decode)

@@ -210,8 +210,7 @@ class RobustAssignment:
     instance_index: np.ndarray
     valid: np.ndarray
     features: np.ndarray
-    #: (N,) bool, labeled by growth (near the chosen cluster in 3D), not from the mask
-    grown: np.ndarray | None = None
+    grown: np.ndarray
 
 
 #: the confidence model's inputs, per point (for a labeled point about its instance; for an unlabeled one
@@ -360,7 +359,6 @@ def label_frame_robust(frame: LabelingFrame, masks: InstanceMasks, config: Label
         instance_id[labelled] = masks.ids[final[labelled]]
         class_id[labelled] = mask_class[final[labelled]]
     # growth is this method's completion: points joined near the cluster wherever they project
-    grown = assignment.grown if assignment.grown is not None else np.zeros(count, dtype=bool)
-    stage = np.where(labelled, np.where(grown, STAGE_COMPLETED, STAGE_COARSE), STAGE_NONE).astype(np.uint8)
+    stage = np.where(labelled, np.where(assignment.grown, STAGE_COMPLETED, STAGE_COARSE), STAGE_NONE).astype(np.uint8)
     return FrameLabels(final, instance_id, class_id, stage, np.zeros(count, dtype=bool), assignment.valid,
                        confidence_of(assignment.features, labelled, assignment.valid))

@@ -205,7 +205,7 @@ class _RaySegmenter:
     def __call__(self, batch: dict) -> dict:
         from caal.model import CameraImage
 
-        results, decoded = [], []
+        decoded = []
         for frame_id, path, encoded in zip(batch["frame_id"], batch["path"], batch["encoded"]):
             image = CameraImage(str(frame_id), None, path=Path(path) if path else None, encoded=bytes(encoded) if not path else None)
             _, rgb = _decoded(image)
