@@ -319,11 +319,12 @@ def test_kill_9_then_rerun_gives_the_clean_runs_outputs(tmp_path):
     subprocess.run(command + ["--out", str(tmp_path / "clean")], check=True, capture_output=True)
     out = tmp_path / "killed"
     proc = subprocess.Popen(command + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    while proc.poll() is None and (not out.exists() or len(list(out.glob("*.label"))) < 100):
+    while proc.poll() is None and (not out.exists() or len(list(out.glob("[!.]*.label"))) < 100):
         time.sleep(0.002)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
-    finished = {p.name: p.stat().st_mtime_ns for p in out.glob("*.label")}
+    # "[!.]": a kill can leave a half-written hidden temporary, which the rerun removes
+    finished = {p.name: p.stat().st_mtime_ns for p in out.glob("[!.]*.label")}
     assert 0 < len(finished) < 400, "the kill came too late to test anything"
     (out / ".00001.abcd1234.tmp.label").write_bytes(b"half")  # what a kill in the middle of a write leaves
     rerun = subprocess.run(command + ["--out", str(out)], check=True, capture_output=True, text=True)
