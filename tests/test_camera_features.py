@@ -6,10 +6,11 @@ import pytest
 import yaml
 
 from caal.calibration import FeatureNotFound
-from caal.calibration.camera_features import detect_chessboard
+from caal.calibration.camera_features import BoardSearch, detect_chessboard
 from caal.geometry import project_points
 from caal.calibration.pipeline import read_session
 from caal.model import CameraImage
+from caal.sim.calibration_session import SessionSpec, simulate_calibration_session
 
 from conftest import shared_data
 
@@ -35,6 +36,52 @@ def test_simulated_corners_match_the_rendered_truth(small_session):
     assert np.median(rms) < 0.4, rms
     assert max(rms) < 1.5, rms
     assert np.median(centre_errors) < 0.2, centre_errors
+
+
+def corner_rms_px(detection, expected) -> float:
+    corners = detection.corners_px
+    if np.linalg.norm(corners[0] - expected[0]) > np.linalg.norm(corners[0] - expected[-1]):
+        corners = corners[::-1]
+    return float(np.sqrt(np.mean(np.sum((corners - expected) ** 2, axis=1))))
+
+
+@pytest.fixture(scope="module")
+def sky_session(tmp_path_factory):
+    """Small boards (4.5-6 m) in front of a bright, almost white sky: the board's white margin vanishes into it."""
+    root = tmp_path_factory.mktemp("sky")
+    rng = np.random.default_rng(0)
+    backdrop = np.clip(235 + 10 * rng.standard_normal((540, 960)), 0, 255).astype(np.uint8)
+    backdrop[360:] = 90  # the street below the horizon
+    cv2.imwrite(str(root / "sky.png"), np.dstack([backdrop] * 3))
+    spec = SessionSpec(num_poses=8, backdrop_image=str(root / "sky.png"), range_m=(4.5, 6.0))
+    simulate_calibration_session(root / "session", 3, spec, progress=False)
+    return root / "session"
+
+
+def test_small_boards_against_a_bright_sky_are_found_and_tracked(sky_session):
+    # OpenCV's CALIB_CB_NORMALIZE_IMAGE lost 3 of these 16 boards; the crop search without it finds all,
+    # and the pose's second image is found where the first one put the board
+    session = read_session(sky_session)
+    truth = yaml.safe_load((sky_session / "truth.yaml").read_text())
+    search, errors, detectors = BoardSearch(session.target.inner_corners), [], []
+    for pose, pose_truth in zip(session.poses, truth["poses"]):
+        search.new_pose()
+        for image in pose.images:
+            detection = search.detect(image.gray())
+            errors.append(corner_rms_px(detection, true_corners(session, pose_truth)))
+            detectors.append(detection.detector)
+    assert len(errors) == 16 and max(errors) < 0.5 and np.median(errors) < 0.2, errors
+    assert detectors[1::2] == ["sb-tracked"] * 8, detectors
+
+
+def test_a_hint_from_elsewhere_does_not_stop_the_search(small_session):
+    # a board that moved (or a wrong hint) costs time, never the detection
+    session = read_session(small_session)
+    search = BoardSearch(session.target.inner_corners)
+    search.detect(session.poses[0].images[0].gray())
+    moved = search.detect(session.poses[3].images[0].gray())  # still "the same pose" to the search
+    truth = yaml.safe_load((small_session / "truth.yaml").read_text())
+    assert corner_rms_px(moved, true_corners(session, truth["poses"][3])) < 0.5
 
 
 def test_board_not_found_raises():

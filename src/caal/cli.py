@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from caal import __version__
+from caal.cores import usable_cores
 from caal.errors import CaalError
 from caal.io.outputs import output_folder
 
@@ -26,21 +27,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"caal: error: {message} (see {self.prog} --help)\n")
-
-
-def usable_cores() -> int:
-    """The cores this process may run on: its CPU affinity, capped by a cgroup v2 CPU quota (containers)."""
-    import math
-    import os
-
-    cores = len(os.sched_getaffinity(0)) if hasattr(os, "sched_getaffinity") else os.cpu_count() or 1
-    try:
-        quota, period = Path("/sys/fs/cgroup/cpu.max").read_text(encoding="ascii").split()[:2]
-        if quota != "max":
-            cores = min(cores, max(1, math.ceil(int(quota) / int(period))))
-    except (OSError, ValueError):
-        pass
-    return cores
 
 
 def count_arg(text: str) -> int:

@@ -31,9 +31,14 @@ _SADDLE_GATHER_RADIUS_PX = 120
 #: crops reach this many saddle spacings (~squares) plus a fixed margin beyond the outermost saddles
 _CROP_MARGIN_SQUARES = 3
 _CROP_MARGIN_PX = 10
-#: upsampling factors tried on a crop, in this order (measured on simulated 5-8 px squares: 1.5x finds
-#: 90 %, the four together 98 %)
-_CROP_UPSAMPLING = (1.5, 1.0, 3.0, 2.0)
+#: upsampling factors tried on a crop, the one that brings the squares nearest to
+#: :data:`_CROP_TARGET_SPACING_PX` first (measured on 240 simulated 4.5-8 px squares over street scenes:
+#: 2x finds all and puts the corners 0.10 px from the truth, 1.5x 0.12 px, 1x misses 3 %)
+_CROP_UPSAMPLING = (2.0, 1.5, 1.0, 3.0)
+_CROP_TARGET_SPACING_PX = 12.0
+#: the coarse whole-image search is tried first only when the hint's squares are at least this large at
+#: the coarse scale, px (a smaller board cannot be found there, and the try costs ~0.1 s on a street scene)
+_COARSE_MIN_SPACING_PX = 5.0
 
 
 @dataclass
@@ -45,13 +50,16 @@ class ChessboardDetection:
     corners_px : (N, 2) float, full-resolution pixel coordinates, OpenCV order (row-major)
     center_px : (2,) float, ``c_center`` of Eq. 2 (mean of the corners)
     scale : image scale the board was found at
-    detector : ``"sb"`` (findChessboardCornersSB) or ``"classic"`` (findChessboardCorners + cornerSubPix)
+    detector : ``"sb"`` (findChessboardCornersSB) or ``"classic"`` (findChessboardCorners + cornerSubPix),
+        with ``-roi`` when found in a crop and ``-tracked`` when found where an earlier image put it
+    upsampling : the crop's upsampling factor when found in a crop, else None
     """
 
     corners_px: np.ndarray
     center_px: np.ndarray
     scale: float
     detector: str
+    upsampling: float | None = None
 
 
 def _find_at_scale(gray: np.ndarray, pattern: tuple[int, int], thorough: bool = False) -> tuple[np.ndarray | None, str]:
@@ -60,15 +68,18 @@ def _find_at_scale(gray: np.ndarray, pattern: tuple[int, int], thorough: bool = 
     The thorough detectors can take seconds on a full noisy 1920x1080 frame, so they only run on crops
     (a few hundred pixels a side: milliseconds).
     """
+    # No CALIB_CB_NORMALIZE_IMAGE for SB: its histogram equalisation wrecks small boards against a bright
+    # sky or wall (measured on 240 crops of street scenes: 26-40 of 48 boards found with it, 48 of 48
+    # without, and the corners 10-30 % closer to the rendered truth)
     if not thorough:
-        # CALIB_CB_ACCURACY costs nothing measurable on crops and halves the corner-grid scale bias on
-        # 5-8 px squares (0.25 % -> 0.1 % measured against rendered truth)
-        ok, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_ACCURACY)
+        # CALIB_CB_ACCURACY costs little on crops and halves the corner-grid scale bias on 5-8 px squares
+        # (0.25 % -> 0.1 % measured against rendered truth)
+        ok, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_ACCURACY)
         return (corners.reshape(-1, 2).astype(np.float64), "sb") if ok else (None, "")
-    ok, corners = cv2.findChessboardCorners(gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE)
+    ok, corners = cv2.findChessboardCorners(gray, pattern, flags=cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_FILTER_QUADS)
     if ok:
         return corners.reshape(-1, 2).astype(np.float64), "classic"
-    ok, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_NORMALIZE_IMAGE | cv2.CALIB_CB_EXHAUSTIVE)
+    ok, corners = cv2.findChessboardCornersSB(gray, pattern, flags=cv2.CALIB_CB_EXHAUSTIVE | cv2.CALIB_CB_ACCURACY)
     return (corners.reshape(-1, 2).astype(np.float64), "sb") if ok else (None, "")
 
 
@@ -128,8 +139,10 @@ def saddle_candidates(gray: np.ndarray, max_candidates: int = 4) -> list[tuple[i
     return boxes
 
 
-def _find_in_crop(gray: np.ndarray, box, pattern, config: CameraFeatureConfig, thorough: bool) -> tuple[np.ndarray | None, str]:
-    """Search a crop at a few upsampling factors; corners in full-resolution pixels.
+def _find_in_crop(
+    gray: np.ndarray, box, pattern, config: CameraFeatureConfig, thorough: bool, upsampling: tuple[float, ...] = _CROP_UPSAMPLING
+) -> tuple[np.ndarray | None, str, float]:
+    """Search a crop at a few upsampling factors (in the order given); corners in full-resolution pixels.
 
     findChessboardCornersSB succeeds on different small boards at different scales
     (:data:`_CROP_UPSAMPLING`), and each try on a crop costs ~20 ms. Classic-detector corners are refined with cornerSubPix on the upsampled crop, where
@@ -137,16 +150,16 @@ def _find_in_crop(gray: np.ndarray, box, pattern, config: CameraFeatureConfig, t
     """
     x0, y0, x1, y1, spacing = box
     crop = gray[y0:y1, x0:x1]
-    for up in _CROP_UPSAMPLING:
+    for up in upsampling:
         image = cv2.resize(crop, None, fx=up, fy=up, interpolation=cv2.INTER_CUBIC) if up != 1 else crop
         corners, detector = _find_at_scale(image, pattern, thorough)
         if corners is not None:
             if detector == "classic":
                 corners = _refine(image, corners, pattern, config)
-            return (corners + 0.5) / up - 0.5 + np.array([x0, y0]), detector
-        if thorough and up == 1.5:
+            return (corners + 0.5) / up - 0.5 + np.array([x0, y0]), detector, up
+        if thorough:
             break  # the thorough detectors are slow; one scale is enough
-    return None, ""
+    return None, "", 0.0
 
 
 def looks_like_checkerboard(gray: np.ndarray, corners_px: np.ndarray, pattern: tuple[int, int], min_contrast: float = 4.0) -> bool:
@@ -183,22 +196,62 @@ def _refine(gray: np.ndarray, corners: np.ndarray, pattern, config: CameraFeatur
     return refined.reshape(-1, 2).astype(np.float64)
 
 
+@dataclass(frozen=True)
+class BoardHint:
+    """What an earlier image says about where to look for the board in the next one.
+
+    Attributes
+    ----------
+    corners_px : (N, 2) float, the corners in the earlier image when the board has not moved since
+        (same static pose), else None
+    spacing_px : the earlier image's corner spacing, px (the board's size changes little between poses)
+    """
+
+    corners_px: np.ndarray | None
+    spacing_px: float
+
+    @staticmethod
+    def of(detection: ChessboardDetection, pattern: tuple[int, int], same_pose: bool) -> "BoardHint":
+        corners = detection.corners_px if same_pose else None
+        return BoardHint(corners, _corner_spacing_px(detection.corners_px, pattern))
+
+
+def _upsampling_order(spacing_px: float) -> tuple[float, ...]:
+    """The crop upsamplings to try, by how near they bring squares of ``spacing_px`` to the target size."""
+    return tuple(sorted(_CROP_UPSAMPLING, key=lambda up: abs(np.log(up * max(spacing_px, 1.0) / _CROP_TARGET_SPACING_PX))))
+
+
+def _tracked_box(corners_px: np.ndarray, spacing_px: float, shape: tuple[int, int]) -> tuple[int, int, int, int, float]:
+    """The crop around where the corners were, as :func:`saddle_candidates` would have cut it, one square wider
+    (a board held by hand or on a stand sways a little)."""
+    margin = int((_CROP_MARGIN_SQUARES + 1) * spacing_px + _CROP_MARGIN_PX)
+    height, width = shape
+    (u0, v0), (u1, v1) = np.floor(corners_px.min(axis=0)).astype(int), np.ceil(corners_px.max(axis=0)).astype(int)
+    return max(u0 - margin, 0), max(v0 - margin, 0), min(u1 + margin + 1, width), min(v1 + margin + 1, height), spacing_px
+
+
 def detect_chessboard(
-    gray: np.ndarray, inner_corners: tuple[int, int], config: CameraFeatureConfig | None = None
+    gray: np.ndarray, inner_corners: tuple[int, int], config: CameraFeatureConfig | None = None, hint: BoardHint | None = None
 ) -> ChessboardDetection:
     """Find the chessboard's inner corners with sub-pixel accuracy.
 
     Search order, stopping at the first success (pixel centres map as x_full + 0.5 = (x_s + 0.5) / s):
 
-    0. the whole image at ``config.coarse_scale`` (a quarter: ~25 ms finds a board that fills the view);
-    1. crops around the densest clusters of X-junctions (:func:`saddle_candidates`), at a few upsampling factors: a small A4 board several metres away costs tens of milliseconds instead of
-       the seconds a full-resolution search can take;
-    2. the whole image at each of ``config.search_scales`` (default half, then full resolution): a
-       board too large for the saddle window is found at half resolution in a few tens of ms;
-    3. the crops again with the classic detector (+ cornerSubPix) and SB's exhaustive search.
+    0. with a ``hint`` of the same pose: the crop around the earlier corners (the board has not moved):
+       ~10-20 ms instead of the ~0.2 s of a search over a textured street scene;
+    1. the whole image at ``config.coarse_scale`` (a quarter: ~25-150 ms finds a board that fills the
+       view), skipped when the hint's board is too small to be found at that scale;
+    2. crops around the densest clusters of X-junctions (:func:`saddle_candidates`), at a few
+       upsampling factors (the one that makes squares ~12 px first): a small A4 board several metres away costs tens of
+       milliseconds instead of the seconds a full-resolution search can take;
+    3. the whole image at each of ``config.search_scales`` (default half, then full resolution), and
+       at the coarse scale if step 1 was skipped: a board too large for the saddle window is found at
+       half resolution in a few tens of ms;
+    4. the crops again with the classic detector (+ cornerSubPix) and SB's exhaustive search.
 
     Every candidate must pass :func:`looks_like_checkerboard` (a facade of windows also yields a
-    regular grid of corners, and a wrong centre is far worse than a skipped pose).
+    regular grid of corners, and a wrong centre is far worse than a skipped pose). A hint only
+    reorders and shortens the search: whatever it says, the full search runs before giving up.
 
     Corners found on a resized image or by the classic detector are refined with ``cornerSubPix`` at
     full resolution with a window that fits inside one square.
@@ -207,6 +260,7 @@ def detect_chessboard(
     ----------
     gray : (H, W) uint8 image
     inner_corners : (cols, rows) inner corners, OpenCV ``patternSize``
+    hint : what an earlier image of the session found (:class:`BoardSearch` keeps it), or None
 
     Raises
     ------
@@ -218,30 +272,64 @@ def detect_chessboard(
     for scale in config.search_scales:
         if scale <= 0 or scale > 1:
             raise ValueError(f"search scale {scale} must be in (0, 1]")
-    if config.coarse_scale:
-        corners, detector = _find_at_scale(
-            cv2.resize(gray, None, fx=config.coarse_scale, fy=config.coarse_scale, interpolation=cv2.INTER_AREA), pattern
-        )
-        if corners is not None:
-            corners = _refine(gray, (corners + 0.5) / config.coarse_scale - 0.5, pattern, config)
-            if looks_like_checkerboard(gray, corners, pattern):
-                return ChessboardDetection(corners, corners.mean(axis=0), float(config.coarse_scale), detector)
-    boxes = saddle_candidates(gray)
-    for box in boxes:
-        corners, detector = _find_in_crop(gray, box, pattern, config, thorough=False)
+
+    def in_crop(box, thorough: bool, suffix: str) -> ChessboardDetection | None:
+        corners, detector, up = _find_in_crop(gray, box, pattern, config, thorough, _upsampling_order(box[4]))
         if corners is not None and looks_like_checkerboard(gray, corners, pattern):
-            return ChessboardDetection(corners, corners.mean(axis=0), 1.0, f"{detector}-roi")
-    for scale in config.search_scales:
+            return ChessboardDetection(corners, corners.mean(axis=0), 1.0, f"{detector}-{suffix}", up)
+        return None
+
+    def whole(scale: float) -> ChessboardDetection | None:
         image = gray if scale == 1 else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_AREA)
         corners, detector = _find_at_scale(image, pattern)
-        if corners is not None:
-            if scale != 1:
-                corners = (corners + 0.5) / scale - 0.5
-                corners = _refine(gray, corners, pattern, config)
-            if looks_like_checkerboard(gray, corners, pattern):
-                return ChessboardDetection(corners, corners.mean(axis=0), float(scale), detector)
+        if corners is None:
+            return None
+        if scale != 1:
+            corners = _refine(gray, (corners + 0.5) / scale - 0.5, pattern, config)
+        if looks_like_checkerboard(gray, corners, pattern):
+            return ChessboardDetection(corners, corners.mean(axis=0), float(scale), detector)
+        return None
+
+    if hint is not None and hint.corners_px is not None:
+        found = in_crop(_tracked_box(hint.corners_px, hint.spacing_px, gray.shape), False, "tracked")
+        if found is not None:
+            return found
+    coarse_first = bool(config.coarse_scale) and (hint is None or hint.spacing_px * config.coarse_scale >= _COARSE_MIN_SPACING_PX)
+    if coarse_first and (found := whole(config.coarse_scale)) is not None:
+        return found
+    boxes = saddle_candidates(gray)
     for box in boxes:
-        corners, detector = _find_in_crop(gray, box, pattern, config, thorough=True)
-        if corners is not None and looks_like_checkerboard(gray, corners, pattern):
-            return ChessboardDetection(corners, corners.mean(axis=0), 1.0, f"{detector}-roi")
+        if (found := in_crop(box, False, "roi")) is not None:
+            return found
+    late_scales = tuple(config.search_scales) + ((config.coarse_scale,) if config.coarse_scale and not coarse_first else ())
+    for scale in late_scales:
+        if (found := whole(scale)) is not None:
+            return found
+    for box in boxes:
+        if (found := in_crop(box, True, "roi")) is not None:
+            return found
     raise FeatureNotFound(f"chessboard with {pattern[0]}x{pattern[1]} inner corners not found")
+
+
+class BoardSearch:
+    """Finds the board image after image, each search starting from what the previous one found.
+
+    Within a static pose the board is where the previous image had it; in a new pose it is about as
+    large as in the last one. Call :meth:`new_pose` when the pose changes. One instance per thread.
+    """
+
+    def __init__(self, inner_corners: tuple[int, int], config: CameraFeatureConfig | None = None):
+        self.pattern = (int(inner_corners[0]), int(inner_corners[1]))
+        self.config = config or CameraFeatureConfig()
+        self._last: ChessboardDetection | None = None
+        self._same_pose = False
+
+    def new_pose(self) -> None:
+        self._same_pose = False
+
+    def detect(self, gray: np.ndarray) -> ChessboardDetection:
+        """:func:`detect_chessboard` with the hint of the last detection; raises FeatureNotFound like it."""
+        hint = None if self._last is None else BoardHint.of(self._last, self.pattern, self._same_pose)
+        detection = detect_chessboard(gray, self.pattern, self.config, hint)
+        self._last, self._same_pose = detection, True
+        return detection

@@ -32,7 +32,9 @@ class CalibrationMethod:
     name: ClassVar[str]
     summary: ClassVar[str]
 
-    def extract(self, pose, session: CalibrationSession, config: CalibrationConfig, timings: dict) -> PoseObservation:
+    def extract(self, pose, session: CalibrationSession, config: CalibrationConfig, timings: dict, search=None) -> PoseObservation:
+        """One pose's features; ``search`` (:class:`~caal.calibration.camera_features.BoardSearch`) carries
+        what the previous poses' boards looked like, None starts afresh."""
         raise NotImplementedError
 
     def solve(self, session: CalibrationSession, config: CalibrationConfig, observations: list[PoseObservation], timings: dict, rng=None) -> CalibrationResult:
@@ -72,10 +74,10 @@ class PaperMethod(CalibrationMethod):
     name = "paper"
     summary = "the paper's single-frame centre-to-strongest-point method (Algorithms 1-2, Eq. 12)"
 
-    def extract(self, pose, session, config, timings):
+    def extract(self, pose, session, config, timings, search=None):
         from caal.calibration.observations import extract_first_frames
 
-        return extract_first_frames(pose, session, config, timings)
+        return extract_first_frames(pose, session, config, timings, search)
 
     def solve(self, session, config, observations, timings, rng=None):
         used = [o for o in observations if o.usable]
@@ -97,10 +99,10 @@ class MLMethod(CalibrationMethod):
     name = "ml"
     summary = "every frame, board pose + reflector apex, noise-weighted, robust, with covariance"
 
-    def extract(self, pose, session, config, timings):
+    def extract(self, pose, session, config, timings, search=None):
         from caal.calibration.observations import extract_all_frames
 
-        return extract_all_frames(pose, session, config, timings)
+        return extract_all_frames(pose, session, config, timings, search)
 
     def solve(self, session, config, observations, timings, rng=None):
         from caal.calibration.ml import apex_in_camera, leave_one_out_px, observability, solve_ml

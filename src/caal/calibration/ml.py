@@ -20,13 +20,13 @@ small rotation vector about the camera axes, then translation).
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
-from scipy.stats import norm
 from threadpoolctl import threadpool_limits
 
 from caal.config import CalibrationConfig
@@ -155,7 +155,8 @@ def kabsch(points_a: np.ndarray, points_b: np.ndarray) -> np.ndarray:
 #: frame pairs within this many (pair) sigmas of zero give the noise estimate
 _CLEAN_PAIR_SIGMAS = 2.5
 #: variance of a unit normal truncated at +-_CLEAN_PAIR_SIGMAS
-_TRUNCATED_VARIANCE = 1.0 - 2.0 * _CLEAN_PAIR_SIGMAS * norm.pdf(_CLEAN_PAIR_SIGMAS) / (2.0 * norm.cdf(_CLEAN_PAIR_SIGMAS) - 1.0)
+# (the standard normal's pdf and cdf from math: scipy.stats costs a quarter second to import)
+_TRUNCATED_VARIANCE = 1.0 - 2.0 * _CLEAN_PAIR_SIGMAS * math.exp(-0.5 * _CLEAN_PAIR_SIGMAS**2) / math.sqrt(2 * math.pi) / math.erf(_CLEAN_PAIR_SIGMAS / math.sqrt(2))
 
 
 def _configured_sigma(config: CalibrationConfig) -> np.ndarray:

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from caal.calibration import FeatureNotFound
-from caal.calibration.camera_features import ChessboardDetection, detect_chessboard
+from caal.calibration.camera_features import BoardSearch, ChessboardDetection
 from caal.calibration.ml import FusedPose, board_pose, fuse_corners, fuse_radar
 from caal.calibration.radar_features import ReflectorDetection, extract_reflector, filter_points
 from caal.config import CalibrationConfig
@@ -105,8 +105,19 @@ def _nearest_scan(pose: PoseFrames, stamp_ns: int) -> RadarScan:
     return pose.scans[int(np.argmin(offsets))]
 
 
-def extract_first_frames(pose: PoseFrames, session: CalibrationSession, config: CalibrationConfig, timings: dict) -> PoseObservation:
-    """Features of one pose with the paper's rule: its first image and the radar scan nearest to it."""
+def _board_search(search: BoardSearch | None, session: CalibrationSession, config: CalibrationConfig) -> BoardSearch:
+    search = search or BoardSearch(session.target.inner_corners, config.camera)
+    search.new_pose()
+    return search
+
+
+def extract_first_frames(
+    pose: PoseFrames, session: CalibrationSession, config: CalibrationConfig, timings: dict, search: BoardSearch | None = None
+) -> PoseObservation:
+    """Features of one pose with the paper's rule: its first image and the radar scan nearest to it.
+
+    ``search`` carries what earlier poses' boards looked like (a faster search); None starts afresh.
+    """
     obs = PoseObservation(pose)
     if pose.problem:
         obs.reason = pose.problem
@@ -117,7 +128,7 @@ def extract_first_frames(pose: PoseFrames, session: CalibrationSession, config: 
     obs.radar_frame = obs.radar_scan.calibration_columns()
     try:
         start = time.perf_counter()
-        obs.chessboard = detect_chessboard(gray, session.target.inner_corners, config.camera)
+        obs.chessboard = _board_search(search, session, config).detect(gray)
         timings["corners"] += time.perf_counter() - start
         start = time.perf_counter()
         obs.reflector = extract_reflector(obs.radar_frame, config.radar)
@@ -141,18 +152,25 @@ def corner_disagreement_px(detections: list[np.ndarray], fused: np.ndarray) -> f
     return worst
 
 
-def extract_all_frames(pose: PoseFrames, session: CalibrationSession, config: CalibrationConfig, timings: dict) -> PoseObservation:
-    """Features of every chosen image and radar scan of a pose, fused (method "ml")."""
+def extract_all_frames(
+    pose: PoseFrames, session: CalibrationSession, config: CalibrationConfig, timings: dict, search: BoardSearch | None = None
+) -> PoseObservation:
+    """Features of every chosen image and radar scan of a pose, fused (method "ml").
+
+    The board is searched for where the pose's previous image had it first (``search``, see
+    :class:`~caal.calibration.camera_features.BoardSearch`); None starts afresh.
+    """
     obs = PoseObservation(pose)
     if pose.problem:
         obs.reason = pose.problem
         return obs
+    search = _board_search(search, session, config)
     detections, reasons = [], []
     for image in pose.images:
         gray = decode_gray(image, session.camera, timings)
         start = time.perf_counter()
         try:
-            detection = detect_chessboard(gray, session.target.inner_corners, config.camera)
+            detection = search.detect(gray)
             detections.append(detection)
             if obs.chessboard is None:
                 obs.chessboard, obs.image = detection, image

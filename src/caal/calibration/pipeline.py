@@ -8,17 +8,20 @@ chosen images and radar scans of each window.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 from tqdm import tqdm
 
+from caal.calibration.camera_features import BoardSearch
 from caal.calibration.methods import CALIBRATION_METHODS
 from caal.calibration.observations import CalibrationSession, PoseFrames
 from caal.calibration.quality import assess
 from caal.calibration.result import CalibrationResult
 from caal.calibration.windows import FoundWindow, choose_images, find_still_windows, spread, trim_edges
 from caal.config import CalibrationConfig
+from caal.cores import usable_cores
 from caal.errors import CaalError
 from caal.io.target import TargetSpec
 from caal.model import PoseWindow
@@ -26,6 +29,9 @@ from caal.sources import open_source
 from caal.sources.base import Source
 
 TIMING_STAGES = ("read", "windows", "decode", "corners", "radar", "solve")
+#: poses whose features one thread extracts in order, each board search starting from the last one's
+#: board; fixed (not per core) so that the result does not depend on the machine
+POSES_PER_THREAD = 6
 
 
 def _in_range(stamps: np.ndarray, start: int, end: int) -> list[int]:
@@ -138,17 +144,39 @@ def calibrate(source: Source, config: CalibrationConfig | None = None, progress:
     method = CALIBRATION_METHODS.get(config.method)()
     timings = {stage: 0.0 for stage in TIMING_STAGES}
     session = collect_session(source, config, timings, progress)
-    observations = []
-    # leave=False + the context manager: an error clears the bar instead of sharing its line
-    with tqdm(session.poses, desc="poses", unit="pose", disable=None if progress else True, leave=False) as bar:
-        for pose in bar:
-            observations.append(method.extract(pose, session, config, timings))
+    observations = extract_features(method, session, config, timings, progress)
     result = method.solve(session, config, observations, timings, rng)
     reasons = assess(result)
     result.extra["quality"] = "poor" if reasons else "good"
     if reasons:
         result.extra["quality_reasons"] = reasons
     return result
+
+
+def extract_features(method, session: CalibrationSession, config: CalibrationConfig, timings: dict, progress: bool = True) -> list:
+    """Every pose's :class:`PoseObservation`, in pose order, by ``method.extract``.
+
+    Runs of :data:`POSES_PER_THREAD` poses go to a thread pool of the usable cores (OpenCV and the
+    decoder release the GIL); within a run each board search starts from where the previous image
+    found the board. ``timings`` gets each stage's time summed over the threads.
+    """
+    runs = [session.poses[k : k + POSES_PER_THREAD] for k in range(0, len(session.poses), POSES_PER_THREAD)]
+    # leave=False + the context manager: an error clears the bar instead of sharing its line
+    with tqdm(total=len(session.poses), desc="poses", unit="pose", disable=None if progress else True, leave=False) as bar:
+
+        def extract_run(poses):
+            search, run_timings, observations = BoardSearch(session.target.inner_corners, config.camera), dict.fromkeys(TIMING_STAGES, 0.0), []
+            for pose in poses:
+                observations.append(method.extract(pose, session, config, run_timings, search))
+                bar.update()
+            return observations, run_timings
+
+        with ThreadPoolExecutor(max_workers=max(1, min(usable_cores(), len(runs)))) as pool:
+            results = list(pool.map(extract_run, runs))
+    for _, run_timings in results:
+        for stage, seconds in run_timings.items():
+            timings[stage] += seconds
+    return [obs for observations, _ in results for obs in observations]
 
 
 def read_session(path: str | Path, config: CalibrationConfig | None = None, options=None) -> CalibrationSession:

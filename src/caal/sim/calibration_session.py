@@ -42,6 +42,9 @@ class SessionSpec:
     range_m: tuple[float, float] = (3.2, 5.5)
     max_tilt_deg: float = 25.0
     jpeg_quality: int = 92
+    #: a photograph (path) to render the static scene from instead of the procedural street, e.g. a
+    #: real street image: its facades, foliage and signs are what makes a board search hard
+    backdrop_image: str | None = None
 
 
 def _floats(array) -> list:
@@ -65,7 +68,12 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
     rig = make_rig(rng, spec.radar, spec.camera)
     placements = place_targets(rig, spec.target, spec.num_poses, rng, spec.range_m, spec.max_tilt_deg)
     scene = make_static_scene(rig, rng, spec.scene)
-    renderer = SceneRenderer(rig, rng)
+    backdrop = None
+    if spec.backdrop_image is not None:
+        backdrop = cv2.imread(str(spec.backdrop_image), cv2.IMREAD_COLOR)
+        if backdrop is None:
+            raise ValueError(f"{spec.backdrop_image}: not a readable image")
+    renderer = SceneRenderer(rig, rng, backdrop)
 
     with staging_folder(out_dir) as staging:
         (staging / "images").mkdir()

@@ -29,7 +29,9 @@ def _value_noise(shape: tuple[int, int], cells: tuple[int, int], rng: np.random.
 class SceneRenderer:
     """Renders the static background once per session and composites a target for each pose."""
 
-    def __init__(self, rig: Rig, rng: np.random.Generator):
+    def __init__(self, rig: Rig, rng: np.random.Generator, backdrop_bgr: np.ndarray | None = None):
+        """``backdrop_bgr`` (h, w, 3) uint8: a photograph to use as the static scene (scaled to cover the
+        frame and centre-cropped) instead of the procedural street; None draws the procedural one."""
         self.rig = rig
         camera = rig.camera
         height, width = camera.height_px, camera.width_px
@@ -39,7 +41,20 @@ class SceneRenderer:
         self.rays = undistort_pixels(pixels, camera.camera_matrix, camera.dist_coeffs).reshape(height, width, 2).astype(np.float32)
         radius2 = ((grid_u - width / 2) ** 2 + (grid_v - height / 2) ** 2) / (width / 2) ** 2
         self.vignette = (1.0 - 0.25 * radius2).astype(np.float32)[..., None]
-        self.background = self._background(rng)
+        self.background = self._background(rng) if backdrop_bgr is None else self._photo_background(backdrop_bgr)
+
+    def _photo_background(self, photo_bgr: np.ndarray) -> np.ndarray:
+        """(H, W, 3) float32 linear BGR from an 8-bit photograph, scaled to cover the frame, centre-cropped."""
+        height, width = self.rays.shape[:2]
+        if photo_bgr.ndim != 3 or photo_bgr.shape[2] != 3:
+            raise ValueError(f"a backdrop must be an (h, w, 3) BGR image, got shape {photo_bgr.shape}")
+        scale = max(width / photo_bgr.shape[1], height / photo_bgr.shape[0])
+        size = (max(width, int(np.ceil(photo_bgr.shape[1] * scale))), max(height, int(np.ceil(photo_bgr.shape[0] * scale))))
+        resized = cv2.resize(photo_bgr, size, interpolation=cv2.INTER_CUBIC if scale > 1 else cv2.INTER_AREA)
+        top, left = (size[1] - height) // 2, (size[0] - width) // 2
+        crop = resized[top : top + height, left : left + width].astype(np.float32) / 255.0
+        # undo the photo's gamma: render() applies exposure and vignetting in linear light and encodes again
+        return np.power(crop, 2.2).astype(np.float32)
 
     def _background(self, rng: np.random.Generator) -> np.ndarray:
         """(H, W, 3) float32 linear BGR: sky with clouds, paved ground, building facades with windows."""
