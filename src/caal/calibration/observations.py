@@ -84,6 +84,9 @@ class PoseObservation:
     fused: FusedPose | None = None
     #: why no radar scan of the pose gave a reflector cluster (method "ml" still tries to re-associate)
     radar_problem: str | None = None
+    #: images of the pose searched for the board, and those it was found in
+    boards_searched: int = 0
+    boards_found: int = 0
 
     @property
     def usable(self) -> bool:
@@ -128,7 +131,9 @@ def extract_first_frames(
     obs.radar_frame = obs.radar_scan.calibration_columns()
     try:
         start = time.perf_counter()
+        obs.boards_searched = 1
         obs.chessboard = _board_search(search, session, config).detect(gray)
+        obs.boards_found = 1
         timings["corners"] += time.perf_counter() - start
         start = time.perf_counter()
         obs.reflector = extract_reflector(obs.radar_frame, config.radar)
@@ -177,6 +182,7 @@ def extract_all_frames(
         except FeatureNotFound as exc:
             reasons.append(exc.reason)
         timings["corners"] += time.perf_counter() - start
+    obs.boards_searched, obs.boards_found = len(pose.images), len(detections)
     points, detections_per_frame = [], []
     for scan in pose.scans:
         start = time.perf_counter()
