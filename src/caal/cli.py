@@ -137,6 +137,12 @@ def _print_calibration(result, written, camera_frame: str = "camera_optical_fram
         print(f"1-sigma: rotation {np.array2string(np.degrees(sigma[:3]), precision=3)} deg about camera x/y/z, "
               f"translation {np.array2string(100 * sigma[3:], precision=2)} cm")
         print(f"observability: {result.extra['observability']['advice']}")
+    if "time_offset_s" in result.extra:
+        fit = result.extra["time_offset_fit"]
+        print(f"time offset: t_camera = t_radar + {1000 * result.extra['time_offset_s']:.1f} ms (1-sigma {1000 * result.extra['sigma_time_offset_s']:.1f} ms; "
+              f"from {fit['moving_scans']} radar scans of the moving target); caal label applies it when pairing")
+    elif "time_offset_not_estimated" in result.extra:
+        print(f"time offset not estimated: {result.extra['time_offset_not_estimated']}")
     print(f"ROS: {ros_static_transform_command(result.T_cam_radar, camera_frame, radar_frame)}")
     for path in written:
         print(f"wrote {path}")
@@ -214,7 +220,9 @@ def cmd_simulate(args) -> int:
 
         if not (args.hold_s > 0 and args.move_s > 0):
             raise CaalError(f"--hold-s and --move-s must be positive, got {args.hold_s} and {args.move_s}")
-        spec = RecordingSpec(session=_session_spec(args), hold_s=args.hold_s, move_s=args.move_s)
+        if not abs(args.time_offset_ms) < 1000:
+            raise CaalError(f"--time-offset-ms must be within +-1000 ms, got {args.time_offset_ms}")
+        spec = RecordingSpec(session=_session_spec(args), hold_s=args.hold_s, move_s=args.move_s, time_offset_s=args.time_offset_ms / 1000.0)
         written = simulate_calibration_bag(args.bag, args.out, args.seed, spec, args.radar_preset, progress=not args.quiet)
         print(f"wrote {', '.join(map(str, written))} ({args.poses} poses, continuous recording, seed {args.seed}) in {time.perf_counter() - start:.1f} s")
         return 0
@@ -717,6 +725,8 @@ def build_parser() -> argparse.ArgumentParser:
             _add_sim_options(k)
             k.add_argument("--hold-s", type=float, default=1.0, help="--bag: how long the target is held still at each pose (default 1 s)")
             k.add_argument("--move-s", type=float, default=0.6, help="--bag: how long carrying it to the next pose takes (default 0.6 s)")
+            k.add_argument("--time-offset-ms", type=float, default=0.0,
+                           help="--bag: the radar clock's offset, t_camera = t_radar_stamp + offset (default 0; calibrate estimates it)")
         else:
             k.add_argument("--frames", type=int, default=200, help="frames to simulate (default 200)")
         k.add_argument("--quiet", action="store_true", help="no progress bars")

@@ -66,6 +66,34 @@ class PairingConfig:
 
 
 @dataclass
+class TimeOffsetConfig:
+    """The radar-camera time offset, estimated from the moves between still windows (recordings and bags)."""
+
+    #: estimate it whenever the recording has the target moving between still windows
+    enabled: bool = True
+    #: offsets searched, s (either sign)
+    max_offset_s: float = 0.1
+    #: scans this far into the holds on either side of a move join the fit (they pin the position bias), s
+    hold_margin_s: float = 0.2
+    #: the grid the search starts from, s
+    grid_step_s: float = 0.002
+    #: a scan's reflector is its strongest detection within this of the camera's apex track (plus the
+    #: distance the target covers in ``max_offset_s``), m
+    gate_m: float = 0.3
+    #: images further apart than this (board not found in between) split the camera's track, s
+    max_image_gap_s: float = 0.15
+    min_moves: int = 2
+    min_scans: int = 20
+    #: whitened residuals beyond this are outliers (another object won the gate)
+    outlier_sigmas: float = 4.0
+    #: a scan "sees the target moving" above this apex speed, m/s
+    moving_speed_mps: float = 0.1
+    #: the radar's noise when the method did not estimate it (method paper)
+    range_sigma_m: float = 0.05
+    angle_sigma_deg: float = 0.3
+
+
+@dataclass
 class WindowConfig:
     """Still windows: where a recording without poses.csv holds the target still.
 
@@ -159,6 +187,7 @@ class CalibrationConfig:
     solver: SolverConfig = field(default_factory=SolverConfig)
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
+    time_offset: TimeOffsetConfig = field(default_factory=TimeOffsetConfig)
 
 
 def _coerce(value, like, key: str, source: str):
@@ -242,6 +271,17 @@ RULES: dict[str, tuple[str, float]] = {
     "radar.dbscan_eps_m": ("gt", 0.0),
     "radar.dbscan_min_points": ("ge", 1),
     "pairing.max_time_offset_s": ("gt", 0.0),
+    "time_offset.max_offset_s": ("gt", 0.0),
+    "time_offset.hold_margin_s": ("ge", 0.0),
+    "time_offset.grid_step_s": ("gt", 0.0),
+    "time_offset.gate_m": ("gt", 0.0),
+    "time_offset.max_image_gap_s": ("gt", 0.0),
+    "time_offset.min_moves": ("ge", 1),
+    "time_offset.min_scans": ("ge", 5),
+    "time_offset.outlier_sigmas": ("gt", 0.0),
+    "time_offset.moving_speed_mps": ("ge", 0.0),
+    "time_offset.range_sigma_m": ("gt", 0.0),
+    "time_offset.angle_sigma_deg": ("gt", 0.0),
     "windows.thumbnail_reduction": ("ge", 1),
     "windows.motion_min_gray": ("gt", 0.0),
     "windows.motion_noise_sigmas": ("gt", 0.0),

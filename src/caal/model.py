@@ -348,12 +348,14 @@ class RigCalibration:
     T_cam_radar : (4, 4) ``p_cam = R p_radar + t``
     covariance : (6, 6) rotation about the camera axes [rad] then translation [m], or None
     source : the folder or file it was read from
+    time_offset_s : ``t_camera = t_radar_stamp + time_offset_s`` (0 when the calibration did not estimate it)
     """
 
     camera: CameraModel | None
     T_cam_radar: np.ndarray
     covariance: np.ndarray | None = None
     source: Path | None = None
+    time_offset_s: float = 0.0
 
 
 @dataclass(frozen=True)

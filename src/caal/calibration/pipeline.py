@@ -28,7 +28,7 @@ from caal.model import PoseWindow
 from caal.sources import open_source
 from caal.sources.base import Source
 
-TIMING_STAGES = ("read", "windows", "decode", "corners", "radar", "solve")
+TIMING_STAGES = ("read", "windows", "decode", "corners", "radar", "solve", "time_offset")
 #: poses whose features one thread extracts in order, each board search starting from the last one's
 #: board; fixed (not per core) so that the result does not depend on the machine
 POSES_PER_THREAD = 6
@@ -146,11 +146,28 @@ def calibrate(source: Source, config: CalibrationConfig | None = None, progress:
     session = collect_session(source, config, timings, progress)
     observations = extract_features(method, session, config, timings, progress)
     result = method.solve(session, config, observations, timings, rng)
+    if config.time_offset.enabled and any(pose.found for pose in session.poses):
+        _add_time_offset(source, session, result, config)
     reasons = assess(result)
     result.extra["quality"] = "poor" if reasons else "good"
     if reasons:
         result.extra["quality_reasons"] = reasons
     return result
+
+
+def _add_time_offset(source: Source, session: CalibrationSession, result: CalibrationResult, config: CalibrationConfig) -> None:
+    """The radar-camera time offset into ``result.extra`` (``time_offset_s``, ``sigma_time_offset_s``), or why not."""
+    from caal.calibration.time_offset import estimate_time_offset
+
+    start = time.perf_counter()
+    estimate, why = estimate_time_offset(source, session, result, config)
+    result.timings_s["time_offset"] = time.perf_counter() - start
+    if estimate is None:
+        result.extra["time_offset_not_estimated"] = why
+        return
+    result.extra["time_offset_s"] = estimate.offset_s
+    result.extra["sigma_time_offset_s"] = estimate.sigma_s
+    result.extra["time_offset_fit"] = {"scans": estimate.scans_used, "moving_scans": estimate.scans_moving, "images": estimate.images_used}
 
 
 def extract_features(method, session: CalibrationSession, config: CalibrationConfig, timings: dict, progress: bool = True) -> list:

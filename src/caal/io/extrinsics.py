@@ -124,4 +124,7 @@ def read_rig_calibration(path: str | Path):
     covariance = require_matrix(data, "covariance", (6, 6), extrinsics) if data.get("covariance") is not None else None
     camera_path = extrinsics.parent / "camera.yaml"
     camera = read_camera_info(camera_path) if camera_path.exists() else None
-    return RigCalibration(camera, T_cam_radar, covariance, extrinsics.parent)
+    offset = data.get("time_offset_s")
+    if offset is not None and not (isinstance(offset, (int, float)) and not isinstance(offset, bool) and np.isfinite(offset) and abs(offset) < 10):
+        raise CaalError(f"time_offset_s must be a number of seconds (|offset| < 10 s), got {offset!r}", extrinsics)
+    return RigCalibration(camera, T_cam_radar, covariance, extrinsics.parent, float(offset or 0.0))

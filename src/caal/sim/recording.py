@@ -40,6 +40,9 @@ class RecordingSpec:
     move_s: float = 0.6
     #: per-frame standard deviation of the log exposure (a random walk, as auto-exposure drifts)
     exposure_walk: float = 0.004
+    #: the radar's clock against the camera's, s: a scan captured at camera time t is stamped
+    #: t - time_offset_s (DESIGN.md: t_camera = t_radar_stamp + time_offset_s)
+    time_offset_s: float = 0.0
 
 
 @dataclass
@@ -116,10 +119,11 @@ class Recording:
         for k, placement in enumerate(self.placements):
             start, end = self.path.window_ns(k)
             poses.append({"pose_id": f"{k:03d}", "start_ns": start, "end_ns": end, "apex_radar_m": placement.apex_radar_m.tolist(), "T_cam_board": placement.T_cam_board.tolist()})
-        return {"seed": self.seed, "T_cam_radar": self.rig.T_cam_radar.tolist(), "poses": poses, "hold_s": self.spec.hold_s, "move_s": self.spec.move_s}
+        return {"seed": self.seed, "T_cam_radar": self.rig.T_cam_radar.tolist(), "poses": poses, "hold_s": self.spec.hold_s, "move_s": self.spec.move_s,
+                "time_offset_s": float(self.spec.time_offset_s)}
 
     def stamps(self) -> list[tuple[str, int, float]]:
-        """(kind, stamp_ns, time s) of every image and scan, in stamp order."""
+        """(kind, stamp_ns, capture time s on the camera's clock) of every image and scan, in stamp order."""
         rng = np.random.default_rng(self.seed + 1)  # stamps do not consume the scene's draws
         duration = self.path.duration_s
         session = self.spec.session
@@ -130,7 +134,8 @@ class Recording:
                 t_ns = phase + int(round(j * 1e9 / rate)) + int(rng.integers(-_STAMP_JITTER_NS, _STAMP_JITTER_NS + 1))
                 t_ns = max(t_ns, 0)
                 if t_ns / 1e9 <= duration:
-                    events.append((kind, START_NS + t_ns, t_ns / 1e9))
+                    clock_ns = int(round(self.spec.time_offset_s * 1e9)) if kind == "radar" else 0
+                    events.append((kind, START_NS + t_ns - clock_ns, t_ns / 1e9))
         return sorted(events, key=lambda e: e[1])
 
     def events(self) -> Iterator[RecordingEvent]:

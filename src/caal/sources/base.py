@@ -69,9 +69,12 @@ class PairingReport:
     max_dt_ns: int = DEFAULT_MAX_DT_NS
     #: largest |radar - image| stamp difference among the pairs kept, ns
     worst_dt_ns: int = 0
+    #: the calibration's time offset added to the radar stamps before pairing, ns
+    offset_ns: int = 0
 
     def summary(self) -> str:
-        text = f"{self.paired} radar scans paired with an image (largest gap {self.worst_dt_ns / 1e6:.1f} ms)"
+        text = f"{self.paired} radar scans paired with an image (largest gap {self.worst_dt_ns / 1e6:.1f} ms"
+        text += f", radar stamps + the calibration's {self.offset_ns / 1e6:+.1f} ms time offset)" if self.offset_ns else ")"
         if self.dropped:
             text += f", {self.dropped} dropped: no image within {self.max_dt_ns / 1e6:g} ms (--max-dt-ms)"
         return text
@@ -209,18 +212,22 @@ class StreamSource(Source):
             camera = self.camera()
             if camera is None:
                 raise CaalError("no camera model: the calibration folder has no camera.yaml and the source none either (--camera camera.yaml)", calibration.source)
-            calibration = RigCalibration(camera, calibration.T_cam_radar, calibration.covariance, calibration.source)
+            calibration = RigCalibration(camera, calibration.T_cam_radar, calibration.covariance, calibration.source, calibration.time_offset_s)
             self.options.calibration = calibration
         return calibration
 
     def _pair(self) -> dict[str, int]:
         if self._pairs is None:
             radar, images = self.scan_stamps(), self.image_stamps()
-            index = pair_nearest(radar, images, self.options.max_dt_ns)
+            # a scan stamped t was captured at camera time t + time_offset_s (the calibration's estimate)
+            calibration = self.options.calibration
+            offset_ns = int(round(calibration.time_offset_s * 1e9)) if calibration is not None else 0
+            captured = np.asarray(radar, dtype=np.int64) + offset_ns
+            index = pair_nearest(captured, images, self.options.max_dt_ns)
             kept = index >= 0
             self._pairs = {str(int(s)): int(images[i]) for s, i in zip(radar[kept], index[kept])}
-            gaps = np.abs(radar[kept] - images[index[kept]]) if kept.any() else np.zeros(1, np.int64)
-            self._pairing = PairingReport(int(kept.sum()), int((~kept).sum()), self.options.max_dt_ns, int(gaps.max()))
+            gaps = np.abs(captured[kept] - images[index[kept]]) if kept.any() else np.zeros(1, np.int64)
+            self._pairing = PairingReport(int(kept.sum()), int((~kept).sum()), self.options.max_dt_ns, int(gaps.max()), offset_ns)
         return self._pairs
 
     def pairing(self) -> PairingReport:

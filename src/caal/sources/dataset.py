@@ -39,7 +39,7 @@ class DatasetSource(Source):
     def _with_override(self, frame: LabelingFrame) -> LabelingFrame:
         override = self.options.calibration
         if override is not None:
-            frame.rig = RigCalibration(override.camera or frame.rig.camera, override.T_cam_radar, override.covariance, override.source)
+            frame.rig = RigCalibration(override.camera or frame.rig.camera, override.T_cam_radar, override.covariance, override.source, override.time_offset_s)
         return frame
 
     def image_of(self, frame_id: str) -> CameraImage | None:
