@@ -68,8 +68,14 @@ def _add_source_options(parser: argparse.ArgumentParser, kind: str) -> None:
     parser.add_argument("--format", choices=names, help=f"what PATH is (default: detected from its layout) - {formats}")
     group = parser.add_argument_group("recordings and ROS bags")
     group.add_argument("--image-topic", metavar="TOPIC", help="image topic (Image or CompressedImage); aimotive: the camera's name")
-    if kind != "segment":
+    if kind == "calibration":
+        group.add_argument("--radar-topic", metavar="TOPIC", action="append",
+                           help="radar topic (PointCloud2 or radar_msgs/RadarScan); repeat it for a rig with several radars")
+        group.add_argument("--radar-dir", metavar="NAME", action="append",
+                           help="the radar's sub-folder of a session or recording (default radar); repeat it for a rig with several radars")
+    elif kind != "segment":
         group.add_argument("--radar-topic", metavar="TOPIC", help="radar topic (PointCloud2 or radar_msgs/RadarScan); aimotive: the radar's name")
+    if kind != "segment":
         group.add_argument("--radar-preset", choices=list(PRESETS), help="radar driver layout (default: detected from the field names)")
         group.add_argument("--radar-fields", metavar="MAP", help="generic layout, e.g. x=x,y=y,z=z,velocity=doppler,rcs=rcs (see docs/sources.md)")
         group.add_argument("--max-dt-ms", type=float, metavar="MS", help="largest radar-image stamp difference of a pair (default 50)")
@@ -89,9 +95,12 @@ def _open_source(args, calibration=None, target=None):
     max_dt_ms = getattr(args, "max_dt_ms", None)
     if max_dt_ms is not None and not max_dt_ms > 0:
         raise CaalError(f"--max-dt-ms must be positive, got {max_dt_ms}")
+    radar_topic = getattr(args, "radar_topic", None)
+    radar_dirs = getattr(args, "radar_dir", None) or ["radar"]
     options = SourceOptions(
         image_topic=args.image_topic,
-        radar_topic=getattr(args, "radar_topic", None),
+        radar_topic=radar_topic[0] if isinstance(radar_topic, list) else radar_topic,
+        radar_dir=radar_dirs[0],
         camera_info_topic=getattr(args, "camera_info_topic", None),
         camera=read_camera_info(args.camera) if getattr(args, "camera", None) else None,
         target=target,
@@ -159,6 +168,11 @@ def cmd_calibrate(args) -> int:
         overrides.append(f"pairing.max_time_offset_s={args.max_dt_ms / 1000.0}")
     config = load_calibration_config(args.config, overrides)
     inputs = [args.source, args.camera, args.target, args.poses, args.config, *args.msg]
+    if args.radar_topic and args.radar_dir:
+        raise CaalError("give --radar-topic (bags) or --radar-dir (folders), not both")
+    radars = args.radar_topic or args.radar_dir or []
+    if len(radars) > 1:
+        return _calibrate_rig(args, config, radars, inputs)
     with output_folder(args.out, inputs):
         source = _open_source(args, target=read_target(args.target) if args.target else None)
         try:
@@ -168,6 +182,40 @@ def cmd_calibrate(args) -> int:
         written = write_calibration_outputs(result, args.out)
     _print_calibration(result, written, args.camera_frame, args.radar_frame)
     return _poor_exit(result, args.accept_poor)
+
+
+def _calibrate_rig(args, config, radars: list[str], inputs) -> int:
+    """Several radars: each one's outputs in OUT/<radar>/, the joint result in OUT/rig.yaml."""
+    from caal.calibration.multi_radar import calibrate_radars, radar_folder_name, rig_yaml_text
+    from caal.calibration.outputs import write_calibration_outputs
+    from caal.io.atomic import write_bytes_atomic
+    from caal.io.target import read_target
+
+    folders = [radar_folder_name(name) for name in radars]
+    if len(set(folders)) != len(folders):
+        raise CaalError(f"the radars {radars} would share an output folder; name them apart")
+    with output_folder(args.out, inputs):
+        first = _open_source(args, target=read_target(args.target) if args.target else None)
+        rig = calibrate_radars(args.source, radars, first.options, config, progress=not args.quiet)
+        written = []
+        for folder, result in zip(folders, rig.results):
+            written += write_calibration_outputs(result, Path(args.out) / folder)
+        rig_path = Path(args.out) / "rig.yaml"
+        write_bytes_atomic(rig_path, rig_yaml_text(rig).encode())
+    exit_code = EXIT_OK
+    for name, result in zip(radars, rig.results):
+        print(f"== radar {name} ({len(result.used)} of {len(result.observations)} poses, refined jointly with the others)")
+        _print_calibration(result, [p for p in written if p.parent.name == radar_folder_name(name)], args.camera_frame, radar_folder_name(name))
+        exit_code = max(exit_code, _poor_exit(result, args.accept_poor))
+    for (a, b), (T, covariance) in rig.radar_to_radar.items():
+        from caal.geometry import matrix_to_rvec
+
+        sigma = np.sqrt(np.diag(covariance))
+        print(f"T_{radar_folder_name(a)}_{radar_folder_name(b)}: rotation_rvec {np.array2string(matrix_to_rvec(T[:3, :3]), precision=5)} rad, "
+              f"translation {np.array2string(T[:3, 3], precision=4)} m; 1-sigma {np.array2string(np.degrees(sigma[:3]), precision=3)} deg, "
+              f"{np.array2string(100 * sigma[3:], precision=2)} cm")
+    print(f"wrote {rig_path}")
+    return exit_code
 
 
 def _poor_exit(result, accept: bool) -> int:

@@ -339,6 +339,19 @@ def ransac_poses(poses: list[FusedPose], offset_m: float, sigma_spherical: np.nd
     return best
 
 
+def corner_sigma_px(poses: list[FusedPose], grid: np.ndarray, camera, config: CalibrationConfig) -> float:
+    """Corner noise, px: the configured one, else the board-pose fits' residual RMS per coordinate (dof-corrected)."""
+    if config.noise.corner_sigma_px > 0:
+        return float(config.noise.corner_sigma_px)
+    squares, dof = 0.0, 0
+    for p in poses:
+        rvec = matrix_to_rvec(p.T_cam_board[:3, :3])
+        projected, _ = cv2.projectPoints(grid, rvec, p.T_cam_board[:3, 3].copy(), camera.camera_matrix, camera.dist_coeffs)
+        squares += float(np.sum((projected.reshape(-1, 2) - p.corners_px) ** 2))
+        dof += 2 * len(grid) - 6
+    return max(float(np.sqrt(squares / max(dof, 1))), _CORNER_SIGMA_FLOOR_PX)
+
+
 def solve_ml(
     poses: list[FusedPose], camera, target, config: CalibrationConfig, source: str | None = None, rng: np.random.Generator | None = None
 ) -> MLSolution:
@@ -368,17 +381,7 @@ def solve_ml(
     check_geometry(radar[inliers], config.solver, source)
     camera_apex = np.array([apex_in_camera(p.T_cam_board, offset) for p in poses])
     T0 = kabsch(radar[inliers], camera_apex[inliers])
-    # corner noise: the board-pose fits' residual RMS per coordinate (dof-corrected)
-    if config.noise.corner_sigma_px > 0:
-        sigma_corner = config.noise.corner_sigma_px
-    else:
-        squares, dof = 0.0, 0
-        for p in poses:
-            rvec = matrix_to_rvec(p.T_cam_board[:3, :3])
-            projected, _ = cv2.projectPoints(grid, rvec, p.T_cam_board[:3, 3].copy(), camera.camera_matrix, camera.dist_coeffs)
-            squares += float(np.sum((projected.reshape(-1, 2) - p.corners_px) ** 2))
-            dof += 2 * len(grid) - 6
-        sigma_corner = max(np.sqrt(squares / max(dof, 1)), _CORNER_SIGMA_FLOOR_PX)
+    sigma_corner = corner_sigma_px(poses, grid, camera, config)
 
     def run(selected, T_start, boards_start, loss):
         chosen = [p for p, s in zip(poses, selected) if s]

@@ -87,6 +87,9 @@ class PoseObservation:
     #: images of the pose searched for the board, and those it was found in
     boards_searched: int = 0
     boards_found: int = 0
+    #: every image's detection (method "ml"), and why the others had none
+    board_detections: list = field(default_factory=list)
+    board_reasons: list = field(default_factory=list)
 
     @property
     def usable(self) -> bool:
@@ -170,19 +173,38 @@ def extract_all_frames(
         obs.reason = pose.problem
         return obs
     search = _board_search(search, session, config)
-    detections, reasons = [], []
     for image in pose.images:
         gray = decode_gray(image, session.camera, timings)
         start = time.perf_counter()
         try:
             detection = search.detect(gray)
-            detections.append(detection)
+            obs.board_detections.append(detection)
             if obs.chessboard is None:
                 obs.chessboard, obs.image = detection, image
         except FeatureNotFound as exc:
-            reasons.append(exc.reason)
+            obs.board_reasons.append(exc.reason)
         timings["corners"] += time.perf_counter() - start
-    obs.boards_searched, obs.boards_found = len(pose.images), len(detections)
+    obs.boards_searched, obs.boards_found = len(pose.images), len(obs.board_detections)
+    return add_radar(obs, session, config, timings)
+
+
+def with_other_radar(obs: PoseObservation, scans: list[RadarScan], session: CalibrationSession, config: CalibrationConfig, timings: dict) -> PoseObservation:
+    """The pose's board as ``obs`` found it, with the radar side from ``scans`` (another radar of the rig)."""
+    pose = replace(obs.pose, scans=scans, problem=obs.pose.problem)
+    if pose.problem is None and not scans:
+        pose.problem = "no radar scan of this radar inside the pose window"
+    other = PoseObservation(pose, image=obs.image, chessboard=obs.chessboard, boards_searched=obs.boards_searched, boards_found=obs.boards_found,
+                            board_detections=obs.board_detections, board_reasons=obs.board_reasons)
+    if pose.problem:
+        other.reason = pose.problem
+        return other
+    return add_radar(other, session, config, timings)
+
+
+def add_radar(obs: PoseObservation, session: CalibrationSession, config: CalibrationConfig, timings: dict) -> PoseObservation:
+    """The reflector in every scan of ``obs.pose``, fused with the board detections already in ``obs``."""
+    pose = obs.pose
+    reasons = list(obs.board_reasons)
     points, detections_per_frame = [], []
     for scan in pose.scans:
         start = time.perf_counter()
@@ -201,6 +223,7 @@ def extract_all_frames(
         except FeatureNotFound as exc:
             reasons.append(exc.reason)
         timings["radar"] += time.perf_counter() - start
+    detections = obs.board_detections
     if not detections:
         obs.reason = reasons[0] if reasons else "no features"
         return obs

@@ -71,6 +71,18 @@ def plan_poses(windows: list[PoseWindow | FoundWindow], image_stamps: np.ndarray
     return plans
 
 
+def pose_scan_range(pose: PoseFrames, config: CalibrationConfig) -> tuple[int, int]:
+    """The radar stamps [low, high] ns that belong to a planned pose (see :func:`plan_poses`): its window from
+    poses.csv; for a window found from the data, the span of its chosen images (settling edges trimmed), and
+    for a snapshot the scans within ``pairing.max_time_offset_s`` of it."""
+    if not pose.found or not pose.images:
+        return pose.start_ns, pose.end_ns
+    if pose.start_ns == pose.end_ns:
+        max_dt_ns = int(round(config.pairing.max_time_offset_s * 1e9))
+        return pose.start_ns - max_dt_ns, pose.end_ns + max_dt_ns
+    return min(pose.image_stamps_ns), max(pose.image_stamps_ns)
+
+
 def collect_session(source: Source, config: CalibrationConfig, timings: dict, progress: bool = True) -> CalibrationSession:
     """The camera, the board and every pose's chosen frames, read from ``source``.
 

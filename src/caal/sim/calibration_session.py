@@ -11,7 +11,9 @@ import numpy as np
 import yaml
 from tqdm import tqdm
 
-from caal.geometry import matrix_to_rvec
+from scipy.spatial.transform import Rotation
+
+from caal.geometry import invert_transform, make_transform, matrix_to_rvec, transform_points
 from caal.io.atomic import staging_folder
 from caal.io.camera_info import write_camera_info
 from caal.io.extrinsics import read_extrinsics_yaml
@@ -21,7 +23,7 @@ from caal.model import RadarScan
 from caal.sim.camera_render import SceneRenderer
 from caal.sim.radar_scene import SceneOptions, make_static_scene, simulate_radar_frame
 from caal.sim.rig import CameraSpec, RadarSpec, make_rig
-from caal.sim.target_poses import place_targets
+from caal.sim.target_poses import TargetPlacement, place_targets
 
 START_NS = 1_700_000_000_000_000_000
 POSE_SPACING_NS = 8_000_000_000
@@ -45,6 +47,25 @@ class SessionSpec:
     #: a photograph (path) to render the static scene from instead of the procedural street, e.g. a
     #: real street image: its facades, foliage and signs are what makes a board search hard
     backdrop_image: str | None = None
+    #: more radars beside the front one (``radar/``): corner radars written to ``radar_2/``, ``radar_3/``, ...
+    #: (left, right, left, ...), each yawed ~30 deg outwards, seeing the poses inside its own field of view
+    extra_radars: int = 0
+
+
+#: corner radar mounts relative to the front radar: (x, y, z) m and yaw deg, alternating left and right
+_CORNER_MOUNTS = [((-0.35, 0.75, -0.05), 30.0), ((-0.35, -0.75, -0.05), -30.0)]
+
+
+def corner_radar_transforms(T_cam_radar: np.ndarray, count: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """``T_cam_radar_i`` (4, 4) of ``count`` corner radars: the front radar's extrinsic composed with a
+    corner mount (:data:`_CORNER_MOUNTS`), a few centimetres and degrees off nominal."""
+    transforms = []
+    for k in range(count):
+        (x, y, z), yaw = _CORNER_MOUNTS[k % 2]
+        angles = np.radians([rng.uniform(-2, 2), rng.uniform(-2, 2), yaw + rng.uniform(-3, 3)])  # roll, pitch, yaw about radar x, y, z
+        T_radar_corner = make_transform(Rotation.from_euler("xyz", angles).as_matrix(), np.array([x, y, z]) + rng.uniform(-0.05, 0.05, 3) + [0, 0, 0.1 * (k // 2)])
+        transforms.append(T_cam_radar @ T_radar_corner)
+    return transforms
 
 
 def _floats(array) -> list:
@@ -74,10 +95,18 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
         if backdrop is None:
             raise ValueError(f"{spec.backdrop_image}: not a readable image")
     renderer = SceneRenderer(rig, rng, backdrop)
+    # corner radars draw from their own generator: a session's front radar does not depend on them
+    corner_rng = np.random.default_rng([seed, 2])
+    corners = []
+    for k, T_cam_corner in enumerate(corner_radar_transforms(rig.T_cam_radar, spec.extra_radars, corner_rng)):
+        corner_rig = dataclasses.replace(rig, T_cam_radar=T_cam_corner)
+        corners.append((f"radar_{k + 2}", corner_rig, make_static_scene(corner_rig, corner_rng, spec.scene)))
 
     with staging_folder(out_dir) as staging:
         (staging / "images").mkdir()
         (staging / "radar").mkdir()
+        for name, _, _ in corners:
+            (staging / name).mkdir()
         write_camera_info(staging / "camera.yaml", rig.camera)
         write_target(staging / "target.yaml", spec.target)
         pose_rows, pose_truth = [], []
@@ -96,6 +125,12 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
                     stamp = start + 25_000_000 + k * radar_step
                     _write_radar_csv(staging / "radar" / f"{stamp}.csv", frame)
                     radar_sources[str(stamp)] = source.astype(np.uint8)
+                    for j, (name, corner_rig, corner_scene) in enumerate(corners):
+                        apex_cam = transform_points(placement.T_cam_board, np.array([[0.0, 0.0, spec.target.reflector_offset_m]]))
+                        apex = transform_points(invert_transform(corner_rig.T_cam_radar), apex_cam)[0]
+                        corner_frame, _ = simulate_radar_frame(corner_rig, TargetPlacement(placement.T_cam_board, apex), corner_scene, spec.scene, corner_rng)
+                        # each radar's own clock phase: a few ms after the front one
+                        _write_radar_csv(staging / name / f"{stamp + 3_000_000 * (j + 1)}.csv", corner_frame)
                 pose_id = f"{index:03d}"
                 pose_rows.append(f"{pose_id},{start},{start + POSE_WINDOW_NS}")
                 pose_truth.append(
@@ -118,6 +153,7 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
                     "cell_swap_probability": float(spec.radar.cell_swap_probability),
                 },
                 "scene": dataclasses.asdict(spec.scene),
+                **({"radars": {"radar": _floats(rig.T_cam_radar)} | {name: _floats(r.T_cam_radar) for name, r, _ in corners}} if corners else {}),
                 "poses": pose_truth,
             }
             # per radar point: which scatterer made it (caal.sim.radar_scene.SOURCE_*), keyed by stamp

@@ -43,6 +43,8 @@ class SourceOptions:
     labels_dir : folder of ground-truth boxes when it is not beside the data set (View-of-Delft)
     msg_paths : ``.msg`` files or folders with message definitions a bag does not carry
     poses : a poses.csv (``--poses``) that replaces the still-window search, for any source
+    radar_dir : the radar's sub-folder of a session or recording folder (default ``radar``; a rig with
+        several radars has one folder each)
     """
 
     image_topic: str | None = None
@@ -57,6 +59,7 @@ class SourceOptions:
     labels_dir: Path | None = None
     msg_paths: list[Path] = field(default_factory=list)
     poses: Path | None = None
+    radar_dir: str = "radar"
 
 
 @dataclass

@@ -67,7 +67,9 @@ class FolderSource(StreamSource):
 
     @classmethod
     def detect(cls, path: Path) -> bool:
-        return path.is_dir() and (path / "radar").is_dir() and ((path / "images").is_dir() or (path / "camera.yaml").exists())
+        # radar/, or one folder per radar of a rig (radar_front/, radar_left/, ... named with --radar-dir)
+        radar = path.is_dir() and any(p.is_dir() for p in path.glob("radar*"))
+        return radar and ((path / "images").is_dir() or (path / "camera.yaml").exists())
 
     camera_hint = "camera.yaml not found in the folder; pass --camera camera.yaml"
 
@@ -96,7 +98,7 @@ class FolderSource(StreamSource):
 
     def _radar_files(self) -> dict[int, Path]:
         if self._radar is None:
-            self._radar = stamped_files(self.path / "radar", (".csv",))
+            self._radar = stamped_files(self.path / self.options.radar_dir, (".csv",))
         return self._radar
 
     def image_stamps(self) -> np.ndarray:
