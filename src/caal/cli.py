@@ -663,6 +663,49 @@ def cmd_ablate(args) -> int:
     return _report_failures(report, "scored")
 
 
+def cmd_check(args) -> int:
+    """Score the calibration on drive data: exit 0 when it fits, 3 when it has drifted (a correction is estimated)."""
+    import yaml
+
+    from caal.check import CheckConfig, check_source, correction_yaml
+    from caal.io.atomic import write_files_atomic
+    from caal.io.camera_info import camera_info_text
+    from caal.io.yamlio import read_yaml_mapping
+
+    if args.frames < 10:
+        raise CaalError(f"--frames must be at least 10, got {args.frames}")
+    config = CheckConfig(max_frames=args.frames, min_drift_deg=args.min_drift_deg)
+    inputs = [args.source, args.masks, args.calibration, args.camera, *args.msg]
+    with output_folder(args.out, inputs) if args.out else contextlib.nullcontext():
+        source = _labeling_source(args)
+        try:
+            result, rig, skipped = check_source(source, Path(args.masks), config, progress=not args.quiet)
+        finally:
+            _print_skipped(source)
+        if args.out:
+            corrected, origin = {}, str(rig.source)
+            if args.calibration:
+                extrinsics_path = Path(args.calibration) / "extrinsics.yaml" if Path(args.calibration).is_dir() else Path(args.calibration)
+                corrected, origin = read_yaml_mapping(extrinsics_path), str(extrinsics_path)
+            for key in ("rotation_rvec", "quaternion_xyzw", "covariance", "sigma_rotation_deg", "sigma_translation_m"):
+                corrected.pop(key, None)  # they described the extrinsic before the correction
+            corrected["T_cam_radar"] = np.asarray(result.T_cam_radar_corrected, float).tolist()
+            corrected["corrected_by"] = {"command": "caal check", "from": origin, **correction_yaml(result)}
+            files = {"check.yaml": yaml.safe_dump(correction_yaml(result) | {"skipped_frames": skipped}, sort_keys=False, default_flow_style=None),
+                     "extrinsics.yaml": yaml.safe_dump(corrected, sort_keys=False, default_flow_style=None)}
+            if rig.camera is not None and rig.camera.width_px > 0 and rig.camera.height_px > 0:  # a KITTI calib has no image size
+                files["camera.yaml"] = camera_info_text(rig.camera)
+            write_files_atomic(Path(args.out), files)
+    if skipped:
+        print(f"skipped {len(skipped)} frames (no masks or unreadable); the first: {next(iter(skipped.items()))}")
+    print(result.summary())
+    for note in result.notes:
+        print(f"caal: warning: {note}", file=sys.stderr)
+    if args.out:
+        print(f"wrote {Path(args.out) / 'check.yaml'} and the corrected calibration {Path(args.out) / 'extrinsics.yaml'}")
+    return EXIT_POOR if result.flagged else EXIT_OK
+
+
 def cmd_segment(args) -> int:
     from caal.io.manifest import file_signature
     from caal.model import IMAGE_SUFFIXES
@@ -791,6 +834,19 @@ def build_parser() -> argparse.ArgumentParser:
     _add_config_options(p, "filter, completion, robust", "robust.elevation_sigma_deg=1.0")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_label)
+
+    p = sub.add_parser("check", help="check a calibration on ordinary drive data (no target): flag a drift, estimate its correction",
+                       description="Radar points of moving objects should fall inside the camera's instance masks; a drifted extrinsic "
+                                   "moves them out. Exit code 0: no drift; 3: drift flagged (the correction is printed, and written with --out).")
+    _add_source_options(p, "labeling")
+    p.add_argument("--calibration", help="the rig calibration to check (a folder with extrinsics.yaml [, camera.yaml]); "
+                                         "a data set's own calibration files when not given")
+    p.add_argument("--masks", required=True, help="instance masks of the drive's images (caal segment)")
+    p.add_argument("--out", help="write check.yaml and the corrected calibration here (a new folder)")
+    p.add_argument("--frames", type=int, default=300, help="frames used at most, spread over the drive (default 300)")
+    p.add_argument("--min-drift-deg", type=float, default=0.25, help="flag a drift when the correction's 95 %% lower bound reaches this (default 0.25)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.set_defaults(func=cmd_check)
 
     p = sub.add_parser("evaluate", help="PA, mIoU, precision and recall of written labels")
     _add_labeling_options(p, masks=False, method=False)

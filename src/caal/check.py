@@ -1,0 +1,305 @@
+"""``caal check``: score an existing extrinsic on ordinary drive data, without a target.
+
+On a correct extrinsic, the radar points of objects fall inside the objects' instance masks. Points of
+moving objects (ego-motion-compensated Doppler) are objects by definition; without a compensated
+velocity, strong returns (mostly cars and signs) stand in for them. A rotation error of the extrinsic moves them all the same way out of the
+masks. ``check_extrinsic`` finds the small rotation ``omega`` (about the camera axes, applied as
+``R' = exp(omega) R``, DESIGN.md's convention) that brings them back in:
+
+    r_i(omega) = min(D_f(project(R' p_i + t)), cap)
+
+where ``D_f`` is the distance (px) to the nearest mask pixel of frame f (0 inside a mask), with a robust
+loss; a coarse grid over pitch and yaw starts it. Frames are independent observations, so the
+covariance is the sandwich (frame-clustered) estimate ``H^-1 (sum_f g_f g_f^T) H^-1``. A drift is flagged
+when the one-sided 95 % lower bound of the correction's size exceeds ``min_drift_deg``.
+Translation is not estimated: at the ranges of traffic, centimetres move a point by a pixel or less.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import cv2
+import numpy as np
+from scipy.optimize import minimize
+
+from caal.geometry import make_transform, matrix_to_rvec, rvec_to_matrix
+from caal.model import CameraModel
+
+#: the one-sided 95 % quantile of a normal
+_ONE_SIDED_95 = 1.645
+#: the step of the cost's finite-difference curvature, deg (a few pixels at the image's focal length)
+_CURVATURE_STEP_DEG = 0.1
+
+
+@dataclass
+class CheckConfig:
+    """Settings of ``caal check``."""
+
+    #: moving points: |ego-compensated radial velocity| at least this, m/s
+    moving_mps: float = 1.0
+    #: strong points (RCS at least this, dBsm) are the evidence when the radar gives no compensated velocity
+    strong_rcs_dbsm: float = 10.0
+    #: distance maps are computed at this many pixels across (the image scaled down)
+    map_width_px: int = 480
+    #: residuals are capped here, px: a point further from every mask is clutter, not evidence
+    cap_px: float = 60.0
+    #: a point this deep inside a mask is as good as any deeper one, px (without it, every rotation that
+    #: keeps the points inside is equally good and the estimate wanders)
+    inside_margin_px: float = 8.0
+    #: robust loss scale, px
+    loss_scale_px: float = 6.0
+    #: coarse search over pitch and yaw: +-range, step, deg
+    grid_range_deg: float = 3.0
+    grid_step_deg: float = 0.5
+    #: a drift is flagged when the correction's one-sided 95 % lower bound is at least this, deg
+    min_drift_deg: float = 0.25
+    #: frames used at most (spread over the drive)
+    max_frames: int = 300
+    #: a frame needs this many candidate points in view
+    min_points_per_frame: int = 3
+
+
+@dataclass
+class CheckFrame:
+    """One frame's evidence: candidate radar points and the distance to its masks.
+
+    Attributes
+    ----------
+    frame_id : str
+    points_radar_m : (K, 3) candidate points (moving or strong), radar frame
+    distance_px : (h, w) float32, distance to the nearest mask pixel in full-resolution px, at ``scale``
+    scale : map pixels per image pixel
+    """
+
+    frame_id: str
+    points_radar_m: np.ndarray
+    distance_px: np.ndarray
+    scale: float
+
+
+@dataclass
+class CheckResult:
+    """The verdict on an extrinsic.
+
+    Attributes
+    ----------
+    correction_rvec : (3,) rad, the rotation about the camera axes that best fits: ``R_better = exp(c) R``
+    covariance : (3, 3) rad^2 of ``correction_rvec``
+    drift_deg : |correction|, deg
+    lower_deg : its one-sided 95 % lower bound, deg
+    sigma_deg : (3,) 1-sigma about the camera x, y, z axes, deg
+    flagged : the extrinsic has drifted (see the module docstring)
+    inside_before, inside_after : share of the candidate points inside a mask with the given and the corrected extrinsic
+    T_cam_radar_corrected : (4, 4)
+    frames, points : evidence used
+    """
+
+    correction_rvec: np.ndarray
+    covariance: np.ndarray
+    drift_deg: float
+    lower_deg: float
+    sigma_deg: np.ndarray
+    flagged: bool
+    inside_before: float
+    inside_after: float
+    T_cam_radar_corrected: np.ndarray
+    frames: int
+    points: int
+    notes: list[str] = field(default_factory=list)
+
+    def summary(self) -> str:
+        sigma = ", ".join(f"{s:.3f}" for s in self.sigma_deg)
+        axes = ", ".join(f"{np.degrees(c):+.3f}" for c in self.correction_rvec)
+        verdict = "DRIFT: the extrinsic no longer fits" if self.flagged else "no drift detected"
+        return (f"{verdict}: correction {self.drift_deg:.3f} deg (95 % lower bound {max(self.lower_deg, 0.0):.3f} deg; about camera x, y, z: {axes} deg; 1-sigma {sigma} deg) "
+                f"from {self.points} radar points in {self.frames} frames; points inside a mask {100 * self.inside_before:.1f} % "
+                f"-> {100 * self.inside_after:.1f} % corrected")
+
+
+def candidate_points(xyz_radar_m: np.ndarray, velocity_compensated_mps: np.ndarray | None, rcs_dbsm: np.ndarray | None, config: CheckConfig) -> np.ndarray:
+    """Boolean (N,) of the points that should lie in a mask: the moving ones when the radar gives an
+    ego-compensated velocity (walls and poles behind objects are strong too, and pull the estimate off),
+    else the strong ones."""
+    if velocity_compensated_mps is not None:
+        return np.abs(velocity_compensated_mps) >= config.moving_mps
+    if rcs_dbsm is not None:
+        return rcs_dbsm >= config.strong_rcs_dbsm
+    return np.zeros(len(xyz_radar_m), dtype=bool)
+
+
+def distance_map(union_mask: np.ndarray, config: CheckConfig) -> tuple[np.ndarray, float]:
+    """The residual a point gets at each place, on a map ``config.map_width_px`` wide, and the map's scale.
+
+    The signed distance to the masks' edge (full-resolution px: positive outside, negative inside) plus
+    ``inside_margin_px``, clipped to [0, ``cap_px``].
+    """
+    height, width = union_mask.shape
+    scale = min(1.0, config.map_width_px / width)
+    small = cv2.resize(union_mask.astype(np.uint8) * 255, (max(1, round(width * scale)), max(1, round(height * scale))), interpolation=cv2.INTER_AREA) > 127
+    if not small.any():
+        return np.full(small.shape, config.cap_px, np.float32), scale
+    outside = cv2.distanceTransform((~small).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    inside = cv2.distanceTransform(small.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
+    signed = (outside - inside) / scale
+    return np.clip(signed + config.inside_margin_px, 0.0, config.cap_px).astype(np.float32), scale
+
+
+def prepare_frame(frame_id: str, xyz_radar_m, velocity_compensated_mps, rcs_dbsm, masks, config: CheckConfig) -> CheckFrame | None:
+    """A frame's candidate points and the distance map of its masks (an :class:`InstanceMasks`), or None when
+    it has fewer than ``min_points_per_frame`` candidates or no mask."""
+    chosen = candidate_points(xyz_radar_m, velocity_compensated_mps, rcs_dbsm, config)
+    if chosen.sum() < config.min_points_per_frame or len(masks) == 0:
+        return None
+    union = np.zeros(masks.size, dtype=bool)
+    for j in range(len(masks)):
+        union |= masks.decode(j) > 0
+    distance, scale = distance_map(union, config)
+    return CheckFrame(frame_id, np.asarray(xyz_radar_m, dtype=float)[chosen], distance, scale)
+
+
+class _Evidence:
+    """All frames' candidate points, projected with a corrected rotation and looked up in their distance maps."""
+
+    def __init__(self, frames: list[CheckFrame], T_cam_radar: np.ndarray, camera: CameraModel, config: CheckConfig):
+        self.frames, self.camera, self.config = frames, camera, config
+        self.R, self.t = T_cam_radar[:3, :3], T_cam_radar[:3, 3]
+        self.points = [f.points_radar_m for f in frames]
+        self.frame_of = np.concatenate([np.full(len(p), k) for k, p in enumerate(self.points)])
+
+    def residuals(self, omega: np.ndarray) -> np.ndarray:
+        R = rvec_to_matrix(omega) @ self.R
+        out = []
+        for frame, points in zip(self.frames, self.points):
+            cam = points @ R.T + self.t
+            residual = np.full(len(points), self.config.cap_px, np.float32)
+            front = cam[:, 2] > 0.5
+            if front.any():
+                pixels = self.camera.project(cam[front])
+                map_xy = ((pixels + 0.5) * frame.scale - 0.5).astype(np.float32).reshape(1, -1, 2)
+                looked = cv2.remap(frame.distance_px, map_xy[..., 0], map_xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
+                                   borderValue=self.config.cap_px).ravel()
+                residual[front] = looked
+            out.append(residual)
+        return np.concatenate(out).astype(float)
+
+    def frame_costs(self, omega: np.ndarray) -> np.ndarray:
+        """(F,) each frame's robust cost (soft-L1 of its points' residuals)."""
+        z = (self.residuals(omega) / self.config.loss_scale_px) ** 2
+        return np.bincount(self.frame_of, weights=2.0 * (np.sqrt(1.0 + z) - 1.0), minlength=len(self.frames))
+
+    def cost(self, omega: np.ndarray) -> float:
+        return float(self.frame_costs(omega).sum())
+
+
+def check_extrinsic(frames: list[CheckFrame], T_cam_radar: np.ndarray, camera: CameraModel, config: CheckConfig | None = None) -> CheckResult:
+    """Judge ``T_cam_radar`` (4, 4) by its frames' evidence (see the module docstring).
+
+    Raises
+    ------
+    ValueError
+        With fewer than 10 usable frames (too little evidence to judge).
+    """
+    config = config or CheckConfig()
+    if len(frames) < 10:
+        raise ValueError(f"only {len(frames)} frames have moving or strong radar points and masks; at least 10 are needed")
+    evidence = _Evidence(frames, T_cam_radar, camera, config)
+    # coarse: pitch (camera x) and yaw (camera y) shift the points most; roll starts at 0
+    steps = np.radians(np.arange(-config.grid_range_deg, config.grid_range_deg + 1e-9, config.grid_step_deg))
+    start = min(((evidence.cost(np.array([a, b, 0.0])), a, b) for a in steps for b in steps))[1:]
+    # the cost is piecewise smooth (distance maps): a simplex search, not derivatives
+    simplex = np.array([start[0], start[1], 0.0]) + np.vstack([np.zeros(3), np.eye(3)]) * np.radians(config.grid_step_deg / 2)
+    fit = minimize(evidence.cost, simplex[0], method="Nelder-Mead", options={"initial_simplex": simplex, "xatol": np.radians(0.002), "fatol": 1e-3, "maxiter": 400})
+    omega = fit.x
+    # sandwich covariance with frames as clusters, from the cost's own curvature: H by finite differences
+    # of the total cost, g_f each frame's gradient
+    step = np.radians(_CURVATURE_STEP_DEG)
+    eye = np.eye(3) * step
+    H = np.zeros((3, 3))
+    c0 = evidence.cost(omega)
+    for i in range(3):
+        for j in range(i, 3):
+            if i == j:
+                H[i, i] = (evidence.cost(omega + eye[i]) - 2 * c0 + evidence.cost(omega - eye[i])) / step**2
+            else:
+                H[i, j] = H[j, i] = (evidence.cost(omega + eye[i] + eye[j]) - evidence.cost(omega + eye[i] - eye[j])
+                                     - evidence.cost(omega - eye[i] + eye[j]) + evidence.cost(omega - eye[i] - eye[j])) / (4 * step**2)
+    scores = np.column_stack([(evidence.frame_costs(omega + e) - evidence.frame_costs(omega - e)) / (2 * step) for e in eye])
+    notes = []
+    eigenvalues = np.linalg.eigvalsh(H)
+    if eigenvalues.min() <= 0:
+        notes.append("the evidence does not constrain every rotation axis (the cost is flat along one)")
+        H = H + np.eye(3) * max(1e-9, abs(eigenvalues.min()) + 1e-6 * abs(eigenvalues.max()))
+    H_inv = np.linalg.inv(H)
+    F = len(frames)
+    covariance = H_inv @ (scores.T @ scores) @ H_inv * F / max(F - 1, 1)
+    r0 = evidence.residuals(omega)
+    drift_deg = float(np.degrees(np.linalg.norm(omega)))
+    # flagged when even the one-sided 95 % lower bound of the drift's size exceeds min_drift_deg
+    direction = omega / max(np.linalg.norm(omega), 1e-12)
+    sigma_along_deg = float(np.degrees(np.sqrt(max(direction @ covariance @ direction, 0.0))))
+    lower_deg = drift_deg - _ONE_SIDED_95 * sigma_along_deg
+    flagged = lower_deg >= config.min_drift_deg
+    # inside a mask: residual below the margin
+    inside_before = float(np.mean(evidence.residuals(np.zeros(3)) < config.inside_margin_px))
+    inside_after = float(np.mean(r0 < config.inside_margin_px))
+    T_corrected = make_transform(rvec_to_matrix(omega) @ T_cam_radar[:3, :3], T_cam_radar[:3, 3])
+    return CheckResult(omega, covariance, drift_deg, lower_deg, np.degrees(np.sqrt(np.abs(np.diag(covariance)))), bool(flagged), inside_before, inside_after,
+                       T_corrected, len(frames), int(len(r0)), notes)
+
+
+def check_source(source, masks_dir, config: CheckConfig | None = None, progress: bool = True):
+    """Read a labeling source's frames (its calibration is the one judged) and their masks, and check.
+
+    Returns (:class:`CheckResult`, frames skipped with why).
+    """
+    from tqdm import tqdm
+
+    from caal.errors import CaalError
+    from caal.io.masks import read_frame_masks
+
+    config = config or CheckConfig()
+    frame_ids = list(source.frame_ids())
+    if len(frame_ids) > config.max_frames:
+        frame_ids = [frame_ids[k] for k in np.unique(np.linspace(0, len(frame_ids) - 1, config.max_frames).round().astype(int))]
+    frames, skipped, rig = [], {}, None
+    for frame_id, frame in tqdm(source.read_frames(frame_ids), total=len(frame_ids), desc="check", unit="frame", disable=None if progress else True, leave=False):
+        try:
+            if isinstance(frame, CaalError):
+                raise frame
+            masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size)
+        except CaalError as exc:
+            skipped[frame_id] = str(exc)
+            continue
+        rig = rig or frame.rig
+        scan = frame.scan
+        rcs = scan.rcs_like_dbsm() if scan.strength is not None else None
+        prepared = prepare_frame(frame_id, scan.xyz_radar_m, scan.velocity_compensated_mps, rcs, masks, config)
+        if prepared is not None:
+            frames.append(prepared)
+    if rig is None:
+        raise CaalError("no frame could be read", getattr(source, "path", None))
+    try:
+        result = check_extrinsic(frames, rig.T_cam_radar, rig.camera, config)
+    except ValueError as exc:
+        raise CaalError(str(exc), getattr(source, "path", None)) from exc
+    return result, rig, skipped
+
+
+def correction_yaml(result: CheckResult) -> dict:
+    """check.yaml's content."""
+    return {
+        "drift_flagged": result.flagged,
+        "drift_deg": result.drift_deg,
+        "drift_lower_bound_deg": result.lower_deg,
+        "correction_rvec": np.asarray(result.correction_rvec, float).tolist(),
+        "correction_covariance": np.asarray(result.covariance, float).tolist(),
+        "sigma_correction_deg": np.asarray(result.sigma_deg, float).tolist(),
+        "inside_masks_before": result.inside_before,
+        "inside_masks_after": result.inside_after,
+        "frames": result.frames,
+        "points": result.points,
+        "T_cam_radar_corrected": np.asarray(result.T_cam_radar_corrected, float).tolist(),
+        "rotation_rvec_corrected": matrix_to_rvec(result.T_cam_radar_corrected[:3, :3]).tolist(),
+    }
+
