@@ -18,25 +18,99 @@ from caal.io.target import TargetSpec  # noqa: E402
 
 
 def _figure_bytes(fig, fmt: str = "png", dpi: int = 110) -> bytes:
-    buffer = io.BytesIO()
-    fig.savefig(buffer, format=fmt, dpi=dpi)
+    if fmt != "png":
+        buffer = io.BytesIO()
+        fig.savefig(buffer, format=fmt, dpi=dpi)
+        plt.close(fig)
+        return buffer.getvalue()
+    import cv2
+
+    # PNG through OpenCV's encoder: a quarter of the time matplotlib's PIL path takes for a large report
+    fig.set_dpi(dpi)
+    fig.canvas.draw()
+    rgba = np.asarray(fig.canvas.buffer_rgba())
     plt.close(fig)
-    return buffer.getvalue()
+    ok, data = cv2.imencode(".png", cv2.cvtColor(rgba, cv2.COLOR_RGBA2BGR), [cv2.IMWRITE_PNG_COMPRESSION, 3])
+    if not ok:
+        raise RuntimeError("PNG encoding failed")
+    return data.tobytes()
+
+
+#: the report's pose cells, px (width, height), and cells per row
+_CELL_PX = (240, 170)
+_CELLS_PER_ROW = 6
+
+
+def _pose_cell(obs, result, loo: dict) -> np.ndarray:
+    """One pose of the report: the image around its board (enlarged), the corners, the detected centre and
+    the reflector projected with the estimate; or why the pose was skipped. (H, W, 3) uint8 RGB."""
+    import cv2
+
+    width, height = _CELL_PX
+    cell = np.full((height, width, 3), 40, np.uint8)
+    title = f"{obs.pose.pose_id}"
+    if obs.usable and obs.residual_px is not None:
+        title += f"  {np.linalg.norm(obs.residual_px):.1f} px"
+        if obs.pose.pose_id in loo:
+            title += f" (held out {loo[obs.pose.pose_id]:.1f})"
+    if obs.board_crop is not None:
+        u0, v0, crop = obs.board_crop
+        zoom = min((width - 8) / crop.shape[1], (height - 26) / crop.shape[0])
+        shown = cv2.resize(crop, None, fx=zoom, fy=zoom, interpolation=cv2.INTER_CUBIC if zoom > 1 else cv2.INTER_AREA)
+        top, left = 22 + (height - 26 - shown.shape[0]) // 2, (width - shown.shape[1]) // 2
+        cell[top : top + shown.shape[0], left : left + shown.shape[1]] = cv2.cvtColor(shown, cv2.COLOR_GRAY2RGB)
+
+        def at(pixels):
+            return ((np.atleast_2d(pixels) - [u0, v0] + 0.5) * zoom - 0.5 + [left, top]).round().astype(int)
+
+        for u, v in at(obs.chessboard.corners_px):
+            cv2.circle(cell, (int(u), int(v)), 2, (60, 220, 60), -1, cv2.LINE_AA)
+        (u, v), = at(obs.chessboard.center_px)
+        cv2.drawMarker(cell, (int(u), int(v)), (60, 220, 60), cv2.MARKER_CROSS, 16, 2, cv2.LINE_AA)
+        if obs.radar_point_m is not None:
+            camera = result.session.camera
+            projected = project_points(obs.radar_point_m, camera.camera_matrix, camera.dist_coeffs, result.T_cam_radar)[0]
+            (u, v), = at(projected)
+            if 0 <= u < width and 0 <= v < height:
+                cv2.drawMarker(cell, (int(u), int(v)), (255, 60, 60), cv2.MARKER_TILTED_CROSS, 14, 2, cv2.LINE_AA)
+    if not obs.usable:
+        title += "  skipped"
+        reason = (obs.reason or "").split(";")[0]
+        for k, start in enumerate(range(0, min(len(reason), 3 * 38), 38)):
+            cv2.putText(cell, reason[start : start + 38], (4, height - 40 + 13 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.36, (255, 140, 140), 1, cv2.LINE_AA)
+    cv2.putText(cell, title, (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255) if obs.usable else (255, 140, 140), 1, cv2.LINE_AA)
+    return cell
 
 
 def calibration_report_png(result) -> bytes:
-    """PNG bytes: residual per pose (bar chart, skipped poses marked) and radar points over one image.
+    """PNG bytes: per pose its residual and held-out residual, where the poses were in the image and where
+    to add some, and every pose's board enlarged with its corners (green), detected centre (green +) and
+    the reflector projected with the estimate (red x), or why it was skipped.
 
     ``result`` is a :class:`caal.calibration.result.CalibrationResult`.
     """
     observations = result.observations
     used = result.used
     camera = result.session.camera
-    fig, (ax_bar, ax_img) = plt.subplots(1, 2, figsize=(15, 5.2), gridspec_kw={"width_ratios": [1, 1.5]})
+    loo = result.extra.get("leave_one_out_px", {})
+    rows = max(1, int(np.ceil(len(observations) / _CELLS_PER_ROW)))
+    mosaic = np.full((rows * _CELL_PX[1], _CELLS_PER_ROW * _CELL_PX[0], 3), 25, np.uint8)
+    for k, obs in enumerate(observations):
+        r, c = divmod(k, _CELLS_PER_ROW)
+        mosaic[r * _CELL_PX[1] : (r + 1) * _CELL_PX[1], c * _CELL_PX[0] : (c + 1) * _CELL_PX[0]] = _pose_cell(obs, result, loo)
+        mosaic[r * _CELL_PX[1] : (r + 1) * _CELL_PX[1], c * _CELL_PX[0]] = 0  # grid lines
+        mosaic[r * _CELL_PX[1], c * _CELL_PX[0] : (c + 1) * _CELL_PX[0]] = 0
+    mosaic_height = 16 * mosaic.shape[0] / mosaic.shape[1]
+    fig = plt.figure(figsize=(16, 5.2 + mosaic_height))
+    grid = fig.add_gridspec(2, 2, height_ratios=[5.2, mosaic_height], width_ratios=[1.5, 1])
+    ax_bar, ax_map, ax_cells = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, :])
+
     ids = [o.pose.pose_id for o in observations]
-    heights = [float(np.linalg.norm(o.residual_px)) if o.residual_px is not None else 0.0 for o in observations]
-    colours = ["tab:blue" if o.usable else "lightgrey" for o in observations]
-    ax_bar.bar(range(len(ids)), heights, color=colours)
+    heights = [float(np.linalg.norm(o.residual_px)) if o.residual_px is not None and o.usable else 0.0 for o in observations]
+    ax_bar.bar(range(len(ids)), heights, color=["tab:blue" if o.usable else "lightgrey" for o in observations], label="residual")
+    held = [(i, loo[o.pose.pose_id]) for i, o in enumerate(observations) if o.pose.pose_id in loo]
+    if held:
+        ax_bar.plot(*zip(*held), "v", color="tab:purple", ms=6, label="held out (leave-one-out)")
     for i, o in enumerate(observations):
         if not o.usable:
             ax_bar.text(i, 0, "skipped", rotation=90, ha="center", va="bottom", fontsize=7, color="dimgray")
@@ -49,31 +123,47 @@ def calibration_report_png(result) -> bytes:
         sigma = np.sqrt(np.diag(result.covariance))
         rot = np.degrees(sigma[:3])
         title += f"\n1-sigma rot x/y/z {rot[0]:.3f}/{rot[1]:.3f}/{rot[2]:.3f} deg, t {100 * sigma[3]:.1f}/{100 * sigma[4]:.1f}/{100 * sigma[5]:.1f} cm"
+    if "time_offset_s" in result.extra:
+        title += f"; time offset {1000 * result.extra['time_offset_s']:+.1f} +- {1000 * result.extra['sigma_time_offset_s']:.1f} ms"
     ax_bar.set_title(title, fontsize=10)
-    ax_bar.legend(loc="upper right")
+    ax_bar.legend(loc="upper right", fontsize=8)
 
-    # the used pose with the median residual: typical, not best-case
-    shown = sorted(used, key=lambda o: float(np.linalg.norm(o.residual_px)))[len(used) // 2]
-    image = shown.image.gray()
-    ax_img.imshow(image, cmap="gray", vmin=0, vmax=255)
-    frame = shown.radar_frame
-    points_radar = spherical_to_cartesian(frame[:, 0], frame[:, 1], frame[:, 2])
-    points_cam = transform_points(result.T_cam_radar, points_radar)
-    front = points_cam[:, 2] > 0.1
-    pixels = project_points(points_cam[front], camera.camera_matrix, camera.dist_coeffs)
-    inside = (pixels[:, 0] >= 0) & (pixels[:, 0] < camera.width_px) & (pixels[:, 1] >= 0) & (pixels[:, 1] < camera.height_px)
-    scatter = ax_img.scatter(
-        pixels[inside, 0], pixels[inside, 1], c=frame[front][inside, 4], s=10, cmap="plasma", vmin=-15, vmax=25
-    )
-    fig.colorbar(scatter, ax=ax_img, label="RCS [dBsm]", fraction=0.03)
-    detected = shown.chessboard.center_px
-    projected = project_points(shown.radar_point_m, camera.camera_matrix, camera.dist_coeffs, result.T_cam_radar)[0]
-    ax_img.plot(*shown.chessboard.corners_px.T, ".", color="lime", ms=2)
-    ax_img.plot(*detected, "+", color="lime", ms=14, mew=2, label="checkerboard centre")
-    ax_img.plot(*projected, "x", color="red", ms=12, mew=2, label="reflector, projected")
-    ax_img.set_title(f"pose {shown.pose.pose_id}: radar points projected with the estimate")
-    ax_img.legend(loc="lower right", fontsize=8)
-    ax_img.set_axis_off()
+    # where the boards were in the image, and where more poses would help most
+    ax_map.add_patch(Rectangle((0, 0), camera.width_px, camera.height_px, fill=False, color="0.3"))
+    centres = np.array([o.chessboard.center_px for o in observations if o.chessboard is not None]).reshape(-1, 2)
+    good = [o.chessboard.center_px for o in observations if o.chessboard is not None and o.usable]
+    bad = [o.chessboard.center_px for o in observations if o.chessboard is not None and not o.usable]
+    if good:
+        ax_map.plot(*np.array(good).T, "o", color="tab:blue", label="pose used")
+    if bad:
+        ax_map.plot(*np.array(bad).T, "x", color="tab:red", label="pose skipped")
+    for o in observations:
+        if o.chessboard is not None:
+            ax_map.annotate(o.pose.pose_id, o.chessboard.center_px, fontsize=6, xytext=(3, 3), textcoords="offset points")
+    advice = result.extra.get("observability", {})
+    where = advice.get("add_poses", "")
+    if len(centres) and where in ("further left and right", "higher and lower"):
+        axis = 0 if where == "further left and right" else 1
+        low, high = centres[:, axis].min(), centres[:, axis].max()
+        middle = centres[:, 1 - axis].mean()
+        limit = camera.width_px if axis == 0 else camera.height_px
+        for edge, end in ((low, max(low - 0.15 * limit, 0)), (high, min(high + 0.15 * limit, limit))):
+            start_xy, end_xy = [(edge, middle), (end, middle)] if axis == 0 else [(middle, edge), (middle, end)]
+            ax_map.annotate("", xy=end_xy, xytext=start_xy, arrowprops={"arrowstyle": "->", "color": "tab:green", "lw": 2.5})
+    ax_map.set_xlim(-20, camera.width_px + 20)
+    ax_map.set_ylim(camera.height_px + 20, -20)
+    ax_map.set_aspect("equal")
+    ax_map.set_title("board centres in the image" + (f": add poses {where}" if where else ""), fontsize=10)
+    if advice.get("advice"):
+        ax_map.set_xlabel(advice["advice"], fontsize=7, wrap=True)
+    ax_map.tick_params(labelsize=7)
+    if good or bad:
+        ax_map.legend(loc="lower right", fontsize=7)
+
+    ax_cells.imshow(mosaic, interpolation="nearest")
+    ax_cells.set_axis_off()
+    ax_cells.set_title("every pose: corners and detected centre (green), the reflector projected with the estimate (red x); "
+                       "residual, and held out when the pose is left out of the fit", fontsize=9)
     fig.tight_layout()
     return _figure_bytes(fig)
 

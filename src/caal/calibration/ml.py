@@ -465,6 +465,7 @@ def observability(covariance: np.ndarray, apex_cam_m: np.ndarray) -> dict:
         "weakest_rotation_axis": axes[weakest],
         "weakest_translation_axis": "xyz"[weakest_t],
         "pose_spread_m": [float(v) for v in spread],
+        "add_poses": words[direction],
         "advice": (
             f"rotation about camera {axes[weakest]} is the least certain ({rotation_deg[weakest]:.3f} deg 1-sigma); "
             f"the poses spread only {spread[direction]:.2f} m {words[direction].split(' and ')[0]}/{words[direction].split(' and ')[1]}: "

@@ -90,10 +90,25 @@ class PoseObservation:
     #: every image's detection (method "ml"), and why the others had none
     board_detections: list = field(default_factory=list)
     board_reasons: list = field(default_factory=list)
+    #: (u0, v0, (h, w) uint8) the image around the board where it was first found, for the report
+    board_crop: tuple | None = None
 
     @property
     def usable(self) -> bool:
         return self.reason is None and self.image_point_px is not None and self.radar_point_m is not None
+
+
+#: the report's crop around a board reaches this many board widths beyond its corners (at least 40 px)
+_CROP_MARGIN_BOARDS = 0.6
+
+
+def crop_around_board(gray: np.ndarray, corners_px: np.ndarray) -> tuple[int, int, np.ndarray]:
+    """(u0, v0, crop) of ``gray`` around the corners: what the report shows of a pose (a copy, small)."""
+    low, high = corners_px.min(axis=0), corners_px.max(axis=0)
+    margin = max(40.0, _CROP_MARGIN_BOARDS * float(np.max(high - low)))
+    u0, v0 = (np.maximum(low - margin, 0)).astype(int)
+    u1, v1 = (np.minimum(high + margin, [gray.shape[1] - 1, gray.shape[0] - 1])).astype(int) + 1
+    return int(u0), int(v0), gray[v0:v1, u0:u1].copy()
 
 
 def decode_gray(image: CameraImage, camera: CameraModel, timings: dict) -> np.ndarray:
@@ -137,6 +152,7 @@ def extract_first_frames(
         obs.boards_searched = 1
         obs.chessboard = _board_search(search, session, config).detect(gray)
         obs.boards_found = 1
+        obs.board_crop = crop_around_board(gray, obs.chessboard.corners_px)
         timings["corners"] += time.perf_counter() - start
         start = time.perf_counter()
         obs.reflector = extract_reflector(obs.radar_frame, config.radar)
@@ -181,6 +197,7 @@ def extract_all_frames(
             obs.board_detections.append(detection)
             if obs.chessboard is None:
                 obs.chessboard, obs.image = detection, image
+                obs.board_crop = crop_around_board(gray, detection.corners_px)
         except FeatureNotFound as exc:
             obs.board_reasons.append(exc.reason)
         timings["corners"] += time.perf_counter() - start
@@ -194,7 +211,7 @@ def with_other_radar(obs: PoseObservation, scans: list[RadarScan], session: Cali
     if pose.problem is None and not scans:
         pose.problem = "no radar scan of this radar inside the pose window"
     other = PoseObservation(pose, image=obs.image, chessboard=obs.chessboard, boards_searched=obs.boards_searched, boards_found=obs.boards_found,
-                            board_detections=obs.board_detections, board_reasons=obs.board_reasons)
+                            board_detections=obs.board_detections, board_reasons=obs.board_reasons, board_crop=obs.board_crop)
     if pose.problem:
         other.reason = pose.problem
         return other
