@@ -78,6 +78,7 @@ class FusedPose:
         frame had a reflector cluster)
     radar_frames_spherical : (F, 3) the consensus frames' reflector points
     T_cam_board : (4, 4) planar-PnP board pose
+    grid_board_m : (N, 3) the corners' board-frame points when only some are seen (ChArUco), None for all
     radar_detections : per radar frame, (M_f, 4) its static detections (range_m, azimuth_rad,
         elevation_rad, rcs_dbsm), for re-associating the reflector once the camera predicts it; empty when
         only the reflector points are known
@@ -89,6 +90,7 @@ class FusedPose:
     radar_frames_spherical: np.ndarray
     T_cam_board: np.ndarray
     radar_detections: list[np.ndarray] = field(default_factory=list)
+    grid_board_m: np.ndarray | None = None
 
     @property
     def has_radar(self) -> bool:
@@ -249,12 +251,14 @@ class _Problem:
     NUM_GLOBAL = 7
 
     def __init__(self, poses, grid, offset_m, camera, R0, sigma_spherical, sigma_corner):
-        self.poses, self.grid, self.offset = poses, grid, offset_m
+        self.poses, self.offset = poses, offset_m
+        self.grids = [pose_grid(p, grid) for p in poses]
         self.camera, self.R0 = camera, R0
         self.sigma_radar = np.array([sigma_spherical / np.sqrt(max(len(p.radar_frames_spherical), 1)) for p in poses]).reshape(-1, 3)
         self.radar_spherical = np.array([p.radar_spherical for p in poses]).reshape(-1, 3)
         self.sigma_corner = sigma_corner
-        self.n_corner = 2 * len(grid)
+        #: where each pose's rows start: its 2 N_k corner rows, then its 3 radar rows
+        self.row_starts = np.concatenate([[0], np.cumsum([2 * len(g) + 3 for g in self.grids])]).astype(int)
 
     def unpack(self, x):
         R_cam_radar = _rodrigues(x[:3]) @ self.R0
@@ -272,32 +276,28 @@ class _Problem:
 
     def residuals(self, x):
         boards = x[self.NUM_GLOBAL :].reshape(-1, 6)
-        grid = self.grid * np.exp(x[6])
-        corner_parts = []
-        for pose, board in zip(self.poses, boards):
-            projected, _ = cv2.projectPoints(grid, board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
-            corner_parts.append(((projected.reshape(-1, 2) - pose.corners_px) / self.sigma_corner).ravel())
-        return np.hstack([np.array(corner_parts), self._radar_residuals(x[:6], boards)]).ravel()
+        radar = self._radar_residuals(x[:6], boards)
+        parts = []
+        for k, (pose, grid, board) in enumerate(zip(self.poses, self.grids, boards)):
+            projected, _ = cv2.projectPoints(grid * np.exp(x[6]), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
+            parts += [((projected.reshape(-1, 2) - pose.corners_px) / self.sigma_corner).ravel(), radar[k]]
+        return np.concatenate(parts)
 
     def jacobian(self, x) -> np.ndarray:
         """Dense Jacobian: OpenCV's analytic one for the corners, central differences for the 3 radar rows."""
         g = self.NUM_GLOBAL
         boards = x[g:].reshape(-1, 6)
-        grid = self.grid * np.exp(x[6])
-        count, rows_per_pose = len(self.poses), self.n_corner + 3
-        J = np.zeros((count * rows_per_pose, len(x)))
-        step = _JACOBIAN_STEP
-        for k, board in enumerate(boards):
-            r0, c0 = k * rows_per_pose, g + 6 * k
-            _, jac = cv2.projectPoints(grid, board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
-            J[r0 : r0 + self.n_corner, c0 : c0 + 6] = jac[:, :6] / self.sigma_corner
-            # d(pixels)/d(log scale) = d(pixels)/d(grid point) . grid point; via a central difference
-            plus, _ = cv2.projectPoints(grid * (1 + step), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
-            minus, _ = cv2.projectPoints(grid * (1 - step), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
-            J[r0 : r0 + self.n_corner, 6] = ((plus - minus).ravel() / (2 * step)) / self.sigma_corner
+        count = len(self.poses)
+        J = np.zeros((int(self.row_starts[-1]), len(x)))
+        for k, (grid, board) in enumerate(zip(self.grids, boards)):
+            r0, c0 = self.row_starts[k], g + 6 * k
+            J_board, J_scale = corner_jacobian(grid * np.exp(x[6]), board, self.camera, self.sigma_corner)
+            J[r0 : r0 + len(J_board), c0 : c0 + 6] = J_board
+            J[r0 : r0 + len(J_board), 6] = J_scale
         # radar rows, all poses at once: a global parameter moves every pose's residual, a board
         # parameter only its own pose's, so perturbing parameter j of every board together is exact
-        radar_rows = (np.arange(count) * rows_per_pose + self.n_corner)[:, None] + np.arange(3)  # (K, 3)
+        radar_rows = (self.row_starts[1:] - 3)[:, None] + np.arange(3)  # (K, 3)
+        step = _JACOBIAN_STEP
         for j in range(6):
             up, down = x[:6].copy(), x[:6].copy()
             up[j] += step
@@ -309,6 +309,21 @@ class _Problem:
             derivative = (self._radar_residuals(x[:6], up) - self._radar_residuals(x[:6], down)) / (2 * step)
             J[radar_rows, (g + 6 * np.arange(count) + j)[:, None]] = derivative
         return J
+
+
+def corner_jacobian(grid_m: np.ndarray, board6: np.ndarray, camera, sigma_corner: float) -> tuple[np.ndarray, np.ndarray]:
+    """Whitened corner residuals' derivatives (2N, 6) by the board's rvec, tvec (OpenCV's analytic ones) and
+    (2N,) by the log board scale (d pixels / d grid point . grid point, by a central difference)."""
+    step = _JACOBIAN_STEP
+    _, jac = cv2.projectPoints(grid_m, board6[:3].copy(), board6[3:].copy(), camera.camera_matrix, camera.dist_coeffs)
+    plus, _ = cv2.projectPoints(grid_m * (1 + step), board6[:3].copy(), board6[3:].copy(), camera.camera_matrix, camera.dist_coeffs)
+    minus, _ = cv2.projectPoints(grid_m * (1 - step), board6[:3].copy(), board6[3:].copy(), camera.camera_matrix, camera.dist_coeffs)
+    return jac[:, :6] / sigma_corner, ((plus - minus).ravel() / (2 * step)) / sigma_corner
+
+
+def pose_grid(pose: FusedPose, grid_m: np.ndarray) -> np.ndarray:
+    """The board-frame points (N, 3) of the pose's corners: its own (a partly seen ChArUco board), else the full grid."""
+    return grid_m if pose.grid_board_m is None else pose.grid_board_m
 
 
 def _radar_point(pose: FusedPose) -> np.ndarray:
@@ -346,9 +361,10 @@ def corner_sigma_px(poses: list[FusedPose], grid: np.ndarray, camera, config: Ca
     squares, dof = 0.0, 0
     for p in poses:
         rvec = matrix_to_rvec(p.T_cam_board[:3, :3])
-        projected, _ = cv2.projectPoints(grid, rvec, p.T_cam_board[:3, 3].copy(), camera.camera_matrix, camera.dist_coeffs)
+        points = pose_grid(p, grid)
+        projected, _ = cv2.projectPoints(points, rvec, p.T_cam_board[:3, 3].copy(), camera.camera_matrix, camera.dist_coeffs)
         squares += float(np.sum((projected.reshape(-1, 2) - p.corners_px) ** 2))
-        dof += 2 * len(grid) - 6
+        dof += 2 * len(points) - 6
     return max(float(np.sqrt(squares / max(dof, 1))), _CORNER_SIGMA_FLOOR_PX)
 
 

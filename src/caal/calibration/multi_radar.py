@@ -22,7 +22,7 @@ from scipy.optimize import least_squares
 from threadpoolctl import threadpool_limits
 
 from caal.calibration.methods import CALIBRATION_METHODS
-from caal.calibration.ml import _JACOBIAN_STEP, _Problem, _rodrigues, corner_sigma_px
+from caal.calibration.ml import _JACOBIAN_STEP, _Problem, _rodrigues, corner_jacobian, corner_sigma_px, pose_grid
 from caal.calibration.observations import CalibrationSession, with_other_radar
 from caal.calibration.pipeline import TIMING_STAGES, calibrate, pose_scan_range
 from caal.calibration.quality import assess
@@ -92,22 +92,22 @@ def _sigma_spherical(result: CalibrationResult) -> np.ndarray:
 class _RigProblem:
     """The joint residuals and Jacobian of every radar's extrinsic, the board scale and the shared boards."""
 
-    def __init__(self, corners: list[np.ndarray], per_radar: list[tuple[np.ndarray, _Problem]], grid, camera, sigma_corner: float, radars: int):
-        #: corners (N, 2) per shared pose; per radar: the indices of its poses among them and its radar problem
-        self.corners, self.per_radar = corners, per_radar
-        self.grid, self.camera, self.sigma_corner = grid, camera, sigma_corner
+    def __init__(self, corners: list[np.ndarray], grids: list[np.ndarray], per_radar: list[tuple[np.ndarray, _Problem]], camera, sigma_corner: float, radars: int):
+        #: per shared pose its corners (N_k, 2) and their board points (N_k, 3); per radar: the indices of its
+        #: poses among them and its radar problem
+        self.corners, self.grids, self.per_radar = corners, grids, per_radar
+        self.camera, self.sigma_corner = camera, sigma_corner
         self.globals = 6 * radars + 1
-        self.n_corner = 2 * len(grid)
+        self.corner_starts = np.concatenate([[0], np.cumsum([2 * len(g) for g in grids])]).astype(int)
 
     def split(self, x):
         return [x[6 * i : 6 * i + 6] for i in range(len(self.per_radar))], x[6 * len(self.per_radar)], x[self.globals :].reshape(-1, 6)
 
     def residuals(self, x):
         extrinsics, log_scale, boards = self.split(x)
-        grid = self.grid * np.exp(log_scale)
         parts = []
-        for corners, board in zip(self.corners, boards):
-            projected, _ = cv2.projectPoints(grid, board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
+        for corners, grid, board in zip(self.corners, self.grids, boards):
+            projected, _ = cv2.projectPoints(grid * np.exp(log_scale), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
             parts.append(((projected.reshape(-1, 2) - corners) / self.sigma_corner).ravel())
         for (index, problem), T6 in zip(self.per_radar, extrinsics):
             parts.append(problem._radar_residuals(T6, boards[index]).ravel())
@@ -115,19 +115,14 @@ class _RigProblem:
 
     def jacobian(self, x):
         extrinsics, log_scale, boards = self.split(x)
-        grid = self.grid * np.exp(log_scale)
         step, g = _JACOBIAN_STEP, self.globals
-        rows = len(self.corners) * self.n_corner + sum(3 * len(index) for index, _ in self.per_radar)
+        rows = int(self.corner_starts[-1]) + sum(3 * len(index) for index, _ in self.per_radar)
         J = np.zeros((rows, len(x)))
         scale_column = 6 * len(self.per_radar)
-        for k, board in enumerate(boards):
-            r0, c0 = k * self.n_corner, g + 6 * k
-            _, jac = cv2.projectPoints(grid, board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
-            J[r0 : r0 + self.n_corner, c0 : c0 + 6] = jac[:, :6] / self.sigma_corner
-            plus, _ = cv2.projectPoints(grid * (1 + step), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
-            minus, _ = cv2.projectPoints(grid * (1 - step), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
-            J[r0 : r0 + self.n_corner, scale_column] = ((plus - minus).ravel() / (2 * step)) / self.sigma_corner
-        row = len(self.corners) * self.n_corner
+        for k, (grid, board) in enumerate(zip(self.grids, boards)):
+            r0, r1, c0 = self.corner_starts[k], self.corner_starts[k + 1], g + 6 * k
+            J[r0:r1, c0 : c0 + 6], J[r0:r1, scale_column] = corner_jacobian(grid * np.exp(log_scale), board, self.camera, self.sigma_corner)
+        row = int(self.corner_starts[-1])
         for i, ((index, problem), T6) in enumerate(zip(self.per_radar, extrinsics)):
             radar_rows = row + np.arange(3 * len(index)).reshape(-1, 3)
             mine = boards[index]
@@ -196,6 +191,7 @@ def calibrate_radars(path, names: list[str], options, config: CalibrationConfig 
         for pose_id, obs in used.items():
             fused.setdefault(pose_id, obs.fused)
     corners = [fused[p].corners_px for p in pose_ids]
+    grids = [pose_grid(fused[p], grid) for p in pose_ids]
     sigma_corner = corner_sigma_px([fused[p] for p in pose_ids], grid, session.camera, config)
     per_radar = []
     for result, used in zip(results, used_by):
@@ -203,7 +199,7 @@ def calibrate_radars(path, names: list[str], options, config: CalibrationConfig 
         poses = [used[pose_ids[k]].fused for k in index]
         problem = _Problem(poses, grid, session.target.reflector_offset_m, session.camera, result.T_cam_radar[:3, :3], _sigma_spherical(result), sigma_corner)
         per_radar.append((index, problem))
-    problem = _RigProblem(corners, per_radar, grid, session.camera, sigma_corner, len(results))
+    problem = _RigProblem(corners, grids, per_radar, session.camera, sigma_corner, len(results))
     x0 = np.concatenate(
         [np.concatenate([np.zeros(3), r.T_cam_radar[:3, 3]]) for r in results]
         + [[np.log(reference.extra.get("board_scale", 1.0))]]
