@@ -462,19 +462,39 @@ def cmd_view(args) -> int:
 
 def cmd_target(args) -> int:
     from caal.io.outputs import check_output_file
-    from caal.io.target import TargetSpec, read_target
+    from caal.io.target import PAPER_SIZES_M, TargetSpec, read_target, write_target
     from caal.viz import write_target_pdf
 
     check_output_file(args.out, [args.target], suffix=".pdf")
+    if args.yaml:
+        check_output_file(args.yaml, [args.target, args.out], suffix=".yaml")
     if args.target:
         target = read_target(args.target)
     else:
-        if not args.square_size_m > 0 or min(args.inner_corners) < 2:
-            raise CaalError(f"--square-size-m must be positive and --inner-corners at least 2 2, got {args.square_size_m} and {' '.join(map(str, args.inner_corners))}")
-        target = TargetSpec(tuple(args.inner_corners), args.square_size_m)
+        if min(args.inner_corners) < 2:
+            raise CaalError(f"--inner-corners must be at least 2 2, got {' '.join(map(str, args.inner_corners))}")
+        cols, rows = args.inner_corners
+        page = PAPER_SIZES_M[args.paper]
+        square = args.square_size_m if args.square_size_m is not None or args.paper != "A4" else 0.03  # caal's default board
+        if square is None:  # the largest whole millimetre that fits the page (5 mm margins, the scale bar below)
+            square = np.floor(1000 * min((page[0] - 0.01) / (cols + 1), (page[1] - 0.018) / (rows + 1))) / 1000
+        if not square > 0:
+            raise CaalError(f"--square-size-m must be positive, got {square}")
+        extra = {}
+        if args.pattern == "charuco":
+            marker = args.marker_size_m if args.marker_size_m is not None else round(0.75 * square, 4)
+            if not 0 < marker < square:
+                raise CaalError(f"--marker-size-m must be positive and smaller than the square ({square} m), got {marker}")
+            extra = {"pattern": "charuco", "marker_size_m": marker, "dictionary": args.dictionary}
+        target = TargetSpec((cols, rows), float(square), page, 0.0, **extra)
     write_target_pdf(args.out, target)
-    print(f"wrote {args.out}: A4 landscape, {target.inner_corners[0]}x{target.inner_corners[1]} inner corners, "
-          f"{target.square_size_m * 1000:.1f} mm squares. Print at 100 % and check the 10 cm scale bar.")
+    if args.yaml:
+        write_target(args.yaml, target)
+    kind = f"ChArUco ({target.dictionary}, {target.marker_size_m * 1000:.1f} mm markers)" if target.is_charuco else "checkerboard"
+    print(f"wrote {args.out}: {target.board_size_m[0] * 1000:.0f} x {target.board_size_m[1] * 1000:.0f} mm landscape, {kind}, "
+          f"{target.inner_corners[0]}x{target.inner_corners[1]} inner corners, {target.square_size_m * 1000:.1f} mm squares. "
+          f"Print at 100 % and check the 10 cm scale bar; mount the reflector's apex behind the red cross (the edge ticks mark its lines)."
+          + (f" Board description: {args.yaml} (pass it as --target or put it in the session as target.yaml)." if args.yaml else ""))
     return 0
 
 
@@ -904,11 +924,18 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=count_arg, metavar="N", help="this many frames spread over the source (default: all for --out, 24 for --html)")
     p.set_defaults(func=cmd_view)
 
-    p = sub.add_parser("target", help="write the printable calibration board (PDF, exact scale)")
+    p = sub.add_parser("target", help="write the printable calibration board (PDF, exact scale) and its target.yaml")
     p.add_argument("--out", required=True, help="PDF path")
-    p.add_argument("--target", help="target.yaml to draw (default: caal's 7x4 inner corners, 30 mm squares)")
+    p.add_argument("--yaml", metavar="TARGET.yaml", help="also write the board's description here (for --target / the session)")
+    p.add_argument("--target", help="target.yaml to draw (default: caal's 7x4 inner corners, 30 mm squares on A4)")
+    p.add_argument("--paper", choices=["A4", "A3", "A2", "A1"], default="A4",
+                   help="page (landscape), also the board's size; larger boards reach further (A4 ~6 m, A1 ~15 m in 1080p)")
+    p.add_argument("--pattern", choices=["checkerboard", "charuco"], default="checkerboard",
+                   help="charuco: ArUco markers in the white squares, found when part of the board is hidden or out of the image")
     p.add_argument("--inner-corners", type=int, nargs=2, default=[7, 4], metavar=("COLS", "ROWS"))
-    p.add_argument("--square-size-m", type=float, default=0.03)
+    p.add_argument("--square-size-m", type=float, help="default: 30 mm on A4, else the largest whole millimetre that fits the page")
+    p.add_argument("--marker-size-m", type=float, help="charuco: marker edge (default 3/4 of the square)")
+    p.add_argument("--dictionary", default="DICT_4X4_50", help="charuco: OpenCV ArUco dictionary (default DICT_4X4_50)")
     p.set_defaults(func=cmd_target)
     return parser
 

@@ -338,7 +338,9 @@ def calibration_poses(session, T_cam_radar: np.ndarray, config=None) -> list[Pos
         corners = None if observation.chessboard is None else observation.chessboard.corners_px
         T_cam_board = None
         if corners is not None:
-            ok, rvec, tvec = cv2.solvePnP(target.corner_grid_board_m(), corners.astype(np.float64), camera.camera_matrix, camera.dist_coeffs)
+            ids = observation.chessboard.corner_ids  # a ChArUco board may be seen in part
+            grid = target.corner_grid_board_m() if ids is None else target.corner_grid_board_m()[ids]
+            ok, rvec, tvec = cv2.solvePnP(grid, corners.astype(np.float64), camera.camera_matrix, camera.dist_coeffs)
             if ok:
                 T_cam_board = np.eye(4)
                 T_cam_board[:3, :3], T_cam_board[:3, 3] = cv2.Rodrigues(rvec)[0], tvec.ravel()

@@ -234,13 +234,19 @@ def reliability_png(curves: dict) -> bytes:
     return _figure_bytes(fig)
 
 
+#: a printed target keeps this margin to the page's edge, m
+_PAGE_MARGIN_M = 0.005
+
+
 def target_pdf_bytes(target: TargetSpec) -> bytes:
-    """A printable board at exact scale on an A4 page (landscape), with a 10 cm scale bar.
+    """A printable board at exact scale on a landscape page of ``target.board_size_m``, with a 10 cm scale
+    bar and marks for the reflector: a cross at the pattern's centre and ticks on the four edges along its
+    centre lines (carry them round to the back: the apex goes where the lines cross).
 
     Print at 100 % ("actual size"); measure the scale bar and write the measured square size into
     target.yaml if the printer scaled it.
     """
-    page_w_m, page_h_m = 0.297, 0.210
+    page_w_m, page_h_m = target.board_size_m
     inch = 0.0254
     fig = plt.figure(figsize=(page_w_m / inch, page_h_m / inch))
     ax = fig.add_axes([0, 0, 1, 1])
@@ -251,31 +257,40 @@ def target_pdf_bytes(target: TargetSpec) -> bytes:
     sq = target.square_size_m
     x0 = (page_w_m - (cols + 1) * sq) / 2
     y0 = (page_h_m - (rows + 1) * sq) / 2
-    for j in range(rows + 1):
-        for i in range(cols + 1):
-            if (i + j) % 2 == 0:
-                ax.add_patch(Rectangle((x0 + i * sq, y0 + j * sq), sq, sq, color="black", lw=0))
-    bar_y = page_h_m - 0.006
+    if target.is_charuco:
+        # OpenCV draws the markers; at 10 px per mm the image is sharp in print
+        size = (int(round((cols + 1) * sq * 10000)), int(round((rows + 1) * sq * 10000)))
+        pattern = target.charuco_board().generateImage(size, marginSize=0, borderBits=1)
+        ax.imshow(pattern, cmap="gray", vmin=0, vmax=255, extent=(x0, x0 + (cols + 1) * sq, y0 + (rows + 1) * sq, y0), interpolation="nearest")
+        ax.set_xlim(0, page_w_m)
+        ax.set_ylim(page_h_m, 0)
+    else:
+        for j in range(rows + 1):
+            for i in range(cols + 1):
+                if (i + j) % 2 == 0:
+                    ax.add_patch(Rectangle((x0 + i * sq, y0 + j * sq), sq, sq, color="black", lw=0))
+    scale = page_w_m / 0.297  # text and marks grow with the page
+    bar_y = page_h_m - 0.006 * scale
     ax.add_patch(Rectangle((0.01, bar_y - 0.002), 0.10, 0.002, color="black", lw=0))
     for k in range(11):
         ax.plot([0.01 + k * 0.01] * 2, [bar_y - 0.002, bar_y - (0.0045 if k % 5 == 0 else 0.0035)], color="black", lw=0.6)
     ax.text(0.115, bar_y - 0.001, "10 cm", fontsize=7, va="center")
-    ax.text(
-        page_w_m - 0.01,
-        bar_y - 0.001,
-        f"caal target: {cols}x{rows} inner corners, {sq * 1000:.1f} mm squares; reflector apex behind the centre (+)",
-        fontsize=6,
-        ha="right",
-        va="center",
-    )
-    ax.plot(page_w_m / 2, page_h_m / 2, "+", color="red", ms=6, mew=0.5)
+    kind = f"ChArUco {target.dictionary}, {target.marker_size_m * 1000:.1f} mm markers" if target.is_charuco else "checkerboard"
+    ax.text(page_w_m - 0.01, bar_y - 0.001, f"caal target: {kind}, {cols}x{rows} inner corners, {sq * 1000:.1f} mm squares; "
+            f"reflector apex behind the centre (+, edge ticks)", fontsize=6, ha="right", va="center")
+    ax.plot(page_w_m / 2, page_h_m / 2, "+", color="red", ms=6 * scale, mew=0.5)
+    tick = 0.004 * scale
+    for x, y, dx, dy in ((page_w_m / 2, 0, 0, tick), (page_w_m / 2, page_h_m, 0, -tick), (0, page_h_m / 2, tick, 0), (page_w_m, page_h_m / 2, -tick, 0)):
+        ax.plot([x, x + dx], [y, y + dy], color="red", lw=0.8)
     return _figure_bytes(fig, "pdf")
 
 
 def write_target_pdf(path: str | Path, target: TargetSpec) -> None:
-    if (target.inner_corners[0] + 1) * target.square_size_m > 0.287 or (target.inner_corners[1] + 1) * target.square_size_m > 0.190:
+    cols, rows = target.inner_corners
+    width, height = target.board_size_m
+    if (cols + 1) * target.square_size_m > width - 2 * _PAGE_MARGIN_M or (rows + 1) * target.square_size_m > height - 2 * _PAGE_MARGIN_M - 0.008:
         from caal.errors import CaalError
 
-        raise CaalError("the checkerboard does not fit on an A4 page with a 5 mm margin", path)
+        raise CaalError(f"the pattern does not fit on the {width * 1000:.0f} x {height * 1000:.0f} mm page with a 5 mm margin and the scale bar", path)
     write_bytes_atomic(path, target_pdf_bytes(target))
 

@@ -53,6 +53,8 @@ class ChessboardDetection:
     detector : ``"sb"`` (findChessboardCornersSB) or ``"classic"`` (findChessboardCorners + cornerSubPix),
         with ``-roi`` when found in a crop and ``-tracked`` when found where an earlier image put it
     upsampling : the crop's upsampling factor when found in a crop, else None
+    corner_ids : (N,) int, which of the board's inner corners (row-major) these are when only some were
+        seen (ChArUco); None when all are, in order
     """
 
     corners_px: np.ndarray
@@ -60,6 +62,7 @@ class ChessboardDetection:
     scale: float
     detector: str
     upsampling: float | None = None
+    corner_ids: np.ndarray | None = None
 
 
 def _find_at_scale(gray: np.ndarray, pattern: tuple[int, int], thorough: bool = False) -> tuple[np.ndarray | None, str]:
@@ -311,6 +314,63 @@ def detect_chessboard(
     raise FeatureNotFound(f"chessboard with {pattern[0]}x{pattern[1]} inner corners not found")
 
 
+#: a ChArUco view needs this many corners, over at least two rows and two columns
+_CHARUCO_MIN_CORNERS = 6
+#: the second look at a partly read ChArUco board
+_CHARUCO_UPSAMPLING = 2.0
+
+
+def charuco_detector(target) -> "cv2.aruco.CharucoDetector":
+    """OpenCV's ChArUco detector for ``target``, tuned for small markers: markers down to a few pixels a side,
+    looser contour fits, and the blurred outer third of each bit cell ignored when reading the bits (on
+    simulated boards 3-5.5 m away this finds 2-4x the corners the defaults do)."""
+    params = cv2.aruco.DetectorParameters()
+    params.minMarkerPerimeterRate = 0.005
+    params.polygonalApproxAccuracyRate = 0.06
+    params.perspectiveRemovePixelPerCell = 12
+    params.perspectiveRemoveIgnoredMarginPerCell = 0.35
+    params.adaptiveThreshWinSizeMax = 53
+    params.adaptiveThreshWinSizeStep = 10
+    return cv2.aruco.CharucoDetector(target.charuco_board(), cv2.aruco.CharucoParameters(), params)
+
+
+def _charuco_corners(gray: np.ndarray, detector, scale: float) -> tuple[np.ndarray, np.ndarray]:
+    image = gray if scale == 1 else cv2.resize(gray, None, fx=scale, fy=scale, interpolation=cv2.INTER_CUBIC)
+    corners, ids, _, _ = detector.detectBoard(image)
+    if ids is None or len(ids) == 0:
+        return np.zeros((0, 2)), np.zeros(0, int)
+    return (corners.reshape(-1, 2).astype(np.float64) + 0.5) / scale - 0.5, ids.ravel().astype(int)
+
+
+def detect_charuco(gray: np.ndarray, target, detector=None) -> ChessboardDetection:
+    """The ChArUco board's corners that are seen, with their ids: OpenCV's CharucoDetector (markers, then
+    the chessboard corners between them, refined to sub-pixel) at full resolution, and on the image
+    upsampled 2x when that saw only part of the board (small markers read better there); the view with
+    more corners wins. ``center_px`` is where the board's centre maps under the homography of the corners
+    seen (the board may be partly hidden).
+
+    Raises
+    ------
+    FeatureNotFound
+        When fewer than :data:`_CHARUCO_MIN_CORNERS` corners, or only one row or column of them, are seen.
+    """
+    detector = detector or charuco_detector(target)
+    cols, rows = target.inner_corners
+    corners, ids = _charuco_corners(gray, detector, 1.0)
+    if len(ids) < cols * rows:
+        upsampled = _charuco_corners(gray, detector, _CHARUCO_UPSAMPLING)
+        if len(upsampled[1]) > len(ids):
+            corners, ids = upsampled
+    if len(ids) >= _CHARUCO_MIN_CORNERS and len(np.unique(ids % cols)) >= 2 and len(np.unique(ids // cols)) >= 2:
+        order = np.argsort(ids)
+        ids, corners = ids[order], corners[order]
+        grid = target.corner_grid_board_m()[ids, :2]
+        homography, _ = cv2.findHomography(grid, corners)
+        centre = cv2.perspectiveTransform(np.zeros((1, 1, 2)), homography).reshape(2) if homography is not None else corners.mean(axis=0)
+        return ChessboardDetection(corners, centre, 1.0, "charuco", None, ids)
+    raise FeatureNotFound(f"ChArUco board: {len(ids)} corners seen, at least {_CHARUCO_MIN_CORNERS} over two rows and columns needed")
+
+
 class BoardSearch:
     """Finds the board image after image, each search starting from what the previous one found.
 
@@ -318,9 +378,12 @@ class BoardSearch:
     large as in the last one. Call :meth:`new_pose` when the pose changes. One instance per thread.
     """
 
-    def __init__(self, inner_corners: tuple[int, int], config: CameraFeatureConfig | None = None):
+    def __init__(self, inner_corners: tuple[int, int], config: CameraFeatureConfig | None = None, target=None):
+        """``target``: a ChArUco :class:`~caal.io.target.TargetSpec` is searched for by its markers instead."""
         self.pattern = (int(inner_corners[0]), int(inner_corners[1]))
         self.config = config or CameraFeatureConfig()
+        self.target = target if target is not None and target.is_charuco else None
+        self._charuco = charuco_detector(self.target) if self.target is not None else None
         self._last: ChessboardDetection | None = None
         self._same_pose = False
 
@@ -328,7 +391,10 @@ class BoardSearch:
         self._same_pose = False
 
     def detect(self, gray: np.ndarray) -> ChessboardDetection:
-        """:func:`detect_chessboard` with the hint of the last detection; raises FeatureNotFound like it."""
+        """:func:`detect_chessboard` with the hint of the last detection (or :func:`detect_charuco`); raises
+        FeatureNotFound like them."""
+        if self._charuco is not None:
+            return detect_charuco(gray, self.target, self._charuco)
         hint = None if self._last is None else BoardHint.of(self._last, self.pattern, self._same_pose)
         detection = detect_chessboard(gray, self.pattern, self.config, hint)
         self._last, self._same_pose = detection, True

@@ -127,7 +127,7 @@ def _nearest_scan(pose: PoseFrames, stamp_ns: int) -> RadarScan:
 
 
 def _board_search(search: BoardSearch | None, session: CalibrationSession, config: CalibrationConfig) -> BoardSearch:
-    search = search or BoardSearch(session.target.inner_corners, config.camera)
+    search = search or BoardSearch(session.target.inner_corners, config.camera, session.target)
     search.new_pose()
     return search
 
@@ -248,9 +248,12 @@ def add_radar(obs: PoseObservation, session: CalibrationSession, config: Calibra
         obs.reason = reasons[0] if reasons else "no radar scan"
         return obs
     camera = session.camera
-    corners = fuse_corners([d.corners_px for d in detections])
+    corners, ids, per_image = fuse_board(detections)
+    if ids is not None and len(ids) < 6:
+        obs.reason = f"the pose's images share only {len(ids)} ChArUco corners"
+        return obs
     if pose.found and len(detections) > 1:
-        moved = corner_disagreement_px([d.corners_px for d in detections], corners)
+        moved = corner_disagreement_px(per_image, corners)
         if moved > config.windows.corner_stability_px:
             obs.reason = f"the board moved during the window (its corners differ by {moved:.1f} px between images)"
             return obs
@@ -260,6 +263,21 @@ def add_radar(obs: PoseObservation, session: CalibrationSession, config: Calibra
         # no scan had a reflector cluster (weak reflector): the camera-guided re-association may find it
         radar_spherical, frames = np.full(3, np.nan), np.zeros((0, 3))
         obs.radar_problem = reasons[0] if reasons else "no reflector cluster"
-    T_cam_board = board_pose(corners, session.target.corner_grid_board_m(), camera.camera_matrix, camera.dist_coeffs)
-    obs.fused = FusedPose(corners, len(detections), radar_spherical, frames, T_cam_board, detections_per_frame)
+    points = session.target.corner_grid_board_m()
+    points = points if ids is None else points[ids]
+    T_cam_board = board_pose(corners, points, camera.camera_matrix, camera.dist_coeffs)
+    obs.fused = FusedPose(corners, len(detections), radar_spherical, frames, T_cam_board, detections_per_frame, None if ids is None else points)
     return obs
+
+
+def fuse_board(detections: list[ChessboardDetection]) -> tuple[np.ndarray, np.ndarray | None, list[np.ndarray]]:
+    """The pose's corners fused over its images (median), their ids (ChArUco: the corners every image saw;
+    None for a checkerboard, whose corners are all seen) and each image's corners of those ids."""
+    if detections[0].corner_ids is None:
+        per_image = [d.corners_px for d in detections]
+        return fuse_corners(per_image), None, per_image
+    common = detections[0].corner_ids
+    for d in detections[1:]:
+        common = np.intersect1d(common, d.corner_ids)
+    per_image = [d.corners_px[np.searchsorted(d.corner_ids, common)] for d in detections]
+    return np.median(np.stack(per_image), axis=0), common, per_image

@@ -194,7 +194,7 @@ def extract_features(method, session: CalibrationSession, config: CalibrationCon
     with tqdm(total=len(session.poses), desc="poses", unit="pose", disable=None if progress else True, leave=False) as bar:
 
         def extract_run(poses):
-            search, run_timings, observations = BoardSearch(session.target.inner_corners, config.camera), dict.fromkeys(TIMING_STAGES, 0.0), []
+            search, run_timings, observations = BoardSearch(session.target.inner_corners, config.camera, session.target), dict.fromkeys(TIMING_STAGES, 0.0), []
             for pose in poses:
                 observations.append(method.extract(pose, session, config, run_timings, search))
                 bar.update()

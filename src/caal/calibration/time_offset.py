@@ -93,14 +93,15 @@ def camera_tracks(
         around = image_stamps[(image_stamps >= start_ns - margin_ns) & (image_stamps <= end_ns + margin_ns)]
         moving = (around >= start_ns) & (around <= end_ns)
         keep = moving | (np.arange(len(around)) % _STILL_IMAGE_STEP == 0)
-        search = BoardSearch(target.inner_corners, camera_config)
+        search = BoardSearch(target.inner_corners, camera_config, target)
         times, apexes = [], []
         for image in source.images([int(s) for s in around[keep]]):
             try:
                 detection = search.detect(image.gray())
             except (FeatureNotFound, CaalError):
                 continue  # not found, or undecodable: one sample fewer
-            T_cam_board = board_pose(detection.corners_px, grid, camera.camera_matrix, camera.dist_coeffs)
+            points = grid if detection.corner_ids is None else grid[detection.corner_ids]
+            T_cam_board = board_pose(detection.corners_px, points, camera.camera_matrix, camera.dist_coeffs)
             times.append((image.stamp_ns - t0_ns) / 1e9)
             apexes.append(transform_points(T_radar_cam, apex_in_camera(T_cam_board, target.reflector_offset_m)[None])[0])
         times, apexes = np.asarray(times), np.asarray(apexes)

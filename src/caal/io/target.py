@@ -19,16 +19,37 @@ class TargetSpec:
 
     Attributes
     ----------
-    inner_corners : (cols, rows) inner chessboard corners, as OpenCV's ``patternSize``
+    inner_corners : (cols, rows) inner chessboard corners, as OpenCV's ``patternSize``; a ChArUco board has
+        (cols + 1) x (rows + 1) squares
     square_size_m : edge of one square
     board_size_m : (width, height) of the board
     reflector_offset_m : apex distance behind the printed plane along the board normal
+    pattern : "checkerboard" or "charuco" (ArUco markers in the white squares: found when part of the
+        board is hidden or outside the image)
+    marker_size_m : ChArUco: edge of a marker
+    dictionary : ChArUco: the OpenCV ArUco dictionary's name (e.g. DICT_4X4_50)
     """
 
     inner_corners: tuple[int, int] = (7, 4)
     square_size_m: float = 0.03
     board_size_m: tuple[float, float] = (0.297, 0.210)
     reflector_offset_m: float = 0.0
+    pattern: str = "checkerboard"
+    marker_size_m: float | None = None
+    dictionary: str = "DICT_4X4_50"
+
+    @property
+    def is_charuco(self) -> bool:
+        return self.pattern == "charuco"
+
+    def charuco_board(self):
+        """The OpenCV ``cv2.aruco.CharucoBoard`` of a ChArUco target (its chessboard corners are this
+        target's inner corners, in the same row-major order)."""
+        import cv2
+
+        dictionary = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, self.dictionary))
+        cols, rows = self.inner_corners
+        return cv2.aruco.CharucoBoard((cols + 1, rows + 1), self.square_size_m, self.marker_size_m, dictionary)
 
     def corner_grid_board_m(self) -> np.ndarray:
         """Inner corners in the board frame (N, 3), N = cols * rows, row-major as OpenCV returns them.
@@ -43,11 +64,27 @@ class TargetSpec:
         return np.stack([grid_x.ravel(), grid_y.ravel(), np.zeros(cols * rows)], axis=1)
 
 
+#: paper sizes for ``caal target --paper`` (landscape width, height), m
+PAPER_SIZES_M = {"A4": (0.297, 0.210), "A3": (0.420, 0.297), "A2": (0.594, 0.420), "A1": (0.841, 0.594)}
+
+
 def read_target(path: str | Path) -> TargetSpec:
     data = read_yaml_mapping(path)
     pattern = data.get("pattern", "checkerboard")
-    if pattern not in ("checkerboard", "chessboard"):
-        raise CaalError(f"pattern {pattern!r} is not supported (use checkerboard)", path)
+    if pattern not in ("checkerboard", "chessboard", "charuco"):
+        raise CaalError(f"pattern {pattern!r} is not supported (checkerboard or charuco)", path)
+    extra = {}
+    if pattern == "charuco":
+        import cv2
+
+        dictionary = str(data.get("dictionary", "DICT_4X4_50"))
+        if not dictionary.startswith("DICT_") or not hasattr(cv2.aruco, dictionary):
+            raise CaalError(f"dictionary {dictionary!r} is not an OpenCV ArUco dictionary (e.g. DICT_4X4_50)", path)
+        try:
+            marker = float(require(data, "marker_size_m", path))
+        except (TypeError, ValueError) as exc:
+            raise CaalError(f"marker_size_m is not a number: {exc}", path) from exc
+        extra = {"pattern": "charuco", "marker_size_m": marker, "dictionary": dictionary}
     try:
         corners = tuple(int(v) for v in require(data, "inner_corners", path))
         square = float(require(data, "square_size_m", path))
@@ -64,20 +101,29 @@ def read_target(path: str | Path) -> TargetSpec:
         raise CaalError("square_size_m and board_size_m must be finite and positive", path)
     if (corners[0] + 1) * square > board[0] + 1e-9 or (corners[1] + 1) * square > board[1] + 1e-9:
         raise CaalError("the checkerboard does not fit on the board (inner_corners+1) * square_size_m > board_size_m", path)
-    return TargetSpec(corners, square, board, offset)
+    if extra and not (0 < extra["marker_size_m"] < square):
+        raise CaalError(f"marker_size_m must be positive and smaller than square_size_m, got {extra['marker_size_m']}", path)
+    if extra:
+        import cv2
+
+        markers = ((corners[0] + 1) * (corners[1] + 1)) // 2
+        size = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, extra["dictionary"])).bytesList.shape[0]
+        if markers > size:
+            raise CaalError(f"the board needs {markers} markers; {extra['dictionary']} has {size}", path)
+    return TargetSpec(corners, square, board, offset, **extra)
 
 
 def target_text(target: TargetSpec) -> str:
-    return yaml.safe_dump(
-        {
-            "pattern": "checkerboard",
-            "inner_corners": [int(v) for v in target.inner_corners],
-            "square_size_m": float(target.square_size_m),
-            "board_size_m": [float(v) for v in target.board_size_m],
-            "reflector_offset_m": float(target.reflector_offset_m),
-        },
-        sort_keys=False,
-    )
+    data = {
+        "pattern": target.pattern,
+        "inner_corners": [int(v) for v in target.inner_corners],
+        "square_size_m": float(target.square_size_m),
+        "board_size_m": [float(v) for v in target.board_size_m],
+        "reflector_offset_m": float(target.reflector_offset_m),
+    }
+    if target.is_charuco:
+        data |= {"marker_size_m": float(target.marker_size_m), "dictionary": target.dictionary}
+    return yaml.safe_dump(data, sort_keys=False)
 
 
 def write_target(path: str | Path, target: TargetSpec) -> None:

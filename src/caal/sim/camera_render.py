@@ -18,6 +18,8 @@ from caal.sim.target_poses import TargetPlacement
 
 SUPERSAMPLE = 4
 PAPER_WHITE, PRINT_BLACK = 0.82, 0.05
+#: resolution of a ChArUco board's texture, px per m (a marker bit of a few mm gets several pixels)
+_CHARUCO_TEXTURE_PX_PER_M = 4000.0
 
 
 def _value_noise(shape: tuple[int, int], cells: tuple[int, int], rng: np.random.Generator) -> np.ndarray:
@@ -164,11 +166,18 @@ class SceneRenderer:
         inside = (s > 0) & (np.abs(bx) <= half_w) & (np.abs(by) <= half_h)
         cols, rows = target.inner_corners
         sq = target.square_size_m
-        ix = np.floor((bx + (cols + 1) * sq / 2) / sq)
-        iy = np.floor((by + (rows + 1) * sq / 2) / sq)
-        in_pattern = (ix >= 0) & (ix <= cols) & (iy >= 0) & (iy <= rows)
-        black = in_pattern & ((ix + iy) % 2 == 0)
-        albedo = np.where(black, PRINT_BLACK, PAPER_WHITE) * inside
+        if target.is_charuco:
+            # the printed ChArUco pattern as a texture (OpenCV draws it), sampled at each sub-pixel's board point
+            texture, per_m = self._charuco_texture(target)
+            u = ((bx + (cols + 1) * sq / 2) * per_m - 0.5).astype(np.float32)
+            v = ((by + (rows + 1) * sq / 2) * per_m - 0.5).astype(np.float32)
+            albedo = cv2.remap(texture, u, v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT, borderValue=PAPER_WHITE) * inside
+        else:
+            ix = np.floor((bx + (cols + 1) * sq / 2) / sq)
+            iy = np.floor((by + (rows + 1) * sq / 2) / sq)
+            in_pattern = (ix >= 0) & (ix <= cols) & (iy >= 0) & (iy <= rows)
+            black = in_pattern & ((ix + iy) % 2 == 0)
+            albedo = np.where(black, PRINT_BLACK, PAPER_WHITE) * inside
         view_cos = abs(normal @ (center / np.linalg.norm(center)))
         shade = light * (0.75 + 0.25 * view_cos)
         h, w = v1 - v0, u1 - u0
@@ -177,6 +186,17 @@ class SceneRenderer:
         roi = image[v0 - origin[1] : v1 - origin[1], u0 - origin[0] : u1 - origin[0]]
         tint = np.array([1.0, 1.0, 0.97], np.float32)  # slightly warm white
         roi[:] = roi * (1 - coverage[..., None]) + board[..., None] * tint
+
+    def _charuco_texture(self, target: TargetSpec) -> tuple[np.ndarray, float]:
+        """(H, W) float32 albedo of the ChArUco pattern area and its pixels per metre (made once)."""
+        cached = getattr(self, "_charuco", None)
+        if cached is None or cached[0] is not target:
+            cols, rows = target.inner_corners
+            per_m = _CHARUCO_TEXTURE_PX_PER_M
+            size = (int(round((cols + 1) * target.square_size_m * per_m)), int(round((rows + 1) * target.square_size_m * per_m)))
+            printed = target.charuco_board().generateImage(size, marginSize=0, borderBits=1).astype(np.float32) / 255.0
+            self._charuco = (target, PRINT_BLACK + (PAPER_WHITE - PRINT_BLACK) * printed, per_m)
+        return self._charuco[1], self._charuco[2]
 
     # --- video: frames that share the background, rendered in ~1/6 of the time of render() ------------
     def prepare_video(self, rng: np.random.Generator, blur_sigma: float = 0.75, gain: float = 0.5, margin: int = 64) -> None:
