@@ -76,3 +76,7 @@ def test_caal_target_writes_a_charuco_board_and_its_yaml(tmp_path, capsys):
     assert (cols + 1) * target.square_size_m <= 0.594 - 0.01 and 0 < target.marker_size_m < target.square_size_m
     assert main(["target", "--out", str(tmp_path / "x.pdf"), "--pattern", "charuco", "--marker-size-m", "0.05"]) == 2  # larger than a 30 mm square
     assert "--marker-size-m must be positive and smaller" in capsys.readouterr().err
+    assert main(["target", "--out", str(tmp_path / "y.pdf"), "--pattern", "charuco", "--dictionary", "DICT_FOO"]) == 2
+    assert main(["target", "--out", str(tmp_path / "z.pdf"), "--paper", "A2", "--pattern", "charuco", "--inner-corners", "11", "8"]) == 2
+    err = capsys.readouterr().err
+    assert "not an OpenCV ArUco dictionary" in err and "needs 54 markers; DICT_4X4_50 has 50" in err and "Traceback" not in err

@@ -6,10 +6,10 @@ velocity, strong returns (mostly cars and signs) stand in for them. A rotation e
 masks. ``check_extrinsic`` finds the small rotation ``omega`` (about the camera axes, applied as
 ``R' = exp(omega) R``, DESIGN.md's convention) that brings them back in:
 
-    r_i(omega) = min(D_f(project(R' p_i + t)), cap)
+    r_i(omega) = clip(S_f(project(R' p_i + t)) + margin, 0, cap)
 
-where ``D_f`` is the distance (px) to the nearest mask pixel of frame f (0 inside a mask), with a robust
-loss; a coarse grid over pitch and yaw starts it. Frames are independent observations, so the
+where ``S_f`` is the signed distance (px) to the edge of frame f's masks (negative inside), ``margin``
+``inside_margin_px``, with a robust (soft-L1) loss; a coarse grid over pitch and yaw starts a simplex search. Frames are independent observations, so the
 covariance is the sandwich (frame-clustered) estimate ``H^-1 (sum_f g_f g_f^T) H^-1``. A drift is flagged
 when the one-sided 95 % lower bound of the correction's size exceeds ``min_drift_deg``.
 Translation is not estimated: at the ranges of traffic, centimetres move a point by a pixel or less.
@@ -251,7 +251,8 @@ def check_extrinsic(frames: list[CheckFrame], T_cam_radar: np.ndarray, camera: C
 def check_source(source, masks_dir, config: CheckConfig | None = None, progress: bool = True):
     """Read a labeling source's frames (its calibration is the one judged) and their masks, and check.
 
-    Returns (:class:`CheckResult`, frames skipped with why).
+    Returns (:class:`CheckResult`, the :class:`~caal.model.RigCalibration` checked, ``{frame_id: why}`` of
+    the frames skipped).
     """
     from tqdm import tqdm
 

@@ -1,4 +1,4 @@
-"""Command line: ``caal demo | calibrate | simulate | label | evaluate | ablate | segment | target``.
+"""Command line: ``caal demo | calibrate | check | simulate | label | evaluate | ablate | segment | view | target``.
 
 Thin by design: parse arguments, open the source, call the pipeline, print, and map :class:`CaalError`
 to one line on stderr and exit code 2. The choices of ``--format``, ``--method`` and ``--radar-preset``
@@ -196,7 +196,7 @@ def _calibrate_rig(args, config, radars: list[str], inputs) -> int:
         raise CaalError(f"the radars {radars} would share an output folder; name them apart")
     with output_folder(args.out, inputs):
         first = _open_source(args, target=read_target(args.target) if args.target else None)
-        rig = calibrate_radars(args.source, radars, first.options, config, progress=not args.quiet)
+        rig = calibrate_radars(args.source, radars, first.options, config, progress=not args.quiet, fmt=first.name)
         written = []
         for folder, result in zip(folders, rig.results):
             written += write_calibration_outputs(result, Path(args.out) / folder)
@@ -263,6 +263,8 @@ def cmd_simulate(args) -> int:
         print(f"wrote {args.out} ({args.frames} frames, seed {args.seed}) in {time.perf_counter() - start:.1f} s: "
               f"View-of-Delft layout + masks/ + per-point truth/")
         return 0
+    if getattr(args, "time_offset_ms", 0.0) and not args.bag:
+        raise CaalError("--time-offset-ms needs --bag: a session folder (poses.csv) has no moving target to estimate it from")
     if args.bag:
         from caal.sim.bags import RecordingSpec, simulate_calibration_bag
 
@@ -462,7 +464,7 @@ def cmd_view(args) -> int:
 
 def cmd_target(args) -> int:
     from caal.io.outputs import check_output_file
-    from caal.io.target import PAPER_SIZES_M, TargetSpec, read_target, write_target
+    from caal.io.target import PAPER_SIZES_M, TargetSpec, check_charuco, read_target, write_target
     from caal.viz import write_target_pdf
 
     check_output_file(args.out, [args.target], suffix=".pdf")
@@ -485,6 +487,7 @@ def cmd_target(args) -> int:
             marker = args.marker_size_m if args.marker_size_m is not None else round(0.75 * square, 4)
             if not 0 < marker < square:
                 raise CaalError(f"--marker-size-m must be positive and smaller than the square ({square} m), got {marker}")
+            check_charuco((cols, rows), square, marker, args.dictionary)
             extra = {"pattern": "charuco", "marker_size_m": marker, "dictionary": args.dictionary}
         target = TargetSpec((cols, rows), float(square), page, 0.0, **extra)
     write_target_pdf(args.out, target)
@@ -694,6 +697,8 @@ def cmd_check(args) -> int:
 
     if args.frames < 10:
         raise CaalError(f"--frames must be at least 10, got {args.frames}")
+    if not args.min_drift_deg >= 0:
+        raise CaalError(f"--min-drift-deg must be zero or positive, got {args.min_drift_deg}")
     config = CheckConfig(max_frames=args.frames, min_drift_deg=args.min_drift_deg)
     inputs = [args.source, args.masks, args.calibration, args.camera, *args.msg]
     with output_folder(args.out, inputs) if args.out else contextlib.nullcontext():

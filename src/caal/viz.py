@@ -12,7 +12,7 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from caal.geometry import project_points, spherical_to_cartesian, transform_points  # noqa: E402
+from caal.geometry import project_points  # noqa: E402
 from caal.io.atomic import write_bytes_atomic  # noqa: E402
 from caal.io.target import TargetSpec  # noqa: E402
 
@@ -67,7 +67,7 @@ def _pose_cell(obs, result, loo: dict) -> np.ndarray:
             cv2.circle(cell, (int(u), int(v)), 2, (60, 220, 60), -1, cv2.LINE_AA)
         (u, v), = at(obs.chessboard.center_px)
         cv2.drawMarker(cell, (int(u), int(v)), (60, 220, 60), cv2.MARKER_CROSS, 16, 2, cv2.LINE_AA)
-        if obs.radar_point_m is not None:
+        if obs.radar_point_m is not None and np.all(np.isfinite(obs.radar_point_m)):
             camera = result.session.camera
             projected = project_points(obs.radar_point_m, camera.camera_matrix, camera.dist_coeffs, result.T_cam_radar)[0]
             (u, v), = at(projected)
@@ -269,8 +269,8 @@ def target_pdf_bytes(target: TargetSpec) -> bytes:
             for i in range(cols + 1):
                 if (i + j) % 2 == 0:
                     ax.add_patch(Rectangle((x0 + i * sq, y0 + j * sq), sq, sq, color="black", lw=0))
-    scale = page_w_m / 0.297  # text and marks grow with the page
-    bar_y = page_h_m - 0.006 * scale
+    scale = page_w_m / 0.297  # the reflector marks grow with the page; the scale bar stays in the bottom 9 mm
+    bar_y = page_h_m - 0.006
     ax.add_patch(Rectangle((0.01, bar_y - 0.002), 0.10, 0.002, color="black", lw=0))
     for k in range(11):
         ax.plot([0.01 + k * 0.01] * 2, [bar_y - 0.002, bar_y - (0.0045 if k % 5 == 0 else 0.0035)], color="black", lw=0.6)

@@ -138,6 +138,8 @@ def board_pose(corners_px: np.ndarray, grid_board_m: np.ndarray, camera_matrix, 
     if not ok:
         raise CaalError("planar PnP failed on the chessboard corners")
     rvec, tvec = cv2.solvePnPRefineLM(grid_board_m, corners_px, camera_matrix, dist_coeffs, rvec, tvec)
+    if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
+        raise CaalError("planar PnP gave no finite board pose (the corners lie on a line?)")
     return make_transform(rvec.ravel(), tvec.ravel())
 
 

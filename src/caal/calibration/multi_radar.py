@@ -26,6 +26,7 @@ from caal.calibration.ml import _JACOBIAN_STEP, _Problem, _rodrigues, corner_jac
 from caal.calibration.observations import CalibrationSession, with_other_radar
 from caal.calibration.pipeline import TIMING_STAGES, calibrate, pose_scan_range
 from caal.calibration.quality import assess
+from caal.calibration.windows import spread
 from caal.calibration.result import CalibrationResult
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
@@ -57,9 +58,10 @@ class RigResult:
     separate: list[np.ndarray]
 
 
-def radar_sources(path, names: list[str], options):
-    """One source per radar: the same images, each with its own radar folder (``radar_dir``) or bag topic."""
-    first = open_source(path, None, options)
+def radar_sources(path, names: list[str], options, fmt: str | None = None):
+    """One source per radar: the same images, each with its own radar folder (``radar_dir``) or bag topic.
+    ``fmt`` names the source format (``--format``), else it is detected."""
+    first = open_source(path, fmt, options)
     kind = "radar_topic" if first.name == "bag" else "radar_dir"
     return [open_source(path, first.name, replace(options, **{kind: name})) for name in names]
 
@@ -77,7 +79,7 @@ def _other_radar_result(source, reference: CalibrationResult, config: Calibratio
     scans = {scan.stamp_ns: scan for scan in source.scans(sorted(wanted))}
     observations = []
     for obs, (low, high) in zip(reference.observations, ranges):
-        mine = [scans[s] for s in sorted(scans) if low <= s <= high]
+        mine = [scans[s] for s in spread([s for s in sorted(scans) if low <= s <= high], config.windows.scans_per_window)]
         observations.append(with_other_radar(obs, mine, session, config, timings))
     own_session = CalibrationSession(source.path, session.camera, session.target, [o.pose for o in observations])
     result = CALIBRATION_METHODS.get("ml")().solve(own_session, config, observations, timings, rng)
@@ -164,8 +166,10 @@ def _relative_covariance(T_cam_a, T_cam_b, covariance_ab: np.ndarray) -> np.ndar
     return J @ covariance_ab @ J.T
 
 
-def calibrate_radars(path, names: list[str], options, config: CalibrationConfig | None = None, progress: bool = True, rng=None) -> RigResult:
-    """Calibrate every radar ``names`` (folders of a session, or topics of a bag) of the rig at ``path``.
+def calibrate_radars(path, names: list[str], options, config: CalibrationConfig | None = None, progress: bool = True, rng=None,
+                     fmt: str | None = None) -> RigResult:
+    """Calibrate every radar ``names`` (folders of a session, or topics of a bag) of the rig at ``path``
+    (a source of format ``fmt``, detected when None).
 
     Raises
     ------
@@ -177,7 +181,7 @@ def calibrate_radars(path, names: list[str], options, config: CalibrationConfig 
         raise CaalError(f"a rig calibration needs two or more different radars, got {names}", path)
     if config.method != "ml":
         raise CaalError(f"several radars are calibrated jointly with method ml only (got {config.method})", path)
-    sources = radar_sources(path, names, options)
+    sources = radar_sources(path, names, options, fmt)
     reference = calibrate(sources[0], config, progress, rng)
     results = [reference] + [_other_radar_result(source, reference, config, rng) for source in sources[1:]]
     separate = [r.T_cam_radar.copy() for r in results]

@@ -185,10 +185,11 @@ def extract_all_frames(
     :class:`~caal.calibration.camera_features.BoardSearch`); None starts afresh.
     """
     obs = PoseObservation(pose)
-    if pose.problem:
+    if pose.problem and not pose.images:
         obs.reason = pose.problem
         return obs
     search = _board_search(search, session, config)
+    # the board is searched for even when this radar has no scan: another radar of the rig may
     for image in pose.images:
         gray = decode_gray(image, session.camera, timings)
         start = time.perf_counter()
@@ -202,12 +203,16 @@ def extract_all_frames(
             obs.board_reasons.append(exc.reason)
         timings["corners"] += time.perf_counter() - start
     obs.boards_searched, obs.boards_found = len(pose.images), len(obs.board_detections)
+    if pose.problem:
+        obs.reason = pose.problem
+        return obs
     return add_radar(obs, session, config, timings)
 
 
 def with_other_radar(obs: PoseObservation, scans: list[RadarScan], session: CalibrationSession, config: CalibrationConfig, timings: dict) -> PoseObservation:
     """The pose's board as ``obs`` found it, with the radar side from ``scans`` (another radar of the rig)."""
-    pose = replace(obs.pose, scans=scans, problem=obs.pose.problem)
+    # the reference radar's own problems (no scan) are not this radar's; only the camera's are shared
+    pose = replace(obs.pose, scans=scans, problem=obs.pose.problem if not obs.pose.images else None)
     if pose.problem is None and not scans:
         pose.problem = "no radar scan of this radar inside the pose window"
     other = PoseObservation(pose, image=obs.image, chessboard=obs.chessboard, boards_searched=obs.boards_searched, boards_found=obs.boards_found,
@@ -249,8 +254,9 @@ def add_radar(obs: PoseObservation, session: CalibrationSession, config: Calibra
         return obs
     camera = session.camera
     corners, ids, per_image = fuse_board(detections)
-    if ids is not None and len(ids) < 6:
-        obs.reason = f"the pose's images share only {len(ids)} ChArUco corners"
+    cols = session.target.inner_corners[0]
+    if ids is not None and (len(ids) < 6 or len(np.unique(ids % cols)) < 2 or len(np.unique(ids // cols)) < 2):
+        obs.reason = f"the pose's images share only {len(ids)} ChArUco corners (at least 6, over two rows and columns, are needed)"
         return obs
     if pose.found and len(detections) > 1:
         moved = corner_disagreement_px(per_image, corners)
@@ -265,7 +271,11 @@ def add_radar(obs: PoseObservation, session: CalibrationSession, config: Calibra
         obs.radar_problem = reasons[0] if reasons else "no reflector cluster"
     points = session.target.corner_grid_board_m()
     points = points if ids is None else points[ids]
-    T_cam_board = board_pose(corners, points, camera.camera_matrix, camera.dist_coeffs)
+    try:
+        T_cam_board = board_pose(corners, points, camera.camera_matrix, camera.dist_coeffs)
+    except CaalError as exc:  # a degenerate view skips the pose, it does not stop the calibration
+        obs.reason = exc.reason
+        return obs
     obs.fused = FusedPose(corners, len(detections), radar_spherical, frames, T_cam_board, detections_per_frame, None if ids is None else points)
     return obs
 

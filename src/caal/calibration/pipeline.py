@@ -200,8 +200,11 @@ def extract_features(method, session: CalibrationSession, config: CalibrationCon
                 bar.update()
             return observations, run_timings
 
-        with ThreadPoolExecutor(max_workers=max(1, min(usable_cores(), len(runs)))) as pool:
+        pool = ThreadPoolExecutor(max_workers=max(1, min(usable_cores(), len(runs))))
+        try:
             results = list(pool.map(extract_run, runs))
+        finally:  # an error (or Ctrl-C) does not wait for the runs that have not started
+            pool.shutdown(wait=True, cancel_futures=True)
     for _, run_timings in results:
         for stage, seconds in run_timings.items():
             timings[stage] += seconds

@@ -20,7 +20,8 @@ class CalibrationResult:
     T_cam_radar : (4, 4)
     observations : one :class:`~caal.calibration.observations.PoseObservation` per pose
     mre_px, rmse_px : Eqs. 13-14 over the used poses
-    timings_s : wall seconds per stage: read, windows, decode, corners, radar, solve
+    timings_s : seconds per stage: read, windows, decode, corners, radar, solve, time_offset (decode, corners
+        and radar summed over the pose threads)
     covariance : (6, 6) rotation about the camera axes [rad] then translation [m], when the method estimates it
     extra : method-specific outputs written to extrinsics.yaml (noise, observability, leave-one-out, ...)
     """

@@ -114,7 +114,8 @@ def camera_tracks(
 
 
 def _reflector_candidates(scan, predicted_radar_m: np.ndarray, gate_m: float, rcs_min_dbsm: float) -> np.ndarray | None:
-    """The strongest detection of ``scan`` within ``gate_m`` of the predicted apex (spherical (3,)), or None."""
+    """The strongest detection (its spherical (3,) range, azimuth, elevation) of ``scan`` within ``gate_m`` of
+    the predicted apex ``predicted_radar_m`` (3,) (Cartesian, radar frame), or None."""
     frame = scan.calibration_columns()
     if len(frame) == 0:
         return None
@@ -161,11 +162,11 @@ def estimate_time_offset(source, session, result, config) -> tuple[TimeOffset | 
                 centre = track.spline(np.clip(t_s, track.start_s, track.end_s))
                 speed = float(np.linalg.norm(track.spline(np.clip(t_s, track.start_s, track.end_s), 1)))
                 found = _reflector_candidates(scan, centre, settings.gate_m + speed * settings.max_offset_s, config.radar.rcs_min_dbsm)
-                if found is not None:
+                if found is not None:  # else a later track (the same move split by a gap) may see it
                     times.append(t_s)
                     measured.append(found)
                     track_of.append(k)
-                break
+                    break
     if len(times) < settings.min_scans:
         return None, f"only {len(times)} radar scans saw the reflector near the board's track (at least {settings.min_scans} needed)"
     times, measured, track_of = np.asarray(times), np.asarray(measured), np.asarray(track_of)

@@ -68,6 +68,21 @@ class TargetSpec:
 PAPER_SIZES_M = {"A4": (0.297, 0.210), "A3": (0.420, 0.297), "A2": (0.594, 0.420), "A1": (0.841, 0.594)}
 
 
+def check_charuco(inner_corners, square_size_m: float, marker_size_m: float, dictionary: str, where=None) -> None:
+    """CaalError (naming ``where``) unless the ChArUco board can be drawn and read: a known dictionary with
+    enough markers, markers smaller than the squares."""
+    import cv2
+
+    if not str(dictionary).startswith("DICT_") or not hasattr(cv2.aruco, str(dictionary)):
+        raise CaalError(f"dictionary {dictionary!r} is not an OpenCV ArUco dictionary (e.g. DICT_4X4_50)", where)
+    if not 0 < marker_size_m < square_size_m:
+        raise CaalError(f"marker_size_m must be positive and smaller than square_size_m ({square_size_m} m), got {marker_size_m}", where)
+    markers = ((inner_corners[0] + 1) * (inner_corners[1] + 1)) // 2
+    available = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary)).bytesList.shape[0]
+    if markers > available:
+        raise CaalError(f"the board needs {markers} markers; {dictionary} has {available} (choose a larger dictionary, e.g. DICT_4X4_250)", where)
+
+
 def read_target(path: str | Path) -> TargetSpec:
     data = read_yaml_mapping(path)
     pattern = data.get("pattern", "checkerboard")
@@ -75,11 +90,7 @@ def read_target(path: str | Path) -> TargetSpec:
         raise CaalError(f"pattern {pattern!r} is not supported (checkerboard or charuco)", path)
     extra = {}
     if pattern == "charuco":
-        import cv2
-
         dictionary = str(data.get("dictionary", "DICT_4X4_50"))
-        if not dictionary.startswith("DICT_") or not hasattr(cv2.aruco, dictionary):
-            raise CaalError(f"dictionary {dictionary!r} is not an OpenCV ArUco dictionary (e.g. DICT_4X4_50)", path)
         try:
             marker = float(require(data, "marker_size_m", path))
         except (TypeError, ValueError) as exc:
@@ -101,15 +112,8 @@ def read_target(path: str | Path) -> TargetSpec:
         raise CaalError("square_size_m and board_size_m must be finite and positive", path)
     if (corners[0] + 1) * square > board[0] + 1e-9 or (corners[1] + 1) * square > board[1] + 1e-9:
         raise CaalError("the checkerboard does not fit on the board (inner_corners+1) * square_size_m > board_size_m", path)
-    if extra and not (0 < extra["marker_size_m"] < square):
-        raise CaalError(f"marker_size_m must be positive and smaller than square_size_m, got {extra['marker_size_m']}", path)
     if extra:
-        import cv2
-
-        markers = ((corners[0] + 1) * (corners[1] + 1)) // 2
-        size = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, extra["dictionary"])).bytesList.shape[0]
-        if markers > size:
-            raise CaalError(f"the board needs {markers} markers; {extra['dictionary']} has {size}", path)
+        check_charuco(corners, square, extra["marker_size_m"], extra["dictionary"], path)
     return TargetSpec(corners, square, board, offset, **extra)
 
 
