@@ -148,7 +148,7 @@ def _print_calibration(result, written, camera_frame: str = "camera_optical_fram
         print(f"observability: {result.extra['observability']['advice']}")
     if "time_offset_s" in result.extra:
         fit = result.extra["time_offset_fit"]
-        print(f"time offset: t_camera = t_radar + {1000 * result.extra['time_offset_s']:.1f} ms (1-sigma {1000 * result.extra['sigma_time_offset_s']:.1f} ms; "
+        print(f"time offset: t_camera = t_radar_stamp {1000 * result.extra['time_offset_s']:+.1f} ms (1-sigma {1000 * result.extra['sigma_time_offset_s']:.1f} ms; "
               f"from {fit['moving_scans']} radar scans of the moving target); caal label applies it when pairing")
     elif "time_offset_not_estimated" in result.extra:
         print(f"time offset not estimated: {result.extra['time_offset_not_estimated']}")
