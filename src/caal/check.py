@@ -2,17 +2,18 @@
 
 On a correct extrinsic, the radar points of objects fall inside the objects' instance masks. Points of
 moving objects (ego-motion-compensated Doppler) are objects by definition; without a compensated
-velocity, strong returns (mostly cars and signs) stand in for them. A rotation error of the extrinsic moves them all the same way out of the
-masks. ``check_extrinsic`` finds the small rotation ``omega`` (about the camera axes, applied as
-``R' = exp(omega) R``, DESIGN.md's convention) that brings them back in:
+velocity, strong returns (mostly cars and signs) stand in for them. A rotation error of the extrinsic
+moves them all the same way out of the masks. ``check_extrinsic`` finds the small rotation ``omega``
+(about the camera axes, applied as ``R' = exp(omega) R``, DESIGN.md's convention) that brings them back:
 
     r_i(omega) = clip(S_f(project(R' p_i + t)) + margin, 0, cap)
 
-where ``S_f`` is the signed distance (px) to the edge of frame f's masks (negative inside), ``margin``
-``inside_margin_px``, with a robust (soft-L1) loss; a coarse grid over pitch and yaw starts a simplex search. Frames are independent observations, so the
-covariance is the sandwich (frame-clustered) estimate ``H^-1 (sum_f g_f g_f^T) H^-1``. A drift is flagged
-when the one-sided 95 % lower bound of the correction's size exceeds ``min_drift_deg``.
-Translation is not estimated: at the ranges of traffic, centimetres move a point by a pixel or less.
+where ``S_f`` is the signed distance (px) to the edge of frame f's masks (negative inside) and ``margin``
+is ``inside_margin_px``, with a robust (soft-L1) loss; a coarse grid over pitch and yaw starts a simplex
+search. Frames are independent observations, so the covariance is the sandwich (frame-clustered)
+estimate ``H^-1 (sum_f g_f g_f^T) H^-1``. A drift is flagged when the one-sided 95 % lower bound of the
+correction's size exceeds ``min_drift_deg``. Translation is not estimated: at the ranges of traffic,
+centimetres move a point by a pixel or less.
 """
 
 from __future__ import annotations
