@@ -259,8 +259,10 @@ def check_source(source, masks_dir, config: CheckConfig | None = None, progress:
 
     from caal.errors import CaalError
     from caal.io.masks import read_frame_masks
+    from caal.labeling.batch import existing_folder
 
     config = config or CheckConfig()
+    masks_dir = existing_folder(masks_dir, "masks folder")
     frame_ids = list(source.frame_ids())
     if len(frame_ids) > config.max_frames:
         frame_ids = [frame_ids[k] for k in np.unique(np.linspace(0, len(frame_ids) - 1, config.max_frames).round().astype(int))]

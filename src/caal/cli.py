@@ -469,7 +469,9 @@ def cmd_target(args) -> int:
 
     check_output_file(args.out, [args.target], suffix=".pdf")
     if args.yaml:
-        check_output_file(args.yaml, [args.target, args.out], suffix=".yaml")
+        if Path(args.yaml).resolve() == Path(args.out).resolve():
+            raise CaalError("--yaml and --out name the same file", args.yaml)
+        check_output_file(args.yaml, [args.target], flag="--yaml", suffix=".yaml")
     if args.target:
         target = read_target(args.target)
     else:

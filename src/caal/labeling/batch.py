@@ -129,7 +129,8 @@ def _run(function, context: dict, chunks: list[list[str]], workers: int, executo
             yield function(context, chunk)[:-1]
 
 
-def _existing_folder(path: str | Path, what: str) -> Path:
+def existing_folder(path: str | Path, what: str) -> Path:
+    """``path`` as a Path; CaalError naming it when it is not a folder (``what`` says which)."""
     path = Path(path)
     if not path.is_dir():
         raise CaalError(f"{what} not found", path)
@@ -327,8 +328,8 @@ def ablate(
     base = base or labeling.config()
     presets = presets or list(labeling.presets)
     configs = {name: apply_overrides(base, labeling.presets[name], f"preset {name}") for name in presets}
-    masks_dir = _existing_folder(masks_dir, "masks folder")
-    truth_dir = None if truth_dir is None else _existing_folder(truth_dir, "truth folder")
+    masks_dir = existing_folder(masks_dir, "masks folder")
+    truth_dir = None if truth_dir is None else existing_folder(truth_dir, "truth folder")
     frame_ids = _frame_ids(source)
     totals = {name: LabelingScores() for name in presets}
     report = BatchReport(total=len(frame_ids))
@@ -384,9 +385,9 @@ def evaluate_labels(
     """
     from caal.labeling.association import project_to_image
 
-    pred_dir = _existing_folder(pred_dir, "labels folder")
-    truth_dir = None if truth_dir is None else _existing_folder(truth_dir, "truth folder")
-    masks_dir = None if masks_dir is None else _existing_folder(masks_dir, "masks folder")
+    pred_dir = existing_folder(pred_dir, "labels folder")
+    truth_dir = None if truth_dir is None else existing_folder(truth_dir, "truth folder")
+    masks_dir = None if masks_dir is None else existing_folder(masks_dir, "masks folder")
     scores = LabelingScores()
     report = BatchReport()
     confidences, outcomes, without_confidence = [], [], 0
