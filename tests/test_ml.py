@@ -20,12 +20,12 @@ CAMERA = CameraModel(np.array([[905.0, 0, 958], [0, 905.0, 541], [0, 0, 1]]), np
 T_TRUE = make_transform(rvec_to_matrix(np.radians([1.0, -2.0, 0.5])) @ R_CAM_RADAR_NOMINAL, [0.1, 0.15, -0.05])
 
 
-def synthetic_poses(target: TargetSpec, apex_offset_m: float, rng, count=16, frames=3):
-    """Noise-free fused poses: boards tilted up to 30 deg, the apex ``apex_offset_m`` behind the print."""
+def synthetic_poses(target: TargetSpec, apex_offset_m: float, rng, count=16, frames=3, depth_m=(3.2, 5.5)):
+    """Noise-free fused poses: boards tilted up to 30 deg ``depth_m`` away, the apex ``apex_offset_m`` behind the print."""
     grid = target.corner_grid_board_m()
     poses = []
     for _ in range(count):
-        centre = np.array([rng.uniform(-1.2, 1.2), rng.uniform(-0.5, 0.4), rng.uniform(3.2, 5.5)])
+        centre = np.array([rng.uniform(-1.2, 1.2), rng.uniform(-0.5, 0.4), rng.uniform(*depth_m)])
         R = rvec_to_matrix(np.radians(rng.uniform(-30, 30, 3)))
         T_cam_board = make_transform(R, centre)
         corners = project_points(grid, CAMERA.camera_matrix, CAMERA.dist_coeffs, T_cam_board)

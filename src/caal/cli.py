@@ -146,6 +146,7 @@ def _print_calibration(result, written, camera_frame: str = "camera_optical_fram
         print(f"1-sigma: rotation {np.array2string(np.degrees(sigma[:3]), precision=3)} deg about camera x/y/z, "
               f"translation {np.array2string(100 * sigma[3:], precision=2)} cm")
         print(f"observability: {result.extra['observability']['advice']}")
+    _print_intrinsics(result.extra.get("intrinsics"))
     if "time_offset_s" in result.extra:
         fit = result.extra["time_offset_fit"]
         print(f"time offset: t_camera = t_radar_stamp {1000 * result.extra['time_offset_s']:+.1f} ms (1-sigma {1000 * result.extra['sigma_time_offset_s']:.1f} ms; "
@@ -155,6 +156,23 @@ def _print_calibration(result, written, camera_frame: str = "camera_optical_fram
     print(f"ROS: {ros_static_transform_command(result.T_cam_radar, camera_frame, radar_frame)}")
     for path in written:
         print(f"wrote {path}")
+
+
+def _print_intrinsics(report: dict | None) -> None:
+    """One line on the camera model: refined (by how much) or held; a warning when the board views disagree."""
+    if not report:
+        return
+    if report["refined"]:
+        given, estimated, sigma = report["given"], report["estimated"], report["sigma"]
+        parts = [f"{n} {100 * (estimated[n] / given[n] - 1):+.2f} % (+-{100 * sigma[n] / given[n]:.2f})" for n in ("fx", "fy") if n in given]
+        parts += [f"{n} {estimated[n] - given[n]:+.1f} px (+-{sigma[n]:.1f})" for n in ("cx", "cy") if n in given]
+        parts += [f"{n} {estimated[n] - given[n]:+.4f} (+-{sigma[n]:.4f})" for n in given if n.startswith("k")]
+        print(f"intrinsics refined ({report['why']}): {', '.join(parts)}")
+    else:
+        print(f"intrinsics held as camera.yaml gives them ({report['why']}); their uncertainty is in the 1-sigma")
+    message = report.get("check", {}).get("message")
+    if message:
+        print(f"caal: warning: {message}", file=sys.stderr)
 
 
 def cmd_calibrate(args) -> int:
@@ -460,6 +478,55 @@ def cmd_view(args) -> int:
     if args.out is not None:
         print(f"open it with: rerun {where}")
     return 2 if failed or source.skipped else 0
+
+
+def cmd_intrinsics(args) -> int:
+    from tqdm import tqdm
+
+    from caal.intrinsics import calibrate_camera, coverage_png, coverage_text, detect_views, image_files, spread_evenly
+    from caal.io.atomic import write_files_atomic
+    from caal.io.camera_info import camera_info_text
+    from caal.io.outputs import check_output_file
+    from caal.io.target import TargetSpec, read_target
+    from caal.model import CameraImage
+
+    source = Path(args.source)
+    out = check_output_file(args.out, [args.source, args.target], suffix=".yaml")
+    report = out.with_name(out.stem + "_coverage.png")
+    target = read_target(args.target) if args.target else TargetSpec()
+    if args.max_images < MIN_INTRINSICS_VIEWS:
+        raise CaalError(f"--max-images must be at least {MIN_INTRINSICS_VIEWS}, got {args.max_images}")
+    if not source.exists():
+        raise CaalError("not found", source)
+    if source.is_dir() and not (source / "metadata.yaml").exists():
+        images = [CameraImage(p.stem, None, path=p) for p in spread_evenly(image_files(source), args.max_images)]
+        if not images:
+            raise CaalError("no .png or .jpg images here (nor in an images/ sub-folder)", source)
+    else:
+        from caal.sources.base import SourceOptions
+        from caal.sources.rosbag import BagSource
+
+        bag = BagSource(source, SourceOptions(image_topic=args.image_topic, msg_paths=list(args.msg)))
+        images = list(bag.images(spread_evenly(list(bag.image_stamps()), args.max_images)))
+        if not images:
+            raise CaalError("no readable image on the image topic", source)
+    with tqdm(total=len(images), desc="board search", unit="image", disable=True if args.quiet else None, leave=False) as bar:
+        views, missing, size = detect_views(images, target, bar.update)
+    result = calibrate_camera(views, size, args.model, args.camera_name)
+    write_files_atomic(out.parent, {out.name: camera_info_text(result.camera), report.name: coverage_png(result)})
+    camera, sigma = result.camera, result.camera.intrinsics_sigma
+    print(f"board found in {len(views)} of {len(images)} images" + (f" (not in: {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''})" if missing else ""))
+    for where, rms in result.dropped:
+        print(f"  dropped {where}: RMS {rms:.2f} px, far above the other views'")
+    print(f"{camera.distortion_model}: RMS {result.rms_px:.3f} px over {len(result.views)} views (per view {result.view_rms_px.min():.3f}-{result.view_rms_px.max():.3f} px)")
+    for name, value in zip(camera.parameter_names, camera.parameters):
+        print(f"  {name:>3} = {value:12.6g}  +- {sigma[name]:.3g}")
+    print("coverage of the image by detected corners (# seen, . not):")
+    for line in coverage_text(result.coverage):
+        print(line)
+    print(f"wrote {out}")
+    print(f"wrote {report}")
+    return EXIT_OK
 
 
 def cmd_target(args) -> int:
@@ -931,6 +998,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=count_arg, metavar="N", help="this many frames spread over the source (default: all for --out, 24 for --html)")
     p.set_defaults(func=cmd_view)
 
+    p = sub.add_parser("intrinsics", help="calibrate the camera (camera.yaml with per-parameter sigma) from board images or a bag")
+    p.add_argument("source", metavar="IMAGES|BAG", help="a folder of images (or its images/ sub-folder), or a bag")
+    p.add_argument("--target", help="target.yaml of the board (default: caal's 7x4 inner corners, 30 mm squares)")
+    p.add_argument("--out", required=True, help="camera.yaml to write (ROS camera_info with intrinsics_sigma); its _coverage.png beside it")
+    p.add_argument("--model", choices=["plumb_bob", "rational_polynomial", "equidistant"], default="plumb_bob",
+                   help="lens model: plumb_bob (k1 k2 p1 p2 k3, default), rational_polynomial (wide angle, k1-k6), equidistant (fisheye)")
+    p.add_argument("--image-topic", help="bag: the image topic (default: the only one)")
+    p.add_argument("--msg", action="append", default=[], help="bag: .msg file or folder with message definitions the bag lacks")
+    p.add_argument("--max-images", type=int, default=60, help="search at most this many images, spread evenly (default 60)")
+    p.add_argument("--camera-name", default="camera", help="camera_name in camera.yaml")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=cmd_intrinsics)
+
     p = sub.add_parser("target", help="write the printable calibration board (PDF, exact scale) and its target.yaml")
     p.add_argument("--out", required=True, help="PDF path")
     p.add_argument("--yaml", metavar="TARGET.yaml", help="also write the board's description here (for --target / the session)")
@@ -946,6 +1026,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_target)
     return parser
 
+
+#: fewest images ``caal intrinsics --max-images`` may ask for (a fit needs four views)
+MIN_INTRINSICS_VIEWS = 4
 
 #: exit codes (README): 0 done, 2 bad input or failed frames, 3 implausible result, 130 interrupted, 141 output pipe closed
 EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_POOR, EXIT_INTERRUPTED, EXIT_PIPE = 0, 1, 2, 3, 130, 141

@@ -173,6 +173,39 @@ class RobustConfig:
     leave_one_out: bool = True
 
 
+#: what ``intrinsics.refine`` may be
+REFINE_CHOICES = ("auto", "on", "off")
+
+
+@dataclass
+class IntrinsicsConfig:
+    """How the ML method treats camera.yaml: a prior to refine, to carry into the covariance and to check.
+
+    The prior's 1-sigma comes from camera.yaml's ``intrinsics_sigma`` when it states one, else from the
+    defaults here (a bench calibration that has since drifted: 0.5 % focal length, 0.05 % aspect ratio,
+    2 px principal point, 0.01 on k1 and k2). The refined parameters are the focal lengths, the principal point and
+    the leading radial terms k1, k2; the other coefficients stay as camera.yaml gives them.
+    """
+
+    #: "auto" refines when the board views fix the focal length well (see ``auto_sigma_ratio``), "on", "off"
+    refine: str = "auto"
+    #: "auto" refines when the board views alone give the focal length a 1-sigma at most this fraction
+    #: of the prior's, from at least ``min_poses`` poses
+    auto_sigma_ratio: float = 0.5
+    min_poses: int = 10
+    #: prior 1-sigma of the focal length as a fraction of its value, when camera.yaml states none
+    focal_sigma_fraction: float = 0.005
+    #: prior 1-sigma of fy / fx (the pixels' aspect ratio, fixed by the sensor), as a fraction
+    aspect_sigma_fraction: float = 0.0005
+    principal_point_sigma_px: float = 2.0
+    distortion_sigma: float = 0.01
+    #: 1-sigma of the printed board's scale while the intrinsics are refined (a free scale would trade
+    #: against the focal length); printers and the detector's grid bias stay within a few tenths of a percent
+    board_scale_sigma: float = 0.003
+    #: the board views disagree with camera.yaml when their chi-square exceeds this quantile
+    check_probability: float = 0.99
+
+
 @dataclass
 class CalibrationConfig:
     """Everything ``caal calibrate`` needs besides the session itself."""
@@ -188,6 +221,7 @@ class CalibrationConfig:
     noise: NoiseConfig = field(default_factory=NoiseConfig)
     robust: RobustConfig = field(default_factory=RobustConfig)
     time_offset: TimeOffsetConfig = field(default_factory=TimeOffsetConfig)
+    intrinsics: IntrinsicsConfig = field(default_factory=IntrinsicsConfig)
 
 
 def _coerce(value, like, key: str, source: str):
@@ -301,6 +335,14 @@ RULES: dict[str, tuple[str, float]] = {
     "noise.elevation_sigma_deg": ("gt", 0.0),
     "noise.corner_sigma_px": ("ge", 0.0),  # 0: estimated from the board-pose fits
     "noise.min_frames_for_estimate": ("ge", 1),
+    "intrinsics.auto_sigma_ratio": ("gt", 0.0),
+    "intrinsics.min_poses": ("ge", 3),
+    "intrinsics.focal_sigma_fraction": ("gt", 0.0),
+    "intrinsics.aspect_sigma_fraction": ("gt", 0.0),
+    "intrinsics.principal_point_sigma_px": ("gt", 0.0),
+    "intrinsics.distortion_sigma": ("gt", 0.0),
+    "intrinsics.board_scale_sigma": ("gt", 0.0),
+    "intrinsics.check_probability": ("scale", 0.0),
     "robust.ransac_iterations": ("ge", 1),
     "robust.inlier_sigmas": ("gt", 0.0),
     "robust.huber_sigmas": ("gt", 0.0),
@@ -380,6 +422,8 @@ def load_calibration_config(path: str | Path | None = None, set_options: list[st
     from caal.calibration.methods import CALIBRATION_METHODS
 
     CALIBRATION_METHODS.get(config.method)  # CaalError naming the known methods
+    if config.intrinsics.refine not in REFINE_CHOICES:
+        raise CaalError(f"setting intrinsics.refine must be one of {', '.join(REFINE_CHOICES)}, got {config.intrinsics.refine!r}", "--set")
     return config
 
 

@@ -31,6 +31,9 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png")
 
 #: distortion models and the coefficient counts each accepts (ROS camera_info names)
 DISTORTION_MODELS = {"plumb_bob": (4, 5), "rational_polynomial": (8,), "equidistant": (4,)}
+#: the coefficients' names, in order, per distortion model (OpenCV's order)
+DISTORTION_NAMES = {"plumb_bob": ("k1", "k2", "p1", "p2", "k3"), "rational_polynomial": ("k1", "k2", "p1", "p2", "k3", "k4", "k5", "k6"),
+                    "equidistant": ("k1", "k2", "k3", "k4")}
 
 
 def _column(values, count: int, name: str, source) -> np.ndarray | None:
@@ -290,6 +293,8 @@ class CameraModel:
     width_px, height_px : image size; 0 when unknown (a data-set frame without its image)
     name : camera_name
     distortion_model : "plumb_bob", "rational_polynomial" or "equidistant"
+    intrinsics_sigma : 1-sigma of some of :attr:`parameter_names` (fx_px ... k1 ...), when the calibration
+        that produced the model states them (camera.yaml ``intrinsics_sigma``); None when unknown
     """
 
     camera_matrix: np.ndarray
@@ -298,6 +303,7 @@ class CameraModel:
     height_px: int
     name: str = "camera"
     distortion_model: str = "plumb_bob"
+    intrinsics_sigma: dict | None = None
 
     def __post_init__(self):
         self.camera_matrix = np.asarray(self.camera_matrix, dtype=np.float64).reshape(3, 3)
@@ -315,6 +321,24 @@ class CameraModel:
     @property
     def is_fisheye(self) -> bool:
         return self.distortion_model == "equidistant"
+
+    @property
+    def parameter_names(self) -> tuple[str, ...]:
+        """fx, fy, cx, cy, then the distortion coefficients' names (k1 k2 p1 p2 k3 for plumb_bob)."""
+        return ("fx", "fy", "cx", "cy") + DISTORTION_NAMES[self.distortion_model][: len(self.dist_coeffs)]
+
+    @property
+    def parameters(self) -> np.ndarray:
+        """(4 + D,) fx, fy, cx, cy (px) and the distortion coefficients, in :attr:`parameter_names` order."""
+        K = self.camera_matrix
+        return np.concatenate([[K[0, 0], K[1, 1], K[0, 2], K[1, 2]], self.dist_coeffs])
+
+    def with_parameters(self, values: np.ndarray, intrinsics_sigma: dict | None = None) -> "CameraModel":
+        """A copy with :attr:`parameters` replaced by ``values`` (4 + D,) (the skew stays) and the given sigmas."""
+        values = np.asarray(values, dtype=float)
+        K = self.camera_matrix.copy()
+        K[0, 0], K[1, 1], K[0, 2], K[1, 2] = values[:4]
+        return CameraModel(K, values[4:], self.width_px, self.height_px, self.name, self.distortion_model, intrinsics_sigma)
 
     def project(self, points_cam_m: np.ndarray) -> np.ndarray:
         """Camera-frame points (N, 3) -> distorted pixels (N, 2) with this model (OpenCV's projection)."""

@@ -68,7 +68,7 @@ def _pose_cell(obs, result, loo: dict) -> np.ndarray:
         (u, v), = at(obs.chessboard.center_px)
         cv2.drawMarker(cell, (int(u), int(v)), (60, 220, 60), cv2.MARKER_CROSS, 16, 2, cv2.LINE_AA)
         if obs.radar_point_m is not None and np.all(np.isfinite(obs.radar_point_m)):
-            camera = result.session.camera
+            camera = result.camera
             projected = project_points(obs.radar_point_m, camera.camera_matrix, camera.dist_coeffs, result.T_cam_radar)[0]
             (u, v), = at(projected)
             if 0 <= u < width and 0 <= v < height:
@@ -91,7 +91,7 @@ def calibration_report_png(result) -> bytes:
     """
     observations = result.observations
     used = result.used
-    camera = result.session.camera
+    camera = result.camera
     loo = result.extra.get("leave_one_out_px", {})
     rows = max(1, int(np.ceil(len(observations) / _CELLS_PER_ROW)))
     mosaic = np.full((rows * _CELL_PX[1], _CELLS_PER_ROW * _CELL_PX[0], 3), 25, np.uint8)

@@ -115,7 +115,7 @@ class MLMethod(CalibrationMethod):
         fused = solution.poses
         for obs, pose in zip(candidates, fused):
             obs.fused = pose
-        camera = session.camera
+        camera = solution.camera
         offset = session.target.reflector_offset_m
         for k, obs in enumerate(candidates):
             apex = apex_in_camera(solution.T_cam_board[k], offset)
@@ -137,6 +137,7 @@ class MLMethod(CalibrationMethod):
         residuals = np.array([o.residual_px for o in used])
         apex_cam = np.array([apex_in_camera(solution.T_cam_board[k], offset) for k in np.flatnonzero(solution.inliers)])
         extra = {
+            **({"intrinsics": solution.extra["intrinsics"]} if "intrinsics" in solution.extra else {}),
             "chi2_per_dof": solution.chi2_per_dof,
             "board_scale": solution.extra["board_scale"],
             "noise": {
@@ -158,5 +159,5 @@ class MLMethod(CalibrationMethod):
         timings["solve"] = time.perf_counter() - start
         return CalibrationResult(
             session, config, solution.T_cam_radar, observations, mean_reprojection_error(residuals), rms_reprojection_error(residuals), timings,
-            solution.covariance, extra,
+            solution.covariance, extra, None if solution.camera is session.camera else solution.camera,
         )

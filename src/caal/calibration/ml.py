@@ -110,6 +110,7 @@ class MLSolution:
     noise_source: str
     poses: list[FusedPose]  # the input poses after dropping radar frames that disagree with the fit
     extra: dict = field(default_factory=dict)
+    camera: object = None  # the camera model of the estimate: camera.yaml's, or its refinement
 
 
 def fuse_corners(detections: list[np.ndarray]) -> np.ndarray:
@@ -243,28 +244,42 @@ def reassociate_frames(
 class _Problem:
     """Residuals of the joint problem.
 
-    Parameters x: [omega (3), t (3), log board scale (1), per pose rvec (3), tvec (3)]. ``omega`` is a
-    rotation about the camera axes applied to ``R0``; the board scale absorbs a printed board that is
-    not exactly ``square_size_m`` (printers scale by a few tenths of a percent) and the detector's own
-    grid-scale bias on small squares, which would otherwise bias the camera's depth; the radar's range
-    makes it observable.
+    Parameters x: [omega (3), t (3), log board scale (1), free intrinsics (n, only with ``prior``), per pose
+    rvec (3), tvec (3)]. ``omega`` is a rotation about the camera axes applied to ``R0``; the board scale
+    absorbs a printed board that is not exactly ``square_size_m`` (printers scale by a few tenths of a
+    percent) and the detector's own grid-scale bias on small squares, which would otherwise bias the
+    camera's depth; the radar's range makes it observable. With ``prior``
+    (:class:`~caal.calibration.intrinsics_refinement.IntrinsicsPrior`) the intrinsics it names are
+    parameters; ``prior_rows`` then appends their prior residuals ``W (value - given)`` (``W`` the prior's
+    square-root information), and
+    ``scale_sigma`` a prior row ``log scale / scale_sigma`` (a free scale trades against the focal length).
     """
 
-    NUM_GLOBAL = 7
-
-    def __init__(self, poses, grid, offset_m, camera, R0, sigma_spherical, sigma_corner):
+    def __init__(self, poses, grid, offset_m, camera, R0, sigma_spherical, sigma_corner, prior=None,
+                 scale_sigma: float | None = None, prior_rows: bool = True):
         self.poses, self.offset = poses, offset_m
         self.grids = [pose_grid(p, grid) for p in poses]
         self.camera, self.R0 = camera, R0
         self.sigma_radar = np.array([sigma_spherical / np.sqrt(max(len(p.radar_frames_spherical), 1)) for p in poses]).reshape(-1, 3)
         self.radar_spherical = np.array([p.radar_spherical for p in poses]).reshape(-1, 3)
         self.sigma_corner = sigma_corner
-        #: where each pose's rows start: its 2 N_k corner rows, then its 3 radar rows
+        self.prior, self.scale_sigma, self.prior_rows = prior, scale_sigma, prior_rows
+        self.num_intrinsics = 0 if prior is None else len(prior.index)
+        self.prior_weight = None if prior is None else prior.sqrt_information
+        self.num_global = 7 + self.num_intrinsics
+        #: where each pose's rows start: its 2 N_k corner rows, then its 3 radar rows; the prior rows follow
         self.row_starts = np.concatenate([[0], np.cumsum([2 * len(g) + 3 for g in self.grids])]).astype(int)
+        self.num_prior_rows = (self.num_intrinsics if prior_rows else 0) + (1 if scale_sigma else 0)
+
+    def camera_arrays(self, x) -> tuple[np.ndarray, np.ndarray]:
+        """(K, distortion) at ``x``: the given camera's, with the free intrinsics from ``x``."""
+        if self.prior is None:
+            return self.camera.camera_matrix, self.camera.dist_coeffs
+        return self.prior.arrays(x[7 : self.num_global])
 
     def unpack(self, x):
         R_cam_radar = _rodrigues(x[:3]) @ self.R0
-        return make_transform(R_cam_radar, x[3:6]), x[self.NUM_GLOBAL :].reshape(-1, 6)
+        return make_transform(R_cam_radar, x[3:6]), x[self.num_global :].reshape(-1, 6)
 
     def predicted_spherical(self, T6: np.ndarray, boards6: np.ndarray) -> np.ndarray:
         """(K, 3) range, azimuth, elevation at which the radar should see the apex of each board (K, 6)."""
@@ -276,26 +291,39 @@ class _Problem:
         """(K, 3) whitened radar residuals of every pose."""
         return spherical_difference(self.predicted_spherical(T6, boards6), self.radar_spherical) / self.sigma_radar
 
+    def _prior_residuals(self, x) -> list[np.ndarray]:
+        parts = []
+        if self.prior is not None and self.prior_rows:
+            parts.append(self.prior_weight @ (x[7 : self.num_global] - self.prior.given))
+        if self.scale_sigma:
+            parts.append(np.array([x[6] / self.scale_sigma]))
+        return parts
+
     def residuals(self, x):
-        boards = x[self.NUM_GLOBAL :].reshape(-1, 6)
+        boards = x[self.num_global :].reshape(-1, 6)
         radar = self._radar_residuals(x[:6], boards)
+        K, dist = self.camera_arrays(x)
         parts = []
         for k, (pose, grid, board) in enumerate(zip(self.poses, self.grids, boards)):
-            projected, _ = cv2.projectPoints(grid * np.exp(x[6]), board[:3].copy(), board[3:].copy(), self.camera.camera_matrix, self.camera.dist_coeffs)
+            projected, _ = cv2.projectPoints(grid * np.exp(x[6]), board[:3].copy(), board[3:].copy(), K, dist)
             parts += [((projected.reshape(-1, 2) - pose.corners_px) / self.sigma_corner).ravel(), radar[k]]
-        return np.concatenate(parts)
+        return np.concatenate(parts + self._prior_residuals(x))
 
     def jacobian(self, x) -> np.ndarray:
         """Dense Jacobian: OpenCV's analytic one for the corners, central differences for the 3 radar rows."""
-        g = self.NUM_GLOBAL
+        g = self.num_global
         boards = x[g:].reshape(-1, 6)
         count = len(self.poses)
-        J = np.zeros((int(self.row_starts[-1]), len(x)))
+        K, dist = self.camera_arrays(x)
+        J = np.zeros((int(self.row_starts[-1]) + self.num_prior_rows, len(x)))
         for k, (grid, board) in enumerate(zip(self.grids, boards)):
             r0, c0 = self.row_starts[k], g + 6 * k
-            J_board, J_scale = corner_jacobian(grid * np.exp(x[6]), board, self.camera, self.sigma_corner)
-            J[r0 : r0 + len(J_board), c0 : c0 + 6] = J_board
-            J[r0 : r0 + len(J_board), 6] = J_scale
+            J_board, J_scale, J_camera = corner_jacobian(grid * np.exp(x[6]), board, (K, dist), self.sigma_corner)
+            rows = slice(r0, r0 + len(J_board))
+            J[rows, c0 : c0 + 6] = J_board
+            J[rows, 6] = J_scale
+            if self.num_intrinsics:
+                J[rows, 7:g] = J_camera[:, self.prior.index]
         # radar rows, all poses at once: a global parameter moves every pose's residual, a board
         # parameter only its own pose's, so perturbing parameter j of every board together is exact
         radar_rows = (self.row_starts[1:] - 3)[:, None] + np.arange(3)  # (K, 3)
@@ -310,17 +338,28 @@ class _Problem:
             down[:, j] -= step
             derivative = (self._radar_residuals(x[:6], up) - self._radar_residuals(x[:6], down)) / (2 * step)
             J[radar_rows, (g + 6 * np.arange(count) + j)[:, None]] = derivative
+        row = int(self.row_starts[-1])
+        if self.prior is not None and self.prior_rows:
+            J[row : row + self.num_intrinsics, 7 : self.num_global] = self.prior_weight
+            row += self.num_intrinsics
+        if self.scale_sigma:
+            J[row, 6] = 1.0 / self.scale_sigma
         return J
 
 
-def corner_jacobian(grid_m: np.ndarray, board6: np.ndarray, camera, sigma_corner: float) -> tuple[np.ndarray, np.ndarray]:
-    """Whitened corner residuals' derivatives (2N, 6) by the board's rvec, tvec (OpenCV's analytic ones) and
-    (2N,) by the log board scale (d pixels / d grid point . grid point, by a central difference)."""
+def corner_jacobian(grid_m: np.ndarray, board6: np.ndarray, camera, sigma_corner: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Whitened corner residuals' derivatives (2N, 6) by the board's rvec, tvec (OpenCV's analytic ones),
+    (2N,) by the log board scale (d pixels / d grid point . grid point, by a central difference) and
+    (2N, 4 + D) by the camera's fx, fy, cx, cy and distortion coefficients (OpenCV's analytic ones).
+
+    ``camera`` is a :class:`~caal.model.CameraModel` or a (K (3, 3), distortion (D,)) pair.
+    """
+    K, dist = (camera.camera_matrix, camera.dist_coeffs) if hasattr(camera, "camera_matrix") else camera
     step = _JACOBIAN_STEP
-    _, jac = cv2.projectPoints(grid_m, board6[:3].copy(), board6[3:].copy(), camera.camera_matrix, camera.dist_coeffs)
-    plus, _ = cv2.projectPoints(grid_m * (1 + step), board6[:3].copy(), board6[3:].copy(), camera.camera_matrix, camera.dist_coeffs)
-    minus, _ = cv2.projectPoints(grid_m * (1 - step), board6[:3].copy(), board6[3:].copy(), camera.camera_matrix, camera.dist_coeffs)
-    return jac[:, :6] / sigma_corner, ((plus - minus).ravel() / (2 * step)) / sigma_corner
+    _, jac = cv2.projectPoints(grid_m, board6[:3].copy(), board6[3:].copy(), K, dist)
+    plus, _ = cv2.projectPoints(grid_m * (1 + step), board6[:3].copy(), board6[3:].copy(), K, dist)
+    minus, _ = cv2.projectPoints(grid_m * (1 - step), board6[:3].copy(), board6[3:].copy(), K, dist)
+    return jac[:, :6] / sigma_corner, ((plus - minus).ravel() / (2 * step)) / sigma_corner, jac[:, 6:] / sigma_corner
 
 
 def pose_grid(pose: FusedPose, grid_m: np.ndarray) -> np.ndarray:
@@ -418,7 +457,7 @@ def solve_ml(
             boards_all[k] = make_transform(b[:3], b[3:])
         check = _Problem(poses, grid, offset, camera, T_cam_radar[:3, :3], sigma, sigma_corner)
         x_all = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b in boards_all])
-        T6, boards6 = x_all[:6], x_all[check.NUM_GLOBAL :].reshape(-1, 6)
+        T6, boards6 = x_all[:6], x_all[check.num_global :].reshape(-1, 6)
         return boards_all, check.predicted_spherical(T6, boards6), check._radar_residuals(T6, boards6)
 
     def pose_inliers(whitened):
@@ -443,25 +482,24 @@ def solve_ml(
         _, _, radar_white = screen(T_cam_radar, inliers, boards, boards_start, log_scale, sigma_spherical)
         inliers = pose_inliers(radar_white)
         problem, fit = run(inliers, T_cam_radar, boards_start, "huber")
-    # covariance at the optimum, re-linearised with omega = 0 so its first block is about the camera axes
+    # covariance at the optimum, re-linearised with omega = 0 so its first block is about the camera axes;
+    # then camera.yaml as a prior: checked against the board views, refined when they fix it well, and its
+    # uncertainty carried into the covariance either way
+    from caal.calibration.intrinsics_refinement import intrinsics_stage
+
     T_cam_radar, boards = problem.unpack(fit.x)
-    log_scale = float(fit.x[6])
-    final = _Problem(problem.poses, grid, offset, camera, T_cam_radar[:3, :3], sigma_spherical, sigma_corner)
-    x_final = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], fit.x[6:]])
-    J = final.jacobian(x_final)
-    r = final.residuals(x_final)
-    try:
-        covariance_full = np.linalg.inv(J.T @ J)
-    except np.linalg.LinAlgError as exc:
-        raise CaalError("the estimate is not observable from these poses (singular information matrix)", source) from exc
-    dof = max(len(r) - len(x_final), 1)
-    boards_out, _, radar_white = screen(T_cam_radar, inliers, boards, boards_start, log_scale, sigma_spherical)
-    return MLSolution(T_cam_radar, covariance_full[:6, :6], boards_out, inliers, radar_white, sigma_spherical, float(sigma_corner),
+    stage = intrinsics_stage(problem.poses, grid, offset, camera, T_cam_radar, boards, float(fit.x[6]), sigma_spherical, sigma_corner, config, source)
+    T_cam_radar, log_scale = stage.T_cam_radar, stage.log_scale
+    r = stage.residuals
+    dof = max(len(r) - stage.num_parameters, 1)
+    boards_out, _, radar_white = screen(T_cam_radar, inliers, stage.boards, boards_start, log_scale, sigma_spherical)
+    return MLSolution(T_cam_radar, stage.covariance, boards_out, inliers, radar_white, sigma_spherical, float(sigma_corner),
                       float(np.sum(r**2) / dof), noise_source, poses, {
         "board_scale": float(np.exp(log_scale)),
         "radar_frames_used": int(sum(len(p.radar_frames_spherical) for p, used in zip(poses, inliers) if used)),
         "radar_frames_available": int(frames_available),
-    })
+        **({"intrinsics": stage.report} if stage.report else {}),
+    }, stage.camera)
 
 
 def observability(covariance: np.ndarray, apex_cam_m: np.ndarray) -> dict:

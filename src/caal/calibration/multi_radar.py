@@ -81,8 +81,10 @@ def _other_radar_result(source, reference: CalibrationResult, config: Calibratio
     for obs, (low, high) in zip(reference.observations, ranges):
         mine = [scans[s] for s in spread([s for s in sorted(scans) if low <= s <= high], config.windows.scans_per_window)]
         observations.append(with_other_radar(obs, mine, session, config, timings))
-    own_session = CalibrationSession(source.path, session.camera, session.target, [o.pose for o in observations])
-    result = CALIBRATION_METHODS.get("ml")().solve(own_session, config, observations, timings, rng)
+    # the reference's camera model (refined when it was), held: one camera, one set of intrinsics for the rig
+    own_session = CalibrationSession(source.path, reference.camera, session.target, [o.pose for o in observations])
+    held = replace(config, intrinsics=replace(config.intrinsics, refine="off"))
+    result = CALIBRATION_METHODS.get("ml")().solve(own_session, held, observations, timings, rng)
     return result
 
 
@@ -123,7 +125,7 @@ class _RigProblem:
         scale_column = 6 * len(self.per_radar)
         for k, (grid, board) in enumerate(zip(self.grids, boards)):
             r0, r1, c0 = self.corner_starts[k], self.corner_starts[k + 1], g + 6 * k
-            J[r0:r1, c0 : c0 + 6], J[r0:r1, scale_column] = corner_jacobian(grid * np.exp(log_scale), board, self.camera, self.sigma_corner)
+            J[r0:r1, c0 : c0 + 6], J[r0:r1, scale_column] = corner_jacobian(grid * np.exp(log_scale), board, self.camera, self.sigma_corner)[:2]
         row = int(self.corner_starts[-1])
         for i, ((index, problem), T6) in enumerate(zip(self.per_radar, extrinsics)):
             radar_rows = row + np.arange(3 * len(index)).reshape(-1, 3)
@@ -185,7 +187,7 @@ def calibrate_radars(path, names: list[str], options, config: CalibrationConfig 
     reference = calibrate(sources[0], config, progress, rng)
     results = [reference] + [_other_radar_result(source, reference, config, rng) for source in sources[1:]]
     separate = [r.T_cam_radar.copy() for r in results]
-    session = reference.session
+    session, camera = reference.session, reference.camera
     grid = session.target.corner_grid_board_m()
     # the shared poses: those any radar's fit kept
     used_by = [{o.pose.pose_id: o for o in result.used} for result in results]
@@ -196,14 +198,14 @@ def calibrate_radars(path, names: list[str], options, config: CalibrationConfig 
             fused.setdefault(pose_id, obs.fused)
     corners = [fused[p].corners_px for p in pose_ids]
     grids = [pose_grid(fused[p], grid) for p in pose_ids]
-    sigma_corner = corner_sigma_px([fused[p] for p in pose_ids], grid, session.camera, config)
+    sigma_corner = corner_sigma_px([fused[p] for p in pose_ids], grid, camera, config)
     per_radar = []
     for result, used in zip(results, used_by):
         index = np.array([k for k, p in enumerate(pose_ids) if p in used], dtype=int)
         poses = [used[pose_ids[k]].fused for k in index]
-        problem = _Problem(poses, grid, session.target.reflector_offset_m, session.camera, result.T_cam_radar[:3, :3], _sigma_spherical(result), sigma_corner)
+        problem = _Problem(poses, grid, session.target.reflector_offset_m, camera, result.T_cam_radar[:3, :3], _sigma_spherical(result), sigma_corner)
         per_radar.append((index, problem))
-    problem = _RigProblem(corners, grids, per_radar, session.camera, sigma_corner, len(results))
+    problem = _RigProblem(corners, grids, per_radar, camera, sigma_corner, len(results))
     x0 = np.concatenate(
         [np.concatenate([np.zeros(3), r.T_cam_radar[:3, 3]]) for r in results]
         + [[np.log(reference.extra.get("board_scale", 1.0))]]
@@ -222,7 +224,6 @@ def calibrate_radars(path, names: list[str], options, config: CalibrationConfig 
         covariance = np.linalg.inv(J.T @ J)[: 6 * len(results), : 6 * len(results)]
     except np.linalg.LinAlgError as exc:
         raise CaalError("the rig is not observable from these poses (singular information matrix)", path) from exc
-    camera = session.camera
     for k, (result, T) in enumerate(zip(results, refined)):
         result.T_cam_radar = T
         result.covariance = covariance[6 * k : 6 * k + 6, 6 * k : 6 * k + 6]

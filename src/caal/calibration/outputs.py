@@ -33,7 +33,7 @@ def write_calibration_outputs(result, out_dir: str | Path) -> list[Path]:
     """
     from caal.viz import calibration_report_png
 
-    camera = result.session.camera
+    camera = result.camera
     contents = {
         "extrinsics.yaml": extrinsics_yaml_text(result.to_record()),
         "camera.yaml": camera_info_text(camera),

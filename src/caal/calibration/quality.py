@@ -28,7 +28,7 @@ CHI2_LIMIT = 4.0
 def expected_residual_px(result) -> float:
     """RMS residual (px) the radar's angular noise alone produces at the camera's focal length."""
     noise = result.config.noise
-    focal = float(np.mean(np.diag(result.session.camera.camera_matrix)[:2]))
+    focal = float(np.mean(np.diag(result.camera.camera_matrix)[:2]))
     return focal * np.radians(np.hypot(noise.azimuth_sigma_deg, noise.elevation_sigma_deg))
 
 

@@ -24,6 +24,8 @@ class CalibrationResult:
         and radar summed over the pose threads)
     covariance : (6, 6) rotation about the camera axes [rad] then translation [m], when the method estimates it
     extra : method-specific outputs written to extrinsics.yaml (noise, observability, leave-one-out, ...)
+    refined_camera : the camera model the method refined from the session's (method ``ml``), None when it
+        used the session's as given; :attr:`camera` is the one the estimate holds for
     """
 
     session: object
@@ -35,6 +37,12 @@ class CalibrationResult:
     timings_s: dict = field(default_factory=dict)
     covariance: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+    refined_camera: object = None
+
+    @property
+    def camera(self):
+        """The camera model ``T_cam_radar`` holds for: the refined one, else the session's."""
+        return self.refined_camera if self.refined_camera is not None else self.session.camera
 
     @property
     def used(self) -> list:

@@ -16,7 +16,7 @@ chi-square per degree of freedom.
 from __future__ import annotations
 
 from concurrent.futures import ThreadPoolExecutor
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.interpolate import CubicSpline
@@ -142,7 +142,8 @@ def estimate_time_offset(source, session, result, config) -> tuple[TimeOffset | 
     # further out by the search range, so that the track covers every scan at any offset tried
     hold_ns, search_ns = int(round(settings.hold_margin_s * 1e9)), int(round(settings.max_offset_s * 1e9))
     t0_ns = moves[0][0] - hold_ns - search_ns
-    tracks, images_used = camera_tracks(source, session, result.T_cam_radar, moves, config.camera, settings, t0_ns)
+    # the board poses under the camera model the extrinsic holds for (refined intrinsics, when they were)
+    tracks, images_used = camera_tracks(source, replace(session, camera=result.camera), result.T_cam_radar, moves, config.camera, settings, t0_ns)
     if not tracks:
         return None, "the board was not found in the images between the still windows"
     scan_stamps = np.asarray(source.scan_stamps(), dtype=np.int64)

@@ -1,5 +1,9 @@
 """ROS camera_info YAML (camera.yaml) <-> :class:`caal.model.CameraModel`.
 
+Beyond ROS's keys, an optional ``intrinsics_sigma`` mapping gives the 1-sigma of some parameters
+(``fx``, ``fy``, ``cx``, ``cy`` in px, the distortion coefficients by name: ``k1``, ``k2``, ...);
+``caal intrinsics`` and ``caal calibrate`` write it, ``caal calibrate`` reads it as the intrinsics' prior.
+
 Distortion models: ``plumb_bob`` (k1 k2 p1 p2 k3; 4 values are taken as k3 = 0), ``rational_polynomial``
 (k1 k2 p1 p2 k3 k4 k5 k6) and ``equidistant`` (fisheye k1 k2 k3 k4).
 """
@@ -29,6 +33,23 @@ def _matrix(data: dict, key: str, shape: tuple[int, int], path) -> np.ndarray:
     if not np.all(np.isfinite(array)):
         raise CaalError(f"{key}: contains NaN or inf", path)
     return array.reshape(shape)
+
+
+def _intrinsics_sigma(value, camera: CameraModel, path) -> dict | None:
+    """camera.yaml's optional ``intrinsics_sigma`` mapping (parameter name -> positive 1-sigma), checked."""
+    if value is None:
+        return None
+    if not isinstance(value, dict):
+        raise CaalError("intrinsics_sigma must be a mapping such as {fx: 1.5, fy: 1.5, cx: 2.0, cy: 2.0, k1: 0.002}", path)
+    known = camera.parameter_names
+    sigma = {}
+    for key, number in value.items():
+        if key not in known:
+            raise CaalError(f"intrinsics_sigma: {key!r} is not a parameter of this {camera.distortion_model} camera (known: {', '.join(known)})", path)
+        if isinstance(number, bool) or not isinstance(number, (int, float)) or not np.isfinite(number) or number < 0:
+            raise CaalError(f"intrinsics_sigma: {key} must be a number >= 0, got {number!r}", path)
+        sigma[str(key)] = float(number)
+    return sigma
 
 
 def camera_model(camera_matrix, distortion_model: str | None, dist_coeffs, width: int, height: int, name: str, source) -> CameraModel:
@@ -74,7 +95,9 @@ def read_camera_info(path: str | Path) -> CameraModel:
         width, height = int(require(data, "image_width", path)), int(require(data, "image_height", path))
     except (TypeError, ValueError, OverflowError) as exc:
         raise CaalError("image_width/image_height must be integers", path) from exc
-    return camera_model(camera_matrix, data.get("distortion_model"), dist, width, height, data.get("camera_name", "camera"), path)
+    camera = camera_model(camera_matrix, data.get("distortion_model"), dist, width, height, data.get("camera_name", "camera"), path)
+    camera.intrinsics_sigma = _intrinsics_sigma(data.get("intrinsics_sigma"), camera, path)
+    return camera
 
 
 def camera_info_text(camera: CameraModel) -> str:
@@ -91,6 +114,8 @@ def camera_info_text(camera: CameraModel) -> str:
         "rectification_matrix": {"rows": 3, "cols": 3, "data": [float(v) for v in np.eye(3).ravel()]},
         "projection_matrix": {"rows": 3, "cols": 4, "data": [float(v) for v in projection.ravel()]},
     }
+    if camera.intrinsics_sigma:
+        data["intrinsics_sigma"] = {k: float(v) for k, v in camera.intrinsics_sigma.items()}
     return yaml.safe_dump(data, sort_keys=False)
 
 

@@ -1,0 +1,367 @@
+"""camera.yaml as a prior of the ML estimate: checked against the board views, refined, carried into the covariance.
+
+Twenty-odd board views at varied tilts fix a camera's focal length, principal point and leading radial
+distortion (Zhang's method needs a handful), so the session can test the intrinsics it was given and
+refine them. The stage runs after the fixed-intrinsics fit of :func:`caal.calibration.ml.solve_ml`:
+
+1. **Board views alone.** One Gauss-Newton step of the joint problem with the intrinsics free and no prior
+   on them gives what the views say the intrinsics are, with their covariance.
+2. **Check.** The difference to camera.yaml, against the sum of that covariance and camera.yaml's own
+   uncertainty, is a chi-square on the free parameters; above ``intrinsics.check_probability`` a one-line
+   message names the estimated correction.
+3. **Refine** (``intrinsics.refine``: auto when the views alone fix fx and fy to at most
+   ``auto_sigma_ratio`` of the prior's sigma, from ``min_poses`` poses or more): the joint fit with the
+   intrinsics free under camera.yaml's prior, the board scale held to the print
+   (``board_scale_sigma``). The covariance is the joint one: it holds the intrinsics' uncertainty.
+4. **Not refined**: the covariance adds what camera.yaml's stated uncertainty moves the extrinsic by
+   (the first-order "consider" covariance ``A^-1 + S Sigma S^T``, ``S = A^-1 B`` the extrinsic's
+   sensitivity to the intrinsics).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, replace
+
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.special import chdtri
+from threadpoolctl import threadpool_limits
+
+from caal.calibration.ml import _MAX_FUNCTION_EVALUATIONS, _Problem
+from caal.errors import CaalError
+
+#: the camera parameters the joint estimate can refine (:attr:`caal.model.CameraModel.parameter_names`)
+REFINABLE_INTRINSICS = ("fx", "fy", "cx", "cy", "k1", "k2")
+
+
+@dataclass
+class IntrinsicsPrior:
+    """camera.yaml as a prior on the refinable intrinsics.
+
+    Attributes
+    ----------
+    camera : the given model
+    index : (n,) indices into ``camera.parameters`` of the free parameters
+    covariance : (n, n) their prior covariance: camera.yaml's ``intrinsics_sigma`` (independent), else the
+        configured defaults, where fx and fy share one focal-length error (their ratio, the pixels' aspect,
+        known to ``aspect_sigma_fraction``)
+    source : "camera.yaml", "defaults" or "camera.yaml and defaults"
+    """
+
+    camera: object
+    index: np.ndarray
+    covariance: np.ndarray
+    source: str
+
+    @property
+    def sigma(self) -> np.ndarray:
+        """(n,) prior 1-sigma."""
+        return np.sqrt(np.diag(self.covariance))
+
+    @property
+    def sqrt_information(self) -> np.ndarray:
+        """(n, n) W with W^T W = covariance^-1: the prior's residual rows are W (value - given)."""
+        return np.linalg.cholesky(np.linalg.inv(self.covariance)).T
+
+    @property
+    def names(self) -> tuple[str, ...]:
+        return tuple(self.camera.parameter_names[i] for i in self.index)
+
+    @property
+    def given(self) -> np.ndarray:
+        return self.camera.parameters[self.index]
+
+    def arrays(self, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(K (3, 3), distortion (D,)) with the free parameters set to ``values`` (n,)."""
+        parameters = self.camera.parameters
+        parameters[self.index] = values
+        K = self.camera.camera_matrix.copy()
+        K[0, 0], K[1, 1], K[0, 2], K[1, 2] = parameters[:4]
+        return K, parameters[4:]
+
+
+def intrinsics_prior(camera, config) -> IntrinsicsPrior | None:
+    """The prior on :data:`REFINABLE_INTRINSICS` (a camera.yaml sigma of 0 holds that parameter); None for a fisheye."""
+    if camera.is_fisheye:
+        return None
+    stated = camera.intrinsics_sigma or {}
+    settings = config.intrinsics
+    names = camera.parameter_names
+    K = camera.camera_matrix
+    defaults = {"fx": settings.focal_sigma_fraction * K[0, 0], "fy": settings.focal_sigma_fraction * K[1, 1], "cx": settings.principal_point_sigma_px,
+                "cy": settings.principal_point_sigma_px, "k1": settings.distortion_sigma, "k2": settings.distortion_sigma}
+    free = [n for n in REFINABLE_INTRINSICS if n in names and stated.get(n, defaults[n]) > 0]
+    covariance = np.diag([stated.get(n, defaults[n]) ** 2 for n in free])
+    if "fx" in free and "fy" in free and "fx" not in stated and "fy" not in stated:
+        # one focal-length error for both axes; their ratio (the pixel aspect) is known to aspect_sigma_fraction
+        i, j = free.index("fx"), free.index("fy")
+        focal, aspect = settings.focal_sigma_fraction, settings.aspect_sigma_fraction
+        covariance[i, i] = K[0, 0] ** 2 * (focal**2 + aspect**2 / 4)
+        covariance[j, j] = K[1, 1] ** 2 * (focal**2 + aspect**2 / 4)
+        covariance[i, j] = covariance[j, i] = K[0, 0] * K[1, 1] * (focal**2 - aspect**2 / 4)
+    from_file = [n for n in REFINABLE_INTRINSICS if n in stated]
+    source = "camera.yaml" if len(from_file) == len(REFINABLE_INTRINSICS) else "camera.yaml and defaults" if from_file else "defaults"
+    return IntrinsicsPrior(camera, np.array([names.index(n) for n in free], dtype=int), covariance, source)
+
+
+@dataclass
+class IntrinsicsStage:
+    """What :func:`intrinsics_stage` gives back.
+
+    Attributes
+    ----------
+    camera : the camera model of the estimate (the refined one, with ``intrinsics_sigma``, or the given one)
+    T_cam_radar : (4, 4); boards : (K, 6) rvec, tvec per pose; log_scale : the board scale's log
+    covariance : (6, 6) of the extrinsic, the intrinsics' uncertainty included
+    residuals : whitened residuals at the estimate; num_parameters : the parameters fitted
+    report : extrinsics.yaml's ``intrinsics`` block (empty for a fisheye camera)
+    """
+
+    camera: object
+    T_cam_radar: np.ndarray
+    boards: np.ndarray
+    log_scale: float
+    covariance: np.ndarray
+    residuals: np.ndarray
+    num_parameters: int
+    report: dict
+
+
+def _inverse(matrix: np.ndarray, source) -> np.ndarray:
+    try:
+        inverse = np.linalg.inv(matrix)
+    except np.linalg.LinAlgError as exc:
+        raise CaalError("the estimate is not observable from these poses (singular information matrix)", source) from exc
+    if not np.all(np.isfinite(inverse)):
+        raise CaalError("the estimate is not observable from these poses (singular information matrix)", source)
+    return inverse
+
+
+def _state(T_cam_radar: np.ndarray, log_scale: float, intrinsics: np.ndarray, boards: np.ndarray) -> np.ndarray:
+    """The parameter vector of a :class:`_Problem` with free intrinsics, linearised at ``T_cam_radar`` (omega = 0)."""
+    return np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale], intrinsics, np.asarray(boards, dtype=float).ravel()])
+
+
+@dataclass
+class ViewEstimate:
+    """What the board views alone say the free intrinsics are.
+
+    Attributes
+    ----------
+    values : (n,); covariance : (n, n), the noise model's covariance times ``inflation``
+    inflation : >= 1: how much more the estimate scatters between poses than the noise model says (the
+        pose-clustered sandwich covariance over the model's, mean over the parameters' variances); real
+        corner and radar errors are neither white nor Gaussian (detector biases, sidelobe peaks)
+    """
+
+    values: np.ndarray
+    covariance: np.ndarray
+    inflation: float
+
+
+def board_view_estimate(problem: _Problem, x: np.ndarray) -> ViewEstimate | None:
+    """The board views' own estimate of the free intrinsics (:class:`ViewEstimate`), or None when they do not
+    fix them (a singular information matrix).
+
+    One Gauss-Newton step from ``x`` over every row but the intrinsics' prior rows (the board-scale prior
+    stays: it is the print, not camera.yaml). The sandwich's "meat" sums, per pose, the outer product of
+    its rows' gradient at the linearised optimum.
+    """
+    J, r = problem.jacobian(x), problem.residuals(x)
+    start, n = int(problem.row_starts[-1]), problem.num_intrinsics
+    keep = np.ones(len(r), dtype=bool)
+    keep[start : start + n] = False
+    information = J[keep].T @ J[keep]
+    try:
+        covariance = np.linalg.inv(information)
+    except np.linalg.LinAlgError:
+        return None
+    if not np.all(np.isfinite(covariance)) or np.any(np.diag(covariance) <= 0):
+        return None
+    step = -covariance @ (J[keep].T @ r[keep])
+    linearised = r + J @ step
+    starts = problem.row_starts
+    scores = np.array([J[a:b].T @ linearised[a:b] for a, b in zip(starts[:-1], starts[1:])])  # (K, P)
+    poses = len(scores)
+    sandwich = covariance @ (scores.T @ scores) @ covariance * poses / max(poses - 1, 1)
+    block = slice(7, 7 + n)
+    inflation = max(1.0, float(np.mean(np.diag(sandwich)[block] / np.diag(covariance)[block])))
+    return ViewEstimate(x[block] + step[block], covariance[block, block] * inflation, inflation)
+
+
+class _DataWeighted:
+    """A :class:`_Problem` whose data rows (corners, radar) are scaled by ``weight``, its prior rows not."""
+
+    def __init__(self, problem: _Problem, weight: float):
+        self.problem, self.weight, self.rows = problem, weight, int(problem.row_starts[-1])
+
+    def residuals(self, x):
+        r = self.problem.residuals(x)
+        r[: self.rows] *= self.weight
+        return r
+
+    def jacobian(self, x):
+        J = self.problem.jacobian(x)
+        J[: self.rows] *= self.weight
+        return J
+
+
+def _consider_covariance(problem: _Problem, x: np.ndarray, prior_covariance: np.ndarray, source) -> np.ndarray:
+    """(6, 6) covariance of the extrinsic estimated with the intrinsics held, plus what their prior covariance
+    (n, n) moves it by: ``A^-1 + S Sigma S^T`` with ``S = A^-1 B`` (problem without prior rows)."""
+    J = problem.jacobian(x)
+    n = problem.num_intrinsics
+    columns = np.ones(J.shape[1], dtype=bool)
+    columns[7 : 7 + n] = False
+    J_held, J_intrinsics = J[:, columns], J[:, ~columns]
+    A_inverse = _inverse(J_held.T @ J_held, source)
+    sensitivity = A_inverse @ (J_held.T @ J_intrinsics)  # minus d(estimate)/d(intrinsics)
+    covariance = A_inverse + sensitivity @ prior_covariance @ sensitivity.T
+    return covariance[:6, :6]
+
+
+def _named(names, values) -> dict:
+    return {name: float(v) for name, v in zip(names, values)}
+
+
+def _correction_text(name: str, delta: float, sigma: float, given: float) -> str:
+    if name in ("fx", "fy"):
+        return f"{name} {100 * delta / given:+.2f} % (+-{100 * sigma / given:.2f} %)"
+    if name in ("cx", "cy"):
+        return f"{name} {delta:+.1f} px (+-{sigma:.1f})"
+    return f"{name} {delta:+.4f} (+-{sigma:.4f})"
+
+
+def consistency(prior: IntrinsicsPrior, estimate: ViewEstimate, views: int, probability: float) -> dict:
+    """The chi-square of the board views' intrinsics ``estimate`` against camera.yaml's.
+
+    Returns ``{chi2, dof, limit, consistent, corrections}`` and, when inconsistent, ``message``: one line
+    naming the parameters off by two (combined) sigmas or more, largest first.
+    """
+    values, covariance = estimate.values, estimate.covariance
+    delta = values - prior.given
+    combined = covariance + prior.covariance
+    chi2 = float(delta @ np.linalg.solve(combined, delta))
+    dof = len(delta)
+    limit = float(chdtri(dof, 1.0 - probability))
+    sigma = np.sqrt(np.diag(combined))
+    z = delta / sigma
+    out = {"chi2": chi2, "dof": dof, "limit": limit, "consistent": bool(chi2 <= limit),
+           "corrections": _named(prior.names, delta), "correction_sigma": _named(prior.names, np.sqrt(np.diag(covariance)))}
+    if not out["consistent"]:
+        order = [int(i) for i in np.argsort(-np.abs(z)) if abs(z[i]) >= 2.0] or [int(np.argmax(np.abs(z)))]
+        named = ", ".join(_correction_text(prior.names[i], delta[i], np.sqrt(covariance[i, i]), prior.given[i]) for i in order)
+        out["message"] = (f"camera.yaml disagrees with the {views} board views (chi-square {chi2:.1f} on {dof} parameters, "
+                          f"{100 * probability:.0f} % limit {limit:.1f}): they say {named}")
+    return out
+
+
+def prior_inflation(prior: IntrinsicsPrior, estimate: ViewEstimate) -> float:
+    """The factor (>= 1) on camera.yaml's covariance that makes the views' disagreement typical.
+
+    camera.yaml is trusted as far as the views allow: the smallest ``s`` with
+    ``delta^T (C_views + s Sigma)^-1 delta <= dof`` (``delta`` the views' estimate minus camera.yaml's), so
+    that a camera.yaml the views contradict neither dominates the refinement nor understates the sigma.
+    """
+    delta = estimate.values - prior.given
+
+    def excess(scale: float) -> float:
+        return float(delta @ np.linalg.solve(estimate.covariance + scale * prior.covariance, delta)) - len(delta)
+
+    if excess(1.0) <= 0:
+        return 1.0
+    low, high = 0.0, 12.0  # log10 of the factor; the excess falls monotonically as the factor grows
+    for _ in range(40):
+        middle = 0.5 * (low + high)
+        low, high = (middle, high) if excess(10.0**middle) > 0 else (low, middle)
+    return float(10.0**high)
+
+
+def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_scale, sigma_spherical, sigma_corner, config, source=None) -> IntrinsicsStage:
+    """Check, refine and account for camera.yaml's intrinsics at the fixed-intrinsics optimum (module docstring).
+
+    Parameters
+    ----------
+    poses : the inlier :class:`~caal.calibration.ml.FusedPose` list the fit used; grid : (N, 3) board corners
+    T_cam_radar : (4, 4), boards : (K, 6), log_scale : the fixed-intrinsics optimum
+    sigma_spherical : (3,) per-frame radar sigmas; sigma_corner : px
+    """
+    settings = config.intrinsics
+    prior = intrinsics_prior(camera, config)
+
+    def problem(R0, with_prior: IntrinsicsPrior | None, prior_rows: bool = True, scale_sigma=settings.board_scale_sigma):
+        return _Problem(poses, grid, offset_m, camera, R0, sigma_spherical, sigma_corner, with_prior, scale_sigma, prior_rows)
+
+    if prior is None:  # a fisheye: no refinable parameters in OpenCV's pinhole projection; held as given
+        held = problem(T_cam_radar[:3, :3], None, scale_sigma=None)
+        x = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale], np.asarray(boards).ravel()])
+        J = held.jacobian(x)
+        return IntrinsicsStage(camera, T_cam_radar, np.asarray(boards), log_scale, _inverse(J.T @ J, source)[:6, :6], held.residuals(x), len(x), {})
+    views = len(poses)
+    n = len(prior.index)
+    x_given = _state(T_cam_radar, log_scale, prior.given, boards)
+    estimate = board_view_estimate(problem(T_cam_radar[:3, :3], prior), x_given)
+    check = None if estimate is None else consistency(prior, estimate, views, settings.check_probability)
+    inflation = 1.0 if estimate is None else prior_inflation(prior, estimate)
+    trusted = replace(prior, covariance=prior.covariance * inflation)
+    focal = [i for i, name in enumerate(prior.names) if name in ("fx", "fy")]
+    ratio = None if estimate is None or not focal else max(float(np.sqrt(estimate.covariance[i, i]) / prior.sigma[i]) for i in focal)
+    if settings.refine != "auto":
+        refine, why = settings.refine == "on", f"intrinsics.refine is {settings.refine}"
+    elif estimate is None:
+        refine, why = False, "the board views do not fix the intrinsics (too few or too similar views)"
+    elif not check["consistent"]:
+        refine, why = True, "the board views disagree with camera.yaml"
+    else:
+        refine = views >= settings.min_poses and ratio is not None and ratio <= settings.auto_sigma_ratio
+        fixed = f"fix the focal length to {ratio:.2f} of camera.yaml's sigma" if ratio is not None else "do not fix the focal length"
+        why = (f"{views} board views {fixed}" if refine else
+               f"{views} board views {fixed}, agreeing with it (refined at {settings.auto_sigma_ratio:.2f} or less, from {settings.min_poses} views)")
+    if refine:
+        # the data weighed as much as they scatter: an overstated noise model would overrule camera.yaml
+        weight = 1.0 / np.sqrt(estimate.inflation) if estimate is not None else 1.0
+        weighted = _DataWeighted(problem(T_cam_radar[:3, :3], trusted), weight)
+        with threadpool_limits(1):
+            fit = least_squares(weighted.residuals, x_given, jac=weighted.jacobian, method="trf", loss="huber",
+                                f_scale=config.robust.huber_sigmas * weight, x_scale="jac", max_nfev=_MAX_FUNCTION_EVALUATIONS)
+        T_fit, boards_fit = weighted.problem.unpack(fit.x)
+        final = problem(T_fit[:3, :3], trusted)
+        x_final = np.concatenate([np.zeros(3), T_fit[:3, 3], fit.x[6:]])
+        J = _DataWeighted(final, weight).jacobian(x_final)
+        covariance_full = _inverse(J.T @ J, source)
+        values = x_final[7 : 7 + n]
+        sigma = np.sqrt(np.diag(covariance_full)[7 : 7 + n])
+        stated = dict(camera.intrinsics_sigma or {})
+        stated.update(_named(prior.names, sigma))
+        parameters = camera.parameters
+        parameters[prior.index] = values
+        used = camera.with_parameters(parameters, stated)
+        residuals = final.residuals(x_final)
+        covariance, T_out, boards_out, scale_out = covariance_full[:6, :6], T_fit, boards_fit, float(x_final[6])
+    else:
+        covariance = _consider_covariance(problem(T_cam_radar[:3, :3], prior, prior_rows=False, scale_sigma=None), x_given, trusted.covariance, source)
+        values, sigma, used = prior.given, trusted.sigma, camera
+        residuals = problem(T_cam_radar[:3, :3], None, scale_sigma=None).residuals(np.delete(x_given, np.s_[7 : 7 + n]))
+        T_out, boards_out, scale_out = T_cam_radar, np.asarray(boards), log_scale
+    report = {
+        "refined": bool(refine),
+        "why": why,
+        "prior_sigma_from": prior.source,
+        "prior_inflation": float(inflation),
+        **({"focal_sigma_ratio": float(ratio)} if ratio is not None else {}),
+        "given": _named(prior.names, prior.given),
+        "prior_sigma": _named(prior.names, prior.sigma),
+        "estimated": _named(prior.names, values),
+        "sigma": _named(prior.names, sigma),
+    }
+    if check is None:
+        report["check"] = {"consistent": None, "why": "the board views do not fix the intrinsics: not checked"}
+    else:
+        report["from_board_views"] = {"values": _named(prior.names, estimate.values), "sigma": _named(prior.names, np.sqrt(np.diag(estimate.covariance))),
+                                      "inflation": estimate.inflation}
+        report["check"] = check
+        if not check["consistent"]:
+            check["message"] += ("; the refined intrinsics were used (camera.yaml beside extrinsics.yaml)" if refine else
+                                 "; the extrinsic may be biased: rerun with --set intrinsics.refine=on (or auto), or calibrate the camera (caal intrinsics)")
+    num_parameters = len(x_given) if refine else len(x_given) - len(prior.index)
+    return IntrinsicsStage(used, T_out, np.asarray(boards_out), scale_out, covariance, residuals, num_parameters, report)
