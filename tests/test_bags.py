@@ -13,6 +13,7 @@ from caal.cli import main
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.geometry import rotation_angle_deg
+from caal.io.camera_info import read_camera_info
 from caal.io.rosbag_writer import BagWriter, as_published
 from caal.io.target import TargetSpec, write_target
 from caal.model import CameraModel, RadarScan
@@ -384,3 +385,19 @@ def test_msg_types_are_added_to_a_bag_that_defines_others(tmp_path):
         list(open_source(tmp_path / "bag", None, SourceOptions(**options)).scans())
     source = open_source(tmp_path / "bag", None, SourceOptions(**options, msg_paths=[tmp_path / "msgs"]))
     assert [s.num_points for s in source.scans()] == [1] and source.camera().size == (640, 480)
+
+
+def test_intrinsics_from_a_bag(recording, tmp_path, capsys):
+    """caal intrinsics BAG --image-topic T --target target.yaml --out camera.yaml: the bag's own CameraInfo is the truth."""
+    _write(recording, tmp_path / "rec.mcap", "oculii")
+    write_target(tmp_path / "target.yaml", BIG_SQUARES)
+    out = tmp_path / "cam" / "camera.yaml"
+    assert main(["intrinsics", str(tmp_path / "rec.mcap"), "--image-topic", IMAGE_TOPIC, "--target", str(tmp_path / "target.yaml"),
+                 "--out", str(out), "--quiet", "--max-images", "30"]) == 0
+    printed = capsys.readouterr().out
+    found = int(printed.split("board found in ")[1].split(" of ")[0])
+    assert found >= 6
+    fitted = read_camera_info(out)
+    truth = open_source(tmp_path / "rec.mcap", None, SourceOptions()).require_camera()
+    for k, name in enumerate(("fx", "fy", "cx", "cy")):
+        assert abs(fitted.parameters[k] - truth.parameters[k]) < 4 * fitted.intrinsics_sigma[name] + 1e-9, name

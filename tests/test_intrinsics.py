@@ -176,6 +176,17 @@ def test_caal_intrinsics_recovers_the_simulated_camera(near_board_images, tmp_pa
     assert abs(fitted.camera_matrix[0, 0] / truth.camera_matrix[0, 0] - 1) < 0.005
 
 
+def test_caal_intrinsics_fisheye_model_and_its_sigma(near_board_images, tmp_path, capsys):
+    """The equidistant fit of a mildly distorted lens: its focal length and centre are the pinhole's, within its sigma."""
+    out = tmp_path / "camera.yaml"
+    assert main(["intrinsics", str(near_board_images), "--target", str(near_board_images / "target.yaml"), "--out", str(out), "--quiet", "--model", "equidistant"]) == 0
+    fitted, truth = read_camera_info(out), read_camera_info(near_board_images / "camera.yaml")
+    assert fitted.distortion_model == "equidistant" and len(fitted.dist_coeffs) == 4
+    for k, name in enumerate(("fx", "fy", "cx", "cy")):
+        assert 0 < fitted.intrinsics_sigma[name] < 10
+        assert abs(fitted.parameters[k] - truth.parameters[k]) < 4 * fitted.intrinsics_sigma[name], name
+
+
 def test_caal_intrinsics_refuses_to_write_into_its_input_and_needs_views(near_board_images, tmp_path, capsys):
     assert main(["intrinsics", str(near_board_images), "--out", str(near_board_images / "camera_new.yaml")]) == 2
     assert "never writes into an input" in capsys.readouterr().err

@@ -524,6 +524,9 @@ def cmd_intrinsics(args) -> int:
     print("coverage of the image by detected corners (# seen, . not):")
     for line in coverage_text(result.coverage):
         print(line)
+    if camera.distortion_model != "plumb_bob" and result.coverage.mean() < 0.5:
+        print(f"caal: warning: {camera.distortion_model}'s extra terms are poorly fixed by views covering {100 * result.coverage.mean():.0f} % of the image "
+              "(they trade against each other); add views near the image's edges and corners, or use --model plumb_bob", file=sys.stderr)
     print(f"wrote {out}")
     print(f"wrote {report}")
     return EXIT_OK

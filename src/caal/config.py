@@ -187,11 +187,12 @@ class IntrinsicsConfig:
     the leading radial terms k1, k2; the other coefficients stay as camera.yaml gives them.
     """
 
-    #: "auto" refines when the board views fix the focal length well (see ``auto_sigma_ratio``), "on", "off"
+    #: "auto" refines when the board views fix the focal length about as well as camera.yaml claims to (see
+    #: ``auto_sigma_ratio``) or disagree with it; "on"; "off"
     refine: str = "auto"
-    #: "auto" refines when the board views alone give the focal length a 1-sigma at most this fraction
-    #: of the prior's, from at least ``min_poses`` poses
-    auto_sigma_ratio: float = 0.5
+    #: "auto" refines when the board views alone give the focal length a 1-sigma at most this many times
+    #: the prior's, from at least ``min_poses`` poses
+    auto_sigma_ratio: float = 1.5
     min_poses: int = 10
     #: prior 1-sigma of the focal length as a fraction of its value, when camera.yaml states none
     focal_sigma_fraction: float = 0.005

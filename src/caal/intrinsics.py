@@ -140,8 +140,8 @@ def _fisheye_sigma(objects, points, K, dist, rvecs, tvecs) -> tuple[np.ndarray, 
         error = (projected - pts).reshape(-1)
         residuals.append(error)
         view_rms.append(float(np.sqrt(np.mean(error.reshape(-1, 2) ** 2 * 2))))
-        # columns: f (2), c (2), alpha (1), k (4), rvec (3), tvec (3); skew is fixed
-        blocks.append((np.delete(jacobian, 4, axis=1)[:, :8], jacobian[:, 9:15]))
+        # columns: f (2), c (2), k (4), rvec (3), tvec (3), skew (1, held at 0)
+        blocks.append((jacobian[:, :8], jacobian[:, 8:14]))
     rows = sum(len(b[0]) for b in blocks)
     J = np.zeros((rows, 8 + 6 * len(blocks)))
     row = 0

@@ -302,7 +302,9 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
     x_given = _state(T_cam_radar, log_scale, prior.given, boards)
     estimate = board_view_estimate(problem(T_cam_radar[:3, :3], prior), x_given)
     check = None if estimate is None else consistency(prior, estimate, views, settings.check_probability)
-    inflation = 1.0 if estimate is None else prior_inflation(prior, estimate)
+    # a camera.yaml the views reject is trusted only as far as they allow (its stated sigma was wrong);
+    # one they accept keeps its stated sigma
+    inflation = 1.0 if check is None or check["consistent"] else prior_inflation(prior, estimate)
     trusted = replace(prior, covariance=prior.covariance * inflation)
     focal = [i for i, name in enumerate(prior.names) if name in ("fx", "fy")]
     ratio = None if estimate is None or not focal else max(float(np.sqrt(estimate.covariance[i, i]) / prior.sigma[i]) for i in focal)
