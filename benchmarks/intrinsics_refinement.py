@@ -102,11 +102,16 @@ def main() -> int:
     parser.add_argument("--sessions", type=int, default=20)
     parser.add_argument("--first-seed", type=int, default=8000)
     parser.add_argument("--workers", type=int, default=2)
+    parser.add_argument("--save", help="also pickle every run's rows here (errors, covariances, chi-square)")
     args = parser.parse_args()
     start = time.perf_counter()
     seeds = list(range(args.first_seed, args.first_seed + args.sessions))
     with tempfile.TemporaryDirectory(prefix="caal_intr_") as workdir, ProcessPoolExecutor(args.workers) as pool:
         rows = [row for session_rows in pool.map(run_one, seeds, [workdir] * len(seeds)) for row in session_rows]
+    if args.save:
+        import pickle
+
+        Path(args.save).write_bytes(pickle.dumps(rows))
     print(f"{args.sessions} simulated sessions (seeds {seeds[0]}-{seeds[-1]}; 24 poses, 2 images + 3 radar frames each), "
           f"{len(CONDITIONS)} camera.yaml errors x {len(MODES)} modes, {time.perf_counter() - start:.0f} s")
     failed = [(r["seed"], r["condition"], m) for r in rows for m in MODES if "failed" in r[m]]
@@ -114,7 +119,8 @@ def main() -> int:
         print(f"failed: {failed}")
     ok = [r for r in rows if all("error" in r[m] for m in MODES)]
     print()
-    print("extrinsic error, median / 90th percentile over sessions: rotation [deg], translation [cm]; check = sessions where it fired")
+    print("extrinsic error, median / 90th percentile over sessions: rotation [deg], translation [cm]; check = sessions where it fired "
+          "(the same with refinement off or on: it tests camera.yaml before refining)")
     print("| camera.yaml | held (refine=off) | refined (refine=on) | auto | auto refined | check fired |")
     print("|---|---|---|---|---|---|")
     for name, _, _ in CONDITIONS:

@@ -400,4 +400,5 @@ def test_intrinsics_from_a_bag(recording, tmp_path, capsys):
     fitted = read_camera_info(out)
     truth = open_source(tmp_path / "rec.mcap", None, SourceOptions()).require_camera()
     for k, name in enumerate(("fx", "fy", "cx", "cy")):
-        assert abs(fitted.parameters[k] - truth.parameters[k]) < 4 * fitted.intrinsics_sigma[name] + 1e-9, name
+        assert fitted.intrinsics_sigma[name] < 0.05 * truth.parameters[0], name
+        assert abs(fitted.parameters[k] - truth.parameters[k]) < 4 * fitted.intrinsics_sigma[name], name

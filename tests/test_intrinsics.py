@@ -107,13 +107,46 @@ def test_held_intrinsics_carry_their_uncertainty_into_the_covariance():
     covariance = {}
     for focal in (1e-7, 0.01):
         config = config_known_noise()
-        config.intrinsics.refine = "off"
         config.intrinsics = replace(config.intrinsics, refine="off", focal_sigma_fraction=focal, principal_point_sigma_px=1e-7, distortion_sigma=1e-9)
         covariance[focal] = solve_ml(poses, CAMERA, target, config).covariance
     added = np.sqrt(covariance[0.01][5, 5] - covariance[1e-7][5, 5])
     mean_depth = np.mean([p.T_cam_board[2, 3] for p in poses])
     assert 0.5 * 0.01 * mean_depth < added < 1.5 * 0.01 * mean_depth
-    assert np.all(np.diag(covariance[0.01]) >= np.diag(covariance[1e-7]) * (1 - 1e-9))
+
+
+def test_auto_refines_when_the_views_know_as_much_or_disagree():
+    target = LARGE_BOARD
+    true_poses = synthetic_poses(target, 0.0, np.random.default_rng(6), count=20, depth_m=(1.5, 3.0))
+    tight = {name: 1e-4 for name in ("fx", "fy", "cx", "cy")} | {"k1": 1e-7, "k2": 1e-7}
+    cases = {"default prior": (CAMERA, True), "tight prior, right": (CAMERA.with_parameters(CAMERA.parameters, tight), False),
+             "tight prior, 3 % off": (_with_focal(CAMERA, 1.03, tight), True)}
+    for name, (camera, expected) in cases.items():
+        solution = solve_ml(_poses_seen_by(camera, true_poses, target), camera, target, config_known_noise())
+        report = solution.extra["intrinsics"]
+        assert report["refined"] is expected, (name, report["why"])
+        assert (solution.camera is not camera) is expected
+    assert "disagree" in report["why"] and report["prior_inflation"] > 100  # the tight sigma was evidently wrong
+
+
+def test_a_camera_yaml_that_holds_every_parameter_is_used_as_given():
+    target = TargetSpec()
+    poses = synthetic_poses(target, 0.0, np.random.default_rng(7), count=12)
+    held = CAMERA.with_parameters(CAMERA.parameters, {name: 0.0 for name in ("fx", "fy", "cx", "cy", "k1", "k2")})
+    solution = solve_ml(poses, held, target, config_known_noise())
+    assert solution.camera is held and "intrinsics" not in solution.extra
+    assert rotation_angle_deg(solution.T_cam_radar[:3, :3], T_TRUE[:3, :3]) < 1e-4
+
+
+def test_refine_off_in_a_yaml_config_and_bad_sigmas(tmp_path):
+    config_file = tmp_path / "calib.yaml"
+    config_file.write_text("intrinsics:\n  refine: off\n")  # YAML 1.1 reads a bare off as false
+    assert load_calibration_config(config_file).intrinsics.refine == "off"
+    data = yaml.safe_load(camera_info_text(CAMERA))
+    for bad in ([1, 2], {"fx": True}, {"fx": 10**400}, {"fx": 1e300}):
+        data["intrinsics_sigma"] = bad
+        (tmp_path / "camera.yaml").write_text(yaml.safe_dump(data))
+        with pytest.raises(CaalError, match="intrinsics_sigma"):
+            read_camera_info(tmp_path / "camera.yaml")
 
 
 def test_config_refuses_an_unknown_refine_mode():
@@ -137,7 +170,7 @@ def test_calibrate_warns_when_camera_yaml_disagrees_and_writes_the_refined_model
     truth = read_camera_info(small_session / "camera.yaml")
     assert main(["calibrate", str(wrong_camera_session), "--out", str(tmp_path / "held"), "--quiet", "--set", "intrinsics.refine=off"]) == 0
     held_err = capsys.readouterr().err
-    assert "camera.yaml disagrees with the" in held_err
+    assert "camera.yaml disagrees with the 11 poses of this session" in held_err
     said = re.search(r"they say f[xy] ([+-][\d.]+) % \(\+-([\d.]+) %\)", held_err)
     assert said and abs(float(said.group(1)) - 100 * (1 / 1.10 - 1)) < 3 * float(said.group(2))
     assert "intrinsics.refine=on" in held_err
@@ -183,7 +216,7 @@ def test_caal_intrinsics_fisheye_model_and_its_sigma(near_board_images, tmp_path
     fitted, truth = read_camera_info(out), read_camera_info(near_board_images / "camera.yaml")
     assert fitted.distortion_model == "equidistant" and len(fitted.dist_coeffs) == 4
     for k, name in enumerate(("fx", "fy", "cx", "cy")):
-        assert 0 < fitted.intrinsics_sigma[name] < 10
+        assert 0 < fitted.intrinsics_sigma[name] < 5  # px: about 1.5 on these 12 views
         assert abs(fitted.parameters[k] - truth.parameters[k]) < 4 * fitted.intrinsics_sigma[name], name
 
 

@@ -12,6 +12,7 @@ import contextlib
 import shutil
 import sys
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -164,7 +165,7 @@ def _print_intrinsics(report: dict | None) -> None:
         return
     if report["refined"]:
         given, estimated, sigma = report["given"], report["estimated"], report["sigma"]
-        parts = [f"{n} {100 * (estimated[n] / given[n] - 1):+.2f} % (+-{100 * sigma[n] / given[n]:.2f})" for n in ("fx", "fy") if n in given]
+        parts = [f"{n} {100 * (estimated[n] / given[n] - 1):+.2f} % (+-{100 * sigma[n] / given[n]:.2f} %)" for n in ("fx", "fy") if n in given]
         parts += [f"{n} {estimated[n] - given[n]:+.1f} px (+-{sigma[n]:.1f})" for n in ("cx", "cy") if n in given]
         parts += [f"{n} {estimated[n] - given[n]:+.4f} (+-{sigma[n]:.4f})" for n in given if n.startswith("k")]
         print(f"intrinsics refined ({report['why']}): {', '.join(parts)}")
@@ -419,6 +420,8 @@ def _view_calibration(args) -> int:
     rig = read_rig_calibration(args.calibration)
     method, stated = read_pose_results(args.calibration)
     session = collect_session(_open_source(args), CalibrationConfig(), {stage: 0.0 for stage in TIMING_STAGES}, progress=False)
+    if rig.camera is not None:  # the camera model the extrinsic holds for (refined intrinsics, when they were)
+        session = replace(session, camera=rig.camera)
     reviews = calibration_poses(session, rig.T_cam_radar)
     for review in reviews:
         review.calibration = stated.get(review.pose_id, {})
@@ -492,7 +495,7 @@ def cmd_intrinsics(args) -> int:
 
     source = Path(args.source)
     out = check_output_file(args.out, [args.source, args.target], suffix=".yaml")
-    report = out.with_name(out.stem + "_coverage.png")
+    report = check_output_file(out.with_name(out.stem + "_coverage.png"), [args.source, args.target], flag="the coverage picture")
     target = read_target(args.target) if args.target else TargetSpec()
     if args.max_images < MIN_INTRINSICS_VIEWS:
         raise CaalError(f"--max-images must be at least {MIN_INTRINSICS_VIEWS}, got {args.max_images}")
@@ -515,7 +518,11 @@ def cmd_intrinsics(args) -> int:
     result = calibrate_camera(views, size, args.model, args.camera_name)
     write_files_atomic(out.parent, {out.name: camera_info_text(result.camera), report.name: coverage_png(result)})
     camera, sigma = result.camera, result.camera.intrinsics_sigma
-    print(f"board found in {len(views)} of {len(images)} images" + (f" (not in: {', '.join(missing[:5])}{' ...' if len(missing) > 5 else ''})" if missing else ""))
+    print(f"board found in {len(views)} of {len(images)} images")
+    for why in missing[:10]:
+        print(f"  {why}")
+    if len(missing) > 10:
+        print(f"  ... and {len(missing) - 10} more")
     for where, rms in result.dropped:
         print(f"  dropped {where}: RMS {rms:.2f} px, far above the other views'")
     print(f"{camera.distortion_model}: RMS {result.rms_px:.3f} px over {len(result.views)} views (per view {result.view_rms_px.min():.3f}-{result.view_rms_px.max():.3f} px)")

@@ -203,8 +203,9 @@ class IntrinsicsConfig:
     #: 1-sigma of the printed board's scale while the intrinsics are refined (a free scale would trade
     #: against the focal length); printers and the detector's grid bias stay within a few tenths of a percent
     board_scale_sigma: float = 0.003
-    #: the board views disagree with camera.yaml when their chi-square exceeds this quantile
-    check_probability: float = 0.99
+    #: the session disagrees with camera.yaml when its chi-square exceeds this quantile (a warning, not an
+    #: error: 0.95 fires on a focal length 1-2 % off about half the time, on an exact one rarely)
+    check_probability: float = 0.95
 
 
 @dataclass
@@ -228,6 +229,8 @@ class CalibrationConfig:
 def _coerce(value, like, key: str, source: str):
     """Convert ``value`` to the type of the default ``like``; CaalError when it cannot."""
     try:
+        if isinstance(like, str) and isinstance(value, bool):  # YAML 1.1 reads a bare on / off as a boolean
+            return "on" if value else "off"
         if isinstance(like, bool):
             if isinstance(value, str):
                 if value.lower() in ("1", "true", "yes", "on"):
@@ -424,7 +427,7 @@ def load_calibration_config(path: str | Path | None = None, set_options: list[st
 
     CALIBRATION_METHODS.get(config.method)  # CaalError naming the known methods
     if config.intrinsics.refine not in REFINE_CHOICES:
-        raise CaalError(f"setting intrinsics.refine must be one of {', '.join(REFINE_CHOICES)}, got {config.intrinsics.refine!r}", "--set")
+        raise CaalError(f"setting intrinsics.refine must be one of {', '.join(REFINE_CHOICES)}, got {config.intrinsics.refine!r}", path or "--set")
     return config
 
 

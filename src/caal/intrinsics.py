@@ -54,8 +54,7 @@ class IntrinsicsResult:
     rms_px : RMS reprojection error over the corners of the views used
     views : the views used; view_rms_px : (V,) each one's RMS
     dropped : ``(where, rms_px)`` of views dropped as outliers
-    searched, not_found : images searched, and where the board was not found
-    coverage : (rows, cols) fraction of each coverage cell's area... counted as 1 when a corner lies in it
+    coverage : (rows, cols) bool over :data:`COVERAGE_CELLS`: the cells where a corner was seen
     """
 
     camera: CameraModel
@@ -63,8 +62,6 @@ class IntrinsicsResult:
     views: list[BoardView]
     view_rms_px: np.ndarray
     dropped: list[tuple[str, float]] = field(default_factory=list)
-    searched: int = 0
-    not_found: list[str] = field(default_factory=list)
     coverage: np.ndarray | None = None
 
 
@@ -83,7 +80,8 @@ def spread_evenly(items: list, count: int) -> list:
 
 
 def detect_views(images: list[CameraImage], target, progress=None) -> tuple[list[BoardView], list[str], tuple[int, int]]:
-    """The board in each image (threads over the usable cores): (views, where it was not found, (width, height)).
+    """The board in each image (threads over the usable cores): (views, "where: why" of each image without
+    one, (width, height)). An image that cannot be read is reported there, not fatal.
 
     ``progress`` is called once per image searched.
     """
@@ -91,28 +89,34 @@ def detect_views(images: list[CameraImage], target, progress=None) -> tuple[list
     detector = charuco_detector(target) if target.is_charuco else None
 
     def one(image: CameraImage):
-        gray = image.gray()
         try:
-            if target.is_charuco:
-                found = detect_charuco(gray, target, detector)
-                points = grid[found.corner_ids]
-            else:
-                found = detect_chessboard(gray, target.inner_corners)
-                points = grid
-            return BoardView(image.where, found.corners_px, points), gray.shape[::-1]
-        except FeatureNotFound:
-            return None, gray.shape[::-1]
+            try:
+                gray = image.gray()
+            except CaalError as exc:
+                return None, None, f"{image.where}: {exc.reason}"
+            except OSError as exc:  # exists but cannot be read (permissions, a folder named .png)
+                return None, None, f"{image.where}: cannot be read ({exc.strerror or type(exc).__name__})"
+            try:
+                if target.is_charuco:
+                    found = detect_charuco(gray, target, detector)
+                    points = grid[found.corner_ids]
+                else:
+                    found = detect_chessboard(gray, target.inner_corners)
+                    points = grid
+                return BoardView(image.where, found.corners_px, points), gray.shape[::-1], None
+            except FeatureNotFound:
+                return None, gray.shape[::-1], f"{image.where}: no board"
         finally:
             if progress:
                 progress()
 
     with ThreadPoolExecutor(max_workers=max(1, usable_cores())) as pool:
         results = list(pool.map(one, images))
-    sizes = {size for _, size in results}
+    sizes = {size for _, size, _ in results if size is not None}
     if len(sizes) > 1:
         raise CaalError(f"the images differ in size ({', '.join(f'{w}x{h}' for w, h in sorted(sizes))}): one camera, one size")
-    views = [view for view, _ in results if view is not None]
-    missing = [image.where for image, (view, _) in zip(images, results) if view is None]
+    views = [view for view, _, _ in results if view is not None]
+    missing = [why for _, _, why in results if why is not None]
     return views, missing, next(iter(sizes)) if sizes else (0, 0)
 
 
@@ -130,6 +134,18 @@ def _fit(views: list[BoardView], size: tuple[int, int], model: str):
     rms, K, dist, rvecs, tvecs, std_intrinsics, _, view_errors = cv2.calibrateCameraExtended(objects, points, size, None, None, flags=flags)
     count = 8 if model == "rational_polynomial" else 5
     return rms, K, dist.ravel()[:count], rvecs, tvecs, std_intrinsics.ravel()[: 4 + count], view_errors.ravel()
+
+
+def _checked_fit(views: list[BoardView], size: tuple[int, int], model: str):
+    """:func:`_fit`, OpenCV's refusals as one-line errors (e.g. the fisheye fit on views all facing the camera)."""
+    try:
+        fit = _fit(views, size, model)
+    except cv2.error as exc:
+        detail = (exc.err or str(exc)).strip().splitlines()[-1]
+        raise CaalError(f"OpenCV could not fit the {model} model to these {len(views)} views ({detail}); tilt the board more, or try --model plumb_bob") from exc
+    if not np.all(np.isfinite(fit[1])) or not np.all(np.isfinite(fit[2])):
+        raise CaalError(f"the {model} fit to these {len(views)} views did not converge; tilt the board more and spread it over the image")
+    return fit
 
 
 def _fisheye_sigma(objects, points, K, dist, rvecs, tvecs) -> tuple[np.ndarray, np.ndarray]:
@@ -172,13 +188,13 @@ def calibrate_camera(views: list[BoardView], size: tuple[int, int], model: str =
         raise CaalError(f"unknown lens model {model!r} (known: {', '.join(MODELS)})")
     if len(views) < MIN_VIEWS:
         raise CaalError(f"the board was found in {len(views)} images; at least {MIN_VIEWS} views are needed (more, tilted and spread over the image, are better)")
-    fit = _fit(views, size, model)
+    fit = _checked_fit(views, size, model)
     view_rms = fit[6]
     limit = max(_VIEW_OUTLIER_FACTOR * float(np.median(view_rms)), 1.0)
     dropped = [(v.where, float(e)) for v, e in zip(views, view_rms) if e > limit]
     if dropped and len(views) - len(dropped) >= MIN_VIEWS:
         views = [v for v, e in zip(views, view_rms) if e <= limit]
-        fit = _fit(views, size, model)
+        fit = _checked_fit(views, size, model)
     else:
         dropped = []
     rms, K, dist, _, _, sigma, view_rms = fit

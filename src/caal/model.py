@@ -293,7 +293,7 @@ class CameraModel:
     width_px, height_px : image size; 0 when unknown (a data-set frame without its image)
     name : camera_name
     distortion_model : "plumb_bob", "rational_polynomial" or "equidistant"
-    intrinsics_sigma : 1-sigma of some of :attr:`parameter_names` (fx_px ... k1 ...), when the calibration
+    intrinsics_sigma : 1-sigma of some of :attr:`parameter_names` (fx, fy, cx, cy in px; k1 ... unitless), when the calibration
         that produced the model states them (camera.yaml ``intrinsics_sigma``); None when unknown
     """
 

@@ -1,21 +1,26 @@
 """camera.yaml as a prior of the ML estimate: checked against the board views, refined, carried into the covariance.
 
-Twenty-odd board views at varied tilts fix a camera's focal length, principal point and leading radial
-distortion (Zhang's method needs a handful), so the session can test the intrinsics it was given and
-refine them. The stage runs after the fixed-intrinsics fit of :func:`caal.calibration.ml.solve_ml`:
+A session's board views and the radar's ranges say something about the camera's focal length, principal
+point and leading radial distortion, so the session can test the intrinsics it was given and refine
+them. How much depends on the geometry: an A4 board 3-6 m away is nearly an affine view, where the
+corners alone hardly fix the focal length, and what ties it down is the radar's range across the poses'
+depth spread (about 0.5 % with 24 poses). The stage runs after the fixed-intrinsics fit of
+:func:`caal.calibration.ml.solve_ml`:
 
-1. **Board views alone.** One Gauss-Newton step of the joint problem with the intrinsics free and no prior
-   on them gives what the views say the intrinsics are, with their covariance.
+1. **The session alone.** One Gauss-Newton step of the joint problem (board views and radar ranges) with
+   the intrinsics free and no prior on them gives what the session says the intrinsics are, with their
+   covariance (inflated when the poses scatter more than the noise model says: a pose-clustered sandwich).
 2. **Check.** The difference to camera.yaml, against the sum of that covariance and camera.yaml's own
-   uncertainty, is a chi-square on the free parameters; above ``intrinsics.check_probability`` a one-line
-   message names the estimated correction.
-3. **Refine** (``intrinsics.refine``: auto when the views alone fix fx and fy to at most
-   ``auto_sigma_ratio`` of the prior's sigma, from ``min_poses`` poses or more): the joint fit with the
-   intrinsics free under camera.yaml's prior, the board scale held to the print
+   covariance, is a chi-square on the free parameters; above ``intrinsics.check_probability`` a one-line
+   message names the estimated correction. camera.yaml's covariance is then scaled up until the
+   disagreement is typical (:func:`prior_inflation`): its stated sigma was evidently too small.
+3. **Refine** (``intrinsics.refine``; auto: when the check fails, or when the views alone fix fx and fy to
+   at most ``auto_sigma_ratio`` times the prior's sigma from ``min_poses`` poses or more): the joint fit
+   with the intrinsics free under camera.yaml's prior and the board scale held to the print
    (``board_scale_sigma``). The covariance is the joint one: it holds the intrinsics' uncertainty.
-4. **Not refined**: the covariance adds what camera.yaml's stated uncertainty moves the extrinsic by
-   (the first-order "consider" covariance ``A^-1 + S Sigma S^T``, ``S = A^-1 B`` the extrinsic's
-   sensitivity to the intrinsics).
+4. **Not refined**: the covariance adds what camera.yaml's uncertainty moves the extrinsic by (the
+   first-order "consider" covariance ``A^-1 + S Sigma S^T``, ``S = A^-1 B`` the extrinsic's sensitivity to
+   the intrinsics).
 """
 
 from __future__ import annotations
@@ -81,7 +86,8 @@ class IntrinsicsPrior:
 
 
 def intrinsics_prior(camera, config) -> IntrinsicsPrior | None:
-    """The prior on :data:`REFINABLE_INTRINSICS` (a camera.yaml sigma of 0 holds that parameter); None for a fisheye."""
+    """The prior on :data:`REFINABLE_INTRINSICS` (a camera.yaml sigma of 0 holds that parameter); None for a
+    fisheye, or when camera.yaml holds them all."""
     if camera.is_fisheye:
         return None
     stated = camera.intrinsics_sigma or {}
@@ -90,7 +96,11 @@ def intrinsics_prior(camera, config) -> IntrinsicsPrior | None:
     K = camera.camera_matrix
     defaults = {"fx": settings.focal_sigma_fraction * K[0, 0], "fy": settings.focal_sigma_fraction * K[1, 1], "cx": settings.principal_point_sigma_px,
                 "cy": settings.principal_point_sigma_px, "k1": settings.distortion_sigma, "k2": settings.distortion_sigma}
-    free = [n for n in REFINABLE_INTRINSICS if n in names and stated.get(n, defaults[n]) > 0]
+    values = dict(zip(names, camera.parameters))
+    # a sigma of 0 (or one below double precision's reach of the value) holds the parameter as given
+    free = [n for n in REFINABLE_INTRINSICS if n in names and stated.get(n, defaults[n]) > 1e-9 * max(1.0, abs(values[n]))]
+    if not free:
+        return None
     covariance = np.diag([stated.get(n, defaults[n]) ** 2 for n in free])
     if "fx" in free and "fy" in free and "fx" not in stated and "fy" not in stated:
         # one focal-length error for both axes; their ratio (the pixel aspect) is known to aspect_sigma_fraction
@@ -144,7 +154,7 @@ def _state(T_cam_radar: np.ndarray, log_scale: float, intrinsics: np.ndarray, bo
 
 @dataclass
 class ViewEstimate:
-    """What the board views alone say the free intrinsics are.
+    """What the session alone (board views and radar ranges, no camera.yaml prior) says the free intrinsics are.
 
     Attributes
     ----------
@@ -251,7 +261,7 @@ def consistency(prior: IntrinsicsPrior, estimate: ViewEstimate, views: int, prob
     if not out["consistent"]:
         order = [int(i) for i in np.argsort(-np.abs(z)) if abs(z[i]) >= 2.0] or [int(np.argmax(np.abs(z)))]
         named = ", ".join(_correction_text(prior.names[i], delta[i], np.sqrt(covariance[i, i]), prior.given[i]) for i in order)
-        out["message"] = (f"camera.yaml disagrees with the {views} board views (chi-square {chi2:.1f} on {dof} parameters, "
+        out["message"] = (f"camera.yaml disagrees with the {views} poses of this session (chi-square {chi2:.1f} on {dof} parameters, "
                           f"{100 * probability:.0f} % limit {limit:.1f}): they say {named}")
     return out
 
@@ -292,7 +302,7 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
     def problem(R0, with_prior: IntrinsicsPrior | None, prior_rows: bool = True, scale_sigma=settings.board_scale_sigma):
         return _Problem(poses, grid, offset_m, camera, R0, sigma_spherical, sigma_corner, with_prior, scale_sigma, prior_rows)
 
-    if prior is None:  # a fisheye: no refinable parameters in OpenCV's pinhole projection; held as given
+    if prior is None:  # a fisheye (OpenCV's pinhole projection has no such parameters), or all held: as given
         held = problem(T_cam_radar[:3, :3], None, scale_sigma=None)
         x = np.concatenate([np.zeros(3), T_cam_radar[:3, 3], [log_scale], np.asarray(boards).ravel()])
         J = held.jacobian(x)
@@ -332,7 +342,8 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
         J = _DataWeighted(final, weight).jacobian(x_final)
         covariance_full = _inverse(J.T @ J, source)
         values = x_final[7 : 7 + n]
-        sigma = np.sqrt(np.diag(covariance_full)[7 : 7 + n])
+        intrinsics_covariance = covariance_full[7 : 7 + n, 7 : 7 + n]
+        sigma = np.sqrt(np.diag(intrinsics_covariance))
         stated = dict(camera.intrinsics_sigma or {})
         stated.update(_named(prior.names, sigma))
         parameters = camera.parameters
@@ -342,7 +353,7 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
         covariance, T_out, boards_out, scale_out = covariance_full[:6, :6], T_fit, boards_fit, float(x_final[6])
     else:
         covariance = _consider_covariance(problem(T_cam_radar[:3, :3], prior, prior_rows=False, scale_sigma=None), x_given, trusted.covariance, source)
-        values, sigma, used = prior.given, trusted.sigma, camera
+        values, sigma, used, intrinsics_covariance = prior.given, trusted.sigma, camera, trusted.covariance
         residuals = problem(T_cam_radar[:3, :3], None, scale_sigma=None).residuals(np.delete(x_given, np.s_[7 : 7 + n]))
         T_out, boards_out, scale_out = T_cam_radar, np.asarray(boards), log_scale
     report = {
@@ -355,6 +366,8 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
         "prior_sigma": _named(prior.names, prior.sigma),
         "estimated": _named(prior.names, values),
         "sigma": _named(prior.names, sigma),
+        "parameters": list(prior.names),
+        "covariance": np.asarray(intrinsics_covariance, dtype=float).round(15).tolist(),
     }
     if check is None:
         report["check"] = {"consistent": None, "why": "the board views do not fix the intrinsics: not checked"}

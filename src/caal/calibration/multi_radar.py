@@ -22,7 +22,7 @@ from scipy.optimize import least_squares
 from threadpoolctl import threadpool_limits
 
 from caal.calibration.methods import CALIBRATION_METHODS
-from caal.calibration.ml import _JACOBIAN_STEP, _Problem, _rodrigues, corner_jacobian, corner_sigma_px, pose_grid
+from caal.calibration.ml import _JACOBIAN_STEP, _Problem, _rodrigues, board_pose, corner_jacobian, corner_sigma_px, pose_grid
 from caal.calibration.observations import CalibrationSession, with_other_radar
 from caal.calibration.pipeline import TIMING_STAGES, calibrate, pose_scan_range
 from caal.calibration.quality import assess
@@ -67,8 +67,9 @@ def radar_sources(path, names: list[str], options, fmt: str | None = None):
 
 
 def _other_radar_result(source, reference: CalibrationResult, config: CalibrationConfig, rng) -> CalibrationResult:
-    """Calibrate the radar of ``source`` from the board detections of ``reference`` (same images, same poses)."""
-    session = reference.session
+    """Calibrate the radar of ``source`` from the board detections of ``reference`` (same images, same poses),
+    under the reference's camera model (refined when it was)."""
+    session = replace(reference.session, camera=reference.camera)
     timings = dict.fromkeys(TIMING_STAGES, 0.0)
     stamps = np.asarray(source.scan_stamps(), dtype=np.int64)
     wanted, ranges = set(), []
@@ -81,8 +82,8 @@ def _other_radar_result(source, reference: CalibrationResult, config: Calibratio
     for obs, (low, high) in zip(reference.observations, ranges):
         mine = [scans[s] for s in spread([s for s in sorted(scans) if low <= s <= high], config.windows.scans_per_window)]
         observations.append(with_other_radar(obs, mine, session, config, timings))
-    # the reference's camera model (refined when it was), held: one camera, one set of intrinsics for the rig
-    own_session = CalibrationSession(source.path, reference.camera, session.target, [o.pose for o in observations])
+    # the reference's camera model held: one camera, one set of intrinsics for the rig
+    own_session = CalibrationSession(source.path, session.camera, session.target, [o.pose for o in observations])
     held = replace(config, intrinsics=replace(config.intrinsics, refine="off"))
     result = CALIBRATION_METHODS.get("ml")().solve(own_session, held, observations, timings, rng)
     return result
@@ -116,6 +117,16 @@ class _RigProblem:
         for (index, problem), T6 in zip(self.per_radar, extrinsics):
             parts.append(problem._radar_residuals(T6, boards[index]).ravel())
         return np.concatenate(parts)
+
+    def camera_jacobian(self, x, index: np.ndarray) -> np.ndarray:
+        """(rows, n) derivatives of the residuals by the camera parameters ``index`` (into
+        :attr:`~caal.model.CameraModel.parameters`); the radar rows do not depend on them."""
+        _, log_scale, boards = self.split(x)
+        rows = int(self.corner_starts[-1]) + sum(3 * len(i) for i, _ in self.per_radar)
+        J = np.zeros((rows, len(index)))
+        for k, (grid, board) in enumerate(zip(self.grids, boards)):
+            J[self.corner_starts[k] : self.corner_starts[k + 1]] = corner_jacobian(grid * np.exp(log_scale), board, self.camera, self.sigma_corner)[2][:, index]
+        return J
 
     def jacobian(self, x):
         extrinsics, log_scale, boards = self.split(x)
@@ -196,6 +207,8 @@ def calibrate_radars(path, names: list[str], options, config: CalibrationConfig 
     for used in used_by:
         for pose_id, obs in used.items():
             fused.setdefault(pose_id, obs.fused)
+    if reference.refined_camera is not None:  # the reference's boards were solved under camera.yaml's model
+        fused = {k: replace(p, T_cam_board=board_pose(p.corners_px, pose_grid(p, grid), camera.camera_matrix, camera.dist_coeffs)) for k, p in fused.items()}
     corners = [fused[p].corners_px for p in pose_ids]
     grids = [pose_grid(fused[p], grid) for p in pose_ids]
     sigma_corner = corner_sigma_px([fused[p] for p in pose_ids], grid, camera, config)
@@ -221,9 +234,15 @@ def calibrate_radars(path, names: list[str], options, config: CalibrationConfig 
     x_final = np.concatenate([np.concatenate([np.zeros(3), T[:3, 3]]) for T in refined] + [fit.x[6 * len(results) :]])
     J = problem.jacobian(x_final)
     try:
-        covariance = np.linalg.inv(J.T @ J)[: 6 * len(results), : 6 * len(results)]
+        covariance_full = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError as exc:
         raise CaalError("the rig is not observable from these poses (singular information matrix)", path) from exc
+    intrinsics = reference.extra.get("intrinsics") or {}
+    if intrinsics.get("covariance"):  # the camera is held here: add what its uncertainty moves the extrinsics by
+        index = np.array([camera.parameter_names.index(n) for n in intrinsics["parameters"]], dtype=int)
+        sensitivity = covariance_full @ (J.T @ problem.camera_jacobian(x_final, index))
+        covariance_full = covariance_full + sensitivity @ np.array(intrinsics["covariance"]) @ sensitivity.T
+    covariance = covariance_full[: 6 * len(results), : 6 * len(results)]
     for k, (result, T) in enumerate(zip(results, refined)):
         result.T_cam_radar = T
         result.covariance = covariance[6 * k : 6 * k + 6, 6 * k : 6 * k + 6]

@@ -35,6 +35,10 @@ def _matrix(data: dict, key: str, shape: tuple[int, int], path) -> np.ndarray:
     return array.reshape(shape)
 
 
+#: a larger stated sigma is no knowledge at all (and would overflow the prior's information)
+_MAX_SIGMA = 1e6
+
+
 def _intrinsics_sigma(value, camera: CameraModel, path) -> dict | None:
     """camera.yaml's optional ``intrinsics_sigma`` mapping (parameter name -> positive 1-sigma), checked."""
     if value is None:
@@ -46,9 +50,13 @@ def _intrinsics_sigma(value, camera: CameraModel, path) -> dict | None:
     for key, number in value.items():
         if key not in known:
             raise CaalError(f"intrinsics_sigma: {key!r} is not a parameter of this {camera.distortion_model} camera (known: {', '.join(known)})", path)
-        if isinstance(number, bool) or not isinstance(number, (int, float)) or not np.isfinite(number) or number < 0:
-            raise CaalError(f"intrinsics_sigma: {key} must be a number >= 0, got {number!r}", path)
-        sigma[str(key)] = float(number)
+        try:
+            value = float(number) if not isinstance(number, bool) and isinstance(number, (int, float)) else None
+        except OverflowError:
+            value = None
+        if value is None or not 0 <= value < _MAX_SIGMA:
+            raise CaalError(f"intrinsics_sigma: {key} must be a number >= 0 (and < {_MAX_SIGMA:g}), got {number!r}", path)
+        sigma[str(key)] = value
     return sigma
 
 
