@@ -321,14 +321,13 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
     if settings.refine != "auto":
         refine, why = settings.refine == "on", f"intrinsics.refine is {settings.refine}"
     elif estimate is None:
-        refine, why = False, "the board views do not fix the intrinsics (too few or too similar views)"
+        refine, why = False, "the session does not fix the intrinsics (too few or too similar poses)"
     elif not check["consistent"]:
-        refine, why = True, "the board views disagree with camera.yaml"
+        refine, why = True, "the session disagrees with camera.yaml"
     else:
         refine = views >= settings.min_poses and ratio is not None and ratio <= settings.auto_sigma_ratio
-        fixed = f"fix the focal length to {ratio:.2f} of camera.yaml's sigma" if ratio is not None else "do not fix the focal length"
-        why = (f"{views} board views {fixed}" if refine else
-               f"{views} board views {fixed}, agreeing with it (refined at {settings.auto_sigma_ratio:.2f} or less, from {settings.min_poses} views)")
+        gives = f"{views} poses give the focal length a sigma {ratio:.2f}x camera.yaml's" if ratio is not None else f"{views} poses do not fix the focal length"
+        why = gives if refine else f"{gives}, and agree with it (refined at {settings.auto_sigma_ratio:.2f}x or less, from {settings.min_poses} poses)"
     if refine:
         # the data weighed as much as they scatter: an overstated noise model would overrule camera.yaml
         weight = 1.0 / np.sqrt(estimate.inflation) if estimate is not None else 1.0
@@ -370,7 +369,7 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
         "covariance": np.asarray(intrinsics_covariance, dtype=float).round(15).tolist(),
     }
     if check is None:
-        report["check"] = {"consistent": None, "why": "the board views do not fix the intrinsics: not checked"}
+        report["check"] = {"consistent": None, "why": "the session does not fix the intrinsics: not checked"}
     else:
         report["from_board_views"] = {"values": _named(prior.names, estimate.values), "sigma": _named(prior.names, np.sqrt(np.diag(estimate.covariance))),
                                       "inflation": estimate.inflation}
