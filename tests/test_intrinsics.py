@@ -79,7 +79,8 @@ def test_refinement_recovers_a_wrong_focal_length_and_the_check_names_it():
         config.intrinsics.refine = mode
         results[mode] = solve_ml(poses, wrong, target, config)
     held, refined = results["off"], results["on"]
-    assert refined.camera is not wrong and held.camera is wrong
+    np.testing.assert_array_equal(held.camera.parameters, wrong.parameters)  # held: camera.yaml's values, its sigma inflated
+    assert held.camera.intrinsics_sigma["fx"] > 1.5 * intrinsics_prior(wrong, CalibrationConfig()).sigma[0]
     assert abs(refined.camera.camera_matrix[0, 0] / 905.0 - 1) < 0.003  # 3 % -> under 0.3 %
     error = {m: np.linalg.norm(r.T_cam_radar[:3, 3] - T_TRUE[:3, 3]) for m, r in results.items()}
     assert error["off"] > 0.02 and error["on"] < 0.3 * error["off"]
@@ -87,7 +88,7 @@ def test_refinement_recovers_a_wrong_focal_length_and_the_check_names_it():
     for result in results.values():  # the check fires whether or not the refinement is on
         check = result.extra["intrinsics"]["check"]
         assert check["consistent"] is False and check["chi2"] > check["limit"]
-        assert "they say fx -2.9" in check["message"] or "they say fy -2.9" in check["message"]
+        assert "the session alone says fx -2.9" in check["message"]
         assert check["corrections"]["fx"] == pytest.approx(-0.03 * 905, rel=0.1)
 
 
@@ -171,7 +172,7 @@ def test_calibrate_warns_when_camera_yaml_disagrees_and_writes_the_refined_model
     assert main(["calibrate", str(wrong_camera_session), "--out", str(tmp_path / "held"), "--quiet", "--set", "intrinsics.refine=off"]) == 0
     held_err = capsys.readouterr().err
     assert "camera.yaml disagrees with the 11 poses of this session" in held_err
-    said = re.search(r"they say f[xy] ([+-][\d.]+) % \(\+-([\d.]+) %\)", held_err)
+    said = re.search(r"the session alone says f[xy] ([+-][\d.]+) % \(\+-([\d.]+) %\)", held_err)
     assert said and abs(float(said.group(1)) - 100 * (1 / 1.10 - 1)) < 3 * float(said.group(2))
     assert "intrinsics.refine=on" in held_err
     held = yaml.safe_load((tmp_path / "held" / "extrinsics.yaml").read_text())

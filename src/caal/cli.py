@@ -168,7 +168,7 @@ def _print_intrinsics(report: dict | None) -> None:
         parts = [f"{n} {100 * (estimated[n] / given[n] - 1):+.2f} % (+-{100 * sigma[n] / given[n]:.2f} %)" for n in ("fx", "fy") if n in given]
         parts += [f"{n} {estimated[n] - given[n]:+.1f} px (+-{sigma[n]:.1f})" for n in ("cx", "cy") if n in given]
         parts += [f"{n} {estimated[n] - given[n]:+.4f} (+-{sigma[n]:.4f})" for n in given if n.startswith("k")]
-        print(f"intrinsics refined ({report['why']}): {', '.join(parts)}")
+        print(f"intrinsics refined with camera.yaml as the prior ({report['why']}): {', '.join(parts)}")
     else:
         print(f"intrinsics held as camera.yaml gives them ({report['why']}); their uncertainty is in the 1-sigma")
     message = report.get("check", {}).get("message")
@@ -515,6 +515,10 @@ def cmd_intrinsics(args) -> int:
             raise CaalError("no readable image on the image topic", source)
     with tqdm(total=len(images), desc="board search", unit="image", disable=True if args.quiet else None, leave=False) as bar:
         views, missing, size = detect_views(images, target, bar.update)
+    if not views:
+        cols, rows = target.inner_corners
+        raise CaalError(f"the board was found in none of the {len(images)} images searched: check the target's inner_corners "
+                        f"({cols} x {rows}: inner corners, where four squares meet, not squares) and pattern ({target.pattern})", args.target or source)
     result = calibrate_camera(views, size, args.model, args.camera_name)
     write_files_atomic(out.parent, {out.name: camera_info_text(result.camera), report.name: coverage_png(result)})
     camera, sigma = result.camera, result.camera.intrinsics_sigma
@@ -531,7 +535,8 @@ def cmd_intrinsics(args) -> int:
     print("coverage of the image by detected corners (# seen, . not):")
     for line in coverage_text(result.coverage):
         print(line)
-    if camera.distortion_model != "plumb_bob" and result.coverage.mean() < 0.5:
+    extra_terms = [n for n in camera.parameter_names[6:] if sigma[n] > abs(camera.parameters[camera.parameter_names.index(n)])]
+    if camera.distortion_model != "plumb_bob" and (result.coverage.mean() < 0.5 or extra_terms):
         print(f"caal: warning: {camera.distortion_model}'s extra terms are poorly fixed by views covering {100 * result.coverage.mean():.0f} % of the image "
               "(they trade against each other); add views near the image's edges and corners, or use --model plumb_bob", file=sys.stderr)
     print(f"wrote {out}")

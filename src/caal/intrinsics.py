@@ -206,10 +206,12 @@ def calibrate_camera(views: list[BoardView], size: tuple[int, int], model: str =
 def coverage_text(coverage: np.ndarray) -> list[str]:
     """The coverage grid as text rows ('#' a cell with corners, '.' one without) and a summary line."""
     rows = ["  " + " ".join("#" if c else "." for c in row) for row in coverage]
-    corners = [coverage[0, 0], coverage[0, -1], coverage[-1, 0], coverage[-1, -1]]
+    corners = {"top-left": coverage[0, 0], "top-right": coverage[0, -1], "bottom-left": coverage[-1, 0], "bottom-right": coverage[-1, -1]}
     summary = f"corners seen in {coverage.sum()} of {coverage.size} cells ({100 * coverage.mean():.0f} %) of the image"
-    if not all(corners):
-        summary += "; none near some image corners: the distortion there is extrapolated (add views with the board in the corners)"
+    missing = [name for name, seen in corners.items() if not seen]
+    if missing:
+        summary += (f"; none near the {', '.join(missing)} corner{'s' if len(missing) > 1 else ''} of the image: the distortion there is "
+                    "extrapolated (add views with the board there)")
     return rows + [summary]
 
 

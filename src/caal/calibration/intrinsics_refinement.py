@@ -259,10 +259,10 @@ def consistency(prior: IntrinsicsPrior, estimate: ViewEstimate, views: int, prob
     out = {"chi2": chi2, "dof": dof, "limit": limit, "consistent": bool(chi2 <= limit),
            "corrections": _named(prior.names, delta), "correction_sigma": _named(prior.names, np.sqrt(np.diag(covariance)))}
     if not out["consistent"]:
-        order = [int(i) for i in np.argsort(-np.abs(z)) if abs(z[i]) >= 2.0] or [int(np.argmax(np.abs(z)))]
+        order = [i for i in range(dof) if abs(z[i]) >= 2.0] or [int(np.argmax(np.abs(z)))]  # camera.yaml's order
         named = ", ".join(_correction_text(prior.names[i], delta[i], np.sqrt(covariance[i, i]), prior.given[i]) for i in order)
         out["message"] = (f"camera.yaml disagrees with the {views} poses of this session (chi-square {chi2:.1f} on {dof} parameters, "
-                          f"{100 * probability:.0f} % limit {limit:.1f}): they say {named}")
+                          f"{100 * probability:.0f} % limit {limit:.1f}): the session alone says {named}")
     return out
 
 
@@ -341,7 +341,7 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
         J = _DataWeighted(final, weight).jacobian(x_final)
         covariance_full = _inverse(J.T @ J, source)
         values = x_final[7 : 7 + n]
-        intrinsics_covariance = covariance_full[7 : 7 + n, 7 : 7 + n]
+        intrinsics_covariance = 0.5 * (covariance_full[7 : 7 + n, 7 : 7 + n] + covariance_full[7 : 7 + n, 7 : 7 + n].T)
         sigma = np.sqrt(np.diag(intrinsics_covariance))
         stated = dict(camera.intrinsics_sigma or {})
         stated.update(_named(prior.names, sigma))
@@ -352,7 +352,9 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
         covariance, T_out, boards_out, scale_out = covariance_full[:6, :6], T_fit, boards_fit, float(x_final[6])
     else:
         covariance = _consider_covariance(problem(T_cam_radar[:3, :3], prior, prior_rows=False, scale_sigma=None), x_given, trusted.covariance, source)
-        values, sigma, used, intrinsics_covariance = prior.given, trusted.sigma, camera, trusted.covariance
+        values, sigma, intrinsics_covariance = prior.given, trusted.sigma, trusted.covariance
+        # held as given; a camera.yaml the session rejected is written with the sigma it was trusted to
+        used = camera if inflation == 1.0 else camera.with_parameters(camera.parameters, {**(camera.intrinsics_sigma or {}), **_named(prior.names, sigma)})
         residuals = problem(T_cam_radar[:3, :3], None, scale_sigma=None).residuals(np.delete(x_given, np.s_[7 : 7 + n]))
         T_out, boards_out, scale_out = T_cam_radar, np.asarray(boards), log_scale
     report = {

@@ -111,7 +111,10 @@ def read_target(path: str | Path) -> TargetSpec:
     if not np.all(np.isfinite(values)) or square <= 0 or min(board) <= 0:
         raise CaalError("square_size_m and board_size_m must be finite and positive", path)
     if (corners[0] + 1) * square > board[0] + 1e-9 or (corners[1] + 1) * square > board[1] + 1e-9:
-        raise CaalError("the checkerboard does not fit on the board (inner_corners+1) * square_size_m > board_size_m", path)
+        need = ((corners[0] + 1) * square, (corners[1] + 1) * square)
+        given = "" if "board_size_m" in data else " (board_size_m not given: caal's A4 board assumed; state your board's size)"
+        raise CaalError(f"the checkerboard ({need[0]:.3f} x {need[1]:.3f} m: (inner_corners + 1) * square_size_m) does not fit on the board "
+                        f"{board[0]:.3f} x {board[1]:.3f} m{given}", path)
     if extra:
         check_charuco(corners, square, extra["marker_size_m"], extra["dictionary"], path)
     return TargetSpec(corners, square, board, offset, **extra)
