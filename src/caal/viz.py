@@ -125,6 +125,13 @@ def calibration_report_png(result) -> bytes:
         title += f"\n1-sigma rot x/y/z {rot[0]:.3f}/{rot[1]:.3f}/{rot[2]:.3f} deg, t {100 * sigma[3]:.1f}/{100 * sigma[4]:.1f}/{100 * sigma[5]:.1f} cm"
     if "time_offset_s" in result.extra:
         title += f"; time offset {1000 * result.extra['time_offset_s']:+.1f} +- {1000 * result.extra['sigma_time_offset_s']:.1f} ms"
+    intrinsics = result.extra.get("intrinsics")
+    if intrinsics:
+        given, estimated = intrinsics["given"], intrinsics["estimated"]
+        focal = 100 * (estimated["fx"] / given["fx"] - 1) if "fx" in given else 0.0
+        title += f"\nintrinsics {'refined (fx ' + format(focal, '+.2f') + ' %)' if intrinsics['refined'] else 'held as camera.yaml gives them'}"
+        if intrinsics.get("check", {}).get("consistent") is False:
+            title += "; camera.yaml disagrees with the session (see the log)"
     ax_bar.set_title(title, fontsize=10)
     ax_bar.legend(loc="upper right", fontsize=8)
 
