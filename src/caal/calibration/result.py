@@ -24,8 +24,9 @@ class CalibrationResult:
         and radar summed over the pose threads)
     covariance : (6, 6) rotation about the camera axes [rad] then translation [m], when the method estimates it
     extra : method-specific outputs written to extrinsics.yaml (noise, observability, leave-one-out, ...)
-    refined_camera : the camera model the method refined from the session's (method ``ml``), None when it
-        used the session's as given; :attr:`camera` is the one the estimate holds for
+    refined_camera : the camera model the method ended with when it is not the session's (method ``ml``: the
+        refined intrinsics, or camera.yaml's held with the larger sigma the session forced), else None;
+        :attr:`camera` is the one the estimate holds for
     """
 
     session: object
