@@ -81,7 +81,7 @@ def detector_corner_sigma(result, session_dir: Path) -> float:
     return float(np.sqrt(np.mean(np.concatenate(errors) ** 2)))
 
 
-def run_one(seed: int, workdir: str, spec: SessionSpec) -> dict:
+def run_one(seed: int, workdir: str, spec: SessionSpec, refine: str = "auto") -> dict:
     session_dir = Path(workdir) / f"s{seed}"
     simulate_calibration_session(session_dir, seed, spec, progress=False)
     T_true = np.array(yaml.safe_load((session_dir / "truth.yaml").read_text())["T_cam_radar"])
@@ -89,7 +89,9 @@ def run_one(seed: int, workdir: str, spec: SessionSpec) -> dict:
     for method in ("paper", "ml"):
         start = time.perf_counter()
         try:
-            result = calibrate_session(session_dir, CalibrationConfig(method=method), progress=False)
+            config = CalibrationConfig(method=method)
+            config.intrinsics.refine = refine
+            result = calibrate_session(session_dir, config, progress=False)
         except CaalError as exc:
             row[method] = {"failed": str(exc)}
             continue
@@ -118,12 +120,14 @@ def main() -> int:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--reflector-offset-m", type=float, default=0.0)
     parser.add_argument("--max-tilt-deg", type=float, default=25.0)
+    parser.add_argument("--intrinsics-refine", choices=["auto", "on", "off"], default="auto",
+                        help="ml's intrinsics.refine (the bound holds the intrinsics exact: off compares like with like)")
     args = parser.parse_args()
     spec = replace(SessionSpec(), target=TargetSpec(reflector_offset_m=args.reflector_offset_m), max_tilt_deg=args.max_tilt_deg)
     start = time.perf_counter()
     seeds = list(range(args.first_seed, args.first_seed + args.sessions))
     with tempfile.TemporaryDirectory(prefix="caal_ml_") as workdir, ProcessPoolExecutor(args.workers) as pool:
-        rows = list(pool.map(run_one, seeds, [workdir] * len(seeds), [spec] * len(seeds)))
+        rows = list(pool.map(run_one, seeds, [workdir] * len(seeds), [spec] * len(seeds), [args.intrinsics_refine] * len(seeds)))
     print(f"{args.sessions} simulated sessions (24 poses, 2 images + 3 radar frames each; reflector offset "
           f"{args.reflector_offset_m * 100:.0f} cm, tilt up to {args.max_tilt_deg:.0f} deg), {time.perf_counter() - start:.0f} s")
     ok = [r for r in rows if "error" in r["paper"] and "error" in r["ml"]]

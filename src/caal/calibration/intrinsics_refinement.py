@@ -169,15 +169,17 @@ class ViewEstimate:
     inflation: float
 
 
-def board_view_estimate(problem: _Problem, x: np.ndarray) -> ViewEstimate | None:
+def board_view_estimate(problem: _Problem, x: np.ndarray, J: np.ndarray | None = None, r: np.ndarray | None = None) -> ViewEstimate | None:
     """The board views' own estimate of the free intrinsics (:class:`ViewEstimate`), or None when they do not
     fix them (a singular information matrix).
 
     One Gauss-Newton step from ``x`` over every row but the intrinsics' prior rows (the board-scale prior
     stays: it is the print, not camera.yaml). The sandwich's "meat" sums, per pose, the outer product of
-    its rows' gradient at the linearised optimum.
+    its rows' gradient at the linearised optimum. ``J``, ``r``: the problem's Jacobian and residuals at ``x``
+    when the caller has them.
     """
-    J, r = problem.jacobian(x), problem.residuals(x)
+    J = problem.jacobian(x) if J is None else J
+    r = problem.residuals(x) if r is None else r
     start, n = int(problem.row_starts[-1]), problem.num_intrinsics
     keep = np.ones(len(r), dtype=bool)
     keep[start : start + n] = False
@@ -216,11 +218,10 @@ class _DataWeighted:
         return J
 
 
-def _consider_covariance(problem: _Problem, x: np.ndarray, prior_covariance: np.ndarray, source) -> np.ndarray:
+def _consider_covariance(J: np.ndarray, n: int, prior_covariance: np.ndarray, source) -> np.ndarray:
     """(6, 6) covariance of the extrinsic estimated with the intrinsics held, plus what their prior covariance
-    (n, n) moves it by: ``A^-1 + S Sigma S^T`` with ``S = A^-1 B`` (problem without prior rows)."""
-    J = problem.jacobian(x)
-    n = problem.num_intrinsics
+    (n, n) moves it by: ``A^-1 + S Sigma S^T`` with ``S = A^-1 B``. ``J``: the data rows' Jacobian (no prior
+    rows) with the ``n`` intrinsics' columns after the board scale's."""
     columns = np.ones(J.shape[1], dtype=bool)
     columns[7 : 7 + n] = False
     J_held, J_intrinsics = J[:, columns], J[:, ~columns]
@@ -310,7 +311,10 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
     views = len(poses)
     n = len(prior.index)
     x_given = _state(T_cam_radar, log_scale, prior.given, boards)
-    estimate = board_view_estimate(problem(T_cam_radar[:3, :3], prior), x_given)
+    at_given = problem(T_cam_radar[:3, :3], prior)
+    J_given, r_given = at_given.jacobian(x_given), at_given.residuals(x_given)
+    data_rows = int(at_given.row_starts[-1])  # the prior rows (intrinsics, board scale) follow
+    estimate = board_view_estimate(at_given, x_given, J_given, r_given)
     check = None if estimate is None else consistency(prior, estimate, views, settings.check_probability)
     # a camera.yaml the views reject is trusted only as far as they allow (its stated sigma was wrong);
     # one they accept keeps its stated sigma
@@ -351,11 +355,11 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
         residuals = final.residuals(x_final)
         covariance, T_out, boards_out, scale_out = covariance_full[:6, :6], T_fit, boards_fit, float(x_final[6])
     else:
-        covariance = _consider_covariance(problem(T_cam_radar[:3, :3], prior, prior_rows=False, scale_sigma=None), x_given, trusted.covariance, source)
+        covariance = _consider_covariance(J_given[:data_rows], n, trusted.covariance, source)
         values, sigma, intrinsics_covariance = prior.given, trusted.sigma, trusted.covariance
         # held as given; a camera.yaml the session rejected is written with the sigma it was trusted to
         used = camera if inflation == 1.0 else camera.with_parameters(camera.parameters, {**(camera.intrinsics_sigma or {}), **_named(prior.names, sigma)})
-        residuals = problem(T_cam_radar[:3, :3], None, scale_sigma=None).residuals(np.delete(x_given, np.s_[7 : 7 + n]))
+        residuals = r_given[:data_rows]
         T_out, boards_out, scale_out = T_cam_radar, np.asarray(boards), log_scale
     report = {
         "refined": bool(refine),
