@@ -486,7 +486,8 @@ def cmd_view(args) -> int:
 def cmd_intrinsics(args) -> int:
     from tqdm import tqdm
 
-    from caal.intrinsics import calibrate_camera, coverage_png, coverage_text, detect_views, image_files, spread_evenly
+    from caal.calibration.windows import spread
+    from caal.intrinsics import calibrate_camera, coverage_png, coverage_text, detect_views, image_files
     from caal.io.atomic import write_files_atomic
     from caal.io.camera_info import camera_info_text
     from caal.io.outputs import check_output_file
@@ -502,7 +503,7 @@ def cmd_intrinsics(args) -> int:
     if not source.exists():
         raise CaalError("not found", source)
     if source.is_dir() and not (source / "metadata.yaml").exists():
-        images = [CameraImage(p.stem, None, path=p) for p in spread_evenly(image_files(source), args.max_images)]
+        images = [CameraImage(p.stem, None, path=p) for p in spread(image_files(source), args.max_images)]
         if not images:
             raise CaalError("no .png or .jpg images here (nor in an images/ sub-folder)", source)
     else:
@@ -510,7 +511,7 @@ def cmd_intrinsics(args) -> int:
         from caal.sources.rosbag import BagSource
 
         bag = BagSource(source, SourceOptions(image_topic=args.image_topic, msg_paths=list(args.msg)))
-        images = list(bag.images(spread_evenly(list(bag.image_stamps()), args.max_images)))
+        images = list(bag.images(spread(list(bag.image_stamps()), args.max_images)))
         if not images:
             raise CaalError("no readable image on the image topic", source)
     with tqdm(total=len(images), desc="board search", unit="image", disable=True if args.quiet else None, leave=False) as bar:

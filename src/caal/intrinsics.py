@@ -72,13 +72,6 @@ def image_files(folder: Path) -> list[Path]:
     return sorted(p for p in folder.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
 
 
-def spread_evenly(items: list, count: int) -> list:
-    """At most ``count`` of ``items``, evenly spaced (all of them when there are fewer)."""
-    if count <= 0 or len(items) <= count:
-        return list(items)
-    return [items[int(i)] for i in np.linspace(0, len(items) - 1, count).round().astype(int)]
-
-
 def detect_views(images: list[CameraImage], target, progress=None) -> tuple[list[BoardView], list[str], tuple[int, int]]:
     """The board in each image (threads over the usable cores): (views, "where: why" of each image without
     one, (width, height)). An image that cannot be read is reported there, not fatal.

@@ -142,8 +142,8 @@ def trim_edges(stamps_ns: list[int], edge: int) -> list[int]:
     return stamps[edge:-edge] if edge > 0 and len(stamps) > 2 * edge + 1 else stamps
 
 
-def spread(stamps_ns: list[int], count: int) -> list[int]:
-    """Up to ``count`` of the stamps, spread evenly over them (all of them for ``count`` <= 0)."""
+def spread(stamps_ns: list, count: int) -> list:
+    """Up to ``count`` of the stamps (or any items), spread evenly over them (all of them for ``count`` <= 0)."""
     stamps = list(stamps_ns)
     if count <= 0 or len(stamps) <= count:
         return stamps
