@@ -487,7 +487,7 @@ def cmd_intrinsics(args) -> int:
     from tqdm import tqdm
 
     from caal.calibration.windows import spread
-    from caal.intrinsics import calibrate_camera, coverage_png, coverage_text, detect_views, image_files
+    from caal.intrinsics import MIN_VIEWS, calibrate_camera, coverage_png, coverage_text, detect_views, image_files
     from caal.io.atomic import write_files_atomic
     from caal.io.camera_info import camera_info_text
     from caal.io.outputs import check_output_file
@@ -498,8 +498,8 @@ def cmd_intrinsics(args) -> int:
     out = check_output_file(args.out, [args.source, args.target], suffix=".yaml")
     report = check_output_file(out.with_name(out.stem + "_coverage.png"), [args.source, args.target], flag="the coverage picture")
     target = read_target(args.target) if args.target else TargetSpec()
-    if args.max_images < MIN_INTRINSICS_VIEWS:
-        raise CaalError(f"--max-images must be at least {MIN_INTRINSICS_VIEWS}, got {args.max_images}")
+    if args.max_images < MIN_VIEWS:  # a fit needs this many views
+        raise CaalError(f"--max-images must be at least {MIN_VIEWS}, got {args.max_images}")
     if not source.exists():
         raise CaalError("not found", source)
     if source.is_dir() and not (source / "metadata.yaml").exists():
@@ -1042,9 +1042,6 @@ def build_parser() -> argparse.ArgumentParser:
     p.set_defaults(func=cmd_target)
     return parser
 
-
-#: fewest images ``caal intrinsics --max-images`` may ask for (a fit needs four views)
-MIN_INTRINSICS_VIEWS = 4
 
 #: exit codes (README): 0 done, 2 bad input or failed frames, 3 implausible result, 130 interrupted, 141 output pipe closed
 EXIT_OK, EXIT_BUG, EXIT_INPUT, EXIT_POOR, EXIT_INTERRUPTED, EXIT_PIPE = 0, 1, 2, 3, 130, 141

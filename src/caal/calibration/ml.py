@@ -15,7 +15,8 @@ where ``apex_k`` lies ``reflector_offset_m`` behind the board centre along its n
 contributes the full board pose (planar PnP), the radar side its own spherical noise. Poses are first
 screened by RANSAC over 3-pose Kabsch fits, the refinement uses a Huber loss, and outlier poses are
 reported with their reason. The 6x6 covariance comes from the Jacobian at the optimum (rotation as a
-small rotation vector about the camera axes, then translation).
+small rotation vector about the camera axes, then translation) and holds camera.yaml's uncertainty:
+:mod:`caal.calibration.intrinsics_refinement` checks, refines or accounts for the intrinsics last.
 """
 
 from __future__ import annotations
