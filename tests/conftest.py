@@ -21,6 +21,12 @@ def shared_data(name: str) -> Path:
     return path
 
 
+@pytest.fixture(autouse=True)
+def no_progress_lines(monkeypatch):
+    """Tests read stderr line by line: the log lines of long stages (caal.progress) are tested on their own."""
+    monkeypatch.setenv("CAAL_PROGRESS_S", "3600")
+
+
 @pytest.fixture(scope="session")
 def small_session(tmp_path_factory) -> Path:
     """A 12-pose simulated session (one image and two radar frames per pose)."""

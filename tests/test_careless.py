@@ -108,7 +108,7 @@ def test_target_out_checks(tmp_path, capsys):
 def test_demo_into_a_folder_of_the_users_is_refused(tmp_path, capsys):
     (tmp_path / "mine").mkdir()
     (tmp_path / "mine" / "notes.txt").write_text("keep")
-    one_line(capsys, main(["demo", str(tmp_path / "mine"), "--quiet"]), "not empty")
+    one_line(capsys, main(["demo", str(tmp_path / "mine"), "--quiet"]), "caal did not write", "even with --force")
     assert (tmp_path / "mine" / "notes.txt").read_text() == "keep" and len(list((tmp_path / "mine").iterdir())) == 1
 
 

@@ -76,7 +76,15 @@ def test_malformed_radar_csv(session_copy, tmp_path, capsys):
 def test_undecodable_image(session_copy, tmp_path, capsys):
     image = sorted((session_copy / "images").glob("*.jpg"))[0]
     image.write_bytes(b"not a jpeg at all")
-    assert_bad(capsys, tmp_path / "out", ["calibrate", session_copy, "--out", tmp_path / "out"], image.name, "cannot be decoded")
+    import yaml
+
+    # skipped and listed, as a batch skips a bad frame: the pose is lost, the calibration goes on
+    code, captured = run_cli("calibrate", session_copy, "--out", tmp_path / "out", capsys=capsys)
+    assert code == 0, captured.err
+    assert f"skipped image {image}: image cannot be decoded" in captured.err
+    assert "caal: warning: 1 images could not be decoded and were skipped" in captured.err
+    data = yaml.safe_load((tmp_path / "out" / "extrinsics.yaml").read_text())
+    assert sum(not p["used"] for p in data["poses"]) == 1 and "cannot be read" in next(p["reason"] for p in data["poses"] if not p["used"])
 
 
 def test_too_few_poses_lists_skip_reasons(session_copy, tmp_path, capsys):
@@ -112,7 +120,7 @@ def test_unknown_config_key(small_session, tmp_path, capsys):
 def test_simulate_refuses_non_empty_folder(tmp_path, capsys):
     (tmp_path / "s").mkdir()
     (tmp_path / "s" / "keep.txt").write_text("mine")
-    assert_bad(capsys, tmp_path / "nothing", ["simulate", "calibration", "--out", tmp_path / "s"], "not empty")
+    assert_bad(capsys, tmp_path / "nothing", ["simulate", "calibration", "--out", tmp_path / "s"], "caal did not write")
     assert (tmp_path / "s" / "keep.txt").read_text() == "mine"
 
 

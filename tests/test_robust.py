@@ -113,8 +113,11 @@ def test_label_writes_confidence_and_picks_the_method_of_a_preset(tmp_path, caps
     # a paper preset without --method means the paper's method (no confidence); a preset the method lacks is refused
     assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "a0"), "--preset", "A0", "--quiet"]) == 0
     assert "method paper, preset A0" in capsys.readouterr().out and not list((tmp_path / "a0").glob("*.conf"))
-    # the paper's labels into robust's folder: the old confidences go (they would describe other labels)
-    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "robust"), "--method", "paper", "--quiet"]) == 0
+    # the paper's labels into robust's folder: refused without --force (another run's labels); with it the old
+    # confidences go (they would describe other labels)
+    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "robust"), "--method", "paper", "--quiet"]) == 2
+    assert "add --force to replace them" in capsys.readouterr().err and len(list((tmp_path / "robust").glob("*.conf"))) == 4
+    assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "robust"), "--method", "paper", "--quiet", "--force"]) == 0
     assert not list((tmp_path / "robust").glob("*.conf")) and len(list((tmp_path / "robust").glob("*.label"))) == 4
     capsys.readouterr()
     assert main(["evaluate", str(data), "--pred", str(tmp_path / "robust"), "--truth", str(data / "truth"), "--masks", str(data / "masks"),

@@ -255,7 +255,7 @@ def check_source(source, masks_dir, config: CheckConfig | None = None, progress:
     Returns (:class:`CheckResult`, the :class:`~caal.model.RigCalibration` checked, ``{frame_id: why}`` of
     the frames skipped).
     """
-    from tqdm import tqdm
+    from caal.progress import progress as progress_bar
 
     from caal.errors import CaalError
     from caal.io.masks import read_frame_masks
@@ -267,7 +267,7 @@ def check_source(source, masks_dir, config: CheckConfig | None = None, progress:
     if len(frame_ids) > config.max_frames:
         frame_ids = [frame_ids[k] for k in np.unique(np.linspace(0, len(frame_ids) - 1, config.max_frames).round().astype(int))]
     frames, skipped, rig = [], {}, None
-    for frame_id, frame in tqdm(source.read_frames(frame_ids), total=len(frame_ids), desc="check", unit="frame", disable=None if progress else True, leave=False):
+    for frame_id, frame in progress_bar(source.read_frames(frame_ids), total=len(frame_ids), desc="check", unit="frame", enabled=progress):
         try:
             if isinstance(frame, CaalError):
                 raise frame

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import contextlib
+import errno
 import shutil
 import sys
 import time
@@ -20,7 +21,7 @@ import numpy as np
 from caal import __version__
 from caal.cores import usable_cores
 from caal.errors import CaalError
-from caal.io.outputs import output_folder
+from caal.io.outputs import check_output_file, new_folder, output_folder
 
 
 class _Parser(argparse.ArgumentParser):
@@ -39,6 +40,21 @@ def count_arg(text: str) -> int:
     if value < 1:
         raise argparse.ArgumentTypeError(f"must be a whole number >= 1, got {text!r}")
     return value
+
+
+def ranged(low: float, high: float, unit: str = ""):
+    """An argparse type: a finite number in [low, high]."""
+
+    def parse(text: str) -> float:
+        try:
+            value = float(text)
+        except ValueError:
+            value = float("nan")
+        if not low <= value <= high:  # NaN fails too
+            raise argparse.ArgumentTypeError(f"must be a number from {low:g} to {high:g}{unit}, got {text!r}")
+        return value
+
+    return parse
 
 
 def workers_arg(text: str) -> int:
@@ -137,6 +153,11 @@ def _print_calibration(result, written, camera_frame: str = "camera_optical_fram
             print(f"  pose {pose.pose_id}: {(pose.start_ns - t0) / 1e9:7.2f}-{(pose.end_ns - t0) / 1e9:7.2f} s, "
                   f"{len(pose.images)} images, {len(pose.scans)} radar scans")
     print(f"used {len(used)} of {len(result.observations)} poses, MRE {result.mre_px:.2f} px, RMSE {result.rmse_px:.2f} px")
+    unreadable = [line for obs in result.observations for line in obs.unreadable]
+    for line in unreadable:
+        print(f"  skipped image {line}", file=sys.stderr)
+    if unreadable:
+        print(f"caal: warning: {len(unreadable)} images could not be decoded and were skipped (listed above)", file=sys.stderr)
     for obs in result.observations:
         if not obs.usable:
             print(f"  skipped pose {obs.pose.pose_id}: {obs.reason}")
@@ -192,7 +213,7 @@ def cmd_calibrate(args) -> int:
     radars = args.radar_topic or args.radar_dir or []
     if len(radars) > 1:
         return _calibrate_rig(args, config, radars, inputs)
-    with output_folder(args.out, inputs):
+    with output_folder(args.out, inputs, kind="calibration", force=args.force):
         source = _open_source(args, target=read_target(args.target) if args.target else None)
         try:
             result = calibrate(source, config, progress=not args.quiet)
@@ -213,7 +234,7 @@ def _calibrate_rig(args, config, radars: list[str], inputs) -> int:
     folders = [radar_folder_name(name) for name in radars]
     if len(set(folders)) != len(folders):
         raise CaalError(f"the radars {radars} would share an output folder; name them apart")
-    with output_folder(args.out, inputs):
+    with output_folder(args.out, inputs, kind="calibration", force=args.force):
         first = _open_source(args, target=read_target(args.target) if args.target else None)
         rig = calibrate_radars(args.source, radars, first.options, config, progress=not args.quiet, fmt=first.name)
         written = []
@@ -261,11 +282,29 @@ def _session_spec(args):
 
 
 def cmd_simulate(args) -> int:
-    start = time.perf_counter()
     if args.out is None and args.bag is None:
         raise CaalError("give --out FOLDER, --bag PATH, or both")
     if args.out and args.bag and (Path(args.out).resolve() == Path(args.bag).resolve() or Path(args.out).resolve() in Path(args.bag).resolve().parents):
         raise CaalError("--bag must not lie inside --out: the folder is assembled elsewhere and renamed into place", args.bag)
+    if args.bag:
+        check_new_bag(args.bag)
+    with new_folder(args.out, kind="simulation", force=args.force) if args.out else contextlib.nullcontext():
+        return _simulate(args)
+
+
+def check_new_bag(bag: str | Path, flag: str = "--bag") -> None:
+    """A bag is only ever written new: refuse one that exists (a file or a ROS 2 folder) or cannot be written."""
+    from caal.io.outputs import check_output_path, probe_writable
+
+    bag = Path(bag)
+    if bag.exists() or bag.is_symlink():
+        raise CaalError(f"{flag} exists: caal never writes over a bag, even with --force; choose another path", bag)
+    check_output_path(bag, (), flag, folder=False)
+    probe_writable(next(p for p in bag.parents if p.exists()))
+
+
+def _simulate(args) -> int:
+    start = time.perf_counter()
     if args.what == "labeling":
         from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
 
@@ -302,39 +341,27 @@ def cmd_simulate(args) -> int:
     return 0
 
 
-def _demo_folder(path: Path, marker: str) -> None:
-    """Clear a previous demo's output at ``path``; refuse anything else (a user's folder is never replaced)."""
-    if not path.exists():
-        return
-    if not (path / marker).exists() if path.is_dir() else not Path(f"{path}{marker}").exists():
-        raise CaalError("exists and is not a caal demo output; choose another OUT", path)
-    if path.is_dir():
-        shutil.rmtree(path)
-    else:
-        path.unlink()
-        Path(f"{path}{marker}").unlink()
-
-
 def cmd_demo(args) -> int:
     """Simulate a continuous recording as a bag, calibrate from it, label a simulated drive bag with the result."""
+    from caal.io.outputs import MARKER_NAME
+
+    if args.poses < 4:
+        raise CaalError("--poses must be at least 4")
+    with output_folder(args.out, (), "OUT", kind="demo", force=args.force) as out:
+        for previous in out.iterdir():  # a previous demo's, replaced as --force said
+            if previous.name != MARKER_NAME:
+                shutil.rmtree(previous) if previous.is_dir() else previous.unlink()
+        return _demo(out, args)
+
+
+def _demo(out: Path, args) -> int:
     from caal.calibration.outputs import write_calibration_outputs
     from caal.calibration.pipeline import calibrate_session
     from caal.geometry import rotation_angle_deg
     from caal.sim.bags import simulate_calibration_bag, truth_paths
     from caal.sim.recording import RecordingSpec
 
-    if args.poses < 4:
-        raise CaalError("--poses must be at least 4")
-    out = Path(args.out)
-    marker = out / ".caal_demo"
-    if out.exists() and (not out.is_dir() or (any(out.iterdir()) and not marker.exists())):
-        raise CaalError("exists and is not empty (nor a previous caal demo's output); choose another OUT", out)
-    out.mkdir(parents=True, exist_ok=True)
-    marker.write_text("written by caal demo; a later caal demo may replace this folder's contents\n")
     bag, result_dir = out / "recording.mcap", out / "calibration"
-    _demo_folder(bag, ".truth.yaml")
-    truth_paths(bag)[1].unlink(missing_ok=True)
-    _demo_folder(result_dir, "extrinsics.yaml")
     spec = RecordingSpec(_session_spec(args), hold_s=args.hold_s, move_s=args.move_s)
     print(f"[1/4] simulating a continuous recording (seed {args.seed}): {args.poses} poses, the target held {args.hold_s} s at each "
           f"and carried between them; 30 Hz camera, 15 Hz radar -> {bag} (ROS 2 mcap)")
@@ -370,10 +397,6 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     from caal.viz import labeling_report_png
 
     drive, sim, labels_dir = out / "drive.bag", out / "drive", out / "labels"
-    _demo_folder(sim, "truth_calibration.json")
-    if drive.exists():
-        drive.unlink()  # the previous demo's, its folder checked above
-    _demo_folder(labels_dir, "classes.json")
     spec = LabelingSceneSpec(num_frames=args.frames, calibration_error=T_estimated @ invert_transform(T_true))
     print(f"[4/4] labeling a simulated {args.frames}-frame drive ({drive}, ROS 1) with that extrinsic error -> {labels_dir}")
     simulate_labeling_bag(drive, sim, args.seed, spec, "ars548", progress=not args.quiet)
@@ -386,7 +409,7 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     paper, _ = ablate(source, sim / "masks", sim / "truth", None, ["A0", "full"], progress=False)
     robust, _ = ablate(source, sim / "masks", sim / "truth", None, [method.default_preset], progress=False, method=method.name)
     for title, s in (("paper, projection (A0)", paper["A0"]), ("paper, 4D-CAAL full", paper["full"]), (f"{method.name} (written)", robust[method.default_preset])):
-        print(f"  {title:24s} PA {100 * s['PA']:.1f} %  mIoU {100 * s['mIoU']:.1f} %  precision {100 * s['precision']:.1f} %  recall {100 * s['recall']:.1f} %")
+        print(f"  {title:24s} " + "  ".join(f"{name} {percent(s, name, 1)} %" for name in ("PA", "mIoU", "precision", "recall")))
     frame_id = report.done[0]
     _, frame = next(iter(source.read_frames([frame_id])))
     masks = read_frame_masks(sim / "masks", frame.image_id)
@@ -408,7 +431,6 @@ def _view_calibration(args) -> int:
     from caal.calibration.pipeline import TIMING_STAGES, collect_session
     from caal.config import CalibrationConfig
     from caal.io.extrinsics import read_pose_results, read_rig_calibration
-    from caal.io.outputs import check_output_file
     from caal.review import calibration_poses, write_calibration_recording
 
     if args.calibration is None:
@@ -416,7 +438,7 @@ def _view_calibration(args) -> int:
     if args.out is None:
         raise CaalError("a calibration is reviewed as a Rerun recording (--out REVIEW.rrd); its picture is CALIB/report.png")
     _require_rerun()
-    out = check_output_file(args.out, [args.source, args.calibration, *args.msg], suffix=".rrd")
+    out = check_output_file(args.out, [args.source, args.calibration, *args.msg], suffix=".rrd", kind="rerun recording", force=args.force)
     rig = read_rig_calibration(args.calibration)
     method, stated = read_pose_results(args.calibration)
     session = collect_session(_open_source(args), CalibrationConfig(), {stage: 0.0 for stage in TIMING_STAGES}, progress=False)
@@ -438,7 +460,6 @@ def _view_calibration(args) -> int:
 
 
 def cmd_view(args) -> int:
-    from caal.io.outputs import check_output_file
     from caal.labeling.batch import BatchReport
     from caal.labeling.classes import ClassMap, read_class_map
     from caal.review import pick_frames, review_frames, write_html, write_recording
@@ -457,7 +478,7 @@ def cmd_view(args) -> int:
     class_map = read_class_map(args.classes) if args.classes else ClassMap()
     if args.out is not None:
         _require_rerun()
-        out = check_output_file(args.out, inputs, suffix=".rrd")
+        out = check_output_file(args.out, inputs, suffix=".rrd", kind="rerun recording", force=args.force)
         source = _labeling_source(args)
         frame_ids = pick_frames(source.frame_ids(), args.frames)
         done, failed = write_recording(review_frames(source, labels, masks, frame_ids), out, class_map.names_by_id())
@@ -465,7 +486,7 @@ def cmd_view(args) -> int:
         if not done:
             out.unlink(missing_ok=True)
     else:
-        with output_folder(args.html, inputs, "--html"):
+        with output_folder(args.html, inputs, "--html", kind="review page", force=args.force):
             source = _labeling_source(args)
             frame_ids = pick_frames(source.frame_ids(), args.frames or 24)
             done, failed = write_html(review_frames(source, labels, masks, frame_ids), Path(args.html), f"{labels} on {args.source}")
@@ -484,19 +505,19 @@ def cmd_view(args) -> int:
 
 
 def cmd_intrinsics(args) -> int:
-    from tqdm import tqdm
+    from caal.progress import progress as progress_bar
 
     from caal.calibration.windows import spread
     from caal.intrinsics import MIN_VIEWS, calibrate_camera, coverage_png, coverage_text, detect_views, image_files
     from caal.io.atomic import write_files_atomic
     from caal.io.camera_info import camera_info_text
-    from caal.io.outputs import check_output_file
+    from caal.io.outputs import header_line, tag_png
     from caal.io.target import TargetSpec, read_target
     from caal.model import CameraImage
 
     source = Path(args.source)
-    out = check_output_file(args.out, [args.source, args.target], suffix=".yaml")
-    report = check_output_file(out.with_name(out.stem + "_coverage.png"), [args.source, args.target], flag="the coverage picture")
+    out = check_output_file(args.out, [args.source, args.target], suffix=".yaml", kind="camera yaml", force=args.force)
+    report = check_output_file(out.with_name(out.stem + "_coverage.png"), [args.source, args.target], "the coverage picture", kind="coverage png", force=args.force)
     target = read_target(args.target) if args.target else TargetSpec()
     if args.max_images < MIN_VIEWS:  # a fit needs this many views
         raise CaalError(f"--max-images must be at least {MIN_VIEWS}, got {args.max_images}")
@@ -514,20 +535,27 @@ def cmd_intrinsics(args) -> int:
         images = list(bag.images(spread(list(bag.image_stamps()), args.max_images)))
         if not images:
             raise CaalError("no readable image on the image topic", source)
-    with tqdm(total=len(images), desc="board search", unit="image", disable=True if args.quiet else None, leave=False) as bar:
+    with progress_bar(total=len(images), desc="board search", unit="image", enabled=not args.quiet) as bar:
         views, missing, size = detect_views(images, target, bar.update)
     if not views:
         cols, rows = target.inner_corners
         raise CaalError(f"the board was found in none of the {len(images)} images searched: check the target's inner_corners "
                         f"({cols} x {rows}: inner corners, where four squares meet, not squares) and pattern ({target.pattern})", args.target or source)
     result = calibrate_camera(views, size, args.model, args.camera_name)
-    write_files_atomic(out.parent, {out.name: camera_info_text(result.camera), report.name: coverage_png(result)})
+    write_files_atomic(out.parent, {out.name: header_line("camera yaml", "caal intrinsics") + camera_info_text(result.camera),
+                                    report.name: tag_png(coverage_png(result), "coverage png")}, replace=args.force)
     camera, sigma = result.camera, result.camera.intrinsics_sigma
     print(f"board found in {len(views)} of {len(images)} images")
-    for why in missing[:10]:
+    unreadable = [why for why in missing if not why.endswith(": no board")]
+    no_board = [why for why in missing if why.endswith(": no board")]
+    for why in no_board[:10]:
         print(f"  {why}")
-    if len(missing) > 10:
-        print(f"  ... and {len(missing) - 10} more")
+    if len(no_board) > 10:
+        print(f"  ... and {len(no_board) - 10} more without a board")
+    for why in unreadable:
+        print(f"  skipped image {why}", file=sys.stderr)
+    if unreadable:
+        print(f"caal: warning: {len(unreadable)} images could not be read and were skipped (listed above)", file=sys.stderr)
     for where, rms in result.dropped:
         print(f"  dropped {where}: RMS {rms:.2f} px, far above the other views'")
     print(f"{camera.distortion_model}: RMS {result.rms_px:.3f} px over {len(result.views)} views (per view {result.view_rms_px.min():.3f}-{result.view_rms_px.max():.3f} px)")
@@ -546,15 +574,15 @@ def cmd_intrinsics(args) -> int:
 
 
 def cmd_target(args) -> int:
-    from caal.io.outputs import check_output_file
+    from caal.io.outputs import header_line
     from caal.io.target import PAPER_SIZES_M, TargetSpec, check_charuco, read_target, write_target
     from caal.viz import write_target_pdf
 
-    check_output_file(args.out, [args.target], suffix=".pdf")
+    if args.yaml and Path(args.yaml).resolve() == Path(args.out).resolve():
+        raise CaalError("--yaml and --out name the same file", args.yaml)
+    check_output_file(args.out, [args.target], suffix=".pdf", kind="target pdf", force=args.force)
     if args.yaml:
-        if Path(args.yaml).resolve() == Path(args.out).resolve():
-            raise CaalError("--yaml and --out name the same file", args.yaml)
-        check_output_file(args.yaml, [args.target], flag="--yaml", suffix=".yaml")
+        check_output_file(args.yaml, [args.target], flag="--yaml", suffix=".yaml", kind="target yaml", force=args.force)
     if args.target:
         target = read_target(args.target)
     else:
@@ -575,9 +603,9 @@ def cmd_target(args) -> int:
             check_charuco((cols, rows), square, marker, args.dictionary)
             extra = {"pattern": "charuco", "marker_size_m": marker, "dictionary": args.dictionary}
         target = TargetSpec((cols, rows), float(square), page, 0.0, **extra)
-    write_target_pdf(args.out, target)
+    write_target_pdf(args.out, target, replace=args.force)
     if args.yaml:
-        write_target(args.yaml, target)
+        write_target(args.yaml, target, header=header_line("target yaml", "caal target"), replace=args.force)
     kind = f"ChArUco ({target.dictionary}, {target.marker_size_m * 1000:.1f} mm markers)" if target.is_charuco else "checkerboard"
     print(f"wrote {args.out}: {target.board_size_m[0] * 1000:.0f} x {target.board_size_m[1] * 1000:.0f} mm landscape, {kind}, "
           f"{target.inner_corners[0]}x{target.inner_corners[1]} inner corners, {target.square_size_m * 1000:.1f} mm squares. "
@@ -591,11 +619,18 @@ _FAILED_FRAMES_SHOWN = 20
 
 
 def _print_failed_frames(report) -> None:
-    failed = sorted(report.failed.items())
-    for frame_id, reason in failed[:_FAILED_FRAMES_SHOWN]:
-        print(f"  skipped frame {frame_id}: {reason}", file=sys.stderr)
-    if len(failed) > _FAILED_FRAMES_SHOWN:
-        print(f"  ... and {len(failed) - _FAILED_FRAMES_SHOWN} more frames skipped", file=sys.stderr)
+    """Each reason once, with how many frames and which (a reason that names its frame's file counts as one)."""
+    groups: dict[str, list[str]] = {}
+    for frame_id, reason in sorted(report.failed.items()):
+        groups.setdefault(str(reason).replace(str(frame_id), "<frame>"), []).append(str(frame_id))
+    for shown, (reason, ids) in enumerate(groups.items()):
+        if shown == _FAILED_FRAMES_SHOWN:
+            print(f"  ... and {sum(len(i) for i in list(groups.values())[shown:])} more frames skipped for other reasons", file=sys.stderr)
+            break
+        if len(ids) == 1:
+            print(f"  skipped frame {ids[0]}: {reason.replace('<frame>', ids[0])}", file=sys.stderr)
+        else:
+            print(f"  skipped {len(ids)} frames ({', '.join(ids[:3])}{', ...' if len(ids) > 3 else ''}): {reason}", file=sys.stderr)
 
 
 def _report_failures(report, what: str) -> int:
@@ -617,6 +652,17 @@ def _labeling_source(args):
     if layout is not None and layout.note:
         print(f"caal: warning: radar layout {layout.name}: {layout.note}", file=sys.stderr)
     return source
+
+
+def _warn_fit(source, masks: str, calibration: str | None) -> None:
+    """A warning when the calibration puts almost no radar point into the images that have masks (a few frames)."""
+    from caal.labeling.fit_check import fit_warning, points_in_image
+
+    if not Path(masks).is_dir():
+        return  # the batch says so, frame by frame
+    message = fit_warning(points_in_image(source, masks, source.frame_ids()), calibration or "the data set's calibration")
+    if message:
+        print(f"caal: warning: {message}", file=sys.stderr)
 
 
 def _absolute_paths_for_ray(args, names: tuple[str, ...]) -> None:
@@ -642,8 +688,10 @@ def cmd_label(args) -> int:
     config = method.config(args.preset, args.config, args.set)
     class_map = read_class_map(args.classes) if args.classes else ClassMap()
     inputs = [args.source, args.masks, args.calibration, args.classes, args.boxes, args.camera, args.config, *args.msg]
-    with output_folder(args.out, inputs):
+    run, made_from = run_identity(args, ("source", "masks", "calibration", "classes", "boxes", "camera"), method.name, args.preset, config)
+    with output_folder(args.out, inputs, kind="labels", force=args.force, resume=True, run=run, made_from=made_from):
         source = _labeling_source(args)
+        _warn_fit(source, args.masks, args.calibration)
         start = time.perf_counter()
         try:
             report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map, args.force,
@@ -668,6 +716,18 @@ def cmd_label(args) -> int:
 DEFAULT_LABELING_METHOD = "robust"
 
 
+def run_identity(args, names: tuple[str, ...], method: str | None, *settings) -> tuple[str, str]:
+    """A fingerprint of what a resumable batch is made from (its inputs' resolved paths, method and settings) and
+    those inputs in words: a rerun into the same folder resumes only the same run."""
+    from caal.io.manifest import fingerprint, settings_fingerprint
+
+    paths = {name: str(Path(getattr(args, name)).resolve()) for name in names if getattr(args, name, None)}
+    words = ", ".join(f"{'PATH' if name == 'source' else '--' + name} {paths[name]}" for name in paths)
+    if method is not None:
+        words += f", method {method}" + (f" preset {args.preset}" if getattr(args, "preset", None) else "")
+    return fingerprint(sorted(paths.items()), settings_fingerprint(method, *settings)), words
+
+
 def _labeling_method_for(method: str | None, preset: str | None) -> str:
     """The named method; otherwise the default, or the method a named preset belongs to (``--preset A0``: paper)."""
     from caal.labeling.methods import LABELING_METHODS
@@ -679,18 +739,32 @@ def _labeling_method_for(method: str | None, preset: str | None) -> str:
     return next((name for name in LABELING_METHODS.choices() if preset in LABELING_METHODS.get(name).presets), DEFAULT_LABELING_METHOD)
 
 
+#: what a score reads as when there was nothing to compute it over (a NaN is never printed as a figure)
+_NOTHING = {"PA": "no point to score", "mIoU": "no instance to score", "precision": "no labeled object", "recall": "no true object"}
+
+
+def percent(scores: dict, name: str, digits: int = 2, delta_from: dict | None = None) -> str:
+    """``scores[name]`` as a percentage (with its change from ``delta_from``), or why there is none."""
+    value = scores.get(name, float("nan"))
+    if not np.isfinite(value):
+        return _NOTHING.get(name, "none")
+    text = f"{100 * value:.{digits}f}"
+    if delta_from is not None and np.isfinite(delta_from.get(name, float("nan"))):
+        text += f" ({100 * (value - delta_from[name]):+.{digits}f})"
+    return text
+
+
 def _print_scores(scores: dict) -> None:
-    print(f"PA {100 * scores['PA']:.2f} %  mIoU {100 * scores['mIoU']:.2f} %  precision {100 * scores['precision']:.2f} %  "
-          f"recall {100 * scores['recall']:.2f} %  ({scores['matched_instances']} matched of {scores['true_instances']} true instances)")
+    parts = [f"{name} {percent(scores, name)}{' %' if np.isfinite(scores[name]) else ''}" for name in ("PA", "mIoU", "precision", "recall")]
+    print(f"{'  '.join(parts)}  ({scores['matched_instances']} matched of {scores['true_instances']} true instances)")
 
 
 def cmd_evaluate(args) -> int:
     from caal.labeling.batch import evaluate_labels
 
     if args.reliability:
-        from caal.io.outputs import check_output_file
-
-        check_output_file(args.reliability, [args.source, args.pred, args.truth, args.masks], "--reliability", suffix=".png")
+        check_output_file(args.reliability, [args.source, args.pred, args.truth, args.masks], "--reliability", suffix=".png",
+                          kind="reliability png", force=args.force)
     source = _labeling_source(args)
     try:
         scores, report = evaluate_labels(args.pred, source, args.truth, args.box_margin_m, args.masks)
@@ -707,13 +781,16 @@ def cmd_evaluate(args) -> int:
     if args.reliability and "ece" not in scores:
         raise CaalError("no reliability diagram: the scored frames have no .conf files (label with --method robust)", args.pred)
     if "ece" in scores:
-        print(f"confidence (.conf): expected calibration error {100 * scores['ece']:.2f} %; {scores['confident_points']} points at >= 0.9, "
-              f"{100 * scores['confident_right']:.1f} % of them right")
+        right = f", {100 * scores['confident_right']:.1f} % of them right" if np.isfinite(scores["confident_right"]) else ""
+        print(f"confidence (.conf): expected calibration error {100 * scores['ece']:.2f} %; {scores['confident_points']} points at >= 0.9{right}")
         if args.reliability:
             from caal.io.atomic import write_bytes_atomic
             from caal.viz import reliability_png
 
-            write_bytes_atomic(args.reliability, reliability_png({"caal evaluate": (scores["reliability"], scores["ece"])}))
+            from caal.io.outputs import tag_png
+
+            picture = tag_png(reliability_png({"caal evaluate": (scores["reliability"], scores["ece"])}), "reliability png")
+            write_bytes_atomic(args.reliability, picture, replace=args.force)
             print(f"wrote {args.reliability}")
     return _report_failures(report, "evaluated")
 
@@ -732,13 +809,9 @@ def ablation_table(results: dict, method: str = "paper") -> str:
     base = results.get(labeling.ablation_base)
     lines = ["| Configuration | PA (%) | mIoU (%) | precision (%) | recall (%) |", "|---|---|---|---|---|"]
     for name, scores in results.items():
-        pa, miou = 100 * scores["PA"], 100 * scores["mIoU"]
-        if base is not None and name != labeling.ablation_base:
-            pa_text = f"{pa:.2f} ({pa - 100 * base['PA']:+.2f})"
-            miou_text = f"{miou:.2f} ({miou - 100 * base['mIoU']:+.2f})"
-        else:
-            pa_text, miou_text = f"{pa:.2f}", f"{miou:.2f}"
-        lines.append(f"| {labeling.titles.get(name, name)} | {pa_text} | {miou_text} | {100 * scores['precision']:.2f} | {100 * scores['recall']:.2f} |")
+        delta = base if base is not None and name != labeling.ablation_base else None
+        cells = [percent(scores, "PA", delta_from=delta), percent(scores, "mIoU", delta_from=delta), percent(scores, "precision"), percent(scores, "recall")]
+        lines.append(f"| {labeling.titles.get(name, name)} | {' | '.join(cells)} |")
     return "\n".join(lines)
 
 
@@ -749,7 +822,8 @@ def cmd_ablate(args) -> int:
     method = LABELING_METHODS.get(args.method)()
     base = method.config(None, args.config, args.set)
     inputs = [args.source, args.masks, args.truth, args.calibration, args.boxes, args.camera, args.config, *args.msg]
-    with output_folder(args.out, inputs) if args.out else contextlib.nullcontext():
+    run, made_from = run_identity(args, ("source", "masks", "truth", "calibration", "boxes", "camera"), method.name, base, args.box_margin_m)
+    with output_folder(args.out, inputs, kind="ablation", force=args.force, resume=True, run=run, made_from=made_from) if args.out else contextlib.nullcontext():
         source = _labeling_source(args)
         try:
             results, report = ablate(source, args.masks, args.truth, base, None, args.box_margin_m, args.workers, not args.quiet, method.name,
@@ -786,8 +860,9 @@ def cmd_check(args) -> int:
         raise CaalError(f"--min-drift-deg must be zero or positive, got {args.min_drift_deg}")
     config = CheckConfig(max_frames=args.frames, min_drift_deg=args.min_drift_deg)
     inputs = [args.source, args.masks, args.calibration, args.camera, *args.msg]
-    with output_folder(args.out, inputs) if args.out else contextlib.nullcontext():
+    with output_folder(args.out, inputs, kind="check", force=args.force) if args.out else contextlib.nullcontext():
         source = _labeling_source(args)
+        _warn_fit(source, args.masks, args.calibration)
         try:
             result, rig, skipped = check_source(source, Path(args.masks), config, progress=not args.quiet)
         finally:
@@ -807,7 +882,8 @@ def cmd_check(args) -> int:
                 files["camera.yaml"] = camera_info_text(rig.camera)
             write_files_atomic(Path(args.out), files)
     if skipped:
-        print(f"skipped {len(skipped)} frames (no masks or unreadable); the first: {next(iter(skipped.items()))}")
+        first_id, first_reason = next(iter(skipped.items()))
+        print(f"skipped {len(skipped)} frames (no masks or unreadable); the first, frame {first_id}: {first_reason}")
     print(result.summary())
     for note in result.notes:
         print(f"caal: warning: {note}", file=sys.stderr)
@@ -832,7 +908,8 @@ def cmd_segment(args) -> int:
         source = _open_source(args)
         images, total = source.mask_images(), None
         common = [file_signature(source.path)] if source.name == "bag" else []
-    with output_folder(args.out, [args.source, args.model, *args.msg]):
+    run, made_from = run_identity(args, ("source", "model"), None, args.threshold)
+    with output_folder(args.out, [args.source, args.model, *args.msg], kind="masks", force=args.force, resume=True, run=run, made_from=made_from):
         try:
             report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total, common, args.force,
                                     args.batch_size, args.decode_threads, {"on": True, "off": False}.get(args.half), args.executor,
@@ -871,10 +948,10 @@ def _add_executor_options(parser: argparse.ArgumentParser) -> None:
 
 def _add_sim_options(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--poses", type=int, default=24, help="target poses (default 24, as the paper)")
-    parser.add_argument("--images-per-pose", type=int, default=2)
-    parser.add_argument("--radar-frames-per-pose", type=int, default=3)
-    parser.add_argument("--reflector-offset-m", type=float, default=0.0, help="apex distance behind the board (default 0)")
-    parser.add_argument("--max-tilt-deg", type=float, default=25.0, help="largest board tilt about each axis")
+    parser.add_argument("--images-per-pose", type=count_arg, default=2)
+    parser.add_argument("--radar-frames-per-pose", type=count_arg, default=3)
+    parser.add_argument("--reflector-offset-m", type=ranged(0, 0.5, " m"), default=0.0, help="apex distance behind the board (default 0)")
+    parser.add_argument("--max-tilt-deg", type=ranged(0, 80, " deg"), default=25.0, help="largest board tilt about each axis")
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -891,9 +968,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--poses", type=int, default=24, help="target poses (default 24, as the paper)")
     p.add_argument("--hold-s", type=float, default=0.5, help="how long the target is held still at each pose (default 0.5 s)")
     p.add_argument("--move-s", type=float, default=0.4, help="how long carrying it to the next pose takes (default 0.4 s)")
-    p.add_argument("--reflector-offset-m", type=float, default=0.0, help="apex distance behind the board (default 0)")
-    p.add_argument("--max-tilt-deg", type=float, default=25.0, help="largest board tilt about each axis")
-    p.add_argument("--frames", type=int, default=40, help="drive frames to label (default 40)")
+    p.add_argument("--reflector-offset-m", type=ranged(0, 0.5, " m"), default=0.0, help="apex distance behind the board (default 0)")
+    p.add_argument("--max-tilt-deg", type=ranged(0, 80, " deg"), default=25.0, help="largest board tilt about each axis")
+    p.add_argument("--frames", type=count_arg, default=40, help="drive frames to label (default 40)")
+    p.add_argument("--force", action="store_true", help="replace a previous caal demo's output in OUT (nothing else is ever replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_demo)
 
@@ -909,6 +987,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--accept-poor", action="store_true", help="exit 0 even when the result looks implausible (it is still marked quality: poor)")
     p.add_argument("--camera-frame", default="camera_optical_frame", help="ROS frame of the camera (OpenCV axes) in the printed static_transform_publisher line")
     p.add_argument("--radar-frame", default="radar", help="ROS frame of the radar in that line")
+    p.add_argument("--force", action="store_true", help="replace a previous caal calibrate output in --out (nothing else is ever replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_calibrate)
 
@@ -930,6 +1009,7 @@ def build_parser() -> argparse.ArgumentParser:
                            help="--bag: the radar clock's offset, t_camera = t_radar_stamp + offset (default 0; calibrate estimates it)")
         else:
             k.add_argument("--frames", type=int, default=200, help="frames to simulate (default 200)")
+        k.add_argument("--force", action="store_true", help="replace a previous caal simulate output in --out (a bag is never replaced)")
         k.add_argument("--quiet", action="store_true", help="no progress bars")
         k.set_defaults(func=cmd_simulate)
 
@@ -955,6 +1035,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", help="write check.yaml and the corrected calibration here (a new folder)")
     p.add_argument("--frames", type=int, default=300, help="frames used at most, spread over the drive (default 300)")
     p.add_argument("--min-drift-deg", type=float, default=0.25, help="flag a drift when the correction's 95 %% lower bound reaches this (default 0.25)")
+    p.add_argument("--force", action="store_true", help="replace a previous caal check output in --out (nothing else is ever replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_check)
 
@@ -963,14 +1044,15 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pred", required=True, help="folder of .label files written by caal label")
     p.add_argument("--masks", help="masks folder: gives the image size for frames without an image")
     p.add_argument("--truth", help="folder of per-point truth .label files (simulated data); default: the dataset's 3D boxes")
-    p.add_argument("--box-margin-m", type=float, default=0.25, help="box truth: grow boxes by this margin (default 0.25 m)")
+    p.add_argument("--box-margin-m", type=ranged(0, 5, " m"), default=0.25, help="box truth: grow boxes by this margin (default 0.25 m)")
     p.add_argument("--reliability", metavar="PNG", help="write the confidences' reliability diagram here (labels with .conf files)")
+    p.add_argument("--force", action="store_true", help="replace a reliability diagram caal wrote before at --reliability")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("ablate", help="scores of every preset of a method: the paper's Table IV (A0-A5, full), or robust's parts")
     _add_labeling_options(p)
     p.add_argument("--truth", help="folder of per-point truth .label files; default: the dataset's 3D boxes")
-    p.add_argument("--box-margin-m", type=float, default=0.25)
+    p.add_argument("--box-margin-m", type=ranged(0, 5, " m"), default=0.25, help="box truth: grow boxes by this margin (default 0.25 m)")
     p.add_argument("--out", help="folder for the table (ablation.md) and each frame's scores, so that a rerun resumes")
     p.add_argument("--force", action="store_true", help="with --out: recompute frames a previous run scored")
     p.add_argument("--workers", type=workers_arg, default=1, help="processes: a number or auto (the cores this process may use; default 1)")
@@ -988,7 +1070,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_source_options(p, "segment")
     p.add_argument("--model", required=True, help="local checkpoint folder (config.json, weights, preprocessor_config.json)")
     p.add_argument("--out", required=True, help="masks folder to write <image_id>.json into")
-    p.add_argument("--threshold", type=float, default=0.5, help="minimum instance score (default 0.5)")
+    p.add_argument("--threshold", type=ranged(0, 1), default=0.5, help="minimum instance score, 0-1 (default 0.5)")
     p.add_argument("--device", default="cpu", help="torch device: cpu (default), cuda, cuda:1, ...")
     p.add_argument("--batch-size", type=count_arg, default=1, help="images per forward pass (default 1; 4-8 on a GPU)")
     p.add_argument("--half", choices=["auto", "on", "off"], default="auto", help="float16 model: auto = on for cuda, off for cpu")
@@ -1012,6 +1094,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", metavar="REVIEW.rrd", help="write a Rerun recording (open it with: rerun REVIEW.rrd)")
     p.add_argument("--html", metavar="FOLDER", help="write a static page (FOLDER/index.html) of overlay images instead")
     p.add_argument("--frames", type=count_arg, metavar="N", help="this many frames spread over the source (default: all for --out, 24 for --html)")
+    p.add_argument("--force", action="store_true", help="replace a recording or page caal view wrote before (nothing else is ever replaced)")
     p.set_defaults(func=cmd_view)
 
     p = sub.add_parser("intrinsics", help="calibrate the camera (camera.yaml with per-parameter sigma) from board images or a bag")
@@ -1024,6 +1107,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--msg", action="append", default=[], help="bag: .msg file or folder with message definitions the bag lacks")
     p.add_argument("--max-images", type=int, default=60, help="search at most this many images, spread evenly (default 60)")
     p.add_argument("--camera-name", default="camera", help="camera_name in camera.yaml")
+    p.add_argument("--force", action="store_true", help="replace a camera.yaml (and coverage picture) caal intrinsics wrote before; "
+                   "a camera.yaml of any other origin is never replaced")
     p.add_argument("--quiet", action="store_true", help="no progress bar")
     p.set_defaults(func=cmd_intrinsics)
 
@@ -1039,6 +1124,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--square-size-m", type=float, help="default: 30 mm on A4, else the largest whole millimetre that fits the page")
     p.add_argument("--marker-size-m", type=float, help="charuco: marker edge (default 3/4 of the square)")
     p.add_argument("--dictionary", default="DICT_4X4_50", help="charuco: OpenCV ArUco dictionary (default DICT_4X4_50)")
+    p.add_argument("--force", action="store_true", help="replace a PDF or target.yaml caal target wrote before; any other file is never replaced")
     p.set_defaults(func=cmd_target)
     return parser
 
@@ -1058,20 +1144,39 @@ def main(argv: list[str] | None = None) -> int:
         print(f"caal: error: {exc}", file=sys.stderr)
         return EXIT_INPUT
     except KeyboardInterrupt:
-        print("caal: interrupted", file=sys.stderr)
+        resumes = args.command in RESUMABLE and (args.command != "ablate" or args.out)
+        print("caal: interrupted; " + ("the finished frames are kept: rerun the same command to resume" if resumes else
+                                       "nothing half-written was left (outputs are renamed into place only when complete)"), file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # `caal ... | head`: the reader left; say nothing more
         import os
 
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         return EXIT_PIPE
+    except OSError as exc:
+        if exc.errno not in _ENVIRONMENT_ERRORS:  # not the machine's doing: a bug, keep its traceback
+            return _internal_error()
+        where = exc.filename if exc.filename is not None else "caal"
+        print(f"caal: error: {where}: {exc.strerror or exc}", file=sys.stderr)
+        return EXIT_INPUT
     except Exception:
-        import traceback
+        return _internal_error()
 
-        traceback.print_exc()
-        print(f"caal: internal error: this is a bug in caal {__version__}, not a problem with your data; "
-              "please report it with the command line and the traceback above", file=sys.stderr)
-        return EXIT_BUG
+
+#: commands whose batches resume where an interrupted run stopped
+RESUMABLE = ("label", "segment", "ablate")
+#: errors of the machine rather than of caal (a full disk, a read-only or vanished folder, no permission): one line
+_ENVIRONMENT_ERRORS = {getattr(errno, name) for name in ("EACCES", "EPERM", "EROFS", "ENOSPC", "EDQUOT", "ENOENT", "ENOTDIR", "EISDIR",
+                                                            "ENAMETOOLONG", "EIO", "EMFILE", "ENFILE", "ESTALE", "EXDEV") if hasattr(errno, name)}
+
+
+def _internal_error() -> int:
+    import traceback
+
+    traceback.print_exc()
+    print(f"caal: internal error: this is a bug in caal {__version__}, not a problem with your data; "
+          "please report it with the command line and the traceback above", file=sys.stderr)
+    return EXIT_BUG
 
 
 if __name__ == "__main__":

@@ -38,6 +38,31 @@ def make_transform(rotation: np.ndarray, translation_m: np.ndarray) -> np.ndarra
     return transform
 
 
+#: largest |R^T R - I| entry of a rotation read from a file (a matrix written to 4 decimals passes; a scaled one does not)
+ORTHONORMAL_TOLERANCE = 1e-3
+
+
+def rigid_transform_problem(T_b_a: np.ndarray, tolerance: float = ORTHONORMAL_TOLERANCE) -> str | None:
+    """Why the (4, 4) ``T_b_a`` is not a rigid transform (not finite, rotation not orthonormal or a reflection,
+    bottom row not [0, 0, 0, 1]), in words; None when it is one."""
+    T_b_a = np.asarray(T_b_a, dtype=float)
+    if T_b_a.shape != (4, 4):
+        return f"it is {T_b_a.shape}, not 4 x 4"
+    if not np.isfinite(T_b_a).all():
+        return "it holds NaN or infinite values"
+    if np.abs(T_b_a[3] - [0, 0, 0, 1]).max() > 1e-9:
+        return f"its last row is {np.array2string(T_b_a[3], precision=4)}, not [0 0 0 1]"
+    rotation = T_b_a[:3, :3]
+    error = float(np.abs(rotation.T @ rotation - np.eye(3)).max())
+    if error > tolerance:
+        scales = np.linalg.svd(rotation, compute_uv=False)
+        return (f"its rotation block is not a rotation (R^T R differs from the identity by up to {error:.3g}; "
+                f"its singular values {np.array2string(scales, precision=4)} should all be 1)")
+    if np.linalg.det(rotation) < 0:
+        return "its rotation block is a reflection (determinant -1): an axis is flipped"
+    return None
+
+
 def invert_transform(T_b_a: np.ndarray) -> np.ndarray:
     """Invert a rigid transform (4, 4): returns ``T_a_b``."""
     rotation = T_b_a[:3, :3]

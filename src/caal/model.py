@@ -14,6 +14,10 @@ ROS bags into these types, and writers turn results into files.
 
 from __future__ import annotations
 
+import contextlib
+import os
+import sys
+import threading
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -104,6 +108,12 @@ class RadarScan:
         spherical = np.asarray(spherical, dtype=np.float64).reshape(-1, 3)
         if np.any(spherical[:, 0] < 0):
             raise CaalError("negative range", columns.get("source"))
+        azimuth, elevation = np.abs(spherical[:, 1]), np.abs(spherical[:, 2])
+        if len(spherical) and (azimuth.max() > 2 * np.pi + 1e-6 or elevation.max() > np.pi / 2 + 1e-6):
+            which = "azimuth" if azimuth.max() > 2 * np.pi + 1e-6 else "elevation"
+            largest = azimuth.max() if which == "azimuth" else elevation.max()
+            raise CaalError(f"{which} values reach {largest:.4g}, more than {'2 pi' if which == 'azimuth' else 'pi/2'} radians can be: "
+                            f"they look like degrees, and the {which} must be in radians (multiply by pi/180)", columns.get("source"))
         return cls(frame_id, stamp_ns, spherical_to_cartesian(*spherical.T).reshape(-1, 3), spherical, **columns)
 
     @property
@@ -231,9 +241,14 @@ class CameraImage:
 
     def _decode(self, flag: int) -> np.ndarray:
         data = self._bytes()
-        image = cv2.imdecode(data, flag) if data.size else None
+        if data[:2].tobytes() == b"\xff\xd8":  # a JPEG: libjpeg's complaints say it is damaged
+            image, damage = _decode_jpeg(data, flag)
+            if damage:
+                raise UnreadableImage(f"corrupt JPEG (libjpeg: {damage})", self.where)
+        else:
+            image = cv2.imdecode(data, flag) if data.size else None
         if image is None:
-            raise CaalError("image cannot be decoded", self.where)
+            raise UnreadableImage("image cannot be decoded", self.where)
         return image
 
     def gray(self, reduction: int = 1) -> np.ndarray:
@@ -362,6 +377,46 @@ class CameraModel:
         return undistort_pixels(pixels, self.camera_matrix, self.dist_coeffs)
 
 
+class UnreadableImage(CaalError):
+    """An image file or message that cannot be decoded (truncated, corrupt): a batch skips and lists it."""
+
+
+#: what libjpeg writes to stderr (fd 2) for damaged data, which OpenCV does not turn into an error
+_LIBJPEG_DAMAGE = (b"Corrupt JPEG data", b"Premature end of JPEG file", b"Invalid JPEG", b"Bogus", b"Huffman", b"Not a JPEG")
+#: libjpeg's messages go to fd 2: one decode at a time redirects it (per process: a forked worker makes its own pipe)
+_JPEG_LOCK = threading.Lock()
+_JPEG_PIPE: dict[int, tuple[int, int]] = {}
+
+
+def _decode_jpeg(data: np.ndarray, flag: int) -> tuple[np.ndarray | None, str | None]:
+    """``cv2.imdecode`` of a JPEG with libjpeg's stderr lines caught: (image, the first damage line or None).
+    Lines that are not libjpeg's (another thread's output in the same moment) are passed on to stderr."""
+    with _JPEG_LOCK:
+        pid = os.getpid()
+        if pid not in _JPEG_PIPE:
+            read_end, write_end = os.pipe()
+            os.set_blocking(read_end, False)
+            _JPEG_PIPE[pid] = (read_end, write_end)
+        read_end, write_end = _JPEG_PIPE[pid]
+        sys.stderr.flush()
+        saved = os.dup(2)
+        try:
+            os.dup2(write_end, 2)
+            image = cv2.imdecode(data, flag)
+        finally:
+            os.dup2(saved, 2)
+            os.close(saved)
+        captured = b""
+        with contextlib.suppress(BlockingIOError):
+            while chunk := os.read(read_end, 65536):
+                captured += chunk
+    damage = [line for line in captured.splitlines() if any(word in line for word in _LIBJPEG_DAMAGE)]
+    other = [line for line in captured.splitlines() if line not in damage]
+    if other:
+        os.write(2, b"\n".join(other) + b"\n")
+    return image, damage[0].decode("utf-8", "replace").strip() if damage else None
+
+
 @dataclass(eq=False)
 class RigCalibration:
     """A radar-camera rig: the camera model and ``T_cam_radar`` (radar points -> camera frame).
@@ -380,6 +435,13 @@ class RigCalibration:
     covariance: np.ndarray | None = None
     source: Path | None = None
     time_offset_s: float = 0.0
+
+    def __post_init__(self):
+        from caal.geometry import rigid_transform_problem
+
+        problem = rigid_transform_problem(self.T_cam_radar)
+        if problem is not None:
+            raise CaalError(f"T_cam_radar is not a rigid transform: {problem}", self.source)
 
 
 @dataclass(frozen=True)

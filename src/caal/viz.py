@@ -17,10 +17,10 @@ from caal.io.atomic import write_bytes_atomic  # noqa: E402
 from caal.io.target import TargetSpec  # noqa: E402
 
 
-def _figure_bytes(fig, fmt: str = "png", dpi: int = 110) -> bytes:
+def _figure_bytes(fig, fmt: str = "png", dpi: int = 110, metadata: dict | None = None) -> bytes:
     if fmt != "png":
         buffer = io.BytesIO()
-        fig.savefig(buffer, format=fmt, dpi=dpi)
+        fig.savefig(buffer, format=fmt, dpi=dpi, metadata=metadata)
         plt.close(fig)
         return buffer.getvalue()
     import cv2
@@ -289,15 +289,16 @@ def target_pdf_bytes(target: TargetSpec) -> bytes:
     tick = 0.004 * scale
     for x, y, dx, dy in ((page_w_m / 2, 0, 0, tick), (page_w_m / 2, page_h_m, 0, -tick), (0, page_h_m / 2, tick, 0), (page_w_m, page_h_m / 2, -tick, 0)):
         ax.plot([x, x + dx], [y, y + dy], color="red", lw=0.8)
-    return _figure_bytes(fig, "pdf")
+    return _figure_bytes(fig, "pdf", metadata={"Creator": "caal target"})  # how caal knows its own board (caal.io.outputs)
 
 
-def write_target_pdf(path: str | Path, target: TargetSpec) -> None:
+def write_target_pdf(path: str | Path, target: TargetSpec, replace: bool = True) -> None:
+    """Write the board's PDF at ``path`` (``replace=False``: only if no file of that name exists by then)."""
     cols, rows = target.inner_corners
     width, height = target.board_size_m
     if (cols + 1) * target.square_size_m > width - 2 * _PAGE_MARGIN_M or (rows + 1) * target.square_size_m > height - 2 * _PAGE_MARGIN_M - 0.008:
         from caal.errors import CaalError
 
         raise CaalError(f"the pattern does not fit on the {width * 1000:.0f} x {height * 1000:.0f} mm page with a 5 mm margin and the scale bar", path)
-    write_bytes_atomic(path, target_pdf_bytes(target))
+    write_bytes_atomic(path, target_pdf_bytes(target), replace)
 

@@ -20,7 +20,7 @@ from caal.calibration.radar_features import ReflectorDetection, extract_reflecto
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
 from caal.io.target import TargetSpec
-from caal.model import CameraImage, CameraModel, RadarScan
+from caal.model import CameraImage, CameraModel, RadarScan, UnreadableImage
 
 
 @dataclass
@@ -92,6 +92,8 @@ class PoseObservation:
     board_reasons: list = field(default_factory=list)
     #: (u0, v0, (h, w) uint8) the image around the board where it was first found, for the report
     board_crop: tuple | None = None
+    #: images of the pose that could not be decoded ("<where>: <why>"), skipped
+    unreadable: list = field(default_factory=list)
 
     @property
     def usable(self) -> bool:
@@ -145,7 +147,12 @@ def extract_first_frames(
         return obs
     obs.image = pose.images[0]
     obs.radar_scan = _nearest_scan(pose, pose.image_stamps_ns[0])
-    gray = decode_gray(obs.image, session.camera, timings)
+    try:
+        gray = decode_gray(obs.image, session.camera, timings)
+    except UnreadableImage as exc:  # skipped and listed, as a bag's undecodable message is
+        obs.unreadable.append(str(exc))
+        obs.reason = f"its image cannot be read ({exc.reason})"
+        return obs
     obs.radar_frame = obs.radar_scan.calibration_columns()
     try:
         start = time.perf_counter()
@@ -191,7 +198,12 @@ def extract_all_frames(
     search = _board_search(search, session, config)
     # the board is searched for even when this radar has no scan: another radar of the rig may
     for image in pose.images:
-        gray = decode_gray(image, session.camera, timings)
+        try:
+            gray = decode_gray(image, session.camera, timings)
+        except UnreadableImage as exc:  # the pose's other images still count; the image is listed
+            obs.unreadable.append(str(exc))
+            obs.board_reasons.append(f"image cannot be read ({exc.reason})")
+            continue
         start = time.perf_counter()
         try:
             detection = search.detect(gray)

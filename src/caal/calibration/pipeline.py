@@ -12,12 +12,13 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
+from caal.progress import progress as progress_bar
+from caal.progress import stage as progress_stage
 
 from caal.calibration.camera_features import BoardSearch
 from caal.calibration.methods import CALIBRATION_METHODS
 from caal.calibration.observations import CalibrationSession, PoseFrames
-from caal.calibration.quality import assess
+from caal.calibration.quality import assess, scale_reason
 from caal.calibration.result import CalibrationResult
 from caal.calibration.windows import FoundWindow, choose_images, find_still_windows, spread, trim_edges
 from caal.config import CalibrationConfig
@@ -108,7 +109,7 @@ def collect_session(source: Source, config: CalibrationConfig, timings: dict, pr
             def on_error(image, error):
                 source.skipped.append(f"{image.where}: {error.reason}")
 
-        with tqdm(total=len(image_stamps), desc="still windows", unit="image", disable=None if progress else True, leave=False) as bar:
+        with progress_bar(total=len(image_stamps), desc="still windows", unit="image", enabled=progress) as bar:
             windows = find_still_windows(source.images(), config.windows, lambda _: bar.update(), on_error)
         timings["windows"] += time.perf_counter() - start
     start = time.perf_counter()
@@ -157,10 +158,18 @@ def calibrate(source: Source, config: CalibrationConfig | None = None, progress:
     timings = {stage: 0.0 for stage in TIMING_STAGES}
     session = collect_session(source, config, timings, progress)
     observations = extract_features(method, session, config, timings, progress)
-    result = method.solve(session, config, observations, timings, rng)
+    scale = scale_reason(observations, session.target, session.camera)
+    try:
+        with progress_stage(f"solving ({config.method}, {len(observations)} poses)", progress):
+            result = method.solve(session, config, observations, timings, rng)
+    except CaalError as exc:
+        if scale is None:
+            raise
+        raise CaalError(f"{exc.reason}; {scale}", exc.path) from exc
     if config.time_offset.enabled and any(pose.found for pose in session.poses):
-        _add_time_offset(source, session, result, config)
-    reasons = assess(result)
+        with progress_stage("time offset", progress):
+            _add_time_offset(source, session, result, config)
+    reasons = ([scale] if scale else []) + assess(result)
     result.extra["quality"] = "poor" if reasons else "good"
     if reasons:
         result.extra["quality_reasons"] = reasons
@@ -191,7 +200,7 @@ def extract_features(method, session: CalibrationSession, config: CalibrationCon
     """
     runs = [session.poses[k : k + POSES_PER_THREAD] for k in range(0, len(session.poses), POSES_PER_THREAD)]
     # leave=False + the context manager: an error clears the bar instead of sharing its line
-    with tqdm(total=len(session.poses), desc="poses", unit="pose", disable=None if progress else True, leave=False) as bar:
+    with progress_bar(total=len(session.poses), desc="poses", unit="pose", enabled=progress) as bar:
 
         def extract_run(poses):
             search, run_timings, observations = BoardSearch(session.target.inner_corners, config.camera, session.target), dict.fromkeys(TIMING_STAGES, 0.0), []

@@ -62,8 +62,31 @@ def _open_temporary(path: Path) -> tuple[int, str]:
         return tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=folder)
 
 
-def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to a temporary file beside ``path``, give it the umask's modes, rename it onto ``path``."""
+def _publish(tmp: str | os.PathLike, path: Path, replace: bool) -> None:
+    """Give ``tmp`` the name ``path``: renamed over it (``replace``), else linked, so that a file another run
+    made meanwhile is never replaced (CaalError)."""
+    if replace:
+        os.replace(tmp, path)
+        return
+    try:
+        os.link(tmp, path)
+    except FileExistsError:
+        from caal.errors import CaalError
+
+        raise CaalError("was written by another run meanwhile; left as that run wrote it", path) from None
+    except OSError:  # a file system without hard links: the check and the rename are not one step there
+        if path.exists():
+            from caal.errors import CaalError
+
+            raise CaalError("was written by another run meanwhile; left as that run wrote it", path) from None
+        os.replace(tmp, path)
+        return
+    os.unlink(tmp)
+
+
+def write_bytes_atomic(path: str | os.PathLike, data: bytes, replace: bool = True) -> None:
+    """Write ``data`` to a temporary file beside ``path``, give it the umask's modes, rename it onto ``path``
+    (with ``replace=False`` only if no file of that name exists by then, CaalError otherwise)."""
     path = Path(path)
     fd, tmp = _open_temporary(path)
     try:
@@ -73,7 +96,7 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
         os.fchmod(fd, 0o666 & ~_umask())
         os.close(fd)
         fd = -1
-        os.replace(tmp, path)
+        _publish(tmp, path, replace)
     except BaseException:
         if fd >= 0:
             os.close(fd)
@@ -82,14 +105,15 @@ def write_bytes_atomic(path: str | os.PathLike, data: bytes) -> None:
         raise
 
 
-def write_text_atomic(path: str | os.PathLike, text: str) -> None:
-    write_bytes_atomic(path, text.encode("utf-8"))
+def write_text_atomic(path: str | os.PathLike, text: str, replace: bool = True) -> None:
+    write_bytes_atomic(path, text.encode("utf-8"), replace)
 
 
-def write_files_atomic(folder: str | os.PathLike, contents: dict[str, str | bytes]) -> list[Path]:
+def write_files_atomic(folder: str | os.PathLike, contents: dict[str, str | bytes], replace: bool = True) -> list[Path]:
     """Write ``{name: text or bytes}`` into ``folder``: every file to a temporary name first, then all renamed.
 
-    If any write fails, no file of the set is replaced (the temporary files are removed).
+    If any write fails, no file of the set is replaced (the temporary files are removed). With
+    ``replace=False`` a file that exists by then is left as it is (CaalError; the files before it are written).
     """
     folder = Path(folder)
     folder.mkdir(parents=True, exist_ok=True)
@@ -107,8 +131,13 @@ def write_files_atomic(folder: str | os.PathLike, contents: dict[str, str | byte
             with contextlib.suppress(OSError):
                 os.unlink(tmp)
         raise
-    for tmp, path in staged:
-        os.replace(tmp, path)
+    try:
+        for tmp, path in staged:
+            _publish(tmp, path, replace)
+    finally:
+        for tmp, _ in staged:
+            with contextlib.suppress(OSError):
+                os.unlink(tmp)
     return [path for _, path in staged]
 
 

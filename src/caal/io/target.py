@@ -133,5 +133,7 @@ def target_text(target: TargetSpec) -> str:
     return yaml.safe_dump(data, sort_keys=False)
 
 
-def write_target(path: str | Path, target: TargetSpec) -> None:
-    write_text_atomic(path, target_text(target))
+def write_target(path: str | Path, target: TargetSpec, header: str = "", replace: bool = True) -> None:
+    """Write ``target`` as target.yaml at ``path``, ``header`` (comment lines) first; ``replace=False``: only if
+    no file of that name exists by then."""
+    write_text_atomic(path, header + target_text(target), replace)

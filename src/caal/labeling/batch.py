@@ -19,7 +19,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
+from caal.progress import progress as progress_bar
 
 from caal.config import LabelingConfig, apply_overrides
 from caal.errors import CaalError
@@ -219,7 +219,7 @@ def label_dataset(
         workers = 1  # a few frames: starting processes costs more than they save
     start = time.perf_counter()
     stats = LabelingStatistics()
-    with tqdm(total=len(todo), desc="label", unit="frame", disable=None if progress else True, leave=False) as bar:
+    with progress_bar(total=len(todo), desc="label", unit="frame", enabled=progress) as bar:
         for done, failed, chunk_stats in _run(_label_chunk, context, _chunks(todo, workers), workers, executor, ray_address):
             if not context["record_in_worker"]:
                 for frame_id in done:
@@ -357,7 +357,7 @@ def ablate(
         report.resumed = len(report.done)
         context |= {"out_dir": out_dir, "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}}
     chunks = _chunks(todo, workers)
-    with tqdm(total=len(todo), desc="ablate", unit="frame", disable=None if progress else True, leave=False) as bar:
+    with progress_bar(total=len(todo), desc="ablate", unit="frame", enabled=progress) as bar:
         for (scores, failed), chunk in zip(_run(_ablate_chunk, context, chunks, workers), chunks):
             for name in presets:
                 totals[name].merge(scores[name])

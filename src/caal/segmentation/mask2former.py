@@ -15,7 +15,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
+from caal.progress import progress as progress_bar
 
 from caal.errors import CaalError
 from caal.io.atomic import write_text_atomic
@@ -161,7 +161,7 @@ def segment_images(images, model_dir: str | Path, out_dir: str | Path, threshold
         report.done.append(image.frame_id)
 
     check_model_folder(model_dir)
-    with tqdm(total=total, desc="segment", unit="image", disable=None if progress else True, leave=False) as bar:
+    with progress_bar(total=total, desc="segment", unit="image", enabled=progress) as bar:
         if executor == "ray":
             for image, result in segment_with_ray(todo(), model_dir, threshold, device, batch_size, half, ray_address, workers):
                 if isinstance(result, str):

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from tqdm import tqdm
+from caal.progress import progress as progress_bar
 
 from caal.errors import CaalError
 from caal.io.atomic import staging_folder
@@ -87,7 +87,7 @@ def simulate_calibration_bag(bag: str | Path, out_dir: str | Path | None, seed: 
             (staging / "camera.yaml").write_text(camera_info_text(camera))
             (staging / "target.yaml").write_text(target_text(recording.target))
         total = len(recording.stamps())
-        for event in tqdm(events, total=total, desc="simulate", unit="msg", disable=None if progress else True, leave=False):
+        for event in progress_bar(events, total=total, desc="simulate", unit="msg", enabled=progress):
             if event.kind == "image":
                 jpeg = event.jpeg if event.jpeg is not None else encode_jpeg(event.image_bgr, jpeg_quality)
                 writer.image(IMAGE_TOPIC, event.stamp_ns, jpeg=jpeg)
@@ -144,7 +144,7 @@ def simulate_labeling_bag(bag: str | Path, out_dir: str | Path | None, seed: int
         (staging / "calibration" / "camera.yaml").write_text(camera_info_text(camera))
         (staging / "calibration" / "extrinsics.yaml").write_text(yaml.safe_dump({"T_cam_radar": T_calibrated.tolist(), "method": "simulated"}, default_flow_style=None))
         writer.camera_info(CAMERA_INFO_TOPIC, START_NS, camera)
-        for index in tqdm(range(spec.num_frames), desc="simulate", unit="frame", disable=None if progress else True, leave=False):
+        for index in progress_bar(range(spec.num_frames), desc="simulate", unit="frame", enabled=progress):
             columns, instance, class_index, objects, masks = simulate_frame(rng, spec, T_true, camera.camera_matrix)
             radar_stamp = START_NS + index * _DRIVE_PERIOD_NS
             offset = _DRIVE_UNPAIRED_OFFSET_NS if index % _DRIVE_UNPAIRED_EVERY == _DRIVE_UNPAIRED_EVERY - 1 else int(picture_rng.integers(-_DRIVE_IMAGE_OFFSET_NS, _DRIVE_IMAGE_OFFSET_NS))

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 import yaml
-from tqdm import tqdm
+from caal.progress import progress as progress_bar
 
 from scipy.spatial.transform import Rotation
 
@@ -113,7 +113,7 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
         radar_sources: dict[str, np.ndarray] = {}
         image_step = int(1e9 / spec.camera.frame_rate_hz)
         radar_step = int(1e9 / spec.radar.frame_rate_hz)
-        with tqdm(placements, desc="simulate", unit="pose", disable=None if progress else True, leave=False) as bar:
+        with progress_bar(placements, desc="simulate", unit="pose", enabled=progress) as bar:
             for index, placement in enumerate(bar):
                 start = START_NS + index * POSE_SPACING_NS
                 for k in range(spec.images_per_pose):

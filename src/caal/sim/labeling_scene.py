@@ -17,7 +17,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from tqdm import tqdm
+from caal.progress import progress as progress_bar
 
 from caal.geometry import make_transform, rvec_to_matrix
 from caal.io.atomic import staging_folder
@@ -297,7 +297,7 @@ def simulate_labeling_dataset(out_dir: str | Path, seed: int = 0, spec: Labeling
         for sub in ("velodyne", "calib", "label_2", "masks", "truth"):
             (staging / sub).mkdir()
         calib_text = kitti_calib_text(camera_matrix, T_calibrated)
-        for index in tqdm(range(spec.num_frames), desc="simulate", unit="frame", disable=None if progress else True, leave=False):
+        for index in progress_bar(range(spec.num_frames), desc="simulate", unit="frame", enabled=progress):
             frame_id = f"{index:05d}"
             columns, instance, class_index, objects, masks = simulate_frame(rng, spec, T_true, camera_matrix)
             columns.astype("<f4").tofile(staging / "velodyne" / f"{frame_id}.bin")

@@ -43,6 +43,25 @@ BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 _RANGE_SPLIT_NS = 2_000_000_000
 
 
+#: what rosbags says of a file cut short or damaged, and what repairs one of that kind
+_DAMAGE = (
+    (("end magic", "footer", "summary"), "ROS 2 mcap: mcap recover (the mcap CLI) writes a readable copy"),
+    (("index looks damaged", "header could not be read", "not indexed", "unindexed"), "ROS 1: rosbag reindex repairs it"),
+    (("malformed", "not a database", "disk image"), "ROS 2 db3: sqlite3's .recover writes a readable copy"),
+)
+
+
+def damaged_bag_reason(exc: Exception) -> str:
+    """The one-line reason a bag cannot be opened: a truncated or damaged bag said as such (with its repair),
+    anything else in rosbags' own words."""
+    text = str(exc).splitlines()[0] if str(exc) else type(exc).__name__
+    for needles, repair in _DAMAGE:
+        if any(needle in text.lower() for needle in needles):
+            return (f"the bag is truncated or damaged (a recording that was not closed properly, or a copy cut short): "
+                    f"rosbags says '{text.rstrip('.')}'; {repair}")
+    return f"cannot open as a ROS bag: {text}"
+
+
 @dataclass
 class TopicIndex:
     """What one pass over a topic learnt: per message (log order) its header stamp, log time, image size."""
@@ -129,7 +148,7 @@ class BagSource(StreamSource):
             reader = AnyReader([self.path], default_typestore=typestore)
             reader.open()
         except Exception as exc:  # rosbags raises many unrelated types for a file that is not a bag
-            raise CaalError(f"cannot open as a ROS bag: {str(exc).splitlines()[0] if str(exc) else type(exc).__name__}", self.path) from exc
+            raise CaalError(damaged_bag_reason(exc), self.path) from exc
         # a bag that defines some of its types uses only its own definitions: add caal's and --msg's it lacks
         missing = {name: fields for name, fields in self._extra_types.items() if name not in reader.typestore.types}
         if missing:
