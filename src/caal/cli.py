@@ -57,6 +57,17 @@ def ranged(low: float, high: float, unit: str = ""):
     return parse
 
 
+def seed_arg(text: str) -> int:
+    """``--seed``: a whole number >= 0 (numpy's generators take no negative seed)."""
+    try:
+        value = int(text)
+    except ValueError:
+        value = -1
+    if value < 0:
+        raise argparse.ArgumentTypeError(f"must be a whole number >= 0, got {text!r}")
+    return value
+
+
 def workers_arg(text: str) -> int:
     """``--workers``: a whole number >= 1, or ``auto`` (the cores this process may run on)."""
     if text == "auto":
@@ -110,8 +121,8 @@ def _open_source(args, calibration=None, target=None):
     from caal.sources.base import DEFAULT_MAX_DT_NS, SourceOptions
 
     max_dt_ms = getattr(args, "max_dt_ms", None)
-    if max_dt_ms is not None and not max_dt_ms > 0:
-        raise CaalError(f"--max-dt-ms must be positive, got {max_dt_ms}")
+    if max_dt_ms is not None and not 0 < max_dt_ms <= 10_000:
+        raise CaalError(f"--max-dt-ms must be from 0 to 10000 ms (a pair's stamps farther apart are not one moment), got {max_dt_ms}")
     radar_topic = getattr(args, "radar_topic", None)
     radar_dirs = getattr(args, "radar_dir", None) or ["radar"]
     options = SourceOptions(
@@ -133,9 +144,18 @@ def _open_source(args, calibration=None, target=None):
 
 
 def _print_skipped(source) -> None:
+    """The messages a source skipped, each reason once (with how many messages it cost)."""
+    import re
+
     lines = list(dict.fromkeys(source.skipped))  # a problem met by several passes is one problem
+    groups: dict[str, list[str]] = {}
     for line in lines:
-        print(f"  skipped message {line}", file=sys.stderr)
+        groups.setdefault(re.sub(r"(stamp|log time) \d+", r"\1 <t>", line), []).append(line)
+    for reason, members in groups.items():
+        if len(members) == 1:
+            print(f"  skipped message {members[0]}", file=sys.stderr)
+        else:
+            print(f"  skipped {len(members)} messages {reason}", file=sys.stderr)
     if lines:
         print(f"caal: warning: {len(lines)} messages could not be read and were skipped", file=sys.stderr)
 
@@ -856,8 +876,8 @@ def cmd_check(args) -> int:
 
     if args.frames < 10:
         raise CaalError(f"--frames must be at least 10, got {args.frames}")
-    if not args.min_drift_deg >= 0:
-        raise CaalError(f"--min-drift-deg must be zero or positive, got {args.min_drift_deg}")
+    if not 0 <= args.min_drift_deg <= 10:
+        raise CaalError(f"--min-drift-deg must be from 0 to 10 degrees, got {args.min_drift_deg}")
     config = CheckConfig(max_frames=args.frames, min_drift_deg=args.min_drift_deg)
     inputs = [args.source, args.masks, args.calibration, args.camera, *args.msg]
     with output_folder(args.out, inputs, kind="check", force=args.force) if args.out else contextlib.nullcontext():
@@ -872,9 +892,14 @@ def cmd_check(args) -> int:
             if args.calibration:
                 extrinsics_path = Path(args.calibration) / "extrinsics.yaml" if Path(args.calibration).is_dir() else Path(args.calibration)
                 corrected, origin = read_yaml_mapping(extrinsics_path), str(extrinsics_path)
-            for key in ("rotation_rvec", "quaternion_xyzw", "covariance", "sigma_rotation_deg", "sigma_translation_m"):
+            for key in ("covariance", "sigma_rotation_deg", "sigma_translation_m"):
                 corrected.pop(key, None)  # they described the extrinsic before the correction
-            corrected["T_cam_radar"] = np.asarray(result.T_cam_radar_corrected, float).tolist()
+            from caal.geometry import matrix_to_rvec, quaternion_xyzw
+
+            T_corrected = np.asarray(result.T_cam_radar_corrected, float)
+            corrected["T_cam_radar"] = T_corrected.tolist()
+            corrected.update(rotation_rvec=matrix_to_rvec(T_corrected[:3, :3]).tolist(), translation_m=T_corrected[:3, 3].tolist(),
+                             quaternion_xyzw=quaternion_xyzw(T_corrected[:3, :3]).tolist())
             corrected["corrected_by"] = {"command": "caal check", "from": origin, **correction_yaml(result)}
             files = {"check.yaml": yaml.safe_dump(correction_yaml(result) | {"skipped_frames": skipped}, sort_keys=False, default_flow_style=None),
                      "extrinsics.yaml": yaml.safe_dump(corrected, sort_keys=False, default_flow_style=None)}
@@ -964,10 +989,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", help="simulate a recording as a bag, calibrate from it, compare with the truth, label a simulated drive bag")
     p.add_argument("out", nargs="?", default="caal_demo", help="output folder (default ./caal_demo)")
-    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--seed", type=seed_arg, default=0)
     p.add_argument("--poses", type=int, default=24, help="target poses (default 24, as the paper)")
-    p.add_argument("--hold-s", type=float, default=0.5, help="how long the target is held still at each pose (default 0.5 s)")
-    p.add_argument("--move-s", type=float, default=0.4, help="how long carrying it to the next pose takes (default 0.4 s)")
+    p.add_argument("--hold-s", type=ranged(0.05, 60, " s"), default=0.5, help="how long the target is held still at each pose (default 0.5 s)")
+    p.add_argument("--move-s", type=ranged(0.05, 60, " s"), default=0.4, help="how long carrying it to the next pose takes (default 0.4 s)")
     p.add_argument("--reflector-offset-m", type=ranged(0, 0.5, " m"), default=0.0, help="apex distance behind the board (default 0)")
     p.add_argument("--max-tilt-deg", type=ranged(0, 80, " deg"), default=25.0, help="largest board tilt about each axis")
     p.add_argument("--frames", type=count_arg, default=40, help="drive frames to label (default 40)")
@@ -1000,11 +1025,11 @@ def build_parser() -> argparse.ArgumentParser:
                        + (" and the masks, truth and calibration" if what == "labeling" else ""))
         k.add_argument("--bag", help="write a ROS bag: PATH.bag (ROS 1), PATH.db3 or PATH.mcap (ROS 2, one file), or a ROS 2 folder")
         k.add_argument("--radar-preset", default="ars548", choices=list(RADAR_PRESETS), help="radar driver layout written into the bag (default ars548)")
-        k.add_argument("--seed", type=int, default=0)
+        k.add_argument("--seed", type=seed_arg, default=0)
         if what == "calibration":
             _add_sim_options(k)
-            k.add_argument("--hold-s", type=float, default=1.0, help="--bag: how long the target is held still at each pose (default 1 s)")
-            k.add_argument("--move-s", type=float, default=0.6, help="--bag: how long carrying it to the next pose takes (default 0.6 s)")
+            k.add_argument("--hold-s", type=ranged(0.05, 60, " s"), default=1.0, help="--bag: how long the target is held still at each pose (default 1 s)")
+            k.add_argument("--move-s", type=ranged(0.05, 60, " s"), default=0.6, help="--bag: how long carrying it to the next pose takes (default 0.6 s)")
             k.add_argument("--time-offset-ms", type=float, default=0.0,
                            help="--bag: the radar clock's offset, t_camera = t_radar_stamp + offset (default 0; calibrate estimates it)")
         else:
@@ -1156,8 +1181,8 @@ def main(argv: list[str] | None = None) -> int:
     except OSError as exc:
         if exc.errno not in _ENVIRONMENT_ERRORS:  # not the machine's doing: a bug, keep its traceback
             return _internal_error()
-        where = exc.filename if exc.filename is not None else "caal"
-        print(f"caal: error: {where}: {exc.strerror or exc}", file=sys.stderr)
+        where = exc.filename if exc.filename is not None else getattr(args, "out", None) or getattr(args, "html", None)
+        print(f"caal: error: {f'{where}: ' if where else ''}{exc.strerror or exc}", file=sys.stderr)
         return EXIT_INPUT
     except Exception:
         return _internal_error()

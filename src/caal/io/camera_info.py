@@ -86,10 +86,26 @@ def camera_model(camera_matrix, distortion_model: str | None, dist_coeffs, width
     return CameraModel(camera_matrix, dist, int(width), int(height), str(name), model)
 
 
+def camera_matrix_problem(camera_matrix: np.ndarray) -> str | None:
+    """Why a (3, 3) K cannot be a camera's (row-major [fx 0 cx; 0 fy cy; 0 0 1], fx and fy positive), or None."""
+    K = np.asarray(camera_matrix, dtype=float)
+    if not np.isfinite(K).all():
+        return "holds NaN or infinite values"
+    if np.abs(K[2] - [0, 0, 1]).max() > 1e-9:
+        transposed = " - written column by column? ROS lists it row by row: fx 0 cx 0 fy cy 0 0 1" if np.abs(K[:, 2] - [0, 0, 1]).max() < 1e-9 else ""
+        return f"has the last row {np.array2string(K[2], precision=4)}, not [0 0 1]{transposed}"
+    if not (K[0, 0] > 0 and K[1, 1] > 0) or K[1, 0] != 0:
+        return f"is not a camera matrix (fx {K[0, 0]:g} and fy {K[1, 1]:g} must be positive, below the diagonal zero)"
+    return None
+
+
 def read_camera_info(path: str | Path) -> CameraModel:
     """Read a ROS camera_info YAML (``camera_matrix``, ``distortion_model``, ``distortion_coefficients``, size)."""
     data = read_yaml_mapping(path)
     camera_matrix = _matrix(data, "camera_matrix", (3, 3), path)
+    problem = camera_matrix_problem(camera_matrix)
+    if problem:
+        raise CaalError(f"camera_matrix {problem}", path)
     if "distortion_coefficients" not in data:
         raise CaalError("no distortion_coefficients: state them (all zeros for an undistorted camera); "
                         "a lens model left out would be taken as none and bias the extrinsic silently", path)

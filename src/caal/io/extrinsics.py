@@ -105,6 +105,25 @@ def read_pose_results(path: str | Path) -> tuple[str | None, dict[str, dict]]:
     return (str(data["method"]) if data.get("method") else None), results
 
 
+def _check_redundant_keys(data: dict, T_cam_radar: np.ndarray, path: Path) -> None:
+    """``translation_m`` and ``rotation_rvec`` restate ``T_cam_radar``: a file where they disagree was edited in one place."""
+    from caal.geometry import matrix_to_rvec, rigid_transform_problem
+
+    if rigid_transform_problem(T_cam_radar) is not None:
+        return  # RigCalibration names that problem
+    for key, value, limit in (("translation_m", T_cam_radar[:3, 3], 1e-6), ("rotation_rvec", matrix_to_rvec(T_cam_radar[:3, :3]), 1e-6)):
+        stated = data.get(key)
+        if stated is None:
+            continue
+        try:
+            stated = np.asarray(stated, dtype=float).reshape(3)
+        except (TypeError, ValueError):
+            raise CaalError(f"{key} must be 3 numbers", path) from None
+        if np.abs(stated - value).max() > limit:
+            raise CaalError(f"{key} {np.array2string(stated, precision=5)} disagrees with T_cam_radar's {np.array2string(value, precision=5)}: "
+                            f"the file was edited in one place; caal uses T_cam_radar - make {key} agree or delete it", path)
+
+
 def read_rig_calibration(path: str | Path):
     """A rig calibration folder (what ``caal calibrate`` writes) -> :class:`caal.model.RigCalibration`.
 
@@ -121,6 +140,7 @@ def read_rig_calibration(path: str | Path):
         raise CaalError("calibration folder not found", path)
     data = read_yaml_mapping(extrinsics)
     T_cam_radar = require_matrix(data, "T_cam_radar", (4, 4), extrinsics)
+    _check_redundant_keys(data, T_cam_radar, extrinsics)
     covariance = require_matrix(data, "covariance", (6, 6), extrinsics) if data.get("covariance") is not None else None
     camera_path = extrinsics.parent / "camera.yaml"
     camera = read_camera_info(camera_path) if camera_path.exists() else None

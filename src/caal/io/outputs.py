@@ -216,6 +216,8 @@ def check_output_path(out: str | os.PathLike, inputs=(), flag: str = "--out", fo
         Naming the output and the reason.
     """
     out = Path(out)
+    if out.is_symlink() and not out.exists():
+        raise CaalError(f"{flag} is a symbolic link to {os.readlink(out)}, which does not exist", out)
     overlap = _overlap(out, inputs)
     if overlap is not None:
         inside, relation = overlap

@@ -27,6 +27,11 @@ def read_pose_windows(path: str | Path) -> list[PoseWindow]:
             raise CaalError(f"line {line}: expected pose_id,start_ns,end_ns integers", path) from exc
         if window.end_ns < window.start_ns:
             raise CaalError(f"line {line}: end_ns is before start_ns", path)
+        if any(w.pose_id == window.pose_id for w in windows):
+            raise CaalError(f"line {line}: pose_id {window.pose_id} is listed twice (one line per pose)", path)
+        overlap = next((w for w in windows if w.start_ns <= window.end_ns and window.start_ns <= w.end_ns), None)
+        if overlap is not None:
+            raise CaalError(f"line {line}: the window of pose {window.pose_id} overlaps pose {overlap.pose_id}'s: a frame belongs to one pose", path)
         windows.append(window)
     if not windows:
         raise CaalError("no poses listed", path)

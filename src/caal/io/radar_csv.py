@@ -17,6 +17,8 @@ from caal.errors import CaalError
 from caal.model import RadarScan
 
 SPHERICAL_COLUMNS = ("range_m", "azimuth_rad", "elevation_rad")
+#: farther than any automotive radar reports, m: a scan reaching it is in other units
+MAX_RANGE_M = 2000.0
 CARTESIAN_COLUMNS = ("x_m", "y_m", "z_m")
 STRENGTH_COLUMNS = ("rcs_dbsm", "power_db", "intensity")
 #: the header caal writes (DESIGN.md)
@@ -54,7 +56,7 @@ def read_radar_csv(path: str | Path) -> RadarScan:
     """
     path = Path(path)
     try:
-        with open(path, encoding="utf-8") as handle:
+        with open(path, encoding="utf-8-sig") as handle:  # -sig: a spreadsheet's byte-order mark is not part of the header
             header = [h.strip() for h in handle.readline().strip().split(",")]
             body = handle.read()
     except OSError as exc:
@@ -67,7 +69,8 @@ def read_radar_csv(path: str | Path) -> RadarScan:
     elif all(c in column for c in CARTESIAN_COLUMNS):
         coordinates, spherical = CARTESIAN_COLUMNS, False
     else:
-        raise CaalError(f"unexpected header {','.join(header)!r} (expected {','.join(DEFAULT_HEADER)})", path)
+        raise CaalError(f"unexpected header {','.join(header)!r} (expected {','.join(SPHERICAL_COLUMNS)} or {','.join(CARTESIAN_COLUMNS)}, "
+                        "then velocity_mps and rcs_dbsm)", path)
     rows = [(number, line) for number, line in enumerate(body.splitlines(), start=2) if line.strip()]
     values = np.zeros((0, len(header)))
     if rows:
@@ -93,6 +96,10 @@ def read_radar_csv(path: str | Path) -> RadarScan:
         "source": str(path),
     }
     points = values[:, [column[c] for c in coordinates]]
+    far = float(np.max(points[:, 0] if spherical else np.linalg.norm(points, axis=1))) if len(points) else 0.0
+    if far > MAX_RANGE_M:
+        raise CaalError(f"points reach {far:.4g} m, farther than any automotive radar sees (the columns are metres): millimetres? "
+                        "divide by 1000", path)
     if spherical:
         if np.any(points[:, 0] < 0):
             raise CaalError("negative range_m", path)

@@ -64,6 +64,8 @@ class TargetSpec:
         return np.stack([grid_x.ravel(), grid_y.ravel(), np.zeros(cols * rows)], axis=1)
 
 
+#: the largest board side target.yaml may state, m (an A0 sheet is 1.19 m)
+MAX_BOARD_M = 3.0
 #: paper sizes for ``caal target --paper`` (landscape width, height), m
 PAPER_SIZES_M = {"A4": (0.297, 0.210), "A3": (0.420, 0.297), "A2": (0.594, 0.420), "A1": (0.841, 0.594)}
 
@@ -110,6 +112,11 @@ def read_target(path: str | Path) -> TargetSpec:
     values = np.array([square, *board, offset])
     if not np.all(np.isfinite(values)) or square <= 0 or min(board) <= 0:
         raise CaalError("square_size_m and board_size_m must be finite and positive", path)
+    if max(board) > MAX_BOARD_M or square > MAX_BOARD_M / 3:
+        raise CaalError(f"board_size_m {list(board)} / square_size_m {square} are not metres of a board one can carry (largest {MAX_BOARD_M} m): "
+                        "millimetres? e.g. an A4 board is [0.297, 0.210]", path)
+    if not 0 <= offset <= 0.5:
+        raise CaalError(f"reflector_offset_m must be the apex's distance behind the print, 0 to 0.5 m, got {offset}", path)
     if (corners[0] + 1) * square > board[0] + 1e-9 or (corners[1] + 1) * square > board[1] + 1e-9:
         need = ((corners[0] + 1) * square, (corners[1] + 1) * square)
         given = "" if "board_size_m" in data else " (board_size_m not given: caal's A4 board assumed; state your board's size)"

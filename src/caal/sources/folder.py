@@ -28,7 +28,7 @@ def stamped_files(folder: Path, suffixes: tuple[str, ...]) -> dict[int, Path]:
         raise CaalError("folder not found", folder)
     stamped: dict[int, Path] = {}
     for path in folder.iterdir():
-        if path.suffix.lower() not in suffixes:
+        if path.suffix.lower() not in suffixes or path.name.startswith("."):  # hidden: macOS ._ files, temporaries
             continue
         try:
             stamp = int(path.stem)
