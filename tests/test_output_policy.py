@@ -90,6 +90,11 @@ def test_a_session_camera_yaml_is_never_replaced(fixtures, tmp_path, capsys):
     err = capsys.readouterr().err
     assert "lies inside the input" in err and "the session or recording" in err
     assert snapshot(session) == before and not (tmp_path / "t.pdf").exists()
+    # even a target.yaml caal target wrote is the session's once it is there (it may have been edited since)
+    (session / "target.yaml").write_bytes(fixtures.own_files["target yaml"].read_bytes().replace(b"reflector_offset_m: 0.0", b"reflector_offset_m: 0.05"))
+    before = snapshot(session)
+    assert main(["target", "--out", str(tmp_path / "t.pdf"), "--yaml", str(session / "target.yaml"), "--force"]) == 2
+    assert "the target.yaml of the session" in capsys.readouterr().err and snapshot(session) == before
 
 
 def test_two_runs_into_one_folder_cannot_both_write(fixtures, tmp_path, capsys):

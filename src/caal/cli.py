@@ -140,7 +140,22 @@ def _open_source(args, calibration=None, target=None):
         msg_paths=[Path(p) for p in args.msg],
         poses=Path(args.poses) if getattr(args, "poses", None) else None,
     )
-    return open_source(args.source, args.format, options)
+    source = open_source(args.source, args.format, options)
+    _warn_unused_stream_options(args, source.name)
+    return source
+
+
+#: the stream options each source reads; any other source ignores them (and says so)
+_STREAM_OPTIONS = ("image_topic", "radar_topic", "radar_preset", "radar_fields", "camera_info_topic", "msg")
+_SOURCE_OPTIONS = {"bag": _STREAM_OPTIONS, "aimotive": ("image_topic", "radar_topic")}
+
+
+def _warn_unused_stream_options(args, source_name: str) -> None:
+    used = _SOURCE_OPTIONS.get(source_name, ())
+    ignored = [f"--{name.replace('_', '-')}" for name in _STREAM_OPTIONS if name not in used and getattr(args, name, None)]
+    if ignored:
+        print(f"caal: warning: {', '.join(ignored)} {'is' if len(ignored) == 1 else 'are'} for bags; {args.source} is read as {source_name} "
+              f"and does not use {'it' if len(ignored) == 1 else 'them'} (ignored)", file=sys.stderr)
 
 
 def _print_skipped(source) -> None:

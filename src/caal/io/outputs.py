@@ -360,8 +360,9 @@ def new_folder(out: str | os.PathLike, inputs=(), flag: str = "--out", *, kind: 
     replacing = check_existing_folder(out, kind, flag, force)
     parent = next(p for p in [out.parent, *out.parent.parents] if p.exists())
     probe_writable(parent)
-    if out.is_dir() and not replacing and not any(out.iterdir()):
-        out.rmdir()  # an empty folder: the new one takes its place
+    empty = out.is_dir() and not replacing and not any(out.iterdir())
+    if empty:
+        out.rmdir()  # an empty folder: the new one takes its place (made again if the block fails)
     aside = None
     if replacing:
         aside = Path(tempfile.mkdtemp(prefix=f".{out.name}.caal-previous.", dir=out.parent))
@@ -373,6 +374,8 @@ def new_folder(out: str | os.PathLike, inputs=(), flag: str = "--out", *, kind: 
         if aside is not None and not out.exists():
             os.replace(aside / "previous", out)
             aside.rmdir()
+        elif empty and not out.exists():
+            out.mkdir()
         raise
     if aside is not None:
         shutil.rmtree(aside, ignore_errors=True)
@@ -389,6 +392,9 @@ def check_output_file(out: str | os.PathLike, inputs=(), flag: str = "--out", su
         raise CaalError(f"{flag} is a symbolic link (to {os.readlink(out)}): caal never writes through one; choose another path", out)
     if out.exists():
         what = describe(out)
+        if out.name in SESSION_FILES and _is_session(out.parent):  # whoever wrote it, the session reads it
+            raise CaalError(f"{flag} exists and is the {out.name} of the session {out.parent}: caal never writes over it, even with --force; "
+                            "choose another path", out)
         if kind is None or file_kind(out) != kind:
             raise CaalError(f"{flag} exists and is {what}: caal never writes over it, even with --force; choose another path", out)
         if not force:
