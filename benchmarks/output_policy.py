@@ -18,6 +18,8 @@ replaces a previous demo (``caal demo --force`` runs the whole demo).
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import subprocess
 import sys
 import tempfile
@@ -42,7 +44,8 @@ def main() -> int:
     rows, wrong = [], 0
     with tempfile.TemporaryDirectory(prefix="caal-policy-") as tmp:
         root = Path(tmp)
-        fixtures = make_fixtures(root / "fixtures")
+        with contextlib.redirect_stdout(io.StringIO()):  # the fixtures' own commands print what they wrote
+            fixtures = make_fixtures(root / "fixtures")
         for command in COMMANDS:
             if command.kind == "rerun recording" and not has_rerun():
                 rows.append((command.name, "all", "-", "skipped: rerun-sdk not installed", ""))

@@ -145,8 +145,8 @@ def file_kind(path: str | os.PathLike) -> str | None:
         return "target pdf" if b"/Creator (caal target)" in head or _pdf_creator(path) else None
     if head.startswith(b"\x89PNG"):
         return png_kind(head)
-    if head.startswith(b"RRF") or Path(path).suffix == ".rrd":
-        return "rerun recording" if head.startswith(b"RRF") and b"caal" in head else None
+    if head.startswith(b"RRF"):
+        return "rerun recording" if b"caal" in head else None
     return _text_kind(head)
 
 
