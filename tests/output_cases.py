@@ -65,7 +65,7 @@ COMMANDS = [
     Command("simulate --bag", "bag", False,
             lambda f, out: ["simulate", "labeling", "--bag", str(out), "--out", str(out.parent / f"{out.name}_truth"), "--frames", "2", "--quiet"],
             None, never_replaced=True),
-    Command("demo", "demo", True, lambda f, out: ["demo", str(out), "--poses", "4", "--frames", "2", "--hold-s", "0.3", "--move-s", "0.2", "--quiet"],
+    Command("demo", "demo", True, lambda f, out: ["demo", str(out), "--poses", "6", "--hold-s", "0.4", "--frames", "8", "--quiet"],
             None, slow=True),
     Command("view --html", "review page", True, lambda f, out: ["view", str(f.dataset), "--labels", str(f.labels), "--masks", str(f.dataset / "masks"),
                                                         "--html", str(out), "--frames", "2"],

@@ -136,3 +136,23 @@ def test_force_leaves_only_the_new_runs_files(fixtures, tmp_path, capsys):
     names = sorted(p.name for p in out.iterdir())
     assert names == [".caal_output", "calib_kitti.txt", "camera.yaml", "extrinsics.yaml", "report.png"], names
     assert "method: paper" in (out / "extrinsics.yaml").read_text()
+
+
+def test_a_failed_replacement_brings_the_previous_output_back(tmp_path, monkeypatch, capsys):
+    """--force replaces an output only when the new run succeeds: a run that fails half-way leaves the old one."""
+    import caal.sim.labeling_scene
+    from caal.errors import CaalError
+
+    out = tmp_path / "sim"
+    assert main(["simulate", "labeling", "--out", str(out), "--frames", "2", "--quiet"]) == 0
+    before = snapshot(out)
+
+    def fails_half_way(path, *args, **kwargs):
+        (Path(path) / "velodyne").mkdir(parents=True)
+        (Path(path) / "velodyne" / "00000.bin").write_bytes(b"half")
+        raise CaalError("the disk filled up", path)
+
+    monkeypatch.setattr(caal.sim.labeling_scene, "simulate_labeling_dataset", fails_half_way)
+    assert main(["simulate", "labeling", "--out", str(out), "--frames", "2", "--quiet", "--force"]) == 2
+    assert "the disk filled up" in capsys.readouterr().err
+    assert snapshot(out) == before and not list(tmp_path.glob(".sim.caal-previous.*"))

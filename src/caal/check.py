@@ -255,11 +255,10 @@ def check_source(source, masks_dir, config: CheckConfig | None = None, progress:
     Returns (:class:`CheckResult`, the :class:`~caal.model.RigCalibration` checked, ``{frame_id: why}`` of
     the frames skipped).
     """
-    from caal.progress import progress as progress_bar
-
     from caal.errors import CaalError
     from caal.io.masks import read_frame_masks
     from caal.labeling.batch import existing_folder
+    from caal.progress import progress as progress_bar
 
     config = config or CheckConfig()
     masks_dir = existing_folder(masks_dir, "masks folder")

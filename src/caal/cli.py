@@ -10,7 +10,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import errno
-import shutil
 import sys
 import time
 from dataclasses import replace
@@ -378,14 +377,10 @@ def _simulate(args) -> int:
 
 def cmd_demo(args) -> int:
     """Simulate a continuous recording as a bag, calibrate from it, label a simulated drive bag with the result."""
-    from caal.io.outputs import MARKER_NAME
-
     if args.poses < 4:
         raise CaalError("--poses must be at least 4")
-    with output_folder(args.out, (), "OUT", kind="demo", force=args.force) as out:
-        for previous in out.iterdir():  # a previous demo's, replaced as --force said
-            if previous.name != MARKER_NAME:
-                shutil.rmtree(previous) if previous.is_dir() else previous.unlink()
+    # a previous demo (--force) is set aside and comes back if this one fails; the new folder is locked while it is written
+    with new_folder(args.out, (), "OUT", kind="demo", force=args.force) as out, output_folder(out, (), "OUT", kind="demo") as out:
         return _demo(out, args)
 
 
@@ -540,8 +535,6 @@ def cmd_view(args) -> int:
 
 
 def cmd_intrinsics(args) -> int:
-    from caal.progress import progress as progress_bar
-
     from caal.calibration.windows import spread
     from caal.intrinsics import MIN_VIEWS, calibrate_camera, coverage_png, coverage_text, detect_views, image_files
     from caal.io.atomic import write_files_atomic
@@ -549,6 +542,7 @@ def cmd_intrinsics(args) -> int:
     from caal.io.outputs import header_line, tag_png
     from caal.io.target import TargetSpec, read_target
     from caal.model import CameraImage
+    from caal.progress import progress as progress_bar
 
     source = Path(args.source)
     out = check_output_file(args.out, [args.source, args.target], suffix=".yaml", kind="camera yaml", force=args.force)
@@ -649,7 +643,7 @@ def cmd_target(args) -> int:
     return 0
 
 
-#: skipped frames listed one per line; the rest are counted (a label run lists them all in report.md)
+#: reasons for skipped frames listed (each once, with its frames); the rest are counted (a label run lists every frame in report.md)
 _FAILED_FRAMES_SHOWN = 20
 
 

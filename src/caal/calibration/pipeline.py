@@ -12,8 +12,6 @@ from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
-from caal.progress import progress as progress_bar
-from caal.progress import stage as progress_stage
 
 from caal.calibration.camera_features import BoardSearch
 from caal.calibration.methods import CALIBRATION_METHODS
@@ -26,6 +24,8 @@ from caal.cores import usable_cores
 from caal.errors import CaalError
 from caal.io.target import TargetSpec
 from caal.model import PoseWindow
+from caal.progress import progress as progress_bar
+from caal.progress import stage as progress_stage
 from caal.sources import open_source
 from caal.sources.base import Source
 

@@ -353,9 +353,9 @@ def output_folder(out: str | os.PathLike, inputs=(), flag: str = "--out", *, kin
 
 @contextlib.contextmanager
 def new_folder(out: str | os.PathLike, inputs=(), flag: str = "--out", *, kind: str, force: bool = False):
-    """For commands that assemble a folder elsewhere and rename it into place (the simulators): check the policy,
-    set a previous output aside while the block runs (restored if it fails, removed if it succeeds), and mark
-    the new folder when the block has made it."""
+    """For commands that make the folder anew (the simulators assemble it elsewhere and rename it into place;
+    the demo fills it): check the policy, set a previous output aside while the block runs (restored if the
+    block fails, its partial folder removed; deleted if it succeeds), and mark the new folder."""
     out = check_output_path(out, inputs, flag)
     replacing = check_existing_folder(out, kind, flag, force)
     parent = next(p for p in [out.parent, *out.parent.parents] if p.exists())
@@ -371,7 +371,9 @@ def new_folder(out: str | os.PathLike, inputs=(), flag: str = "--out", *, kind: 
         yield out
         write_marker(out, kind)
     except BaseException:
-        if aside is not None and not out.exists():
+        if aside is not None:
+            if out.exists():  # what the failed run made: the previous output comes back instead
+                shutil.rmtree(out)
             os.replace(aside / "previous", out)
             aside.rmdir()
         elif empty and not out.exists():

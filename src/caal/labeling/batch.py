@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
-from caal.progress import progress as progress_bar
 
 from caal.config import LabelingConfig, apply_overrides
 from caal.errors import CaalError
@@ -32,6 +31,7 @@ from caal.labeling.methods import LABELING_METHODS
 from caal.labeling.report import ClassNames, LabelingStatistics, WrittenLabels, attach_images, overlay_bgr, overlay_grid_png, report_markdown, spread
 from caal.metrics import LabelingScores, correct_points, reliability
 from caal.model import LabelingFrame
+from caal.progress import progress as progress_bar
 
 #: frames per job handed to a worker: large enough to amortise the hand-over, small enough to balance
 _MAX_CHUNK = 64

@@ -15,12 +15,12 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from caal.progress import progress as progress_bar
 
 from caal.errors import CaalError
 from caal.io.atomic import write_text_atomic
 from caal.io.masks import encode_masks_json
 from caal.model import IMAGE_SUFFIXES
+from caal.progress import progress as progress_bar
 
 
 

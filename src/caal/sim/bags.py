@@ -23,7 +23,6 @@ from pathlib import Path
 
 import numpy as np
 import yaml
-from caal.progress import progress as progress_bar
 
 from caal.errors import CaalError
 from caal.io.atomic import staging_folder
@@ -34,6 +33,7 @@ from caal.io.radar_csv import radar_csv_text
 from caal.io.rosbag_writer import BagWriter, as_published
 from caal.io.target import target_text
 from caal.model import RadarScan
+from caal.progress import progress as progress_bar
 from caal.sim.calibration_session import START_NS
 from caal.sim.recording import Recording, RecordingSpec, encode_jpeg
 

@@ -9,7 +9,6 @@ from pathlib import Path
 import cv2
 import numpy as np
 import yaml
-from caal.progress import progress as progress_bar
 
 from scipy.spatial.transform import Rotation
 
@@ -20,6 +19,7 @@ from caal.io.extrinsics import read_extrinsics_yaml
 from caal.io.radar_csv import radar_csv_text
 from caal.io.target import TargetSpec, write_target
 from caal.model import RadarScan
+from caal.progress import progress as progress_bar
 from caal.sim.camera_render import SceneRenderer
 from caal.sim.radar_scene import SceneOptions, make_static_scene, simulate_radar_frame
 from caal.sim.rig import CameraSpec, RadarSpec, make_rig

@@ -17,7 +17,6 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from caal.progress import progress as progress_bar
 
 from caal.geometry import make_transform, rvec_to_matrix
 from caal.io.atomic import staging_folder
@@ -26,6 +25,7 @@ from caal.io.kitti import kitti_calib_text
 from caal.io.labels import pack_labels
 from caal.io.masks import encode_masks_json
 from caal.model import CameraModel
+from caal.progress import progress as progress_bar
 from caal.segmentation.box_masks import paint_box_hulls
 from caal.sim.rig import R_CAM_RADAR_NOMINAL
 
