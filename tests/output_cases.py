@@ -113,7 +113,7 @@ def prepare(command: Command, case: str, fixtures: Fixtures, folder: Path) -> tu
     if case.startswith("own kind"):
         if command.folder:
             out.mkdir()
-            write_marker(out, command.kind)
+            write_marker(out, command.kind, written=["previous.txt"])  # the previous run recorded it as its own
             (out / "previous.txt").write_text("a previous run's file\n")
         else:
             shutil.copyfile(fixtures.own_files[command.kind], out)

@@ -331,6 +331,8 @@ def test_kill_9_then_rerun_gives_the_clean_runs_outputs(tmp_path):
     resumed = int(rerun.stdout.split("resumed: ")[1].split()[0])
     assert resumed >= len(finished) - 2  # the frames on record (a kill between rename and record costs a redo)
     clean, killed = snapshot(tmp_path / "clean"), snapshot(out)
+    # the folder's marker lists what each run wrote: the killed run's frames were written by the run before the rerun
+    assert json.loads(killed.pop(Path(".caal_output")))["kind"] == json.loads(clean.pop(Path(".caal_output")))["kind"] == "labels"
     manifest, report = Path(".caal_manifest.jsonl"), Path("report.md")
     clean.pop(manifest), killed.pop(manifest)
     # the report tells the runs apart (time, frames resumed); its figures over all frames are the same

@@ -228,7 +228,7 @@ def test_interrupting_says_whether_a_rerun_resumes(monkeypatch, capsys):
     assert main(["label", "d", "--masks", "m", "--out", "o"]) == 130
     assert "rerun the same command to resume" in capsys.readouterr().err
     assert main(["calibrate", "s", "--out", "o"]) == 130
-    assert "nothing half-written" in capsys.readouterr().err
+    assert "no file was left half-written" in capsys.readouterr().err
 
 
 def test_a_truncated_bag_is_said_to_be_truncated(tmp_path, capsys):

@@ -5,6 +5,7 @@ output path, an output inside an input and a read-only folder are one line and e
 from __future__ import annotations
 
 import fcntl
+import json
 import os
 import sys
 from pathlib import Path
@@ -130,8 +131,10 @@ def test_force_leaves_only_the_new_runs_files(fixtures, tmp_path, capsys):
     """A replaced calibration keeps none of the previous run's files (a rig's radar folders, say)."""
     out = tmp_path / "calib"
     assert main(["calibrate", str(fixtures.session), "--out", str(out), "--quiet"]) == 0
-    (out / "radar_2").mkdir()
+    (out / "radar_2").mkdir()  # as a rig calibration of two radars leaves it, and records it as its own
     (out / "radar_2" / "extrinsics.yaml").write_text("T_cam_radar: []\n")
+    marker = json.loads((out / ".caal_output").read_text())
+    (out / ".caal_output").write_text(json.dumps(marker | {"written": marker["written"] + ["radar_2"]}))
     assert main(["calibrate", str(fixtures.session), "--out", str(out), "--quiet", "--method", "paper", "--force"]) == 0
     names = sorted(p.name for p in out.iterdir())
     assert names == [".caal_output", "calib_kitti.txt", "camera.yaml", "extrinsics.yaml", "report.png"], names
@@ -156,3 +159,35 @@ def test_a_failed_replacement_brings_the_previous_output_back(tmp_path, monkeypa
     assert main(["simulate", "labeling", "--out", str(out), "--frames", "2", "--quiet", "--force"]) == 2
     assert "the disk filled up" in capsys.readouterr().err
     assert snapshot(out) == before and not list(tmp_path.glob(".sim.caal-previous.*"))
+
+
+def test_force_removes_only_what_caal_wrote(fixtures, tmp_path, capsys):
+    """--force replaces the previous run's own files; a file the user put beside them stays. A folder that merely
+    holds a rig.yaml or a truth.yaml is not taken for caal's output at all."""
+    out = tmp_path / "calib"
+    assert main(["calibrate", str(fixtures.session), "--out", str(out), "--quiet"]) == 0
+    (out / "my_notes.txt").write_text("mine\n")
+    os.utime(out / "my_notes.txt", (0, 0))
+    assert main(["calibrate", str(fixtures.session), "--out", str(out), "--quiet", "--method", "paper", "--force"]) == 0
+    assert (out / "my_notes.txt").read_text() == "mine\n"
+    users = tmp_path / "users"
+    users.mkdir()
+    for name in ("rig.yaml", "truth.yaml", "poses.csv", "notes.txt"):
+        (users / name).write_text("mine\n")
+    before = snapshot(users)
+    for argv in (["calibrate", str(fixtures.session), "--out", str(users), "--quiet", "--force"],
+                 ["simulate", "calibration", "--out", str(users), "--poses", "4", "--quiet", "--force"]):
+        assert main(argv) == 2 and "caal did not write" in capsys.readouterr().err
+    assert snapshot(users) == before
+
+
+def test_a_file_system_that_cannot_lock_a_folder_still_runs(fixtures, tmp_path, monkeypatch, capsys):
+    """NFS emulates flock with byte-range locks and refuses one on a folder (EBADF): the run goes on unlocked."""
+    import errno
+    import fcntl
+
+    def refuses(fd, operation):
+        raise OSError(errno.EBADF, "Bad file descriptor")
+
+    monkeypatch.setattr(fcntl, "flock", refuses)
+    assert main(["label", str(fixtures.dataset), "--masks", str(fixtures.dataset / "masks"), "--out", str(tmp_path / "l"), "--quiet"]) == 0

@@ -1179,8 +1179,13 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_INPUT
     except KeyboardInterrupt:
         resumes = args.command in RESUMABLE and (args.command != "ablate" or args.out)
-        print("caal: interrupted; " + ("the finished frames are kept: rerun the same command to resume" if resumes else
-                                       "nothing half-written was left (outputs are renamed into place only when complete)"), file=sys.stderr)
+        if resumes:
+            said = "the finished frames are kept: rerun the same command to resume"
+        elif args.command == "demo":
+            said = f"the demo's output so far is in {args.out}; rerun with --force to start it again"
+        else:
+            said = "no file was left half-written (each is renamed into place only when complete)"
+        print(f"caal: interrupted; {said}", file=sys.stderr)
         return EXIT_INTERRUPTED
     except BrokenPipeError:  # `caal ... | head`: the reader left; say nothing more
         import os

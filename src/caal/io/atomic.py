@@ -159,9 +159,12 @@ def staging_folder(out_dir: str | os.PathLike):
     try:
         yield staging
         publish_mode(staging, folder=True)
-        if out_dir.exists():
-            out_dir.rmdir()
-        os.replace(staging, out_dir)
+        try:
+            if out_dir.exists():
+                out_dir.rmdir()
+            os.replace(staging, out_dir)
+        except OSError as exc:  # another run's folder took the name meanwhile (ENOTEMPTY, EEXIST)
+            raise CaalError(f"was written by another run meanwhile; left as that run wrote it ({exc.strerror})", out_dir) from exc
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise

@@ -117,11 +117,12 @@ def folder_kind(folder: str | os.PathLike) -> tuple[str | None, dict]:
         return "demo", {}
     if MANIFEST_NAME in names:
         return ("labels" if "classes.json" in names else "ablation" if "ablation.md" in names else "masks"), {}
-    if "check.yaml" in names and "extrinsics.yaml" in names:
+    # only signatures a person's folder would not have: the simulators' truth files, calibrate's four files
+    if {"check.yaml", "extrinsics.yaml", "calib_kitti.txt"} <= names:
         return "check", {}
-    if "rig.yaml" in names or {"extrinsics.yaml", "calib_kitti.txt", "report.png"} <= names:
+    if {"extrinsics.yaml", "calib_kitti.txt", "report.png", "camera.yaml"} <= names:
         return "calibration", {}
-    if "truth.yaml" in names and "poses.csv" in names or "truth_calibration.json" in names:
+    if {"truth.yaml", "poses.csv", "truth_radar_sources.npz"} <= names or {"truth_calibration.json", "truth", "masks"} <= names:
         return "simulation", {}
     return None, {}
 
@@ -282,7 +283,8 @@ def check_existing_folder(out: Path, kind: str, flag: str = "--out", force: bool
 
 @contextlib.contextmanager
 def _locked(out: Path, flag: str):
-    """Hold an exclusive ``flock`` on the folder itself while the block runs; CaalError when another run holds it."""
+    """Hold an exclusive ``flock`` on the folder itself while the block runs; CaalError when another run holds it.
+    Where the file system cannot lock a folder (NFS emulates flock with byte-range locks), the run goes on unlocked."""
     import fcntl
 
     fd = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
@@ -290,22 +292,27 @@ def _locked(out: Path, flag: str):
         try:
             fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
         except OSError as exc:
-            if exc.errno not in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+            if exc.errno in (errno.EWOULDBLOCK, errno.EAGAIN, errno.EACCES):
+                raise CaalError(f"another caal run is writing into this {flag} folder right now; wait for it to finish or choose another folder",
+                                out) from exc
+            if exc.errno not in (errno.EBADF, errno.ENOLCK, errno.EOPNOTSUPP, errno.EINVAL, errno.ENOSYS):
                 raise
-            raise CaalError(f"another caal run is writing into this {flag} folder right now; wait for it to finish or choose another folder", out) from exc
         yield
     finally:
         os.close(fd)  # releases the lock
 
 
-def write_marker(folder: Path, kind: str, run: str | None = None, made_from: str | None = None) -> None:
-    """Write the folder's :data:`MARKER_NAME` (kind, command, caal version, the run's fingerprint)."""
+def write_marker(folder: Path, kind: str, run: str | None = None, made_from: str | None = None, written: list[str] | None = None) -> None:
+    """Write the folder's :data:`MARKER_NAME` (kind, command, caal version, the run's fingerprint, and once the run
+    has ended the top-level names it wrote: all a later ``--force`` may remove)."""
     from caal import __version__
     from caal.io.atomic import write_text_atomic
 
     record = {"kind": kind, "command": FOLDER_KINDS[kind][1], "caal": __version__}
     if run is not None:
         record.update(run=run, made_from=made_from)
+    if written is not None:
+        record["written"] = sorted(written)
     write_text_atomic(folder / MARKER_NAME, json.dumps(record) + "\n")
 
 
@@ -327,11 +334,13 @@ def output_folder(out: str | os.PathLike, inputs=(), flag: str = "--out", *, kin
         probe_writable(out)
         with _locked(out, flag):
             replacing = check_existing_folder(out, kind, flag, force, resume, run, made_from)  # again under the lock: a run may have finished meanwhile
-            before = {p: p.lstat().st_mtime_ns for p in _visible_entries(out)} if replacing else {}
+            # what --force may remove: the names the previous run recorded as its own, nothing else in the folder
+            earlier = set(folder_kind(out)[1].get("written", []))
+            before = {p: p.lstat().st_mtime_ns for p in _visible_entries(out) if p.name in earlier} if replacing else {}
             had_marker = (out / MARKER_NAME).exists()
             start_ns = time.time_ns()
             try:
-                write_marker(out, kind, run, made_from)
+                write_marker(out, kind, run, made_from, sorted(earlier) if earlier else None)  # kept until this run ends
             except OSError as exc:
                 raise CaalError(f"cannot write here: {exc.strerror}", out) from exc
             try:
@@ -340,10 +349,16 @@ def output_folder(out: str | os.PathLike, inputs=(), flag: str = "--out", *, kin
                 if not had_marker and not _visible_entries(out):
                     (out / MARKER_NAME).unlink(missing_ok=True)
                 raise
-            for path, mtime_ns in before.items():  # the previous output's files this run did not write again
+            for path, mtime_ns in before.items():  # the previous run's own entries this run did not write again
                 with contextlib.suppress(OSError):
                     if path.lstat().st_mtime_ns == mtime_ns and mtime_ns < start_ns:
                         shutil.rmtree(path) if path.is_dir() and not path.is_symlink() else path.unlink()
+            # the entries this run wrote (new or rewritten), and those of its earlier runs it resumed
+            written = {p.name for p in _visible_entries(out) if p.lstat().st_mtime_ns >= start_ns}
+            if not replacing:  # a resumed run's earlier entries are this run's too
+                written |= {name for name in earlier if (out / name).exists()}
+            with contextlib.suppress(OSError):
+                write_marker(out, kind, run, made_from, sorted(written))
     except BaseException:
         if created:
             with contextlib.suppress(OSError):
