@@ -191,3 +191,19 @@ def test_a_file_system_that_cannot_lock_a_folder_still_runs(fixtures, tmp_path, 
 
     monkeypatch.setattr(fcntl, "flock", refuses)
     assert main(["label", str(fixtures.dataset), "--masks", str(fixtures.dataset / "masks"), "--out", str(tmp_path / "l"), "--quiet"]) == 0
+
+
+def test_a_replacement_waits_for_no_one_still_writing(tmp_path, capsys):
+    """--force on an output another run is still writing (it holds the folder's lock) is refused; nothing moves."""
+    out = tmp_path / "sim"
+    assert main(["simulate", "labeling", "--out", str(out), "--frames", "2", "--quiet"]) == 0
+    before = snapshot(out)
+    fd = os.open(out, os.O_RDONLY | os.O_DIRECTORY)
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        code = main(["simulate", "labeling", "--out", str(out), "--frames", "2", "--quiet", "--force"])
+    finally:
+        os.close(fd)
+    assert code == 2 and "another caal run is writing into this --out folder" in capsys.readouterr().err
+    assert snapshot(out) == before and not list(tmp_path.glob(".sim.caal-previous.*"))
+    assert main(["simulate", "labeling", "--out", str(out), "--frames", "2", "--quiet", "--force"]) == 0  # once it is free

@@ -378,8 +378,9 @@ def new_folder(out: str | os.PathLike, inputs=(), flag: str = "--out", *, kind: 
     empty = out.is_dir() and not replacing and not any(out.iterdir())
     if empty:
         out.rmdir()  # an empty folder: the new one takes its place (made again if the block fails)
-    aside = None
-    if replacing:
+    aside, held = None, contextlib.ExitStack()
+    if replacing:  # a run still writing the previous output holds its lock: refused, nothing moved
+        held.enter_context(_locked(out, flag))
         aside = Path(tempfile.mkdtemp(prefix=f".{out.name}.caal-previous.", dir=out.parent))
         os.replace(out, aside / "previous")
     try:
@@ -394,6 +395,8 @@ def new_folder(out: str | os.PathLike, inputs=(), flag: str = "--out", *, kind: 
         elif empty and not out.exists():
             out.mkdir()
         raise
+    finally:
+        held.close()
     if aside is not None:
         shutil.rmtree(aside, ignore_errors=True)
 
