@@ -1198,7 +1198,6 @@ def _(c):
 
 @trial("label_masks_uncompressed_rle", "any", "segmentation as uncompressed COCO RLE (counts a list)", ("D",))
 def _(c):
-    import numpy as np
     from pycocotools import mask as mask_util
 
     def uncompress(m):

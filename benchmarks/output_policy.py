@@ -76,7 +76,7 @@ def main() -> int:
                 ok = code in expected and not traceback and what not in ("CHANGED", "WRITTEN") and "LOST" not in what
                 wrong += not ok
                 rows.append((command.name, case, str(code), what + ("" if ok else "  <-- NOT AS EXPECTED"), traceback or message[:110]))
-    print(f"| command | case | exit | what happened to what was there | message (first line) |")
+    print("| command | case | exit | what happened to what was there | message (first line) |")
     print("|---|---|---|---|---|")
     for row in rows:
         print("| " + " | ".join(cell.replace("|", "/") for cell in row) + " |")
