@@ -120,8 +120,12 @@ def test_label_a_bag_like_the_same_frames_in_a_folder(tmp_path, name, preset, ca
 # --- bad input ------------------------------------------------------------------------------------------
 
 
-def _tiny_bag(path: Path, fields=("x", "y", "z", "v", "r", "RCS", "azimuth", "elevation"), stamps=(1, 2, 3), camera_matrix=None, corrupt_radar_at=None, bad_image_at=None):
-    """A bag of three radar scans (ars548 layout unless ``fields`` says otherwise), three JPEGs and a CameraInfo."""
+def _tiny_bag(path: Path, fields=("x", "y", "z", "v", "r", "RCS", "azimuth", "elevation"), stamps=(1, 2, 3), camera_matrix=None, corrupt_radar_at=None,
+              bad_image_at=None, zero_stamps=False):
+    """A bag of three radar scans (ars548 layout unless ``fields`` says otherwise), three JPEGs and a CameraInfo.
+
+    Scan k has header stamp 1e18 + stamps[k] 1e8 (0 with ``zero_stamps``) and log time 1e18 + k 1e8; its image
+    2 ms later in header stamps (0 too), 1 ns later in log time."""
     import cv2
 
     rng = np.random.default_rng(0)
@@ -130,7 +134,7 @@ def _tiny_bag(path: Path, fields=("x", "y", "z", "v", "r", "RCS", "azimuth", "el
     with BagWriter(path) as writer:
         writer.camera_info(CAMERA_INFO_TOPIC, 10**18, camera)
         for k, second in enumerate(stamps):
-            stamp = 10**18 + second * 10**8
+            stamp = 0 if zero_stamps else 10**18 + second * 10**8
             scan = RadarScan.from_cartesian(str(stamp), stamp, rng.uniform([4, -2, -1], [10, 2, 1], (20, 3)), velocity_mps=np.zeros(20), strength=np.full(20, 10.0), strength_kind="rcs_dbsm")
             if fields[0] != "x":  # a driver caal has no preset for
                 from caal.io.pointcloud2 import encode_fields
@@ -149,7 +153,7 @@ def _tiny_bag(path: Path, fields=("x", "y", "z", "v", "r", "RCS", "azimuth", "el
             else:
                 writer.scan(RADAR_TOPIC, scan, "ars548", log_time_ns=10**18 + k * 10**8)
             ok, jpeg = cv2.imencode(".jpg", rng.integers(0, 255, (240, 320, 3), dtype=np.uint8))  # noise: every image differs
-            writer.image(IMAGE_TOPIC, stamp + 2_000_000, jpeg=b"not a jpeg" if bad_image_at == k else jpeg.tobytes(), log_time_ns=10**18 + k * 10**8 + 1)
+            writer.image(IMAGE_TOPIC, 0 if zero_stamps else stamp + 2_000_000, jpeg=b"not a jpeg" if bad_image_at == k else jpeg.tobytes(), log_time_ns=10**18 + k * 10**8 + 1)
     return camera
 
 
@@ -195,11 +199,36 @@ def test_zero_camera_matrix(tmp_path, capsys):
     _assert_one_line(capsys, code, CAMERA_INFO_TOPIC, "all-zero K")
 
 
-@pytest.mark.parametrize("stamps, word", [((1, 2, 2), "repeats"), ((1, 3, 2), "runs backwards")])
-def test_stamps_out_of_order_or_repeated(tmp_path, capsys, stamps, word):
-    _tiny_bag(tmp_path / "b.bag", stamps=stamps)
-    code = main(["label", str(tmp_path / "b.bag"), "--calibration", str(_hand_calibration(tmp_path)), "--masks", str(_empty(tmp_path / "masks")), "--out", str(tmp_path / "o")])
-    _assert_one_line(capsys, code, RADAR_TOPIC, word)
+@pytest.mark.parametrize("stamps, word", [((1, 2, 2), "repeats"), ((1, 3, 2), "runs backwards"), ((0, 0, 0), "all 0")])
+def test_header_stamps_that_cannot_be_frame_ids(tmp_path, capsys, stamps, word):
+    """--stamps header refuses them in one line; the default (auto) takes the log time instead and says so."""
+    _tiny_bag(tmp_path / "b.bag", stamps=stamps, zero_stamps=stamps == (0, 0, 0))
+    args = ["label", str(tmp_path / "b.bag"), "--calibration", str(_hand_calibration(tmp_path)), "--masks", str(_empty(tmp_path / "masks"))]
+    code = main(args + ["--out", str(tmp_path / "o"), "--stamps", "header"])
+    _assert_one_line(capsys, code, RADAR_TOPIC, word, "--stamps log")
+    source = open_source(tmp_path / "b.bag", None, SourceOptions())
+    # the log times _tiny_bag wrote: radar k at 1e18 + k 1e8, image k 1 ns later
+    assert source.scan_stamps().tolist() == [10**18 + k * 10**8 for k in range(3)]
+    assert [s.frame_id for s in source.scans()] == [str(10**18 + k * 10**8) for k in range(3)]
+    images = source.image_stamps().tolist()  # the images' header stamps have the same fault
+    assert images == [10**18 + k * 10**8 + 1 for k in range(3)]
+    assert [i.frame_id for i in source.images()] == [str(s) for s in images]
+    assert len(source.notes) == 2 and all(word in note and "log time" in note for note in source.notes), source.notes
+    assert RADAR_TOPIC in source.notes[0] and IMAGE_TOPIC in source.notes[1]
+
+
+def test_stamps_option_per_kind(tmp_path):
+    _tiny_bag(tmp_path / "b.mcap")
+    header = [10**18 + s * 10**8 for s in (1, 2, 3)]
+    log = [10**18 + k * 10**8 for k in range(3)]
+    both = open_source(tmp_path / "b.mcap", None, SourceOptions(stamps="log"))
+    assert both.scan_stamps().tolist() == log and both.image_stamps().tolist() == [t + 1 for t in log]
+    radar = open_source(tmp_path / "b.mcap", None, SourceOptions(stamps="radar=log,image=header"))
+    assert radar.scan_stamps().tolist() == log and radar.image_stamps().tolist() == [t + 2_000_000 for t in header]
+    auto = open_source(tmp_path / "b.mcap", None, SourceOptions())
+    assert auto.scan_stamps().tolist() == header and auto.notes == []  # 100 ms from the log time: header stamps kept
+    with pytest.raises(CaalError, match="--stamps"):
+        open_source(tmp_path / "b.mcap", None, SourceOptions(stamps="radar=lag")).scan_stamps()
 
 
 def test_no_still_window(tmp_path, capsys):

@@ -107,6 +107,9 @@ def _add_source_options(parser: argparse.ArgumentParser, kind: str) -> None:
         group.add_argument("--radar-fields", metavar="MAP", help="generic layout, e.g. x=x,y=y,z=z,velocity=doppler,rcs=rcs (see docs/sources.md)")
         group.add_argument("--max-dt-ms", type=float, metavar="MS", help="largest radar-image stamp difference of a pair (default 50)")
     group.add_argument("--msg", action="append", default=[], metavar="PATH", help="<pkg>/msg/<Name>.msg file or folder for types a bag does not define")
+    group.add_argument("--stamps", metavar="MODE", help="bags: frame ids from the header stamps or the bag's log time: header|log|auto, "
+                       "or per kind e.g. radar=log,image=header (default auto: header stamps unless they are 0, repeat, run backwards "
+                       "or sit over 0.2 s from the log time)")
     if kind == "calibration":
         group.add_argument("--poses", metavar="CSV", help="poses.csv (pose_id,start_ns,end_ns) instead of finding the still windows (any source)")
     if kind != "segment":
@@ -138,14 +141,24 @@ def _open_source(args, calibration=None, target=None):
         labels_dir=getattr(args, "boxes", None),
         msg_paths=[Path(p) for p in args.msg],
         poses=Path(args.poses) if getattr(args, "poses", None) else None,
+        stamps=_stamps_arg(args),
     )
     source = open_source(args.source, args.format, options)
     _warn_unused_stream_options(args, source.name)
     return source
 
 
+def _stamps_arg(args) -> str | None:
+    """``--stamps`` checked before any reading (a typo is one line, not a late failure)."""
+    from caal.sources.stamps import parse_stamps
+
+    text = getattr(args, "stamps", None)
+    parse_stamps(text)
+    return text
+
+
 #: the stream options each source reads; any other source ignores them (and says so)
-_STREAM_OPTIONS = ("image_topic", "radar_topic", "radar_preset", "radar_fields", "camera_info_topic", "msg")
+_STREAM_OPTIONS = ("image_topic", "radar_topic", "radar_preset", "radar_fields", "camera_info_topic", "msg", "stamps")
 _SOURCE_OPTIONS = {"bag": _STREAM_OPTIONS, "aimotive": ("image_topic", "radar_topic")}
 
 
@@ -157,10 +170,19 @@ def _warn_unused_stream_options(args, source_name: str) -> None:
               f"and does not use {'it' if len(ignored) == 1 else 'them'} (ignored)", file=sys.stderr)
 
 
+def _print_notes(source) -> None:
+    """What the source said of how it was read (stamps used), each line once."""
+    printed = getattr(source, "_notes_printed", 0)
+    for line in list(dict.fromkeys(source.notes))[printed:]:
+        print(f"caal: note: {line}", file=sys.stderr)
+    source._notes_printed = len(dict.fromkeys(source.notes))
+
+
 def _print_skipped(source) -> None:
-    """The messages a source skipped, each reason once (with how many messages it cost)."""
+    """The source's notes, then the messages it skipped, each reason once (with how many messages it cost)."""
     import re
 
+    _print_notes(source)
     lines = list(dict.fromkeys(source.skipped))  # a problem met by several passes is one problem
     groups: dict[str, list[str]] = {}
     for line in lines:
@@ -253,9 +275,22 @@ def cmd_calibrate(args) -> int:
             result = calibrate(source, config, progress=not args.quiet)
         finally:
             _print_skipped(source)
+        frames = _sensor_frames(args, source)
+        result.extra.update({"camera_frame": frames["camera"], "radar_frame": frames["radar"]})
         written = write_calibration_outputs(result, args.out)
-    _print_calibration(result, written, args.camera_frame, args.radar_frame)
+    _print_calibration(result, written, frames["camera"], frames["radar"])
     return _poor_exit(result, args.accept_poor)
+
+
+#: the ROS frames of the printed static_transform_publisher line when neither the data nor the user names them
+DEFAULT_FRAMES = {"camera": "camera_optical_frame", "radar": "radar"}
+
+
+def _sensor_frames(args, source) -> dict[str, str]:
+    """The camera's and the radar's ROS frame ids: --camera-frame / --radar-frame, else the bag's, else the defaults."""
+    found = source.sensor_frames()
+    given = {"camera": args.camera_frame, "radar": args.radar_frame}
+    return {k: given[k] or found.get(k) or DEFAULT_FRAMES[k] for k in DEFAULT_FRAMES}
 
 
 def _calibrate_rig(args, config, radars: list[str], inputs) -> int:
@@ -279,7 +314,8 @@ def _calibrate_rig(args, config, radars: list[str], inputs) -> int:
     exit_code = EXIT_OK
     for name, result in zip(radars, rig.results):
         print(f"== radar {name} ({len(result.used)} of {len(result.observations)} poses, refined jointly with the others)")
-        _print_calibration(result, [p for p in written if p.parent.name == radar_folder_name(name)], args.camera_frame, radar_folder_name(name))
+        _print_calibration(result, [p for p in written if p.parent.name == radar_folder_name(name)], args.camera_frame or DEFAULT_FRAMES["camera"],
+                           args.radar_frame or radar_folder_name(name))
         exit_code = max(exit_code, _poor_exit(result, args.accept_poor))
     for (a, b), (T, covariance) in rig.radar_to_radar.items():
         from caal.geometry import matrix_to_rvec
@@ -675,6 +711,7 @@ def _labeling_source(args):
 
     source = _open_source(args, calibration=read_rig_calibration(args.calibration) if args.calibration else None)
     pairing = source.pairing()
+    _print_notes(source)
     if pairing is not None:
         print(pairing.summary())
     layout = source.radar_layout() if hasattr(source, "radar_layout") else None
@@ -717,7 +754,8 @@ def cmd_label(args) -> int:
     config = method.config(args.preset, args.config, args.set)
     class_map = read_class_map(args.classes) if args.classes else ClassMap()
     inputs = [args.source, args.masks, args.calibration, args.classes, args.boxes, args.camera, args.config, *args.msg]
-    run, made_from = run_identity(args, ("source", "masks", "calibration", "classes", "boxes", "camera"), method.name, args.preset, config)
+    run, made_from = run_identity(args, ("source", "masks", "calibration", "classes", "boxes", "camera"), method.name, args.preset, config,
+                                  *_stream_settings(args))
     with output_folder(args.out, inputs, kind="labels", force=args.force, resume=True, run=run, made_from=made_from):
         source = _labeling_source(args)
         _warn_fit(source, args.masks, args.calibration)
@@ -755,6 +793,14 @@ def run_identity(args, names: tuple[str, ...], method: str | None, *settings) ->
     if method is not None:
         words += f", method {method}" + (f" preset {args.preset}" if getattr(args, "preset", None) else "")
     return fingerprint(sorted(paths.items()), settings_fingerprint(method, *settings)), words
+
+
+def _stream_settings(args) -> list[dict]:
+    """The stream options that decide a bag's frames and ids (topics, layout, stamps, pairing), as a run setting;
+    none given: nothing (runs made before these options existed still resume)."""
+    names = ("image_topic", "radar_topic", "radar_preset", "radar_fields", "stamps", "max_dt_ms")
+    given = {name: getattr(args, name) for name in names if getattr(args, name, None) is not None}
+    return [given] if given else []
 
 
 def _labeling_method_for(method: str | None, preset: str | None) -> str:
@@ -851,7 +897,8 @@ def cmd_ablate(args) -> int:
     method = LABELING_METHODS.get(args.method)()
     base = method.config(None, args.config, args.set)
     inputs = [args.source, args.masks, args.truth, args.calibration, args.boxes, args.camera, args.config, *args.msg]
-    run, made_from = run_identity(args, ("source", "masks", "truth", "calibration", "boxes", "camera"), method.name, base, args.box_margin_m)
+    run, made_from = run_identity(args, ("source", "masks", "truth", "calibration", "boxes", "camera"), method.name, base, args.box_margin_m,
+                                  *_stream_settings(args))
     with output_folder(args.out, inputs, kind="ablation", force=args.force, resume=True, run=run, made_from=made_from) if args.out else contextlib.nullcontext():
         source = _labeling_source(args)
         try:
@@ -942,7 +989,7 @@ def cmd_segment(args) -> int:
         source = _open_source(args)
         images, total = source.mask_images(), None
         common = [file_signature(source.path)] if source.name == "bag" else []
-    run, made_from = run_identity(args, ("source", "model"), None, args.threshold)
+    run, made_from = run_identity(args, ("source", "model"), None, args.threshold, *_stream_settings(args))
     with output_folder(args.out, [args.source, args.model, *args.msg], kind="masks", force=args.force, resume=True, run=run, made_from=made_from):
         try:
             report = segment_images(images, args.model, args.out, args.threshold, args.device, not args.quiet, total, common, args.force,
@@ -1019,8 +1066,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_config_options(p, "camera, radar, pairing, windows, solver, noise, robust")
     p.add_argument("--accept-poor", action="store_true", help="exit 0 even when the result looks implausible (it is still marked quality: poor)")
-    p.add_argument("--camera-frame", default="camera_optical_frame", help="ROS frame of the camera (OpenCV axes) in the printed static_transform_publisher line")
-    p.add_argument("--radar-frame", default="radar", help="ROS frame of the radar in that line")
+    p.add_argument("--camera-frame", help="ROS frame of the camera (OpenCV axes) in extrinsics.yaml and the printed static_transform_publisher line "
+                   "(default: the image messages' frame_id, else camera_optical_frame)")
+    p.add_argument("--radar-frame", help="ROS frame of the radar there (default: the radar messages' frame_id, else radar)")
     p.add_argument("--force", action="store_true", help="replace a previous caal calibrate output in --out (nothing else is ever replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_calibrate)

@@ -44,10 +44,11 @@ def preset_columns(scan: RadarScan, preset: str) -> tuple[dict[str, np.ndarray],
         power = _power_db(scan)
         columns = {"x": x, "y": y, "z": z, "radial_speed": v, "power": power, "rcs": rcs, "noise": np.full_like(r, _NOISE_FLOOR_DB),
                    "snr": power - _NOISE_FLOOR_DB, "azimuth_angle": az, "elevation_angle": el, "range": r}
-    elif preset == "oculii":  # camera-like axes: x right, y down, z forward; angles in degrees
-        columns = {"x": -y, "y": -z, "z": x, "doppler": v, "power": _power_db(scan), "alpha": np.degrees(az), "beta": np.degrees(el)}
-    elif preset == "ti-mmwave":
-        columns = {"x": x, "y": y, "z": z, "intensity": rcs}
+    elif preset == "oculii":  # as the EAGLE driver publishes it: x forward, y left, z up; Alpha/Beta degrees in the native frame
+        columns = {"x": x, "y": y, "z": z, "Doppler": v, "Range": r, "Power": _power_db(scan),
+                   "Alpha": np.degrees(-np.arctan2(y, x)), "Beta": np.degrees(-np.arctan2(z, x))}
+    elif preset == "ti-mmwave":  # PointXYZI; intensity in dB (a received power)
+        columns = {"x": x, "y": y, "z": z, "intensity": _power_db(scan)}
     else:
         raise CaalError(f"no PointCloud2 layout for radar preset {preset!r} (known: {', '.join(p for p in PRESETS if p != 'radar-msgs')})")
     return columns, {name: F32 for name in columns}
@@ -60,13 +61,13 @@ def as_published(scan: RadarScan, preset: str) -> RadarScan:
     """
     if preset == "radar-msgs":
         columns = {"range": scan.spherical[:, 0], "azimuth": scan.spherical[:, 1], "elevation": scan.spherical[:, 2],
-                   "doppler_velocity": scan.velocity_or_zero(), "amplitude": scan.rcs_like_dbsm()}
+                   "doppler_velocity": scan.velocity_or_zero(), "amplitude": _power_db(scan)}
         columns = {k: v.astype(np.float32).astype(np.float64) for k, v in columns.items()}
     else:
         columns, datatypes = preset_columns(scan, preset)
         fields, data, step = encode_fields(columns, datatypes)
         columns = decode_fields(fields, data, scan.num_points, 1, step, step * scan.num_points)
-    return PRESETS[preset].scan(columns, scan.frame_id, scan.stamp_ns, scan.source)
+    return PRESETS[preset].bound(columns).scan(columns, scan.frame_id, scan.stamp_ns, scan.source)
 
 
 class BagWriter:
@@ -163,7 +164,7 @@ class BagWriter:
         if preset == "radar-msgs":
             Return = types["radar_msgs/msg/RadarReturn"]
             returns = [Return(range=float(r), azimuth=float(a), elevation=float(e), doppler_velocity=float(v), amplitude=float(s))
-                       for (r, a, e), v, s in zip(scan.spherical, scan.velocity_or_zero(), scan.rcs_like_dbsm())]
+                       for (r, a, e), v, s in zip(scan.spherical, scan.velocity_or_zero(), _power_db(scan))]
             message, msgtype = types["radar_msgs/msg/RadarScan"](header=header, returns=returns), "radar_msgs/msg/RadarScan"
         else:
             columns, datatypes = preset_columns(scan, preset)

@@ -45,6 +45,7 @@ class SourceOptions:
     poses : a poses.csv (``--poses``) that replaces the still-window search, for any source
     radar_dir : the radar's sub-folder of a session or recording folder (default ``radar``; a rig with
         several radars has one folder each)
+    stamps : ``--stamps`` text (bags: header stamps or log time, :mod:`caal.sources.stamps`), None for auto
     """
 
     image_topic: str | None = None
@@ -60,6 +61,7 @@ class SourceOptions:
     msg_paths: list[Path] = field(default_factory=list)
     poses: Path | None = None
     radar_dir: str = "radar"
+    stamps: str | None = None
 
 
 @dataclass
@@ -112,6 +114,8 @@ class Source:
         self.options = options or SourceOptions()
         #: messages that were skipped while reading (corrupt bag messages), one line each
         self.skipped: list[str] = []
+        #: what the user should know about how the source was read (which stamps a topic uses), one line each
+        self.notes: list[str] = []
 
     @classmethod
     def detect(cls, path: Path) -> bool:
@@ -136,6 +140,10 @@ class Source:
     def target(self) -> TargetSpec | None:
         """The board described by the source (``--target`` wins), or None for caal's default board."""
         return self.options.target
+
+    def sensor_frames(self) -> dict[str, str | None]:
+        """``{"camera": frame_id, "radar": frame_id}`` the data names its sensors' frames (bags), None where it does not."""
+        return {"camera": None, "radar": None}
 
     def pose_windows(self) -> list[PoseWindow] | None:
         """Static pose windows given with the data (``--poses``), or None: they are found from the data."""

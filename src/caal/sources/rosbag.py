@@ -6,16 +6,16 @@ exactly one topic of that kind). Images are ``sensor_msgs/Image`` or ``Compresse
 ``sensor_msgs/PointCloud2`` (fields mapped by a driver layout, :mod:`caal.io.radar_layouts`) or
 ``radar_msgs/RadarScan``; intrinsics come from a ``CameraInfo`` topic or ``--camera camera.yaml``.
 
-A frame id is the message's header stamp in integer nanoseconds. The bag is streamed: one pass indexes
-the stamps of the topics in use (header stamps, log times, image sizes), later passes read only the
-log-time ranges they need, so memory stays flat whatever the bag's size. A message that cannot be
-decoded is skipped and listed in :attr:`BagSource.skipped`; stamps that repeat or run backwards on a
-topic are an error (frame ids would collide).
+A frame id is the message's header stamp in integer nanoseconds, or the bag's log time where the
+header stamps cannot serve (``--stamps``, :mod:`caal.sources.stamps`; said in :attr:`BagSource.notes`).
+The bag is streamed: one pass indexes the stamps of the topics in use (header stamps, log times, image
+sizes), later passes read only the log-time ranges they need, so memory stays flat whatever the bag's
+size. A message that cannot be decoded is skipped and listed in :attr:`BagSource.skipped`.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable, Iterator
 
@@ -25,18 +25,22 @@ from caal.errors import CaalError
 from caal.io.radar_layouts import RadarLayout, resolve_layout
 from caal.io.ros_messages import (
     CAMERA_INFO_TYPE,
+    CLOUD_TYPE,
     IMAGE_TYPES,
     RADAR_MSGS_DEFINITIONS,
     RADAR_TYPES,
     camera_from_message,
     header_stamp_ns,
     image_from_message,
+    is_ti_point_type,
     radar_field_names,
     scan_from_message,
+    ti_velocities,
 )
 from caal.model import CameraImage, CameraModel, RadarScan
 from caal.sources import SOURCES
 from caal.sources.base import StreamSource
+from caal.sources.stamps import KINDS, choose_stamps, offsets_disagree, parse_stamps
 
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 #: log-time gap that splits a read of selected messages into separate range queries, ns
@@ -62,15 +66,25 @@ def damaged_bag_reason(exc: Exception) -> str:
     return f"cannot open as a ROS bag: {text}"
 
 
+def _full_name(msgtype: str) -> str:
+    """``pkg/msg/Name`` of a type spelt ``pkg/Name`` (other tools' mcap schemas), else the type as it is."""
+    package, _, name = msgtype.partition("/")
+    return msgtype if "/" in name or not name else f"{package}/msg/{name}"
+
+
 @dataclass
 class TopicIndex:
-    """What one pass over a topic learnt: per message (log order) its header stamp, log time, image size."""
+    """What one pass over a topic learnt: per message (log order) its frame id, log time, image size."""
 
     topic: str
     msgtype: str
     stamps_ns: np.ndarray
     log_times_ns: np.ndarray
     sizes: np.ndarray | None = None  # (M, 2) width, height for image topics
+    #: "header" or "log": which clock ``stamps_ns`` (the frame ids) come from
+    stamps_from: str = "header"
+    #: median header stamp - log time, ns (None: header stamps all 0)
+    header_offset_ns: int | None = None
 
 
 def _msg_file_types(typestore, paths: list[Path]) -> dict:
@@ -116,6 +130,12 @@ class BagSource(StreamSource):
         self._layout: RadarLayout | None = None
         self._camera: CameraModel | None = None
         self._topics: dict[str, str] | None = None
+        self._stamp_modes = parse_stamps(self.options.stamps)
+        #: TI clouds joined with their RadarScan points: frame id -> points without a RadarScan message
+        self._ti_join: dict[int, int] = {}
+        #: the header frame_id of each kind's first readable message
+        self._frames: dict[str, str | None] = {}
+        self._choices: dict[str, tuple[str, object]] = {}
 
     @classmethod
     def detect(cls, path: Path) -> bool:
@@ -153,6 +173,11 @@ class BagSource(StreamSource):
         missing = {name: fields for name, fields in self._extra_types.items() if name not in reader.typestore.types}
         if missing:
             reader.typestore.register(missing)
+        # an mcap written by other tools may name its schemas pkg/Name instead of ROS 2's pkg/msg/Name: the same type
+        aliases = {c.msgtype: reader.typestore.fielddefs[_full_name(c.msgtype)] for c in reader.connections
+                   if c.msgtype not in reader.typestore.types and _full_name(c.msgtype) in reader.typestore.types}
+        if aliases:
+            reader.typestore.register(aliases)
         return reader
 
     def topics(self) -> dict[str, str]:
@@ -160,7 +185,7 @@ class BagSource(StreamSource):
         if self._topics is None:
             reader = self._open()
             try:
-                self._topics = {c.topic: c.msgtype for c in reader.connections}
+                self._topics = {c.topic: _full_name(c.msgtype) for c in reader.connections}
             finally:
                 reader.close()
         return self._topics
@@ -191,8 +216,10 @@ class BagSource(StreamSource):
         raise CaalError(f"{flag} is needed: the bag has {what} (topics: {self._listing()})", self.path)
 
     # --- streaming ---------------------------------------------------------------------------------
-    def _messages(self, topic: str, ranges: list[tuple[int, int]] | None = None) -> Iterator[tuple[int, object | None, str | None]]:
-        """``(log_time, message or None, error or None)`` of ``topic``, within log-time ``ranges`` [start, stop) (None: all)."""
+    def _messages(self, topic: str, ranges: list[tuple[int, int]] | None = None, companion: str | None = None) -> Iterator[tuple]:
+        """``(log_time, message or None, error or None, companions)`` of ``topic``, within log-time ``ranges`` [start, stop)
+        (None: all). ``companions`` are the decoded messages of the ``companion`` topic logged since the previous
+        message of ``topic`` (TI's per-point RadarScan of a cloud), or None without a companion."""
         reader = self._open()
         try:
             connections = [c for c in reader.connections if c.topic == topic]
@@ -200,35 +227,58 @@ class BagSource(StreamSource):
             if msgtype not in reader.typestore.types:
                 raise CaalError(f"topic {topic}: the bag does not define message type {msgtype} and caal does not know it; "
                                 f"give its definition with --msg <package>/msg/{msgtype.split('/')[-1]}.msg", self.path)
+            extra = [c for c in reader.connections if c.topic == companion and c.msgtype in reader.typestore.types]
             for start, stop in [(None, None)] if ranges is None else ranges:
-                iterator = reader.messages(connections=connections, start=start, stop=stop)
+                if extra and start is not None:  # the companions of the range's first message follow the one before it
+                    index = self._indexes.get(topic)
+                    if index is not None:
+                        position = int(np.searchsorted(index.log_times_ns, start))
+                        start = int(index.log_times_ns[position - 1]) + 1 if position > 0 else None
+                iterator = reader.messages(connections=connections + extra, start=start, stop=stop)
+                buffered = [] if extra else None
                 while True:
                     try:
-                        _, log_time, raw = next(iterator)
+                        connection, log_time, raw = next(iterator)
                     except StopIteration:
                         break
                     except Exception as exc:  # a corrupt chunk: the rest of this range cannot be read
                         self.skipped.append(f"{topic}: the bag cannot be read past this point ({exc})")
                         break
+                    if connection.topic != topic:
+                        try:
+                            buffered.append(reader.deserialize(raw, connection.msgtype))
+                        except Exception:  # a corrupt companion: its point goes without velocity (counted at the join)
+                            pass
+                        continue
+                    companions, buffered = buffered, ([] if extra else None)
                     try:
-                        yield log_time, reader.deserialize(raw, msgtype), None
+                        yield log_time, reader.deserialize(raw, msgtype), None, companions
                     except Exception as exc:  # a corrupt message: skip it, go on
-                        yield log_time, None, f"cannot be decoded ({type(exc).__name__}: {exc})"
+                        yield log_time, None, f"cannot be decoded ({type(exc).__name__}: {exc})", companions
         finally:
             reader.close()
+
+    def _ti_points_topic(self) -> str | None:
+        """The bag's TI per-point RadarScan topic (Doppler for TI's clouds), when it has exactly one."""
+        found = [t for t, m in self.topics().items() if is_ti_point_type(m)]
+        return found[0] if len(found) == 1 else None
 
     def _where(self, topic: str, stamp: int | None = None, log_time: int | None = None) -> str:
         at = f" stamp {stamp}" if stamp is not None else f" log time {log_time}"
         return f"{self.path}:{topic}{at}"
 
     def _index(self, kind: str) -> TopicIndex:
-        """One pass over the topic of ``kind``: stamps, log times (and image sizes); bad messages skipped."""
+        """One pass over the topic of ``kind``: stamps, log times (and image sizes); bad messages skipped.
+
+        The frame ids are the header stamps or the log times, as ``--stamps`` and :mod:`caal.sources.stamps` decide.
+        """
         topic = self._topic(kind)
         if topic in self._indexes:
             return self._indexes[topic]
         msgtype = self.topics()[topic]
         stamps, log_times, sizes = [], [], []
-        for log_time, msg, error in self._messages(topic):
+        companion = self._ti_points_topic() if kind == "radar" and msgtype == CLOUD_TYPE else None
+        for log_time, msg, error, points in self._messages(topic, companion=companion):
             if error is None and kind == "radar" and self._layout is None:
                 self._resolve_layout(msg, msgtype, topic)  # a layout that does not fit is the user's to fix: fatal
             if error is None:
@@ -237,7 +287,7 @@ class BagSource(StreamSource):
                     if kind == "image":
                         sizes.append(image_from_message(msg, msgtype, self._where(topic, stamp)).size())
                     elif kind == "radar":
-                        self._decode_scan(msg, msgtype, topic)
+                        self._decode_scan(msg, msgtype, topic, stamp, points)
                 except CaalError as exc:
                     error = exc.reason
                 except Exception as exc:  # a message that deserialised but holds nonsense
@@ -245,17 +295,32 @@ class BagSource(StreamSource):
             if error is not None:
                 self.skipped.append(f"{self._where(topic, log_time=log_time)}: {error}")
                 continue
-            if stamps and stamp <= stamps[-1]:
-                order = "repeats" if stamp == stamps[-1] else "runs backwards from"
-                raise CaalError(f"topic {topic}: header stamp {stamp} {order} the previous message's ({stamps[-1]}); frame ids must be unique and in order", self.path)
+            if not stamps:
+                self._frames[kind] = str(getattr(msg.header, "frame_id", "") or "").lstrip("/") or None
             stamps.append(stamp)
             log_times.append(log_time)
         if not stamps:
             why = f" ({self.skipped[-1].split(': ', 1)[-1]})" if self.skipped else ""
             raise CaalError(f"topic {topic} has no readable messages{why}", self.path)
-        index = TopicIndex(topic, msgtype, np.array(stamps, np.int64), np.array(log_times, np.int64), np.array(sizes, np.int64).reshape(-1, 2) if sizes else None)
+        choice = choose_stamps(np.array(stamps, np.int64), np.array(log_times, np.int64), self._stamp_modes[kind], topic, self.path)
+        if choice.line(topic):
+            self.notes.append(choice.line(topic))
+        index = TopicIndex(topic, msgtype, choice.stamps_ns, np.array(log_times, np.int64), np.array(sizes, np.int64).reshape(-1, 2) if sizes else None,
+                           choice.used, choice.offset_ns)
         self._indexes[topic] = index
+        self._choices[kind] = (topic, choice)
+        if kind == "radar" and self._ti_join:
+            self.notes.append(f"topic {topic}: TI's cloud has no velocity field: the Doppler velocity of each point is joined from "
+                              f"its RadarScan message on {self._ti_points_topic()} (same x, y, z)")
+        if len(self._choices) == len(KINDS):
+            warning = offsets_disagree(dict(self._choices.values()), self.options.max_dt_ns)
+            if warning:
+                self.notes.append(warning)
         return index
+
+    def _stamp_of(self, index: TopicIndex, log_time: int, msg) -> int:
+        """A message's frame id: its header stamp or its log time, as the topic's index chose."""
+        return int(log_time) if index.stamps_from == "log" else header_stamp_ns(msg)
 
     def _ranges(self, index: TopicIndex, stamps: Iterable[int] | None) -> tuple[list[tuple[int, int]] | None, set[int] | None]:
         if stamps is None:
@@ -281,23 +346,46 @@ class BagSource(StreamSource):
         if names:  # an empty list of returns tells nothing about the layout
             self._layout = resolve_layout(names, self.options.radar_preset, self.options.radar_fields, f"{self.path}:{topic}")
 
-    def _decode_scan(self, msg, msgtype: str, topic: str) -> RadarScan:
-        where = self._where(topic, header_stamp_ns(msg))
+    def _decode_scan(self, msg, msgtype: str, topic: str, stamp: int, points: list | None = None) -> RadarScan:
+        """The scan of one message, its frame id ``stamp``; a TI cloud without velocity takes it from its ``points``
+        (the per-point RadarScan messages logged with it)."""
+        where = self._where(topic, stamp)
         if self._layout is None:
             self._resolve_layout(msg, msgtype, topic)
         if self._layout is None:
             if radar_field_names(msg, msgtype) == []:  # no returns, layout still unknown: an empty scan
-                stamp = header_stamp_ns(msg)
                 return RadarScan.from_cartesian(str(stamp), stamp, np.zeros((0, 3)), velocity_mps=np.zeros(0), source=where)
             raise CaalError(f"cannot be decoded ({getattr(self, '_layout_error', 'no field layout')})")
-        return scan_from_message(msg, msgtype, self._layout, where)
+        scan = scan_from_message(msg, msgtype, self._layout, where, stamp)
+        if self._layout.name == "ti-mmwave" and self._layout.velocity is None and points is not None:
+            velocity, unmatched = ti_velocities(scan.xyz_radar_m, points)
+            self._ti_join[stamp] = unmatched
+            scan = replace(scan, velocity_mps=velocity)
+        return scan
 
     def radar_layout(self) -> RadarLayout:
-        """The driver layout in use (resolved from the first radar message)."""
+        """The driver layout in use (resolved from the first radar message); a TI layout whose Doppler was joined
+        from the RadarScan topic says so in its note (and how many points had no RadarScan message)."""
         self._index("radar")
-        return self._layout
+        if not self._ti_join:
+            return self._layout
+        unmatched, points = sum(self._ti_join.values()), self._ti_points_topic()
+        if not unmatched:
+            return replace(self._layout, note="")
+        return replace(self._layout, note=f"{unmatched} points of the clouds had no RadarScan message on {points} (dropped by the driver's queue?): "
+                                          f"their Doppler velocity is taken as 0")
 
     # --- the Source interface ----------------------------------------------------------------------
+    def sensor_frames(self) -> dict[str, str | None]:
+        """``{"camera": frame_id, "radar": frame_id}`` of the image and radar topics' first messages (None: unset, or no such topic)."""
+        for kind in KINDS:
+            if kind not in self._frames:
+                try:
+                    self._index(kind)
+                except CaalError:
+                    self._frames[kind] = None
+        return {"camera": self._frames.get("image"), "radar": self._frames.get("radar")}
+
     def camera(self) -> CameraModel | None:
         if self.options.camera is not None:
             return self.options.camera
@@ -308,7 +396,7 @@ class BagSource(StreamSource):
                 if several:
                     raise CaalError(f"--camera-info-topic is needed: the bag has {len(several)} CameraInfo topics ({', '.join(sorted(several))})", self.path)
                 return None
-            for log_time, msg, error in self._messages(topic):
+            for log_time, msg, error, _ in self._messages(topic):
                 if error is not None:
                     self.skipped.append(f"{self._where(topic, log_time=log_time)}: {error}")
                     continue
@@ -335,11 +423,11 @@ class BagSource(StreamSource):
         index = self._index("image")
         ranges, wanted = self._ranges(index, stamps)
         indexed = set(index.stamps_ns.tolist())  # messages the index pass skipped (and reported) stay out
-        for log_time, msg, error in self._messages(index.topic, ranges):
+        for log_time, msg, error, _ in self._messages(index.topic, ranges):
             if error is None:
-                stamp = header_stamp_ns(msg)
+                stamp = self._stamp_of(index, log_time, msg)
                 if stamp in indexed and (wanted is None or stamp in wanted):
-                    yield image_from_message(msg, index.msgtype, self._where(index.topic, stamp))
+                    yield image_from_message(msg, index.msgtype, self._where(index.topic, stamp), stamp)
 
     def scans(self, stamps: Iterable[int] | None = None) -> Iterator[RadarScan]:
         for scan in self.scans_or_errors(None if stamps is None else list(stamps)):
@@ -350,13 +438,14 @@ class BagSource(StreamSource):
         index = self._index("radar")
         ranges, wanted = self._ranges(index, stamps)
         indexed = set(index.stamps_ns.tolist())
-        for log_time, msg, error in self._messages(index.topic, ranges):
+        companion = self._ti_points_topic() if index.msgtype == CLOUD_TYPE else None
+        for log_time, msg, error, points in self._messages(index.topic, ranges, companion):
             if error is not None:
                 continue  # reported by the index pass
-            stamp = header_stamp_ns(msg)
+            stamp = self._stamp_of(index, log_time, msg)
             if stamp not in indexed or (wanted is not None and stamp not in wanted):
                 continue
             try:
-                yield self._decode_scan(msg, index.msgtype, index.topic)
+                yield self._decode_scan(msg, index.msgtype, index.topic, stamp, points)
             except CaalError as exc:
                 yield str(stamp), exc
