@@ -196,7 +196,7 @@ class _Ros2Mcap:
     def write(self, topic: str, msgtype: str, message: dict, log_time_ns: int) -> None:
         if msgtype not in self._schemas:  # the definition text only; the bytes are mcap_ros2's
             text, _ = self._types.generate_msgdef(msgtype, ros_version=2)
-            self._schemas[msgtype] = self._writer.register_msgdef(msgtype.replace("/msg/", "/"), text)
+            self._schemas[msgtype] = self._writer.register_msgdef(msgtype, text)  # pkg/msg/Name, as rosbag2 names schemas
         self._writer.write_message(topic, self._schemas[msgtype], _plain(message), log_time=int(log_time_ns), publish_time=int(log_time_ns))
 
     def close(self) -> None:

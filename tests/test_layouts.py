@@ -146,7 +146,7 @@ def _point_cloud(names, count=4):
 def test_point_cloud_channels_by_name_and_by_index():
     msg, xyz = _point_cloud(["Doppler", "Range", "Power", "Alpha", "Beta"])
     names = radar_field_names(msg, POINTS_TYPE)
-    assert names[:8] == ["x", "y", "z", "Doppler", "Range", "Power", "Alpha", "Beta"] and "channel2" in names
+    assert names == ["x", "y", "z", "Doppler", "Range", "Power", "Alpha", "Beta"]
     scan = scan_from_message(msg, POINTS_TYPE, resolve_layout(names), "test")
     np.testing.assert_allclose(scan.xyz_radar_m, xyz)
     np.testing.assert_allclose(scan.velocity_mps, 1.0)  # channel 0
@@ -156,3 +156,7 @@ def test_point_cloud_channels_by_name_and_by_index():
     assert layout.name == "oculii" and (layout.velocity, layout.strength) == ("channel0", "channel2")
     with pytest.raises(CaalError, match="'speed'.*Doppler, Range, Power"):
         resolve_layout(names, fields="x=x,y=y,z=z,velocity=speed")
+    other, _ = _point_cloud(["intensity", "doppler", "rcs"])  # not Oculii's: read by its names, channel 0 is not taken for Doppler
+    assert resolve_layout(radar_field_names(other, POINTS_TYPE)).velocity == "doppler"
+    empty, _ = _point_cloud(["Doppler", "Range", "Power"], count=0)
+    assert radar_field_names(empty, POINTS_TYPE) == []  # no points tell nothing of the layout

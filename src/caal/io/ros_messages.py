@@ -114,13 +114,12 @@ def _channel_names(msg) -> list[str]:
 
 
 def radar_field_names(msg, msgtype: str) -> list[str]:
-    """The per-point fields a radar message holds (PointCloud2 fields; PointCloud x y z and its channels, each also
-    as ``channel<i>``; or the members of its returns)."""
+    """The per-point fields a radar message holds (PointCloud2 fields; PointCloud x y z and its channels by name,
+    ``channel<i>`` for an unnamed one; or the members of its returns); [] for a message without points."""
     if msgtype == CLOUD_TYPE:
         return [str(f.name) for f in msg.fields]
-    if msgtype == POINTS_TYPE:
-        named = _channel_names(msg)
-        return ["x", "y", "z"] + named + [f"channel{i}" for i in range(len(named)) if named[i] != f"channel{i}"]
+    if msgtype == POINTS_TYPE:  # an unnamed channel is channel<i>; a named one is also readable so (--radar-fields)
+        return ["x", "y", "z"] + _channel_names(msg) if len(msg.points) else []
     returns = _returns(msg)
     if returns is None:
         raise CaalError(f"{msgtype} holds no list of radar returns")

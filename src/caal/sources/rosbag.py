@@ -287,7 +287,7 @@ class BagSource(StreamSource):
                     if kind == "image":
                         sizes.append(image_from_message(msg, msgtype, self._where(topic, stamp)).size())
                     elif kind == "radar":
-                        self._decode_scan(msg, msgtype, topic, stamp, points)
+                        self._decode_scan(msg, msgtype, topic, stamp, points, count=log_time)
                 except CaalError as exc:
                     error = exc.reason
                 except Exception as exc:  # a message that deserialised but holds nonsense
@@ -346,9 +346,10 @@ class BagSource(StreamSource):
         if names:  # an empty list of returns tells nothing about the layout
             self._layout = resolve_layout(names, self.options.radar_preset, self.options.radar_fields, f"{self.path}:{topic}")
 
-    def _decode_scan(self, msg, msgtype: str, topic: str, stamp: int, points: list | None = None) -> RadarScan:
+    def _decode_scan(self, msg, msgtype: str, topic: str, stamp: int, points: list | None = None, count: int | None = None) -> RadarScan:
         """The scan of one message, its frame id ``stamp``; a TI cloud without velocity takes it from its ``points``
-        (the per-point RadarScan messages logged with it)."""
+        (the per-point RadarScan messages logged with it), the points without one counted under ``count`` (the
+        index pass's log time)."""
         where = self._where(topic, stamp)
         if self._layout is None:
             self._resolve_layout(msg, msgtype, topic)
@@ -359,7 +360,8 @@ class BagSource(StreamSource):
         scan = scan_from_message(msg, msgtype, self._layout, where, stamp)
         if self._layout.name == "ti-mmwave" and self._layout.velocity is None and points is not None:
             velocity, unmatched = ti_velocities(scan.xyz_radar_m, points)
-            self._ti_join[stamp] = unmatched
+            if count is not None:
+                self._ti_join[count] = unmatched
             scan = replace(scan, velocity_mps=velocity)
         return scan
 
