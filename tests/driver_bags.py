@@ -289,13 +289,17 @@ def _radar_message(driver: Driver, header: dict, columns: dict[str, np.ndarray])
     return message | {"header": header, "list_detections": detections, "list_numofdetections": count}
 
 
-def write_driver_recording(folder: Path, driver: Driver, bag: Path, out_folder: Path) -> None:
+def write_driver_recording(folder: Path, driver: Driver, bag: Path, out_folder: Path, decoy_points_topic: str | None = None,
+                           also: Driver | None = None) -> None:
     """``folder`` (a recording: camera.yaml, images/, radar/) as ``driver`` publishes it into ``bag``, and as a folder
-    of the values the driver quantises into ``out_folder`` (same images, same stamps)."""
+    of the values the driver quantises into ``out_folder`` (same images, same stamps).
+
+    ``decoy_points_topic``: a second TI radar's RadarScan topic (other points, other velocities) beside the driver's;
+    ``also``: the same scans published a second way too (the ARS548 driver's DetectionList beside its cloud)."""
     camera = read_camera_info(folder / "camera.yaml")
     shutil.copytree(folder, out_folder, ignore=shutil.ignore_patterns("radar"))
     (out_folder / "radar").mkdir()
-    writer = (_Ros1Bag if driver.ros == 1 else _Ros2Mcap)(bag, _definitions(driver))
+    writer = (_Ros1Bag if driver.ros == 1 else _Ros2Mcap)(bag, _definitions(driver) | (_definitions(also) if also else {}))
     events = [(int(p.stem), "image", p) for p in (folder / "images").iterdir()] + [(int(p.stem), "radar", p) for p in (folder / "radar").iterdir()]
     K = camera.camera_matrix.reshape(-1).tolist()
     info = {"height": camera.height_px, "width": camera.width_px, "distortion_model": camera.distortion_model,
@@ -322,7 +326,13 @@ def write_driver_recording(folder: Path, driver: Driver, bag: Path, out_folder: 
                              "y": float(columns["y"][i]), "z": float(columns["z"][i]), "range": 0.0, "velocity": float(columns["velocity"][i]),
                              "doppler_bin": 0, "bearing": 0.0, "intensity": 0.0}
                     writer.write(driver.extra["points_topic"], driver.extra["points_type"], point, stamp - 1)
+                    if decoy_points_topic:
+                        decoy = dict(point, x=point["x"] + 0.5, velocity=-7.0)
+                        writer.write(decoy_points_topic, driver.extra["points_type"], decoy, stamp - 1)
             writer.write(driver.topic, driver.msgtype, _radar_message(driver, header, columns), stamp)
+            if also is not None:
+                also_columns, _ = as_driver_quantises(also, scan.xyz_radar_m, scan.velocity_or_zero(), scan.rcs_like_dbsm())
+                writer.write(also.topic, also.msgtype, _radar_message(also, header, also_columns), stamp)
     finally:
         writer.close()
     (out_folder / "camera.yaml").write_text(camera_info_text(camera))

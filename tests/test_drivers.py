@@ -107,3 +107,43 @@ def test_a_driver_bag_labels_like_its_folder(tmp_path, capsys, name):
         assert np.array_equal(got, expected), path.name
         labeled += int((expected[0] > 0).sum())
     assert labeled > 0
+
+
+def test_driver_bag_bad_input_is_one_line(recording_folder, tmp_path, capsys):
+    """A channel named in --radar-fields that the PointCloud lacks: its fields listed, exit 2; --stamps header on TI's
+    zero stamps: one line, exit 2."""
+    oculii, ti = DRIVERS["Oculii EAGLE PointCloud (ROS 1)"], DRIVERS["TI ti_mmwave_rospkg (ROS 1)"]
+    write_driver_recording(recording_folder, oculii, tmp_path / "o.bag", tmp_path / "of")
+    write_driver_recording(recording_folder, ti, tmp_path / "t.bag", tmp_path / "tf")
+    for args, needles in (
+        (["calibrate", str(tmp_path / "o.bag"), "--radar-fields", "x=x,y=y,z=z,velocity=Speed", "--out", str(tmp_path / "c1")],
+         ("'Speed'", "Doppler, Range, Power, Alpha, Beta")),
+        (["calibrate", str(tmp_path / "t.bag"), "--radar-topic", ti.topic, "--stamps", "header", "--out", str(tmp_path / "c2")],
+         (ti.topic, "all 0", "--stamps log")),
+    ):
+        code = main(args)
+        err = [line for line in capsys.readouterr().err.splitlines() if line.strip()]
+        assert code == 2 and len(err) == 1 and err[0].startswith("caal: error: "), err
+        assert all(n in err[0] for n in needles), err[0]
+        assert not (tmp_path / args[-1]).exists()
+
+
+def test_two_ti_radars_take_the_radarscan_of_their_namespace(recording_folder, tmp_path):
+    from dataclasses import replace
+
+    base = DRIVERS["TI ti_mmwave_ros2_pkg (ROS 2)"]
+    driver = replace(base, topic="/radar_1/ti_mmwave/radar_scan_pcl", extra=dict(base.extra, points_topic="/radar_1/ti_mmwave/radar_scan"))
+    bag = tmp_path / "two.mcap"
+    write_driver_recording(recording_folder, driver, bag, tmp_path / "f", decoy_points_topic="/radar_0/ti_mmwave/radar_scan")
+    source = open_source(bag, None, SourceOptions(radar_topic=driver.topic))
+    assert source.radar_layout().note == "" and all(scan.has_doppler for scan in source.scans())
+    assert any("/radar_1/ti_mmwave/radar_scan " in note for note in source.notes), source.notes
+
+
+def test_the_ars548_detection_cloud_is_chosen_beside_its_detection_list(recording_folder, tmp_path):
+    """The ARS548 driver publishes /PointCloudDetection and /DetectionList: without --radar-topic the cloud is read."""
+    driver = DRIVERS["ars548 PointCloud2"]
+    bag = tmp_path / "ars.mcap"
+    write_driver_recording(recording_folder, driver, bag, tmp_path / "f", also=DRIVERS["ars548 DetectionList"])
+    source = open_source(bag, None, SourceOptions())
+    assert source.radar_layout().velocity == "v"

@@ -160,3 +160,28 @@ def test_point_cloud_channels_by_name_and_by_index():
     assert resolve_layout(radar_field_names(other, POINTS_TYPE)).velocity == "doppler"
     empty, _ = _point_cloud(["Doppler", "Range", "Power"], count=0)
     assert radar_field_names(empty, POINTS_TYPE) == []  # no points tell nothing of the layout
+
+
+def test_radar_fields_match_any_case_and_axes_need_xyz():
+    layout = resolve_layout(["X", "Y", "Z", "Doppler"], fields="x=x,y=y,z=z,velocity=doppler")
+    assert (layout.x, layout.velocity) == ("X", "Doppler")
+    with pytest.raises(CaalError, match="axes= applies to x="):
+        parse_radar_fields("range=r,azimuth=a,elevation=e,axes=rdf")
+
+
+def test_ti_velocities_pair_repeats_in_order_and_ignore_a_stale_frame():
+    """Two detections in one cell (same x, y, z, two Doppler bins) pair in order; the RadarScans of a frame whose cloud
+    is missing (before the last point_id reset) and the ROS 2 driver's repeated messages are not used."""
+    from caal.io.ros_messages import ti_velocities
+
+    xyz = np.float32(np.random.default_rng(0).uniform(1, 9, (5, 3))).astype(np.float64)
+    xyz[3] = xyz[1]
+    message = lambda i, v: SimpleNamespace(point_id=i, x=float(xyz[i, 0]), y=float(xyz[i, 1]), z=float(xyz[i, 2]), velocity=v)  # noqa: E731
+    stale = [message(i, -9.0) for i in range(5)]
+    current = [m for i in range(5) for m in (message(i, 0.5 * i), message(i, 0.5 * i))]
+    velocity, unmatched = ti_velocities(xyz, stale + current)
+    np.testing.assert_allclose(velocity, [0.0, 0.5, 1.0, 1.5, 2.0])
+    assert unmatched == 0
+    velocity, unmatched = ti_velocities(xyz, current[:6])  # the last two points' messages were dropped
+    np.testing.assert_allclose(velocity, [0.0, 0.5, 1.0, 0.0, 0.0])
+    assert unmatched == 2

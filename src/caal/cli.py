@@ -307,15 +307,16 @@ def _calibrate_rig(args, config, radars: list[str], inputs) -> int:
         first = _open_source(args, target=read_target(args.target) if args.target else None)
         rig = calibrate_radars(args.source, radars, first.options, config, progress=not args.quiet, fmt=first.name)
         written = []
-        for folder, result in zip(folders, rig.results):
+        for folder, result in zip(folders, rig.results):  # each radar its own frame (the --radar-frame of one radar does not apply)
+            result.extra.update({"camera_frame": args.camera_frame or DEFAULT_FRAMES["camera"], "radar_frame": folder})
             written += write_calibration_outputs(result, Path(args.out) / folder)
         rig_path = Path(args.out) / "rig.yaml"
         write_bytes_atomic(rig_path, rig_yaml_text(rig).encode())
     exit_code = EXIT_OK
     for name, result in zip(radars, rig.results):
         print(f"== radar {name} ({len(result.used)} of {len(result.observations)} poses, refined jointly with the others)")
-        _print_calibration(result, [p for p in written if p.parent.name == radar_folder_name(name)], args.camera_frame or DEFAULT_FRAMES["camera"],
-                           args.radar_frame or radar_folder_name(name))
+        _print_calibration(result, [p for p in written if p.parent.name == radar_folder_name(name)], result.extra["camera_frame"],
+                           result.extra["radar_frame"])
         exit_code = max(exit_code, _poor_exit(result, args.accept_poor))
     for (a, b), (T, covariance) in rig.radar_to_radar.items():
         from caal.geometry import matrix_to_rvec
@@ -798,8 +799,13 @@ def run_identity(args, names: tuple[str, ...], method: str | None, *settings) ->
 def _stream_settings(args) -> list[dict]:
     """The stream options that decide a bag's frames and ids (topics, layout, stamps, pairing), as a run setting;
     none given: nothing (runs made before these options existed still resume)."""
-    names = ("image_topic", "radar_topic", "radar_preset", "radar_fields", "stamps", "max_dt_ms")
+    from caal.sources.stamps import parse_stamps
+
+    names = ("image_topic", "radar_topic", "radar_preset", "radar_fields", "max_dt_ms")
     given = {name: getattr(args, name) for name in names if getattr(args, name, None) is not None}
+    stamps = parse_stamps(getattr(args, "stamps", None))  # "auto", "auto,auto" and none are one setting
+    if set(stamps.values()) != {"auto"}:
+        given["stamps"] = stamps
     return [given] if given else []
 
 

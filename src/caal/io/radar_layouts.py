@@ -226,6 +226,8 @@ def parse_radar_fields(text: str) -> RadarLayout:
         note = axes_note(axes)
     except CaalError as exc:
         raise CaalError(f"--radar-fields: {exc.reason}") from exc
+    if axes != "flu" and not all(k in mapping for k in ("x", "y", "z")):
+        raise CaalError("--radar-fields: axes= applies to x=,y=,z=; range/azimuth/elevation are caal's convention (azimuth to the left, elevation up)")
     strengths = [k for k in ("rcs", "power", "intensity") if k in mapping]
     if len(strengths) > 1:
         raise CaalError("--radar-fields: give one of rcs=, power= or intensity=")
@@ -291,7 +293,7 @@ def resolve_layout(field_names, preset: str | None = None, fields: str | None = 
     """
     names = [str(n) for n in field_names]
     if fields:
-        layout = parse_radar_fields(fields)
+        layout = parse_radar_fields(fields).bound(names)
         missing = [n for n in layout.fields_used() if n not in names]
         if missing:
             raise CaalError(f"--radar-fields names {', '.join(repr(n) for n in missing)}, which the radar messages lack; they have {', '.join(names)}", source)

@@ -163,6 +163,8 @@ def radar_columns(msg, msgtype: str, names: list[str], count: str | None = None)
     if msgtype == POINTS_TYPE:
         return _point_columns(msg, names)
     returns = _returns(msg) or []
+    if count is None and msgtype == ARS548_DETECTIONS_TYPE:  # a --radar-fields mapping of it: the filled entries too
+        count = "list_numofdetections"
     if count is not None:
         if not hasattr(msg, count):
             raise CloudError(f"the message has no member {count!r} saying how many entries are filled")
@@ -190,17 +192,42 @@ def scan_from_message(msg, msgtype: str, layout: RadarLayout, where: str, stamp:
 
 
 def _row_keys(xyz: np.ndarray) -> np.ndarray:
-    """(N,) one opaque key per row of (N, 3) float32 coordinates (their bytes), sortable."""
-    rows = np.ascontiguousarray(np.asarray(xyz, dtype=np.float32).reshape(-1, 3))
+    """(N,) one opaque key per row of (N, 3) float32 coordinates (their bytes, -0 as 0), sortable."""
+    rows = np.ascontiguousarray(np.asarray(xyz, dtype=np.float32).reshape(-1, 3) + np.float32(0.0))
     return rows.view(np.dtype((np.void, 12))).reshape(-1)
+
+
+def _ranked(keys: np.ndarray) -> np.ndarray:
+    """(N,) how many earlier rows have the same key (0 for the first of each), so repeats pair in order."""
+    order = np.argsort(keys, kind="stable")
+    sorted_keys = keys[order]
+    starts = np.r_[0, np.flatnonzero(sorted_keys[1:] != sorted_keys[:-1]) + 1]
+    run_start = np.repeat(starts, np.diff(np.r_[starts, len(keys)]))
+    rank = np.empty(len(keys), np.int64)
+    rank[order] = np.arange(len(keys)) - run_start
+    return rank
+
+
+def _current_frame(points: list) -> list:
+    """The RadarScan messages of the last frame among ``points``: from the last point_id reset on (messages of a frame
+    whose cloud is missing come before it), each point once (TI's ROS 2 driver publishes some twice in a row)."""
+    ids = np.array([int(getattr(p, "point_id", 0)) for p in points], dtype=np.int64)
+    resets = np.flatnonzero(ids[1:] < ids[:-1]) + 1
+    start = int(resets[-1]) if len(resets) else 0
+    kept = [points[start]]
+    for previous, point in zip(points[start:], points[start + 1:]):
+        if not (point.point_id == previous.point_id and (point.x, point.y, point.z, point.velocity) == (previous.x, previous.y, previous.z, previous.velocity)):
+            kept.append(point)
+    return kept
 
 
 def ti_velocities(xyz_radar_m: np.ndarray, points: list) -> tuple[np.ndarray, int]:
     """The radial velocity (N,) of each point of a TI cloud (N, 3) from TI's per-point ``RadarScan`` messages.
 
-    TI's drivers publish one RadarScan (x, y, z, velocity, ...) per detected point just before the
-    cloud, with the same float32 coordinates, so a point's message is the one with its exact x, y, z
-    (a repeated message, as the ROS 2 driver sends, is the same point). A point without one gets 0.
+    TI's drivers publish one RadarScan (point_id, x, y, z, velocity, ...) per detected point just before the
+    cloud, with the same float32 coordinates and in the cloud's order. A cloud point takes the message with
+    its exact x, y, z; points sharing a position (two Doppler bins in one cell) pair with those messages in
+    order. Only the last frame's messages are used. A point without a message gets 0.
 
     Returns
     -------
@@ -210,11 +237,14 @@ def ti_velocities(xyz_radar_m: np.ndarray, points: list) -> tuple[np.ndarray, in
     velocity = np.zeros(len(xyz_radar_m))
     if not points or not len(xyz_radar_m):
         return velocity, len(xyz_radar_m)
+    points = _current_frame(points)
     published = np.array([(p.x, p.y, p.z) for p in points], dtype=np.float32)
     speeds = np.array([p.velocity for p in points], dtype=np.float64)
-    keys, first = np.unique(_row_keys(published), return_index=True)
-    wanted = _row_keys(xyz_radar_m)
-    position = np.clip(np.searchsorted(keys, wanted), 0, len(keys) - 1)
-    found = keys[position] == wanted
-    velocity[found] = speeds[first[position[found]]]
+    published_keys, wanted_keys = _row_keys(published), _row_keys(xyz_radar_m)
+    # one composite key per (position, occurrence): the k-th cloud point at a position takes the k-th message there
+    published_rank, wanted_rank = _ranked(published_keys), _ranked(wanted_keys)
+    table = {(key.tobytes(), int(rank)): k for k, (key, rank) in enumerate(zip(published_keys, published_rank))}
+    index = np.array([table.get((key.tobytes(), int(rank)), -1) for key, rank in zip(wanted_keys, wanted_rank)], dtype=np.int64)
+    found = index >= 0
+    velocity[found] = speeds[index[found]]
     return velocity, int((~found).sum())

@@ -2,9 +2,11 @@
 
 Read with the ``rosbags`` library, no ROS installation. Topics are named on the command line
 (``--image-topic``, ``--radar-topic``, ``--camera-info-topic``; each may be left out when the bag has
-exactly one topic of that kind). Images are ``sensor_msgs/Image`` or ``CompressedImage``; radar scans
-``sensor_msgs/PointCloud2`` (fields mapped by a driver layout, :mod:`caal.io.radar_layouts`) or
-``radar_msgs/RadarScan``; intrinsics come from a ``CameraInfo`` topic or ``--camera camera.yaml``.
+exactly one topic of that kind, a radar PointCloud2 winning over other radar messages). Images are
+``sensor_msgs/Image`` or ``CompressedImage``; radar scans ``sensor_msgs/PointCloud2`` or ``PointCloud``,
+``radar_msgs/RadarScan``, ARS548's ``DetectionList`` (fields mapped by a driver layout,
+:mod:`caal.io.radar_layouts`; TI's clouds take their Doppler from TI's per-point RadarScan topic);
+intrinsics come from a ``CameraInfo`` topic or ``--camera camera.yaml``.
 
 A frame id is the message's header stamp in integer nanoseconds, or the bag's log time where the
 header stamps cannot serve (``--stamps``, :mod:`caal.sources.stamps`; said in :attr:`BagSource.notes`).
@@ -207,6 +209,9 @@ class BagSource(StreamSource):
                 raise CaalError(f"topic {named} is a {topics[named]}, not {' or '.join(types)}", self.path)
             return named
         candidates = [t for t, m in topics.items() if m in types]
+        if kind == "radar" and len(candidates) > 1:  # drivers publish a cloud beside other radar messages: the cloud
+            clouds = [t for t in candidates if topics[t] == CLOUD_TYPE]
+            candidates = clouds if len(clouds) == 1 else candidates
         if len(candidates) == 1:
             return candidates[0]
         if kind == "camera_info":
@@ -259,9 +264,17 @@ class BagSource(StreamSource):
             reader.close()
 
     def _ti_points_topic(self) -> str | None:
-        """The bag's TI per-point RadarScan topic (Doppler for TI's clouds), when it has exactly one."""
+        """The TI per-point RadarScan topic of the radar topic's cloud (its Doppler): the bag's only one, else the one in
+        the cloud topic's namespace (``/radar_0/ti_mmwave/radar_scan`` for ``/radar_0/ti_mmwave/radar_scan_pcl``)."""
         found = [t for t, m in self.topics().items() if is_ti_point_type(m)]
-        return found[0] if len(found) == 1 else None
+        if len(found) <= 1:
+            return found[0] if found else None
+        try:
+            namespace = self._topic("radar").rsplit("/", 1)[0]
+        except CaalError:
+            return None
+        near = [t for t in found if t.rsplit("/", 1)[0] == namespace]
+        return near[0] if len(near) == 1 else None
 
     def _where(self, topic: str, stamp: int | None = None, log_time: int | None = None) -> str:
         at = f" stamp {stamp}" if stamp is not None else f" log time {log_time}"

@@ -120,8 +120,8 @@ def choose_stamps(header_ns: np.ndarray, log_ns: np.ndarray, mode: str, topic: s
 
 
 def offsets_disagree(choices: dict[str, StampChoice], tolerance_ns: int) -> str | None:
-    """A warning when topics using header stamps sit at offsets from the log clock that differ by more than the
-    pairing tolerance (one sensor's clock is off, or one topic is much delayed), else None."""
+    """A note with the offset when the topics' frame ids sit at offsets from the log clock (0 for a topic on the log
+    time) that differ by more than the pairing tolerance (a sensor's clock is off, or one topic is much delayed), else None."""
     kept = {topic: c.offset_ns if c.used == "header" else 0 for topic, c in choices.items() if c.offset_ns is not None or c.used == "log"}
     if len(kept) < 2:
         return None
@@ -129,5 +129,5 @@ def offsets_disagree(choices: dict[str, StampChoice], tolerance_ns: int) -> str 
     if high - low <= tolerance_ns:
         return None
     return (f"the stamps of {high_topic} run {(high - low) / 1e6:.0f} ms ahead of {low_topic}'s, measured against the bag's log time "
-            f"(more than the {tolerance_ns / 1e6:g} ms pairing tolerance): one sensor's clock is off or one topic is delayed; "
-            f"calibrate estimates an offset up to time_offset.max_offset_s, --stamps log pairs by the log time")
+            f"(more than the {tolerance_ns / 1e6:g} ms pairing tolerance): a sensor clock offset, or one topic delayed more in transport; "
+            f"calibrate estimates a radar-camera time offset up to time_offset.max_offset_s (0.1 s), which label then pairs with")
