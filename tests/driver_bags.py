@@ -289,13 +289,21 @@ def _radar_message(driver: Driver, header: dict, columns: dict[str, np.ndarray])
     return message | {"header": header, "list_detections": detections, "list_numofdetections": count}
 
 
+def _ti_point(driver: Driver, stamp: int, columns: dict[str, np.ndarray], i: int) -> dict:
+    """TI's RadarScan message of point ``i``: stamped now(), the cloud's float32 x, y, z and the point's velocity."""
+    return {"header": {"stamp": _time(stamp), "frame_id": driver.frame_id}, "point_id": i, "x": float(columns["x"][i]),
+            "y": float(columns["y"][i]), "z": float(columns["z"][i]), "range": 0.0, "velocity": float(columns["velocity"][i]),
+            "doppler_bin": 0, "bearing": 0.0, "intensity": 0.0}
+
+
 def write_driver_recording(folder: Path, driver: Driver, bag: Path, out_folder: Path, decoy_points_topic: str | None = None,
-                           also: Driver | None = None) -> None:
+                           also: Driver | None = None, late_points: int = 0) -> None:
     """``folder`` (a recording: camera.yaml, images/, radar/) as ``driver`` publishes it into ``bag``, and as a folder
     of the values the driver quantises into ``out_folder`` (same images, same stamps).
 
     ``decoy_points_topic``: a second TI radar's RadarScan topic (other points, other velocities) beside the driver's;
-    ``also``: the same scans published a second way too (the ARS548 driver's DetectionList beside its cloud)."""
+    ``also``: the same scans published a second way too (the ARS548 driver's DetectionList beside its cloud);
+    ``late_points``: TI's last RadarScans of each frame logged 2 ms after their cloud (the recorder's order across topics)."""
     camera = read_camera_info(folder / "camera.yaml")
     shutil.copytree(folder, out_folder, ignore=shutil.ignore_patterns("radar"))
     (out_folder / "radar").mkdir()
@@ -322,14 +330,15 @@ def write_driver_recording(folder: Path, driver: Driver, bag: Path, out_folder: 
             header = {"stamp": _time(_header_stamp(driver, stamp)), "frame_id": driver.frame_id}
             if "points_topic" in driver.extra:  # TI: one RadarScan per point, stamped now(), just before the cloud
                 for i in range(len(columns["x"])):
-                    point = {"header": {"stamp": _time(stamp), "frame_id": driver.frame_id}, "point_id": i, "x": float(columns["x"][i]),
-                             "y": float(columns["y"][i]), "z": float(columns["z"][i]), "range": 0.0, "velocity": float(columns["velocity"][i]),
-                             "doppler_bin": 0, "bearing": 0.0, "intensity": 0.0}
-                    writer.write(driver.extra["points_topic"], driver.extra["points_type"], point, stamp - 1)
+                    point = _ti_point(driver, stamp, columns, i)
+                    if i < len(columns["x"]) - late_points:
+                        writer.write(driver.extra["points_topic"], driver.extra["points_type"], point, stamp - 1)
                     if decoy_points_topic:
                         decoy = dict(point, x=point["x"] + 0.5, velocity=-7.0)
                         writer.write(decoy_points_topic, driver.extra["points_type"], decoy, stamp - 1)
             writer.write(driver.topic, driver.msgtype, _radar_message(driver, header, columns), stamp)
+            for i in range(max(0, len(columns["x"]) - late_points), len(columns["x"])) if late_points else ():
+                writer.write(driver.extra["points_topic"], driver.extra["points_type"], _ti_point(driver, stamp, columns, i), stamp + 2_000_000)
             if also is not None:
                 also_columns, _ = as_driver_quantises(also, scan.xyz_radar_m, scan.velocity_or_zero(), scan.rcs_like_dbsm())
                 writer.write(also.topic, also.msgtype, _radar_message(also, header, also_columns), stamp)

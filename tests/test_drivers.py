@@ -41,8 +41,23 @@ def _extrinsic_difference(a, b) -> tuple[float, float]:
     return rotation_angle_deg(a[:3, :3], b[:3, :3]), 100 * float(np.linalg.norm(a[:3, 3] - b[:3, 3]))
 
 
+def _assert_same_scans(bag_source, folder_source):
+    """Every scan of the bag equals the folder's: same frame ids, points, velocities and strengths (exactly)."""
+    folder_scans = {scan.frame_id: scan for scan in folder_source.scans()}
+    bag_scans = list(bag_source.scans())
+    assert [s.frame_id for s in bag_scans] == sorted(folder_scans, key=int)
+    for scan in bag_scans:
+        expected = folder_scans[scan.frame_id]
+        for name in ("xyz_radar_m", "spherical", "velocity_mps", "strength"):
+            assert np.array_equal(getattr(scan, name), getattr(expected, name)), (scan.frame_id, name)
+        assert scan.strength_kind == expected.strength_kind
+    assert np.array_equal(bag_source.image_stamps(), folder_source.image_stamps())
+
+
 @pytest.mark.parametrize("name", list(DRIVERS))
-def test_a_driver_bag_calibrates_like_its_folder(recording_folder, tmp_path, name):
+def test_a_driver_bag_reads_like_its_folder(recording_folder, tmp_path, name):
+    """Each driver's bag gives the folder's scans exactly (so calibration and labeling see the same data), with
+    the preset detected, no velocity dropped, TI's joined, frame names from the messages and the stamps said."""
     driver = DRIVERS[name]
     bag, folder = tmp_path / f"drv{driver.suffix}", tmp_path / "folder"
     write_driver_recording(recording_folder, driver, bag, folder)
@@ -51,17 +66,26 @@ def test_a_driver_bag_calibrates_like_its_folder(recording_folder, tmp_path, nam
     assert layout.name == driver.preset and layout.note == "", (layout, source.notes)
     assert all(scan.has_doppler for scan in source.scans()), "no velocity field dropped, TI's joined from RadarScan"
     assert source.sensor_frames() == {"camera": CAMERA_FRAME, "radar": driver.frame_id}
-    from_bag = calibrate(source, CalibrationConfig(), progress=False)
-    from_folder = calibrate(open_source(folder, None, SourceOptions(target=BIG_SQUARES)), CalibrationConfig(), progress=False)
-    rotation_deg, translation_cm = _extrinsic_difference(from_bag.T_cam_radar, from_folder.T_cam_radar)
-    assert rotation_deg < 1e-6 and translation_cm < 1e-6, (rotation_deg, translation_cm)
-    assert len(from_bag.used) == len(from_folder.used) >= 5
+    _assert_same_scans(source, open_source(folder, None, SourceOptions()))
     log_time = [n for n in source.notes if "log time" in n]
     if driver.stamps == "now":
         assert not log_time, source.notes
     else:  # stamps never set (TI) or from the sensor's clock, 3 s off (smartmicro): the log time, said once per topic
         assert len(log_time) == 1 and driver.topic in log_time[0], source.notes
         assert ("all 0" in log_time[0]) if driver.stamps == "zero" else ("3.000 s behind" in log_time[0])
+
+
+def test_a_driver_bag_calibrates_like_its_folder(recording_folder, tmp_path):
+    """One end to end (benchmarks/driver_bags.py does every driver): ARS548's DetectionList, spherical, 800 slots."""
+    driver = DRIVERS["ars548 DetectionList"]
+    bag, folder = tmp_path / f"drv{driver.suffix}", tmp_path / "folder"
+    write_driver_recording(recording_folder, driver, bag, folder)
+    from_bag = calibrate(open_source(bag, None, SourceOptions(target=BIG_SQUARES)), CalibrationConfig(), progress=False)
+    from_folder = calibrate(open_source(folder, None, SourceOptions(target=BIG_SQUARES)), CalibrationConfig(), progress=False)
+    rotation_deg, translation_cm = _extrinsic_difference(from_bag.T_cam_radar, from_folder.T_cam_radar)
+    assert rotation_deg < 1e-6 and translation_cm < 1e-6, (rotation_deg, translation_cm)
+    assert len(from_bag.used) == len(from_folder.used) >= 5
+    assert rotation_angle_deg(from_bag.T_cam_radar[:3, :3], np.eye(3)) > 0  # a real estimate, not a default
 
 
 @pytest.mark.parametrize("name", ["TI ti_mmwave_rospkg (ROS 1)", "smartmicro (2023-12 on)"])
@@ -147,3 +171,15 @@ def test_the_ars548_detection_cloud_is_chosen_beside_its_detection_list(recordin
     write_driver_recording(recording_folder, driver, bag, tmp_path / "f", also=DRIVERS["ars548 DetectionList"])
     source = open_source(bag, None, SourceOptions())
     assert source.radar_layout().velocity == "v"
+
+
+def test_ti_radarscans_logged_just_after_their_cloud_still_join_it(recording_folder, tmp_path):
+    driver = DRIVERS["TI ti_mmwave_rospkg (ROS 1)"]
+    bag, folder = tmp_path / "late.bag", tmp_path / "f"
+    write_driver_recording(recording_folder, driver, bag, folder, late_points=3)
+    source = open_source(bag, None, SourceOptions(radar_topic=driver.topic))
+    assert source.radar_layout().note == ""
+    expected = {scan.frame_id: scan.velocity_mps for scan in open_source(folder, None, SourceOptions()).scans()}
+    stamps = list(source.scan_stamps())
+    got = {scan.frame_id: scan.velocity_mps for scan in source.scans(stamps[5:9])}  # a range read, not the index pass
+    assert len(got) == 4 and all(np.array_equal(v, expected[k]) for k, v in got.items())

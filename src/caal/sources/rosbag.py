@@ -47,6 +47,9 @@ from caal.sources.stamps import KINDS, choose_stamps, offsets_disagree, parse_st
 BAG_SUFFIXES = (".bag", ".db3", ".mcap")
 #: log-time gap that splits a read of selected messages into separate range queries, ns
 _RANGE_SPLIT_NS = 2_000_000_000
+#: a companion message (TI's per-point RadarScan) logged this soon after its cloud still belongs to it, ns
+#: (frames are 30 ms or more apart; the recorder does not order topics among themselves)
+_COMPANION_LATE_NS = 10_000_000
 
 
 #: what rosbags says of a file cut short or damaged, and what repairs one of that kind
@@ -224,7 +227,8 @@ class BagSource(StreamSource):
     def _messages(self, topic: str, ranges: list[tuple[int, int]] | None = None, companion: str | None = None) -> Iterator[tuple]:
         """``(log_time, message or None, error or None, companions)`` of ``topic``, within log-time ``ranges`` [start, stop)
         (None: all). ``companions`` are the decoded messages of the ``companion`` topic logged since the previous
-        message of ``topic`` (TI's per-point RadarScan of a cloud), or None without a companion."""
+        message of ``topic`` or up to :data:`_COMPANION_LATE_NS` after this one (TI's per-point RadarScan of a cloud,
+        published just before it; the recorder may log one a little late), or None without a companion."""
         reader = self._open()
         try:
             connections = [c for c in reader.connections if c.topic == topic]
@@ -239,29 +243,43 @@ class BagSource(StreamSource):
                     if index is not None:
                         position = int(np.searchsorted(index.log_times_ns, start))
                         start = int(index.log_times_ns[position - 1]) + 1 if position > 0 else None
+                if extra and stop is not None:
+                    stop += _COMPANION_LATE_NS
                 iterator = reader.messages(connections=connections + extra, start=start, stop=stop)
                 buffered = [] if extra else None
+                pending = None  # with a companion: (log time, raw, companions) of a message waiting for late companions
                 while True:
                     try:
                         connection, log_time, raw = next(iterator)
                     except StopIteration:
-                        break
+                        connection = None
                     except Exception as exc:  # a corrupt chunk: the rest of this range cannot be read
                         self.skipped.append(f"{topic}: the bag cannot be read past this point ({exc})")
+                        connection = None
+                    if pending is not None and (connection is None or connection.topic == topic or log_time > pending[0] + _COMPANION_LATE_NS):
+                        yield self._decoded(reader, msgtype, *pending)
+                        pending = None
+                    if connection is None:
                         break
                     if connection.topic != topic:
                         try:
-                            buffered.append(reader.deserialize(raw, connection.msgtype))
+                            (pending[2] if pending is not None else buffered).append(reader.deserialize(raw, connection.msgtype))
                         except Exception:  # a corrupt companion: its point goes without velocity (counted at the join)
                             pass
                         continue
-                    companions, buffered = buffered, ([] if extra else None)
-                    try:
-                        yield log_time, reader.deserialize(raw, msgtype), None, companions
-                    except Exception as exc:  # a corrupt message: skip it, go on
-                        yield log_time, None, f"cannot be decoded ({type(exc).__name__}: {exc})", companions
+                    if extra:
+                        pending, buffered = (log_time, raw, buffered), []
+                    else:
+                        yield self._decoded(reader, msgtype, log_time, raw, None)
         finally:
             reader.close()
+
+    @staticmethod
+    def _decoded(reader, msgtype: str, log_time: int, raw, companions) -> tuple:
+        try:
+            return log_time, reader.deserialize(raw, msgtype), None, companions
+        except Exception as exc:  # a corrupt message: skip it, go on
+            return log_time, None, f"cannot be decoded ({type(exc).__name__}: {exc})", companions
 
     def _ti_points_topic(self) -> str | None:
         """The TI per-point RadarScan topic of the radar topic's cloud (its Doppler): the bag's only one, else the one in
