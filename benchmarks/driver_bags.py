@@ -6,7 +6,7 @@ bag and its folder (the same values as the driver quantises them, under the true
 ``caal calibrate`` and the defaults, in a subprocess; ``--before-src`` runs an older caal checkout's ``src``
 on the same bags for the "before" column.
 
-    python benchmarks/driver_bags.py [--before-src /tmp/caal_before/src] [--only NAME]
+    python benchmarks/driver_bags.py [--before-src /tmp/caal_before/src] [--only NAME] [--log]
 """
 
 from __future__ import annotations
@@ -36,14 +36,19 @@ from caal.sim.rig import CameraSpec  # noqa: E402
 TARGET = TargetSpec((7, 4), 0.06, (0.6, 0.42))
 
 
-def run_calibrate(src: Path, data: Path, out: Path, target: Path, topic: str | None) -> tuple[int, str, np.ndarray | None]:
-    """(exit code, the first caal line of stderr or the ROS line, T_cam_radar or None) of ``caal calibrate`` run from ``src``."""
+def run_calibrate(src: Path, data: Path, out: Path, target: Path, topic: str | None, log: list | None = None) -> tuple[int, str, np.ndarray | None]:
+    """(exit code, the first caal lines of stderr, T_cam_radar or None) of ``caal calibrate`` run from ``src``; its
+    stderr and result lines are added to ``log``."""
     command = [sys.executable, "-m", "caal", "calibrate", str(data), "--target", str(target), "--out", str(out), "--quiet"]
     if topic:
         command += ["--radar-topic", topic]
     env = dict(os.environ, PYTHONPATH=str(src))
     done = subprocess.run(command, capture_output=True, text=True, env=env, timeout=600)
     lines = [line for line in done.stderr.splitlines() if line.startswith("caal:")]
+    if log is not None:
+        shown = [line for line in done.stdout.splitlines() if line.startswith(("used", "T_cam_radar", "ROS"))]
+        log.append("\n".join([f"$ caal calibrate {data.name} --radar-topic {topic} --target target.yaml --out OUT   # exit {done.returncode}",
+                               *done.stderr.strip().splitlines(), *shown]))
     T = None
     if (out / "extrinsics.yaml").exists():
         T = np.array(yaml.safe_load((out / "extrinsics.yaml").read_text())["T_cam_radar"], float)
@@ -75,6 +80,7 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--before-src", type=Path, help="an older caal checkout's src folder (the 'before' column)")
     parser.add_argument("--only", action="append", help="driver names to run (default all)")
+    parser.add_argument("--log", action="store_true", help="also print each bag's caal calibrate output (stderr, the result lines)")
     args = parser.parse_args()
     now_src = ROOT / "src"
     with tempfile.TemporaryDirectory() as tmp:
@@ -83,7 +89,7 @@ def main() -> None:
         simulate_calibration_bag(tmp / "sim.bag", tmp / "rec", 11, spec, "ars548", False, recording=Recording(11, spec))
         target = tmp / "target.yaml"
         write_target(target, TARGET)
-        rows = []
+        rows, log = [], []
         for name, driver in DRIVERS.items():
             if args.only and name not in args.only:
                 continue
@@ -92,7 +98,7 @@ def main() -> None:
             bag, folder = case / f"bag{driver.suffix}", case / "folder"
             write_driver_recording(tmp / "rec", driver, bag, folder)
             _, _, reference = run_calibrate(now_src, folder, case / "from_folder", target, None)
-            code, line, T = run_calibrate(now_src, bag, case / "now", target, driver.topic)
+            code, line, T = run_calibrate(now_src, bag, case / "now", target, driver.topic, log if args.log else None)
             before = "-"
             if args.before_src:
                 old_code, old_line, old_T = run_calibrate(args.before_src, bag, case / "before", target, driver.topic)
@@ -104,6 +110,8 @@ def main() -> None:
     print("|---|---|---|---|---|")
     for row in rows:
         print("| " + " | ".join(cell.replace("|", "/") for cell in row) + " |")
+    if log:
+        print("\n```\n" + "\n\n".join(log) + "\n```")
 
 
 if __name__ == "__main__":

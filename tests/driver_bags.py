@@ -78,6 +78,9 @@ DRIVERS = {d.name: d for d in (
     Driver("Oculii EAGLE PointCloud2 (ROS 1)", "oculii", "sensor_msgs/msg/PointCloud2", "/radar_enhanced_pcl2", "oculii", 1,
            "Oculii EAGLE driver as in snail-radar/dataset_tools python/bag_to_folder.py (x forward, y left, z up)",
            tuple((n, F4, 4 * i) for i, n in enumerate(("x", "y", "z", "Doppler", "Range", "Power", "Alpha", "Beta"))), 32, strength_kind="power_db"),
+    Driver("Oculii EAGLE PointCloud2, lowercase names (ROS 2)", "oculii", "sensor_msgs/msg/PointCloud2", "/oculii_radar/point_cloud", "oculii", 2,
+           "the EAGLE cloud with the lowercase names of iphone7743/oculii_radar_driver2 (x y z doppler range power alpha beta)",
+           tuple((n, F4, 4 * i) for i, n in enumerate(("x", "y", "z", "doppler", "range", "power", "alpha", "beta"))), 32, strength_kind="power_db"),
     Driver("Oculii EAGLE PointCloud (ROS 1)", "oculii", "sensor_msgs/msg/PointCloud", "/radar_enhanced_pcl", "oculii", 1,
            "NTU4DRadLM as read by zhuge2333/4DRadarSLAM apps/preprocessing_nodelet.cpp (channels[0] Doppler, [2] Power)", strength_kind="power_db"),
     Driver("TI ti_mmwave_rospkg (ROS 1)", "ti-mmwave", "sensor_msgs/msg/PointCloud2", "/ti_mmwave/radar_scan_pcl", "ti_mmwave", 1,
@@ -112,8 +115,9 @@ def driver_columns(driver: Driver, xyz: np.ndarray, velocity: np.ndarray, rcs_db
         return {"x": x, "y": y, "z": z, "radial_speed": velocity, "power": power, "rcs": rcs_dbsm, "noise": noise, "snr": power - noise,
                 "azimuth_angle": azimuth, "elevation_angle": elevation, "range": r}
     if name.startswith("Oculii"):
-        return {"x": x, "y": y, "z": z, "Doppler": velocity, "Range": r, "Power": power,
-                "Alpha": np.degrees(-np.arctan2(y, x)), "Beta": np.degrees(-np.arctan2(z, x))}
+        columns = {"x": x, "y": y, "z": z, "Doppler": velocity, "Range": r, "Power": power,
+                   "Alpha": np.degrees(-np.arctan2(y, x)), "Beta": np.degrees(-np.arctan2(z, x))}
+        return {k.lower(): v for k, v in columns.items()} if "lowercase" in name else columns
     if name.startswith("TI"):
         return {"x": x, "y": y, "z": z, "intensity": power, "velocity": velocity}
     return {"range": r, "azimuth": azimuth, "elevation": elevation, "doppler_velocity": velocity, "amplitude": power}
@@ -143,7 +147,8 @@ def as_driver_quantises(driver: Driver, xyz: np.ndarray, velocity: np.ndarray, r
     elif driver.name.startswith("smartmicro"):
         kw = dict(velocity_mps=columns["radial_speed"], strength=columns["power" if "2021" in driver.name else "rcs"])
     elif driver.name.startswith("Oculii"):
-        kw = dict(velocity_mps=columns["Doppler"], strength=columns["Power"])
+        lower = "lowercase" in driver.name
+        kw = dict(velocity_mps=columns["doppler" if lower else "Doppler"], strength=columns["power" if lower else "Power"])
     elif driver.name.startswith("TI"):
         kw = dict(velocity_mps=columns["velocity"], strength=columns["intensity"])
     elif driver.name.startswith("ars548 DetectionList"):
