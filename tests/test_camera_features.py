@@ -147,3 +147,54 @@ def test_window_facade_is_not_a_checkerboard():
                 cv2.rectangle(board, (100 + c * 30, 100 + r * 30), (100 + c * 30 + 29, 100 + r * 30 + 29), 30, -1)
     corners = np.array([[130 + c * 30 - 0.5, 130 + r * 30 - 0.5] for r in range(4) for c in range(7)], dtype=float)
     assert looks_like_checkerboard(board, corners, (7, 4))
+
+
+def grid_scale_percent(detected: np.ndarray, expected: np.ndarray) -> float:
+    """How much larger the detected grid is than the true one, %: a least-squares similarity about the centroids."""
+    if np.linalg.norm(detected[0] - expected[0]) > np.linalg.norm(detected[0] - expected[-1]):
+        detected = detected[::-1]
+    d, e = detected - detected.mean(axis=0), expected - expected.mean(axis=0)
+    # |complex least-squares factor| of d = s e
+    factor = np.sum((d[:, 0] + 1j * d[:, 1]) * np.conj(e[:, 0] + 1j * e[:, 1])) / np.sum(np.abs(e[:, 0] + 1j * e[:, 1]) ** 2)
+    return 100.0 * (abs(factor) - 1.0)
+
+
+def test_far_boards_have_no_grid_scale_bias(sky_session):
+    # 4.5-6 m: 6-8 px squares, where the detector's grid alone came out ~0.2 % large (a longer focal length
+    # and a depth error to the calibration); the saddle refinement must bring the mean within 0.05 %
+    from caal.config import CameraFeatureConfig
+
+    session = read_session(sky_session)
+    truth = yaml.safe_load((sky_session / "truth.yaml").read_text())
+    scales = {True: [], False: []}
+    for saddle in scales:
+        config = CameraFeatureConfig(saddle_refinement=saddle)
+        for pose, pose_truth in zip(session.poses, truth["poses"]):
+            for image in pose.images:
+                detection = detect_chessboard(image.gray(), session.target.inner_corners, config=config)
+                scales[saddle].append(grid_scale_percent(detection.corners_px, true_corners(session, pose_truth)))
+    assert abs(np.mean(scales[True])) < 0.05, (np.mean(scales[True]), np.mean(scales[False]))
+
+
+@pytest.mark.parametrize("angle_deg, skew_deg", [(0.0, 0.0), (17.0, 25.0), (-40.0, -10.0)])
+def test_saddle_refinement_finds_a_rendered_corner(angle_deg, skew_deg):
+    # an X-junction rendered at a known sub-pixel place (16x supersampled, the truth on that grid so the
+    # rendering is exact; then blurred like a lens), the start off by up to 1.5 px: the refined corner is
+    # within 0.03 px of the truth
+    from caal.calibration.camera_features import refine_saddle
+
+    rng = np.random.default_rng(4)
+    spacing, up, size = 7.0, 16, 64
+    truth = np.round((np.array([31.3, 29.8]) + rng.uniform(-0.5, 0.5, 2) + 0.5) * up) / up - 0.5
+    ys, xs = (np.mgrid[0 : size * up, 0 : size * up] + 0.5) / up - 0.5
+    a1, a2 = np.radians(angle_deg), np.radians(angle_deg + 90.0 + skew_deg)
+    s1 = np.sign((xs - truth[0]) * -np.sin(a1) + (ys - truth[1]) * np.cos(a1))
+    s2 = np.sign((xs - truth[0]) * -np.sin(a2) + (ys - truth[1]) * np.cos(a2))
+    fine = np.where(s1 * s2 > 0, 200.0, 40.0)
+    gray = fine.reshape(size, up, size, up).mean(axis=(1, 3))
+    gray = np.clip(cv2.GaussianBlur(gray, (0, 0), 0.8) + rng.normal(0, 1.0, gray.shape), 0, 255).astype(np.uint8)
+    starts = truth + rng.uniform(-1.5, 1.5, (5, 2))
+    refined = refine_saddle(gray, starts, spacing)
+    assert np.max(np.linalg.norm(refined - truth, axis=1)) < 0.03, refined - truth
+    # large squares keep the detector's places (real photos: the detector already matches OpenCV's recipe)
+    assert np.array_equal(refine_saddle(gray, starts, 40.0), starts)

@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 import yaml
 
-from caal.calibration.intrinsics_refinement import intrinsics_prior
+from caal.calibration.intrinsics_refinement import ViewEstimate, consistency, intrinsics_prior
 from caal.calibration.ml import board_pose, solve_ml
 from caal.cli import main
 from caal.config import CalibrationConfig, load_calibration_config
@@ -92,6 +92,25 @@ def test_refinement_recovers_a_wrong_focal_length_and_the_check_names_it():
         assert check["corrections"]["fx"] == pytest.approx(-0.03 * 905, rel=0.1)
 
 
+def test_the_focal_length_has_its_own_test_which_a_six_parameter_chi_square_dilutes():
+    """Views that say only "the focal length is z sigma longer": the 6-dof chi-square (97.5 % limit 14.4)
+    passes z = 2.6, the focal test (limit 2.24 sigma) fails it; z = 2.0 passes both."""
+    prior = intrinsics_prior(CAMERA, CalibrationConfig())
+    names = list(prior.names)
+    f = [names.index("fx"), names.index("fy")]
+    for z, consistent in ((2.6, False), (2.0, True), (-2.6, False)):
+        # the same covariance as the prior: the combined focal fraction sigma is sqrt(2) x 0.5 %
+        fraction = z * np.sqrt(2.0) * 0.005
+        values = prior.given.copy()
+        values[f] *= 1.0 + fraction
+        check = consistency(prior, ViewEstimate(values, prior.covariance.copy(), 1.0), 24, 0.95)
+        assert check["chi2"] < check["limit"], z
+        assert check["focal"]["z"] == pytest.approx(z, rel=1e-6)
+        assert check["consistent"] is consistent, z
+        if not consistent:
+            assert f"the session alone says fx {100 * fraction:+.2f} %" in check["message"] and "fy" in check["message"]
+
+
 def test_exact_intrinsics_pass_the_check():
     target = TargetSpec()
     poses = synthetic_poses(target, 0.0, np.random.default_rng(4), count=20)
@@ -115,11 +134,12 @@ def test_held_intrinsics_carry_their_uncertainty_into_the_covariance():
     assert 0.5 * 0.01 * mean_depth < added < 1.5 * 0.01 * mean_depth
 
 
-def test_auto_refines_when_the_views_know_as_much_or_disagree():
+def test_auto_refines_only_a_camera_yaml_the_views_fault():
     target = LARGE_BOARD
     true_poses = synthetic_poses(target, 0.0, np.random.default_rng(6), count=20, depth_m=(1.5, 3.0))
     tight = {name: 1e-4 for name in ("fx", "fy", "cx", "cy")} | {"k1": 1e-7, "k2": 1e-7}
-    cases = {"default prior": (CAMERA, True), "tight prior, right": (CAMERA.with_parameters(CAMERA.parameters, tight), False),
+    cases = {"default prior, right": (CAMERA, False), "default prior, 3 % off": (_with_focal(CAMERA, 1.03), True),
+             "tight prior, right": (CAMERA.with_parameters(CAMERA.parameters, tight), False),
              "tight prior, 3 % off": (_with_focal(CAMERA, 1.03, tight), True)}
     for name, (camera, expected) in cases.items():
         solution = solve_ml(_poses_seen_by(camera, true_poses, target), camera, target, config_known_noise())

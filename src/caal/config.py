@@ -39,6 +39,10 @@ class CameraFeatureConfig:
     search_scales: tuple[float, ...] = (0.5, 1.0)
     #: largest half-window of the full-resolution cornerSubPix refinement, px
     subpix_half_window_px: int = 11
+    #: refine every detected checkerboard corner to the saddle point of the smoothed full-resolution image
+    #: (removes the detector's grid-scale bias on small squares: +0.24 % at 5-6 px squares, which mimics a
+    #: longer focal length and a depth error); false keeps the detector's corners
+    saddle_refinement: bool = True
 
 
 @dataclass
@@ -124,6 +128,12 @@ class WindowConfig:
     edge_images: int = 1
     #: a found window whose boards differ by more than this between images is not still, px
     corner_stability_px: float = 1.5
+    #: recordings are checked for motion in overlapping square regions of this side (thumbnail px), so that
+    #: people or cars moving elsewhere do not break the board's stillness
+    region_px: int = 96
+    #: thumbnails are smoothed with this Gaussian sigma first (thumbnail px): focus and noise changes
+    #: between images are not motion
+    smooth_sigma_px: float = 1.0
 
 
 @dataclass
@@ -187,13 +197,9 @@ class IntrinsicsConfig:
     the leading radial terms k1, k2; the other coefficients stay as camera.yaml gives them.
     """
 
-    #: "auto" refines when the board views fix the focal length about as well as camera.yaml claims to (see
-    #: ``auto_sigma_ratio``) or disagree with it; "on"; "off"
+    #: "auto" refines when the check (``check_probability``) says camera.yaml disagrees with the session,
+    #: and holds it otherwise; "on"; "off"
     refine: str = "auto"
-    #: "auto" refines when the board views alone give the focal length a 1-sigma at most this many times
-    #: the prior's, from at least ``min_poses`` poses
-    auto_sigma_ratio: float = 1.5
-    min_poses: int = 10
     #: prior 1-sigma of the focal length as a fraction of its value, when camera.yaml states none
     focal_sigma_fraction: float = 0.005
     #: prior 1-sigma of fy / fx (the pixels' aspect ratio, fixed by the sensor), as a fraction
@@ -203,8 +209,9 @@ class IntrinsicsConfig:
     #: 1-sigma of the printed board's scale while the intrinsics are refined (a free scale would trade
     #: against the focal length); printers and the detector's grid bias stay within a few tenths of a percent
     board_scale_sigma: float = 0.003
-    #: the session disagrees with camera.yaml when its chi-square exceeds this quantile (a warning, not an
-    #: error: 0.95 fires on a focal length 1-2 % off about half the time, on an exact one rarely)
+    #: the session disagrees with camera.yaml when its chi-square over the free parameters or the focal
+    #: length's own test fails, each at half of ``1 - check_probability`` (a warning, and the trigger of
+    #: refine=auto)
     check_probability: float = 0.95
 
 
@@ -331,6 +338,8 @@ RULES: dict[str, tuple[str, float]] = {
     "windows.scans_per_window": ("ge", 0),
     "windows.edge_images": ("ge", 0),
     "windows.corner_stability_px": ("gt", 0.0),
+    "windows.region_px": ("ge", 8),
+    "windows.smooth_sigma_px": ("ge", 0.0),
     "solver.min_poses": ("ge", 3),
     "solver.min_spread_ratio": ("unit", 0.0),
     "solver.max_iterations": ("ge", 1),
@@ -339,8 +348,6 @@ RULES: dict[str, tuple[str, float]] = {
     "noise.elevation_sigma_deg": ("gt", 0.0),
     "noise.corner_sigma_px": ("ge", 0.0),  # 0: estimated from the board-pose fits
     "noise.min_frames_for_estimate": ("ge", 1),
-    "intrinsics.auto_sigma_ratio": ("gt", 0.0),
-    "intrinsics.min_poses": ("ge", 3),
     "intrinsics.focal_sigma_fraction": ("gt", 0.0),
     "intrinsics.aspect_sigma_fraction": ("gt", 0.0),
     "intrinsics.principal_point_sigma_px": ("gt", 0.0),

@@ -39,6 +39,17 @@ _CROP_TARGET_SPACING_PX = 12.0
 #: the coarse whole-image search is tried first only when the hint's squares are at least this large at
 #: the coarse scale, px (a smaller board cannot be found there, and the try costs ~0.1 s on a street scene)
 _COARSE_MIN_SPACING_PX = 5.0
+# saddle-point refinement (:func:`refine_saddle`), as fractions of the corner spacing (tuned on simulated
+# sessions 7000-7002; held-out 100-103, benchmarks/corner_bias.py: grid-scale bias +0.18 % -> -0.02 % at
+# 4.6-5.6 m (5.4 px squares), corner RMS 0.059 -> 0.053 px)
+#: the Gaussian pre-smoothing sigma ...
+_SADDLE_FIT_SIGMA = 0.2
+#: ... and the radius of the window the quadratic is fitted in
+_SADDLE_FIT_RADIUS = 0.45
+#: corners further apart than this keep the detector's places: the bias is a small-square effect, and on real
+#: photos of large squares (checkerboard_pjlab, 50-80 px) the detector already agrees with OpenCV's recipe, px
+_SADDLE_FIT_MAX_SPACING_PX = 12.0
+_SADDLE_FIT_ITERATIONS = 3
 
 
 @dataclass
@@ -193,6 +204,54 @@ def looks_like_checkerboard(gray: np.ndarray, corners_px: np.ndarray, pattern: t
     return bool(np.all(sign * (first - midpoint) > 0) and np.all(sign * (second - midpoint) < 0))
 
 
+def refine_saddle(gray: np.ndarray, corners_px: np.ndarray, spacing_px: float) -> np.ndarray:
+    """Corners (N, 2) moved to the saddle point of the image smoothed at a fifth of the corner spacing.
+
+    A checkerboard corner is an X-junction, point-symmetric about itself, and so is its Gaussian blur:
+    the blurred image has a saddle exactly at the corner, whatever the view's skew. A weighted quadratic
+    fitted in a window of ~0.45 spacings centred on each corner (bilinear samples) gives the saddle; three rounds
+    converge. findChessboardCornersSB's grid instead comes out up to 0.3 % too large on 5-6 px squares
+    (blurred squares merge at their corners), which a depth-dependent scale error in the board pose
+    would carry into the extrinsic. A corner whose fit is no saddle or moves over half a spacing keeps
+    its place, and so do all corners of a grid spaced wider than ``_SADDLE_FIT_MAX_SPACING_PX``.
+
+    Parameters
+    ----------
+    gray : (H, W) uint8 image; corners_px : (N, 2) float pixel coordinates (pixel centres at integers)
+    spacing_px : the grid's corner spacing, px
+    """
+    spacing = float(spacing_px)
+    if spacing > _SADDLE_FIT_MAX_SPACING_PX:
+        return np.asarray(corners_px, dtype=np.float64)
+    radius = max(_SADDLE_FIT_RADIUS * spacing, 1.5)
+    half = int(np.ceil(radius))
+    dv, du = (a.ravel() for a in np.mgrid[-half : half + 1, -half : half + 1])
+    weight = np.exp(-(du**2 + dv**2) / (2.0 * (radius / 1.5) ** 2))
+    design = np.column_stack([du * du, du * dv, dv * dv, du, dv, np.ones_like(du)]).astype(np.float64)
+    fit = np.linalg.pinv(design * weight[:, None]) * weight[None, :]  # (6, K): coefficients from a patch
+    height, width = gray.shape
+    x0, y0 = np.floor(corners_px.min(axis=0)).astype(int) - 2 * half - 2
+    x1, y1 = np.ceil(corners_px.max(axis=0)).astype(int) + 2 * half + 3
+    x0, y0, x1, y1 = max(x0, 0), max(y0, 0), min(x1, width), min(y1, height)
+    smooth = cv2.GaussianBlur(gray[y0:y1, x0:x1].astype(np.float32), (0, 0), max(_SADDLE_FIT_SIGMA * spacing, 0.5))
+    start = np.asarray(corners_px, dtype=np.float64) - (x0, y0)
+    out = start.copy()
+    for _ in range(_SADDLE_FIT_ITERATIONS):
+        # the window is centred on the current estimate (bilinear samples), not on its pixel: a quadratic fitted
+        # off-centre to the junction's higher-order terms is biased by up to ~0.07 px
+        map_u = (out[:, 0:1] + du[None]).astype(np.float32)
+        map_v = (out[:, 1:2] + dv[None]).astype(np.float32)
+        patches = cv2.remap(smooth, map_u, map_v, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        a, b, c, d, e, _ = fit @ patches.T.astype(np.float64)
+        det = 4.0 * a * c - b * b  # the quadratic's Hessian determinant: negative at a saddle
+        saddle = det < 0
+        safe = np.where(saddle, det, 1.0)
+        moved = out + np.column_stack([(b * e - 2.0 * c * d) / safe, (b * d - 2.0 * a * e) / safe])
+        ok = saddle & (np.linalg.norm(moved - start, axis=1) <= 0.5 * spacing)
+        out = np.where(ok[:, None], moved, out)
+    return out + (x0, y0)
+
+
 def _refine(gray: np.ndarray, corners: np.ndarray, pattern, config: CameraFeatureConfig) -> np.ndarray:
     half = int(np.clip(0.4 * _corner_spacing_px(corners, pattern), 2, config.subpix_half_window_px))
     refined = cv2.cornerSubPix(gray, corners.astype(np.float32).reshape(-1, 1, 2), (half, half), (-1, -1), _SUBPIX_CRITERIA)
@@ -257,7 +316,8 @@ def detect_chessboard(
     reorders and shortens the search: whatever it says, the full search runs before giving up.
 
     Corners found on a resized image or by the classic detector are refined with ``cornerSubPix`` at
-    full resolution with a window that fits inside one square.
+    full resolution with a window that fits inside one square; then (``config.saddle_refinement``) every
+    corner moves to the saddle point of the smoothed full-resolution image (:func:`refine_saddle`).
 
     Parameters
     ----------
@@ -278,6 +338,8 @@ def detect_chessboard(
 
     def in_crop(box, thorough: bool, suffix: str) -> ChessboardDetection | None:
         corners, detector, up = _find_in_crop(gray, box, pattern, config, thorough, _upsampling_order(box[4]))
+        if corners is not None and config.saddle_refinement:
+            corners = refine_saddle(gray, corners, _corner_spacing_px(corners, pattern))
         if corners is not None and looks_like_checkerboard(gray, corners, pattern):
             return ChessboardDetection(corners, corners.mean(axis=0), 1.0, f"{detector}-{suffix}", up)
         return None
@@ -289,6 +351,8 @@ def detect_chessboard(
             return None
         if scale != 1:
             corners = _refine(gray, (corners + 0.5) / scale - 0.5, pattern, config)
+        if config.saddle_refinement:
+            corners = refine_saddle(gray, corners, _corner_spacing_px(corners, pattern))
         if looks_like_checkerboard(gray, corners, pattern):
             return ChessboardDetection(corners, corners.mean(axis=0), float(scale), detector)
         return None

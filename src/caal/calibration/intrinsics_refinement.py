@@ -11,13 +11,15 @@ depth spread (about 0.5 % with 24 poses). The stage runs after the fixed-intrins
    the intrinsics free and no prior on them gives what the session says the intrinsics are, with their
    covariance (inflated when the poses scatter more than the noise model says: a pose-clustered sandwich).
 2. **Check.** The difference to camera.yaml, against the sum of that covariance and camera.yaml's own
-   covariance, is a chi-square on the free parameters; above ``intrinsics.check_probability`` a one-line
-   message names the estimated correction. camera.yaml's covariance is then scaled up until the
+   covariance, is a chi-square on the free parameters, and the focal length's alone a one-parameter
+   test (:func:`consistency`); when either fails (together at most ``1 - intrinsics.check_probability``
+   of right camera.yamls) a one-line message names the estimated correction. camera.yaml's covariance is then scaled up until the
    disagreement is typical (:func:`prior_inflation`): its stated sigma was evidently too small.
-3. **Refine** (``intrinsics.refine``; auto: when the check fails, or when the views alone fix fx and fy to
-   at most ``auto_sigma_ratio`` times the prior's sigma from ``min_poses`` poses or more): the joint fit
-   with the intrinsics free under camera.yaml's prior and the board scale held to the print
-   (``board_scale_sigma``). The covariance is the joint one: it holds the intrinsics' uncertainty.
+3. **Refine** (``intrinsics.refine``; auto: when the check fails): the joint fit with the intrinsics
+   free under camera.yaml's prior and the board scale held to the print (``board_scale_sigma``). The
+   covariance is the joint one: it holds the intrinsics' uncertainty. A camera.yaml the check cannot
+   fault is held: refining it adds the session's own noise (~0.5 % in focal length for 24 poses of an
+   A4 board, as much as the prior) and costs the extrinsic more than it gains.
 4. **Not refined**: the covariance adds what camera.yaml's uncertainty moves the extrinsic by (the
    first-order "consider" covariance ``A^-1 + S Sigma S^T``, ``S = A^-1 B`` the extrinsic's sensitivity to
    the intrinsics).
@@ -244,26 +246,53 @@ def _correction_text(name: str, delta: float, sigma: float, given: float) -> str
 
 
 def consistency(prior: IntrinsicsPrior, estimate: ViewEstimate, views: int, probability: float) -> dict:
-    """The chi-square of the board views' intrinsics ``estimate`` against camera.yaml's.
+    """Whether the board views' intrinsics ``estimate`` agree with camera.yaml's: two tests, each at half the
+    false-alarm rate ``1 - probability`` (together at most ``1 - probability``).
 
-    Returns ``{chi2, dof, limit, consistent, corrections}`` and, when inconsistent, ``message``: one line
-    naming the parameters off by two (combined) sigmas or more, largest first.
+    - the chi-square of the difference over all free parameters, against the sum of both covariances;
+    - a one-parameter test of the focal length alone (the mean relative difference of fx and fy): a
+      focal length 1-2 % off, the common error, is diluted among six parameters in the chi-square.
+
+    Returns ``{chi2, dof, limit, focal, consistent, corrections, correction_sigma}`` (``focal``: the
+    relative difference, its sigma, z and the limit on z**2; absent without a free focal length) and,
+    when inconsistent, ``message``: one line naming the parameters off by two (combined) sigmas or more,
+    largest first (the focal lengths when only their test fired).
     """
     values, covariance = estimate.values, estimate.covariance
     delta = values - prior.given
     combined = covariance + prior.covariance
     chi2 = float(delta @ np.linalg.solve(combined, delta))
     dof = len(delta)
-    limit = float(chdtri(dof, 1.0 - probability))
+    each = 1.0 - 0.5 * (1.0 - probability)
+    limit = float(chdtri(dof, 1.0 - each))
     sigma = np.sqrt(np.diag(combined))
     z = delta / sigma
-    out = {"chi2": chi2, "dof": dof, "limit": limit, "consistent": bool(chi2 <= limit),
-           "corrections": _named(prior.names, delta), "correction_sigma": _named(prior.names, np.sqrt(np.diag(covariance)))}
+    out = {"chi2": chi2, "dof": dof, "limit": limit, "corrections": _named(prior.names, delta),
+           "correction_sigma": _named(prior.names, np.sqrt(np.diag(covariance)))}
+    focal = [i for i, name in enumerate(prior.names) if name in ("fx", "fy")]
+    focal_fails = False
+    if focal:
+        weights = np.zeros(dof)
+        weights[focal] = 1.0 / (len(focal) * prior.given[focal])
+        fraction, fraction_sigma = float(weights @ delta), float(np.sqrt(weights @ combined @ weights))
+        focal_limit = float(chdtri(1, 1.0 - each))
+        focal_z = fraction / fraction_sigma
+        focal_fails = focal_z**2 > focal_limit
+        out["focal"] = {"fraction": fraction, "sigma_fraction": fraction_sigma, "z": focal_z, "limit": focal_limit}
+    chi2_fails = chi2 > limit
+    out["consistent"] = not (chi2_fails or focal_fails)
     if not out["consistent"]:
         order = [i for i in range(dof) if abs(z[i]) >= 2.0] or [int(np.argmax(np.abs(z)))]  # camera.yaml's order
+        if not chi2_fails:
+            order = focal
         named = ", ".join(_correction_text(prior.names[i], delta[i], np.sqrt(covariance[i, i]), prior.given[i]) for i in order)
-        out["message"] = (f"camera.yaml disagrees with the {views} poses of this session (chi-square {chi2:.1f} on {dof} parameters, "
-                          f"{100 * probability:.0f} % limit {limit:.1f}): the session alone says {named}")
+        tests = []
+        if chi2_fails:
+            tests.append(f"chi-square {chi2:.1f} on {dof} parameters, limit {limit:.1f}")
+        if focal_fails:
+            tests.append(f"focal length {100 * out['focal']['fraction']:+.2f} % = {out['focal']['z']:+.1f} sigma, limit {np.sqrt(out['focal']['limit']):.1f}")
+        out["message"] = (f"camera.yaml disagrees with the {views} poses of this session ({'; '.join(tests)}; "
+                          f"{100 * (1 - probability):.0f} % false alarms): the session alone says {named}")
     return out
 
 
@@ -329,9 +358,8 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
     elif not check["consistent"]:
         refine, why = True, "the session disagrees with camera.yaml"
     else:
-        refine = views >= settings.min_poses and ratio is not None and ratio <= settings.auto_sigma_ratio
-        gives = f"{views} poses give the focal length a sigma {ratio:.2f}x camera.yaml's" if ratio is not None else f"{views} poses do not fix the focal length"
-        why = gives if refine else f"{gives}, and agree with it (refined at {settings.auto_sigma_ratio:.2f}x or less, from {settings.min_poses} poses)"
+        # refining a camera.yaml the session cannot fault only adds the session's noise to it
+        refine, why = False, "the session agrees with camera.yaml (held; intrinsics.refine=on refines anyway)"
     if refine:
         # the data weighed as much as they scatter: an overstated noise model would overrule camera.yaml
         weight = 1.0 / np.sqrt(estimate.inflation) if estimate is not None else 1.0
