@@ -111,11 +111,15 @@ if mode == "label":
             points += frame.num_points
     out = {"frames": len(ids), "points": points, "after_index_mb": after_index}
 else:
-    from caal.calibration.windows import still_runs
+    from caal.calibration.still_regions import RegionMotion
     from caal.config import WindowConfig
     source = open_source(path)
-    runs = still_runs(source.images(), WindowConfig())
-    out = {"images": sum(len(r.stamps_ns) for r in runs)}
+    config = WindowConfig()
+    motion, count = RegionMotion(config), 0
+    for image in source.images():  # the still-window pass: every image as a thumbnail, regions tested for motion
+        motion.add(int(image.stamp_ns), image.gray(config.thumbnail_reduction))
+        count += 1
+    out = {"images": count}
 out |= {"seconds": time.perf_counter() - start, "peak_mb": rss()}
 print(json.dumps(out))
 """

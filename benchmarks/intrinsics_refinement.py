@@ -9,6 +9,7 @@ the simulated truth (rotation vector about the camera axes, translation), the ch
 
     python benchmarks/intrinsics_refinement.py --sessions 20 --workers 2
     python benchmarks/intrinsics_refinement.py --sessions 8 --first-seed 7000    # the tuning seeds
+    python benchmarks/intrinsics_refinement.py --modes off --conditions exact,-2.0%,+2.0%   # only how often the check fires
 """
 
 from __future__ import annotations
@@ -59,12 +60,12 @@ def perturbed_session(session: Path, out: Path, focal_error: float, k1_offset: f
     return out
 
 
-def run_one(seed: int, workdir: str, modes=MODES) -> list[dict]:
+def run_one(seed: int, workdir: str, modes=MODES, conditions=CONDITIONS) -> list[dict]:
     session = Path(workdir) / f"s{seed}"
     simulate_calibration_session(session, seed, progress=False)
     T_true = np.array(yaml.safe_load((session / "truth.yaml").read_text())["T_cam_radar"])
     rows = []
-    for name, focal_error, k1_offset in CONDITIONS:
+    for name, focal_error, k1_offset in conditions:
         folder = perturbed_session(session, Path(workdir) / f"s{seed}_{len(rows)}", focal_error, k1_offset)
         row = {"seed": seed, "condition": name}
         for mode in modes:
@@ -103,35 +104,42 @@ def main() -> int:
     parser.add_argument("--first-seed", type=int, default=8000)
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--save", help="also pickle every run's rows here (errors, covariances, chi-square)")
+    parser.add_argument("--modes", default=",".join(MODES), help="intrinsics.refine modes to run, comma-separated (off alone: the check's rates)")
+    parser.add_argument("--conditions", help="only the camera.yaml errors whose names contain one of these, comma-separated (e.g. exact,-2.0%%)")
     args = parser.parse_args()
+    modes = tuple(m for m in args.modes.split(",") if m)
+    conditions = [c for c in CONDITIONS if not args.conditions or any(part in c[0] for part in args.conditions.split(","))]
     start = time.perf_counter()
     seeds = list(range(args.first_seed, args.first_seed + args.sessions))
     with tempfile.TemporaryDirectory(prefix="caal_intr_") as workdir, ProcessPoolExecutor(args.workers) as pool:
-        rows = [row for session_rows in pool.map(run_one, seeds, [workdir] * len(seeds)) for row in session_rows]
+        n = len(seeds)
+        rows = [row for session_rows in pool.map(run_one, seeds, [workdir] * n, [modes] * n, [conditions] * n) for row in session_rows]
     if args.save:
         import pickle
 
         Path(args.save).write_bytes(pickle.dumps(rows))
     print(f"{args.sessions} simulated sessions (seeds {seeds[0]}-{seeds[-1]}; 24 poses, 2 images + 3 radar frames each), "
-          f"{len(CONDITIONS)} camera.yaml errors x {len(MODES)} modes, {time.perf_counter() - start:.0f} s")
-    failed = [(r["seed"], r["condition"], m) for r in rows for m in MODES if "failed" in r[m]]
+          f"{len(conditions)} camera.yaml errors x {len(modes)} modes, {time.perf_counter() - start:.0f} s")
+    failed = [(r["seed"], r["condition"], m) for r in rows for m in modes if "failed" in r[m]]
     if failed:
         print(f"failed: {failed}")
-    ok = [r for r in rows if all("error" in r[m] for m in MODES)]
+    ok = [r for r in rows if all("error" in r[m] for m in modes)]
     print()
     print("extrinsic error, median / 90th percentile over sessions: rotation [deg], translation [cm]; check = sessions where it fired "
           "(the same with refinement off or on: it tests camera.yaml before refining)")
-    print("| camera.yaml | held (refine=off) | refined (refine=on) | auto | auto refined | check fired |")
-    print("|---|---|---|---|---|---|")
-    for name, _, _ in CONDITIONS:
+    titles = {"off": "held (refine=off)", "on": "refined (refine=on)", "auto": "auto"}
+    print(f"| camera.yaml | {' | '.join(titles[m] for m in modes)} |{' auto refined |' if 'auto' in modes else ''} check fired |")
+    print("|---|" + "---|" * (len(modes) + ("auto" in modes) + 1))
+    for name, _, _ in conditions:
         chosen = [r for r in ok if r["condition"] == name]
         cells = []
-        for mode in MODES:
+        for mode in modes:
             rot, trans = norms(np.array([r[mode]["error"] for r in chosen]))
             cells.append(f"{np.median(rot):.3f} / {np.percentile(rot, 90):.3f}°, {np.median(trans):.2f} / {np.percentile(trans, 90):.2f} cm")
-        refined = sum(r["auto"]["refined"] for r in chosen)
-        fired = sum(r["off"]["fired"] for r in chosen)
-        print(f"| {name} | {' | '.join(cells)} | {refined}/{len(chosen)} | {fired}/{len(chosen)} ({100 * fired / len(chosen):.0f} %) |")
+        if "auto" in modes:
+            cells.append(f"{sum(r['auto']['refined'] for r in chosen)}/{len(chosen)}")
+        fired = sum(r[modes[0]]["fired"] for r in chosen)
+        print(f"| {name} | {' | '.join(cells)} | {fired}/{len(chosen)} ({100 * fired / len(chosen):.0f} %) |")
     print()
     print("coverage of the reported covariance against the true error (68.3 / 95.4 % expected):")
     print("| camera.yaml | mode | per axis within 1σ | within 2σ | 6-D within 68.3 % | 6-D within 95.4 % |")
@@ -141,7 +149,9 @@ def main() -> int:
               "k1 ±0.01": lambda r: "0.01" in r["condition"], "k1 ±0.02": lambda r: "0.02" in r["condition"],
               "all with an error": lambda r: r["condition"] != "exact"}
     for label, wanted in groups.items():
-        for mode in ("off", "on"):
+        for mode in modes:
+            if not any(wanted(r) for r in ok):
+                continue
             c = coverage([r[mode] for r in ok if wanted(r)])
             print(f"| {label} | {mode} | {c[0]:.0f} % | {c[1]:.0f} % | {c[2]:.0f} % | {c[3]:.0f} % |")
     return 0

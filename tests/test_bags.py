@@ -61,7 +61,7 @@ def test_calibrate_a_continuous_recording_from_a_bag(recording, tmp_path, name, 
     assert len(poses) == len(truth["poses"])
     for pose, true in zip(poses, truth["poses"]):
         assert pose.found and true["start_ns"] - 40e6 <= pose.start_ns and pose.end_ns <= true["end_ns"] + 40e6
-        assert len(pose.images) == 3 and len(pose.scans) >= 5
+        assert len(pose.images) == 10 and len(pose.scans) >= 5  # windows.images_per_window of the hold's 15
     assert len(result.used) == len(poses)
     T_true = np.array(truth["T_cam_radar"])
     assert rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3]) < 1.5
@@ -79,7 +79,7 @@ def test_calibrate_cli_contract_line(recording, tmp_path, capsys):
     assert code == 0
     assert f"found {len(truth['poses'])} still windows" in printed
     data = yaml.safe_load((out / "extrinsics.yaml").read_text())
-    assert all(p["used"] and p["images"] == 3 for p in data["poses"])
+    assert all(p["used"] and p["images"] == 10 for p in data["poses"])
     camera = yaml.safe_load((out / "camera.yaml").read_text())
     assert camera["image_width"] == SMALL_CAMERA.width_px  # the CameraInfo topic's intrinsics, written beside
     # the same frames as a folder give the same calibration

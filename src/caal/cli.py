@@ -208,6 +208,8 @@ def _print_calibration(result, written, camera_frame: str = "camera_optical_fram
         for pose in poses:
             print(f"  pose {pose.pose_id}: {(pose.start_ns - t0) / 1e9:7.2f}-{(pose.end_ns - t0) / 1e9:7.2f} s, "
                   f"{len(pose.images)} images, {len(pose.scans)} radar scans")
+        for miss in result.extra.get("still_window_misses", []):
+            print(f"  not a pose: {miss}")
     print(f"used {len(used)} of {len(result.observations)} poses, MRE {result.mre_px:.2f} px, RMSE {result.rmse_px:.2f} px")
     unreadable = [line for obs in result.observations for line in obs.unreadable]
     for line in unreadable:

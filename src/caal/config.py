@@ -101,9 +101,11 @@ class TimeOffsetConfig:
 class WindowConfig:
     """Still windows: where a recording without poses.csv holds the target still.
 
-    Consecutive images whose low-resolution difference shows no compact moving region belong to one
-    run; a run lasting ``min_still_s`` (or an isolated snapshot) is a pose. Within a window,
-    ``images_per_window`` images spread over it are used (every scan inside is).
+    Each of the view's overlapping regions keeps its own still runs (a compact region of changed pixels
+    ends a run); where something arrived and stayed the board is searched for, and the board's window is
+    the stillness of the regions that hold it (:mod:`caal.calibration.still_regions`). A window lasting
+    ``min_still_s`` is a pose; so is a stretch in which nothing moved at all (an isolated snapshot). Within
+    a window ``images_per_window`` images spread over it are used (every scan inside is).
     """
 
     #: images are compared at 1/thumbnail_reduction of their size (JPEG decodes at that size directly)
@@ -121,11 +123,13 @@ class WindowConfig:
     #: images further apart than this are not consecutive frames of one video, s
     max_gap_s: float = 0.5
     #: images used per pose (spread over the window; all when it has fewer)
-    images_per_window: int = 3
+    images_per_window: int = 10
     #: radar scans used per pose (spread over the window); 0 = every scan inside it
     scans_per_window: int = 0
-    #: images dropped at each end of a still run (the board may still be settling)
+    #: images dropped at each end of a found window (the board may still be settling) ...
     edge_images: int = 1
+    #: ... when its images come faster than one per this many seconds (a throttled camera's are all kept)
+    settle_s: float = 0.15
     #: a found window whose boards differ by more than this between images is not still, px
     corner_stability_px: float = 1.5
     #: recordings are checked for motion in overlapping square regions of this side (thumbnail px), so that
@@ -338,6 +342,7 @@ RULES: dict[str, tuple[str, float]] = {
     "windows.scans_per_window": ("ge", 0),
     "windows.edge_images": ("ge", 0),
     "windows.corner_stability_px": ("gt", 0.0),
+    "windows.settle_s": ("ge", 0.0),
     "windows.region_px": ("ge", 8),
     "windows.smooth_sigma_px": ("ge", 0.0),
     "solver.min_poses": ("ge", 3),

@@ -61,6 +61,8 @@ class CalibrationSession:
     camera: CameraModel
     target: TargetSpec
     poses: list[PoseFrames]
+    #: still boards the window search found but did not use, one line each (recordings without poses.csv)
+    window_misses: list[str] = field(default_factory=list)
 
 
 @dataclass

@@ -18,7 +18,8 @@ from caal.calibration.methods import CALIBRATION_METHODS
 from caal.calibration.observations import CalibrationSession, PoseFrames
 from caal.calibration.quality import assess, scale_reason
 from caal.calibration.result import CalibrationResult
-from caal.calibration.windows import FoundWindow, choose_images, find_still_windows, spread, trim_edges
+from caal.calibration.still_regions import board_finder, find_still_windows
+from caal.calibration.windows import FoundWindow, choose_images, settling_edges, spread, trim_edges
 from caal.config import CalibrationConfig
 from caal.cores import usable_cores
 from caal.errors import CaalError
@@ -54,7 +55,7 @@ def plan_poses(windows: list[PoseWindow | FoundWindow], image_stamps: np.ndarray
             if window.snapshot:
                 low, high = window.window.start_ns - max_dt_ns, window.window.end_ns + max_dt_ns
             else:
-                kept = trim_edges(window.image_stamps_ns, config.windows.edge_images)
+                kept = trim_edges(window.image_stamps_ns, settling_edges(window.image_stamps_ns, config.windows))
                 low, high = kept[0], kept[-1]
             pose = PoseFrames(window.window.pose_id, start_ns=window.window.start_ns, end_ns=window.window.end_ns, found=True)
             scans = _in_range(scan_stamps, low, high)
@@ -99,6 +100,7 @@ def collect_session(source: Source, config: CalibrationConfig, timings: dict, pr
         raise CaalError("the camera model is equidistant (fisheye): calibration supports plumb_bob and rational_polynomial lenses", source.path)
     target = source.target() or TargetSpec()
     windows = source.pose_windows()
+    misses: list[str] = []
     image_stamps, scan_stamps = source.image_stamps(), source.scan_stamps()
     timings["read"] += time.perf_counter() - start
     if windows is None:
@@ -110,7 +112,9 @@ def collect_session(source: Source, config: CalibrationConfig, timings: dict, pr
                 source.skipped.append(f"{image.where}: {error.reason}")
 
         with progress_bar(total=len(image_stamps), desc="still windows", unit="image", enabled=progress) as bar:
-            windows = find_still_windows(source.images(), config.windows, lambda _: bar.update(), on_error)
+            windows, search = find_still_windows(source.images(), source.images, board_finder(target, config.camera), config.windows,
+                                                 lambda _: bar.update(), on_error)
+        misses = search.misses
         timings["windows"] += time.perf_counter() - start
     start = time.perf_counter()
     plans = plan_poses(windows, image_stamps, scan_stamps, config)
@@ -135,7 +139,7 @@ def collect_session(source: Source, config: CalibrationConfig, timings: dict, pr
         elif pose.problem is None and not pose.scans:
             pose.problem = "no readable radar scan inside the pose window"
         poses.append(pose)
-    return CalibrationSession(source.path, camera, target, poses)
+    return CalibrationSession(source.path, camera, target, poses, misses)
 
 
 def calibrate(source: Source, config: CalibrationConfig | None = None, progress: bool = True, rng: np.random.Generator | None = None) -> CalibrationResult:
@@ -169,6 +173,8 @@ def calibrate(source: Source, config: CalibrationConfig | None = None, progress:
     if config.time_offset.enabled and any(pose.found for pose in session.poses):
         with progress_stage("time offset", progress):
             _add_time_offset(source, session, result, config)
+    if session.window_misses:
+        result.extra["still_window_misses"] = list(session.window_misses)
     reasons = ([scale] if scale else []) + assess(result)
     result.extra["quality"] = "poor" if reasons else "good"
     if reasons:

@@ -89,12 +89,7 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
     rig = make_rig(rng, spec.radar, spec.camera)
     placements = place_targets(rig, spec.target, spec.num_poses, rng, spec.range_m, spec.max_tilt_deg)
     scene = make_static_scene(rig, rng, spec.scene)
-    backdrop = None
-    if spec.backdrop_image is not None:
-        backdrop = cv2.imread(str(spec.backdrop_image), cv2.IMREAD_COLOR)
-        if backdrop is None:
-            raise ValueError(f"{spec.backdrop_image}: not a readable image")
-    renderer = SceneRenderer(rig, rng, backdrop)
+    renderer = SceneRenderer(rig, rng, read_backdrop(spec))
     # corner radars draw from their own generator: a session's front radar does not depend on them
     corner_rng = np.random.default_rng([seed, 2])
     corners = []
@@ -161,6 +156,16 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
             (staging / "truth.yaml").write_text(yaml.safe_dump(truth, sort_keys=False, default_flow_style=None))
     truth["T_cam_radar"] = rig.T_cam_radar
     return truth
+
+
+def read_backdrop(spec: SessionSpec) -> np.ndarray | None:
+    """The session's backdrop photograph (H, W, 3) BGR uint8, or None for the procedural street."""
+    if spec.backdrop_image is None:
+        return None
+    backdrop = cv2.imread(str(spec.backdrop_image), cv2.IMREAD_COLOR)
+    if backdrop is None:
+        raise ValueError(f"{spec.backdrop_image}: not a readable image")
+    return backdrop
 
 
 def read_truth(path: str | Path) -> np.ndarray:

@@ -199,39 +199,62 @@ class SceneRenderer:
         return self._charuco[1], self._charuco[2]
 
     # --- video: frames that share the background, rendered in ~1/6 of the time of render() ------------
-    def prepare_video(self, rng: np.random.Generator, blur_sigma: float = 0.75, gain: float = 0.5, margin: int = 64) -> None:
+    def prepare_video(self, rng: np.random.Generator, blur_sigma: float = 0.75, gain: float = 0.5, margin: int = 64,
+                      blur_levels: tuple[float, ...] = ()) -> None:
         """Precompute what every frame of a continuous recording shares: the processed background and a noise pool.
 
         A video's frames differ in the board's pose, the exposure (slowly) and the noise; the background
         is blurred, vignetted and gamma-encoded once and scaled by ``exposure ** (1 / 2.2)`` per frame
         (exact where it does not clip), and the noise comes from a pool at random offsets.
+        ``blur_levels``: further blur sigmas a frame may be rendered at (autofocus hunting), each with its
+        own processed background.
         """
         height, width = self.background.shape[:2]
         self.video_blur_sigma = blur_sigma
-        linear = cv2.GaussianBlur(self.background, (0, 0), blur_sigma) * self.vignette
-        self.video_base = (255.0 * np.power(np.clip(linear, 0, 1), 1 / 2.2)).astype(np.float32)
+        self.video_bases = {}
+        for sigma in {float(blur_sigma), *map(float, blur_levels)}:
+            linear = cv2.GaussianBlur(self.background, (0, 0), sigma) * self.vignette
+            self.video_bases[sigma] = (255.0 * np.power(np.clip(linear, 0, 1), 1 / 2.2)).astype(np.float32)
+        self.video_base = self.video_bases[float(blur_sigma)]
         self.video_sigma = np.sqrt(gain * self.video_base + 2.0**2).astype(np.float32)
         self.video_margin = margin
         self.noise_pool = rng.standard_normal((height + margin, width + margin, 3), dtype=np.float32)
 
-    def render_video_frame(self, placement: TargetPlacement | None, target: TargetSpec, rng: np.random.Generator, exposure: float, light: float) -> np.ndarray:
-        """One 8-bit BGR frame (H, W, 3) of a video (after :meth:`prepare_video`); ``placement`` None: no target."""
+    def render_video_frame(self, placement: TargetPlacement | None, target: TargetSpec, rng: np.random.Generator, exposure: float, light: float,
+                           blur_sigma: float | None = None, noise_scale: float = 1.0, overlay=None) -> np.ndarray:
+        """One 8-bit BGR frame (H, W, 3) of a video (after :meth:`prepare_video`); ``placement`` None: no target.
+
+        ``blur_sigma``: one of the prepared blur levels (default: the video's); ``noise_scale`` multiplies
+        the noise; ``overlay(frame, board_mask)`` draws on the gamma-encoded float frame before the noise
+        (moving people or cars; ``board_mask`` (H, W) bool, or None without a target, is where the board
+        covers them).
+        """
+        sigma = self.video_blur_sigma if blur_sigma is None else float(blur_sigma)
         height, width = self.background.shape[:2]
-        frame = cv2.multiply(self.video_base, exposure ** (1 / 2.2))
+        frame = cv2.multiply(self.video_bases[sigma], exposure ** (1 / 2.2))
+        board_mask = None
         if placement is not None:
             stand, thickness = self._stand_pixels(placement, target)
-            corners = np.vstack([self._board_outline_pixels(placement, target), stand])
-            pad = int(3 * self.video_blur_sigma) + thickness + 4
+            outline = self._board_outline_pixels(placement, target)
+            corners = np.vstack([outline, stand])
+            pad = int(3 * sigma) + thickness + 4
             u0, v0 = np.maximum(np.floor(corners.min(axis=0)).astype(int) - pad, 0)
             u1, v1 = np.minimum(np.ceil(corners.max(axis=0)).astype(int) + pad + 1, [width, height])
             if u1 > u0 and v1 > v0:
                 linear = self.background[v0:v1, u0:u1] * exposure
                 self._draw_stand(linear, placement, target, (u0, v0))
                 self._composite_board(linear, placement, target, exposure * light, (u0, v0))
-                linear = cv2.GaussianBlur(linear, (0, 0), self.video_blur_sigma) * self.vignette[v0:v1, u0:u1]
+                linear = cv2.GaussianBlur(linear, (0, 0), sigma) * self.vignette[v0:v1, u0:u1]
                 frame[v0:v1, u0:u1] = 255.0 * np.power(np.clip(linear, 0, 1), 1 / 2.2)
+            if overlay is not None:
+                board_mask = np.zeros((height, width), np.uint8)
+                cv2.fillConvexPoly(board_mask, np.round(cv2.convexHull(outline.astype(np.float32))).astype(np.int32), 1)
+                board_mask = board_mask.astype(bool)
+        if overlay is not None:
+            overlay(frame, board_mask)
         dv, du = rng.integers(0, self.video_margin, 2)
-        frame = cv2.add(frame, cv2.multiply(self.noise_pool[dv : dv + height, du : du + width], self.video_sigma))
+        noise = self.noise_pool[dv : dv + height, du : du + width]
+        frame = cv2.add(frame, cv2.multiply(noise, self.video_sigma * noise_scale if noise_scale != 1.0 else self.video_sigma))
         return cv2.convertScaleAbs(cv2.max(frame, 0.0))
 
     def render(self, placement: TargetPlacement, target: TargetSpec, rng: np.random.Generator) -> np.ndarray:

@@ -4,7 +4,9 @@ The rig, the target placements and the static scene are drawn exactly as :mod:`c
 draws them for the same seed, so a recording and a session of one seed share their truth. The camera
 runs at its frame rate (30 Hz) and the radar at its own (15 Hz) over the whole recording; between
 holds the board moves along a smooth path (position and orientation interpolated), and the radar sees
-the moving reflector with its Doppler velocity. Exposure drifts slowly, as auto-exposure does.
+the moving reflector with its Doppler velocity. Exposure drifts slowly, as auto-exposure does; on request
+each image also gets its own focus (blur) and noise level, and people or cars cross the view (in front of
+the background, behind the board).
 """
 
 from __future__ import annotations
@@ -17,7 +19,7 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from caal.geometry import invert_transform, make_transform, transform_points
-from caal.sim.calibration_session import START_NS, SessionSpec
+from caal.sim.calibration_session import START_NS, SessionSpec, read_backdrop
 from caal.sim.camera_render import SceneRenderer
 from caal.sim.radar_scene import make_static_scene, simulate_radar_frame
 from caal.sim.rig import make_rig
@@ -43,6 +45,12 @@ class RecordingSpec:
     #: the radar's clock against the camera's, s: a scan captured at camera time t is stamped
     #: t - time_offset_s (DESIGN.md: t_camera = t_radar_stamp + time_offset_s)
     time_offset_s: float = 0.0
+    #: each image's blur sigma is drawn from this range (autofocus hunting), px; equal ends: one focus
+    blur_sigma_px: tuple[float, float] = (0.75, 0.75)
+    #: each image's noise is scaled by a factor drawn from this range (gain changes)
+    noise_scale: tuple[float, float] = (1.0, 1.0)
+    #: people or cars that cross the view during the recording, never occluding the board
+    distractors: int = 0
 
 
 @dataclass
@@ -56,6 +64,48 @@ class RecordingEvent:
     jpeg: bytes | None = None
     radar_frame: np.ndarray | None = None
     radar_sources: np.ndarray | None = None
+
+
+#: blur sigmas an image may take within RecordingSpec.blur_sigma_px (each needs its own processed background)
+_BLUR_LEVELS = 4
+
+
+@dataclass
+class Distractor:
+    """A person or car crossing the view at constant speed, two-toned (a shirt and trousers, a body and wheels)."""
+
+    center_v_px: float
+    size_px: tuple[float, float]  # (width, height)
+    speed_px_s: float
+    start_u_px: float
+    colours: tuple[float, float]  # gamma-encoded grey levels of the upper and lower half
+
+    @staticmethod
+    def draw(rng: np.random.Generator, width: int, height: int) -> "Distractor":
+        person = rng.random() < 0.5
+        size = (rng.uniform(40, 80), rng.uniform(140, 260)) if person else (rng.uniform(220, 420), rng.uniform(90, 160))
+        speed = rng.uniform(60, 160) if person else rng.uniform(250, 600)
+        return Distractor(rng.uniform(0.45, 0.85) * height, size, speed * rng.choice([-1.0, 1.0]), rng.uniform(0, width), tuple(rng.uniform(20, 220, 2)))
+
+    def paint(self, frame: np.ndarray, t_s: float, board_mask: np.ndarray | None) -> None:
+        """Draw into ``frame`` (H, W, 3) float32 at time ``t_s``, except where ``board_mask`` is set."""
+        height, width = frame.shape[:2]
+        w, h = self.size_px
+        span = width + 2 * w
+        u = (self.start_u_px + self.speed_px_s * t_s) % span - w
+        u0, u1 = int(max(u - w / 2, 0)), int(min(u + w / 2 + 1, width))
+        v0, v1 = int(max(self.center_v_px - h / 2, 0)), int(min(self.center_v_px + h / 2 + 1, height))
+        if u1 <= u0 or v1 <= v0:
+            return
+        shape = np.zeros((v1 - v0, u1 - u0), np.uint8)
+        cv2.ellipse(shape, (int(round(u - u0)), int(round(self.center_v_px - v0))), (int(w / 2), int(h / 2)), 0, 0, 360, 1, -1)
+        if board_mask is not None:
+            shape[board_mask[v0:v1, u0:u1]] = 0
+        rows = np.arange(v0, v1)[:, None] < self.center_v_px
+        colour = np.where(rows, self.colours[0], self.colours[1]).astype(np.float32)
+        region = frame[v0:v1, u0:u1]
+        inside = shape.astype(bool)
+        region[inside] = np.broadcast_to(colour, inside.shape)[inside][:, None]
 
 
 def _smoothstep(tau: float) -> float:
@@ -110,7 +160,7 @@ class Recording:
         self.target = session.target
         self.placements = place_targets(self.rig, self.target, session.num_poses, self.rng, session.range_m, session.max_tilt_deg)
         self.scene = make_static_scene(self.rig, self.rng, session.scene)
-        self.renderer = SceneRenderer(self.rig, self.rng)
+        self.renderer = SceneRenderer(self.rig, self.rng, read_backdrop(session))
         self.path = TargetPath(self.placements, self.spec, invert_transform(self.rig.T_cam_radar), self.target.reflector_offset_m)
 
     def truth(self) -> dict:
@@ -142,14 +192,28 @@ class Recording:
         """Every image and radar scan, in stamp order (rendered on the fly: memory stays flat)."""
         session = self.spec.session
         rng = self.rng
-        self.renderer.prepare_video(rng)
+        # focus, noise and passers-by draw from their own generator: the scene's draws stay as without them
+        looks = np.random.default_rng([self.seed, 3])
+        low, high = self.spec.blur_sigma_px
+        levels = np.linspace(low, high, _BLUR_LEVELS) if high > low else np.array([low])
+        self.renderer.prepare_video(rng, blur_sigma=float(levels[0]), blur_levels=tuple(levels))
+        camera = session.camera
+        walkers = [Distractor.draw(looks, camera.width_px, camera.height_px) for _ in range(self.spec.distractors)]
         exposure = rng.uniform(0.8, 1.2)
         light = rng.uniform(0.9, 1.1)
         for kind, stamp, t_s in self.stamps():
             placement, still = self.path.pose_at(t_s)
             if kind == "image":
                 exposure = float(np.clip(exposure * np.exp(rng.normal(0.0, self.spec.exposure_walk)), 0.6, 1.4))
-                yield RecordingEvent("image", stamp, image_bgr=self.renderer.render_video_frame(placement, self.target, rng, exposure, light))
+                blur = float(levels[looks.integers(len(levels))]) if len(levels) > 1 else None
+                noise = float(looks.uniform(*self.spec.noise_scale)) if self.spec.noise_scale[1] > self.spec.noise_scale[0] else self.spec.noise_scale[0]
+
+                def overlay(frame, board_mask, t_s=t_s):
+                    for walker in walkers:
+                        walker.paint(frame, t_s, board_mask)
+
+                image = self.renderer.render_video_frame(placement, self.target, rng, exposure, light, blur, noise, overlay if walkers else None)
+                yield RecordingEvent("image", stamp, image_bgr=image)
             else:
                 velocity = None if still else self.path.apex_velocity_radar(t_s)
                 frame, sources = simulate_radar_frame(self.rig, placement, self.scene, session.scene, rng, velocity)
