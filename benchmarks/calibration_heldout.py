@@ -137,7 +137,8 @@ def main() -> None:
     results: dict = {}
     with tempfile.TemporaryDirectory() as workdir, ProcessPoolExecutor(args.workers) as pool:
         seeds = range(args.first_seed, args.first_seed + args.seeds)
-        for rows in pool.map(run_seed, seeds, [workdir] * args.seeds, [args.caal_src] * args.seeds):
+        for seed, rows in zip(seeds, pool.map(run_seed, seeds, [workdir] * args.seeds, [args.caal_src] * args.seeds)):
+            print(f"seed {seed} done, {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
             for key, label, row in rows:
                 results.setdefault(key, {}).setdefault(label, []).append(row)
     labels = ["main"] + (["before"] if args.caal_src else [])

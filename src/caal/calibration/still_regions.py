@@ -9,11 +9,12 @@ noise changes do not count as motion.
 
 Where something arrived and stayed (a region's run bounded by motion, with content that region has not
 shown in its earlier runs: the board put down, not the street seen again after the board left) the board
-is searched for, once per hold, in the run's middle image. The board's still window is then the union of
-the runs, around that image, of the regions that hold the whole board (or, for a board larger than a
-region, the intersection of those it overlaps): people or cars elsewhere do not shorten it. A board found
-still for less than ``min_still_s`` is listed as a miss. Stretches of the stream in which nothing moved at
-all are windows without a search, as before: an isolated snapshot, or a stream with one still pose.
+is searched for, once per hold, in the run's middle image. The board's still window is then every image
+around that one in which the board's own footprint is unchanged: people or cars elsewhere do not shorten
+it, and the window's first and last images are checked at full resolution (a thumbnail misses the pixel or
+so a board moves at the slow ends of a carry). A board found still for less than ``min_still_s`` is listed
+as a miss. Stretches of the stream in which nothing moved at all are windows without a search, as before:
+an isolated snapshot, or a stream with one still pose.
 """
 
 from __future__ import annotations
@@ -225,13 +226,6 @@ class RegionMotion:
         runs = [run for region in self.runs for run in region
                 if (run.started_by_motion or run.ended_by_motion) and run.novel and len(run.stamps_ns) >= 2 and run.duration_s >= min_s]
         return sorted(runs, key=lambda r: r.stamps_ns[len(r.stamps_ns) // 2])
-
-    def run_at(self, region: int, stamp: int) -> RegionRun | None:
-        """The region's run that holds the image ``stamp``."""
-        for run in self.runs[region]:
-            if run.stamps_ns[0] <= stamp <= run.stamps_ns[-1]:
-                return run if stamp in run.stamps_ns else None
-        return None
 
 
 #: ``find_board(gray, box)``: the board's corners (N, 2) full-resolution px in the image ``gray``, or None;
