@@ -50,3 +50,53 @@ def test_too_few_frames_is_one_clear_error(drives, capsys):
     data = drives / "correct"
     assert main(["check", str(data), "--masks", str(data / "masks"), "--frames", "3", "--quiet"]) == 2
     assert "--frames must be at least 10" in capsys.readouterr().err
+
+
+def test_the_radar_velocity_comes_from_a_scans_static_points():
+    from caal.ego_motion import compensate, estimate_ego_velocity
+
+    rng = np.random.default_rng(3)
+    xyz = np.column_stack([rng.uniform(3, 60, 300), rng.uniform(-25, 25, 300), rng.uniform(-1, 3, 300)])
+    u = xyz / np.linalg.norm(xyz, axis=1)[:, None]
+    v_radar = np.array([9.0, 0.6, 0.0])
+    own = np.zeros(300)
+    own[:90] = rng.uniform(-8, 8, 90)  # 30 % of the points move, with their own radial speeds
+    radial = own - u @ v_radar + rng.normal(0, 0.05, 300)
+    ego = estimate_ego_velocity(xyz, radial)
+    assert np.linalg.norm(ego.velocity_radar_mps[:2] - v_radar[:2]) < 0.05
+    moving = np.abs(own) > 0.5
+    assert not ego.static[moving].any() and ego.static[~moving].mean() > 0.95
+    compensated = compensate(xyz, radial, ego.velocity_radar_mps)
+    assert np.abs(compensated - own).max() < 0.5  # elevation leaves v_z loosely fixed: a few cm/s per point
+
+
+@pytest.fixture(scope="module")
+def drive_bags(tmp_path_factory):
+    """Drives as bags: an ARS548 cloud publishes the raw Doppler only (no ego-compensated velocity)."""
+    from caal.sim.bags import simulate_labeling_bag
+
+    root = tmp_path_factory.mktemp("drive_bags")
+    drifted = make_transform(rvec_to_matrix(DRIFT_RVEC), np.zeros(3))
+    simulate_labeling_bag(root / "correct.mcap", root / "correct", 34, LabelingSceneSpec(num_frames=60, calibration_error=np.eye(4)), progress=False)
+    simulate_labeling_bag(root / "drifted.mcap", root / "drifted", 35, LabelingSceneSpec(num_frames=60, calibration_error=drifted), progress=False)
+    return root
+
+
+def test_a_bag_with_raw_doppler_is_judged_like_a_data_set(drive_bags, tmp_path, capsys):
+    # before: strong returns stood in for moving ones and a correct extrinsic was flagged ~1.4 deg off
+    root = drive_bags
+    args = ["--masks", str(root / "correct" / "masks"), "--calibration", str(root / "correct" / "calibration"), "--quiet"]
+    assert main(["check", str(root / "correct.mcap"), *args, "--out", str(tmp_path / "same")]) == 0
+    captured = capsys.readouterr()
+    assert "no drift detected" in captured.out and "compensated for the radar's own motion" in captured.err
+    given = np.array(yaml.safe_load((root / "correct" / "calibration" / "extrinsics.yaml").read_text())["T_cam_radar"])
+    written = yaml.safe_load((tmp_path / "same" / "extrinsics.yaml").read_text())
+    assert np.allclose(written["T_cam_radar"], given) and written["checked_by"]["drift_flagged"] is False  # nothing to correct
+    drifted = root / "drifted"
+    code = main(["check", str(root / "drifted.mcap"), "--masks", str(drifted / "masks"), "--calibration", str(drifted / "calibration"),
+                 "--out", str(tmp_path / "fix"), "--quiet"])
+    assert code == 3
+    truth = yaml.safe_load((drifted / "truth_calibration.json").read_text())
+    T_true = np.array(truth["T_cam_radar_true"])
+    corrected = np.array(yaml.safe_load((tmp_path / "fix" / "extrinsics.yaml").read_text())["T_cam_radar"])
+    assert np.degrees(np.linalg.norm(matrix_to_rvec(T_true[:3, :3] @ corrected[:3, :3].T))) < 0.6  # from 1.34 deg

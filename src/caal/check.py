@@ -1,8 +1,10 @@
 """``caal check``: score an existing extrinsic on ordinary drive data, without a target.
 
 On a correct extrinsic, the radar points of objects fall inside the objects' instance masks. Points of
-moving objects (ego-motion-compensated Doppler) are objects by definition; without a compensated
-velocity, strong returns (mostly cars and signs) stand in for them. A rotation error of the extrinsic
+moving objects (ego-motion-compensated Doppler) are objects by definition. A radar that publishes raw
+Doppler only is compensated here, with the radar velocity its static points give (:mod:`caal.ego_motion`);
+only a radar without Doppler falls back to strong returns (mostly cars and signs, but also walls and
+poles behind them, which pull the estimate off). A rotation error of the extrinsic
 moves them all the same way out of the masks. ``check_extrinsic`` finds the small rotation ``omega``
 (about the camera axes, applied as ``R' = exp(omega) R``, DESIGN.md's convention) that brings them back:
 
@@ -24,6 +26,7 @@ import cv2
 import numpy as np
 from scipy.optimize import minimize
 
+from caal.ego_motion import compensate, estimate_ego_velocity
 from caal.geometry import make_transform, matrix_to_rvec, rvec_to_matrix
 from caal.model import CameraModel
 
@@ -107,7 +110,10 @@ class CheckResult:
     T_cam_radar_corrected: np.ndarray
     frames: int
     points: int
+    #: warnings: what limits the verdict
     notes: list[str] = field(default_factory=list)
+    #: what was done to the data on the way (e.g. Doppler compensated)
+    info: list[str] = field(default_factory=list)
 
     def summary(self) -> str:
         sigma = ", ".join(f"{s:.3f}" for s in self.sigma_deg)
@@ -116,6 +122,20 @@ class CheckResult:
         return (f"{verdict}: correction {self.drift_deg:.3f} deg (95 % lower bound {max(self.lower_deg, 0.0):.3f} deg; about camera x, y, z: {axes} deg; 1-sigma {sigma} deg) "
                 f"from {self.points} radar points in {self.frames} frames; points inside a mask {100 * self.inside_before:.1f} % "
                 f"-> {100 * self.inside_after:.1f} % corrected")
+
+
+def compensated_velocity(xyz_radar_m: np.ndarray, velocity_mps: np.ndarray | None, velocity_compensated_mps: np.ndarray | None,
+                         rng: np.random.Generator | None = None) -> tuple[np.ndarray | None, float | None]:
+    """(N,) the scan's ego-motion-compensated radial velocity and, when caal had to compensate it, the radar's
+    speed (m/s; else None). A scan with only raw Doppler (most ROS drivers) is compensated with the radar
+    velocity its static points give (:mod:`caal.ego_motion`): without it every static point seen from a
+    moving car looks moving. None when the scan has no Doppler or no static majority."""
+    if velocity_compensated_mps is not None or velocity_mps is None:
+        return velocity_compensated_mps, None
+    ego = estimate_ego_velocity(xyz_radar_m, velocity_mps, rng)
+    if ego is None:
+        return None, None
+    return compensate(xyz_radar_m, velocity_mps, ego.velocity_radar_mps), float(np.linalg.norm(ego.velocity_radar_mps))
 
 
 def candidate_points(xyz_radar_m: np.ndarray, velocity_compensated_mps: np.ndarray | None, rcs_dbsm: np.ndarray | None, config: CheckConfig) -> np.ndarray:
@@ -266,6 +286,8 @@ def check_source(source, masks_dir, config: CheckConfig | None = None, progress:
     if len(frame_ids) > config.max_frames:
         frame_ids = [frame_ids[k] for k in np.unique(np.linspace(0, len(frame_ids) - 1, config.max_frames).round().astype(int))]
     frames, skipped, rig = [], {}, None
+    compensated_here, speeds = 0, []
+    rng = np.random.default_rng(0)
     for frame_id, frame in progress_bar(source.read_frames(frame_ids), total=len(frame_ids), desc="check", unit="frame", enabled=progress):
         try:
             if isinstance(frame, CaalError):
@@ -277,7 +299,11 @@ def check_source(source, masks_dir, config: CheckConfig | None = None, progress:
         rig = rig or frame.rig
         scan = frame.scan
         rcs = scan.rcs_like_dbsm() if scan.strength is not None else None
-        prepared = prepare_frame(frame_id, scan.xyz_radar_m, scan.velocity_compensated_mps, rcs, masks, config)
+        velocity, speed = compensated_velocity(scan.xyz_radar_m, scan.velocity_mps, scan.velocity_compensated_mps, rng)
+        if speed is not None:
+            compensated_here += 1
+            speeds.append(speed)
+        prepared = prepare_frame(frame_id, scan.xyz_radar_m, velocity, rcs, masks, config)
         if prepared is not None:
             frames.append(prepared)
     if rig is None:
@@ -286,6 +312,9 @@ def check_source(source, masks_dir, config: CheckConfig | None = None, progress:
         result = check_extrinsic(frames, rig.T_cam_radar, rig.camera, config)
     except ValueError as exc:
         raise CaalError(str(exc), getattr(source, "path", None)) from exc
+    if compensated_here:
+        result.info.append(f"the radar gives raw Doppler: {compensated_here} scans compensated for the radar's own motion, estimated from their "
+                           f"static points (median speed {np.median(speeds):.1f} m/s)")
     return result, rig, skipped
 
 

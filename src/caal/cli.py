@@ -960,11 +960,16 @@ def cmd_check(args) -> int:
                 corrected.pop(key, None)  # they described the extrinsic before the correction
             from caal.geometry import matrix_to_rvec, quaternion_xyzw
 
-            T_corrected = np.asarray(result.T_cam_radar_corrected, float)
-            corrected["T_cam_radar"] = T_corrected.tolist()
-            corrected.update(rotation_rvec=matrix_to_rvec(T_corrected[:3, :3]).tolist(), translation_m=T_corrected[:3, 3].tolist(),
-                             quaternion_xyzw=quaternion_xyzw(T_corrected[:3, :3]).tolist())
-            corrected["corrected_by"] = {"command": "caal check", "from": origin, **correction_yaml(result)}
+            if result.flagged:
+                T_corrected = np.asarray(result.T_cam_radar_corrected, float)
+                corrected["T_cam_radar"] = T_corrected.tolist()
+                corrected.update(rotation_rvec=matrix_to_rvec(T_corrected[:3, :3]).tolist(), translation_m=T_corrected[:3, 3].tolist(),
+                                 quaternion_xyzw=quaternion_xyzw(T_corrected[:3, :3]).tolist())
+                corrected["corrected_by"] = {"command": "caal check", "from": origin, **correction_yaml(result)}
+            else:
+                # a correction the data cannot tell from zero is not written: the input stays as it was
+                corrected["T_cam_radar"] = np.asarray(rig.T_cam_radar, float).tolist()
+                corrected["checked_by"] = {"command": "caal check", "from": origin, "drift_flagged": False}
             files = {"check.yaml": yaml.safe_dump(correction_yaml(result) | {"skipped_frames": skipped}, sort_keys=False, default_flow_style=None),
                      "extrinsics.yaml": yaml.safe_dump(corrected, sort_keys=False, default_flow_style=None)}
             if rig.camera is not None and rig.camera.width_px > 0 and rig.camera.height_px > 0:  # a KITTI calib has no image size
@@ -974,10 +979,13 @@ def cmd_check(args) -> int:
         first_id, first_reason = next(iter(skipped.items()))
         print(f"skipped {len(skipped)} frames (no masks or unreadable); the first, frame {first_id}: {first_reason}")
     print(result.summary())
+    for line in result.info:
+        print(f"caal: note: {line}", file=sys.stderr)
     for note in result.notes:
         print(f"caal: warning: {note}", file=sys.stderr)
     if args.out:
-        print(f"wrote {Path(args.out) / 'check.yaml'} and the corrected calibration {Path(args.out) / 'extrinsics.yaml'}")
+        kind = "the corrected calibration" if result.flagged else "the calibration as given (no drift: nothing to correct)"
+        print(f"wrote {Path(args.out) / 'check.yaml'} and {kind} {Path(args.out) / 'extrinsics.yaml'}")
     return EXIT_POOR if result.flagged else EXIT_OK
 
 
