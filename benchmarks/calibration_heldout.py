@@ -15,7 +15,7 @@ seeds, with the median of the reported 1-sigma ("bound"). ``--caal-src`` runs an
 (e.g. 43379a9, before issue 12) on the same data, in the same run. Tune on some seeds (``--first-seed``),
 report on others.
 
-    python benchmarks/calibration_heldout.py --seeds 6 --first-seed 100 --workers 2 [--caal-src /tmp/caal_43379a9/src]
+    python benchmarks/calibration_heldout.py --seeds 6 --first-seed 100 --workers 2 [--caal-src /tmp/caal_43379a9/src] [--parts recordings]
 """
 
 from __future__ import annotations
@@ -91,14 +91,14 @@ def calibrate(src: Path | None, data: Path, out: Path, extra: list[str]) -> dict
     return row
 
 
-def run_seed(seed: int, workdir: str, caal_src: str | None) -> list[tuple]:
+def run_seed(seed: int, workdir: str, caal_src: str | None, parts: tuple[str, ...] = ("folders", "recordings")) -> list[tuple]:
     """Every condition of one seed: (row key, checkout, result)."""
     work = Path(workdir) / f"seed_{seed}"
     work.mkdir()
     backdrop = str(PHOTOS[seed % len(PHOTOS)]) if PHOTOS else None
     checkouts = [("main", None)] + ([("before", Path(caal_src))] if caal_src else [])
     rows = []
-    for kind in KINDS:
+    for kind in KINDS if "folders" in parts else ():
         session = work / f"session_{KINDS.index(kind)}"
         simulate_calibration_session(session, seed, _spec(kind, backdrop), progress=False)
         for name, focal, k1 in CAMERAS:
@@ -110,7 +110,7 @@ def run_seed(seed: int, workdir: str, caal_src: str | None) -> list[tuple]:
                     extra = ["--camera", str(camera)] + ([] if mode == "default" else ["--set", f"intrinsics.refine={mode}"])
                     out = work / f"out_{len(rows)}"
                     rows.append(((f"folder, {kind}", name, mode), label, calibrate(src, session, out, extra)))
-    for rate, (hz, hold, move) in RATES.items():
+    for rate, (hz, hold, move) in RATES.items() if "recordings" in parts else ():
         spec = RecordingSpec(SessionSpec(camera=CameraSpec(frame_rate_hz=hz), backdrop_image=backdrop), hold_s=hold, move_s=move,
                              blur_sigma_px=(0.6, 1.2), noise_scale=(0.7, 1.6), distractors=2)
         bag, folder = work / f"rec_{hz:g}.bag", work / f"rec_{hz:g}"
@@ -132,12 +132,14 @@ def main() -> None:
     parser.add_argument("--first-seed", type=int, default=100, help="report seeds start here (tune on others, e.g. 7000)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--caal-src", help="another checkout's src folder, run on the same data (the 'before' column)")
+    parser.add_argument("--parts", default="folders,recordings", help="which rows: folders (sessions), recordings (bags vs folder + poses.csv), or both")
     args = parser.parse_args()
+    parts = tuple(p for p in args.parts.split(",") if p)
     start = time.perf_counter()
     results: dict = {}
     with tempfile.TemporaryDirectory() as workdir, ProcessPoolExecutor(args.workers) as pool:
         seeds = range(args.first_seed, args.first_seed + args.seeds)
-        for seed, rows in zip(seeds, pool.map(run_seed, seeds, [workdir] * args.seeds, [args.caal_src] * args.seeds)):
+        for seed, rows in zip(seeds, pool.map(run_seed, seeds, [workdir] * args.seeds, [args.caal_src] * args.seeds, [parts] * args.seeds)):
             print(f"seed {seed} done, {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
             for key, label, row in rows:
                 results.setdefault(key, {}).setdefault(label, []).append(row)

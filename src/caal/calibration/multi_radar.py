@@ -19,6 +19,7 @@ from dataclasses import dataclass, replace
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
+from scipy.stats import chi2, norm
 from threadpoolctl import threadpool_limits
 
 from caal.calibration.methods import CALIBRATION_METHODS
@@ -179,10 +180,32 @@ def _relative_covariance(T_cam_a, T_cam_b, covariance_ab: np.ndarray) -> np.ndar
     return J @ covariance_ab @ J.T
 
 
+def scatter_factors(residuals: np.ndarray, problem: _RigProblem, huber_sigmas: float) -> np.ndarray:
+    """(R,) >= 1 per radar: the mean square of its whitened radar residuals at the joint fit over their degrees
+    of freedom (3 per pose, less its 6 extrinsic parameters), residuals clipped at ``huber_sigmas`` as the fit
+    did (and the expectation of a clipped unit normal's square divided out).
+
+    The noise model gives each pose the frame-to-frame scatter over sqrt(frames); what the frames of a pose
+    share (a clutter return beside the reflector, a corner radar's oblique view of it) it does not see, and
+    the poses then scatter more than it says: a corner radar's 68 % region held the truth 42-67 % of the time.
+    """
+    clipped = chi2.cdf(huber_sigmas**2, 1) - 2 * huber_sigmas * norm.pdf(huber_sigmas) + huber_sigmas**2 * 2 * norm.sf(huber_sigmas)
+    out, row = [], int(problem.corner_starts[-1])
+    for index, _ in problem.per_radar:
+        part = np.minimum(np.abs(residuals[row : row + 3 * len(index)]), huber_sigmas)
+        row += 3 * len(index)
+        dof = max(part.size - 6, 1)
+        out.append(max(1.0, float(np.sum(part**2)) / dof / clipped))
+    return np.array(out)
+
+
 def calibrate_radars(path, names: list[str], options, config: CalibrationConfig | None = None, progress: bool = True, rng=None,
-                     fmt: str | None = None) -> RigResult:
+                     fmt: str | None = None, scatter_inflation: bool = True) -> RigResult:
     """Calibrate every radar ``names`` (folders of a session, or topics of a bag) of the rig at ``path``
     (a source of format ``fmt``, detected when None).
+
+    ``scatter_inflation``: each radar's information is scaled down by how much more its poses scatter about
+    the joint fit than its noise model says (:func:`scatter_factors`); False keeps the noise model's.
 
     Raises
     ------
@@ -233,6 +256,11 @@ def calibrate_radars(path, names: list[str], options, config: CalibrationConfig 
         radar_problem.R0 = T[:3, :3]
     x_final = np.concatenate([np.concatenate([np.zeros(3), T[:3, 3]]) for T in refined] + [fit.x[6 * len(results) :]])
     J = problem.jacobian(x_final)
+    factors = scatter_factors(problem.residuals(x_final), problem, config.robust.huber_sigmas) if scatter_inflation else np.ones(len(results))
+    row = int(problem.corner_starts[-1])
+    for (index, _), factor in zip(per_radar, factors):
+        J[row : row + 3 * len(index)] /= np.sqrt(factor)
+        row += 3 * len(index)
     try:
         covariance_full = np.linalg.inv(J.T @ J)
     except np.linalg.LinAlgError as exc:
@@ -250,7 +278,7 @@ def calibrate_radars(path, names: list[str], options, config: CalibrationConfig 
             obs.residual_px = obs.image_point_px - project_points(obs.radar_point_m, camera.camera_matrix, camera.dist_coeffs, T)[0]
         residuals = np.array([o.residual_px for o in result.used])
         result.mre_px, result.rmse_px = mean_reprojection_error(residuals), rms_reprojection_error(residuals)
-        result.extra["rig"] = {"radars": list(names), "this_radar": names[k], "refined_jointly": True}
+        result.extra["rig"] = {"radars": list(names), "this_radar": names[k], "refined_jointly": True, "scatter_factor": float(factors[k])}
         reasons = assess(result)
         result.extra["quality"] = "poor" if reasons else "good"
         result.extra.pop("quality_reasons", None)

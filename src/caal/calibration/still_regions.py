@@ -12,8 +12,9 @@ shown in its earlier runs: the board put down, not the street seen again after t
 is searched for, once per hold, in the run's middle image. The board's still window is then every image
 around that one in which the board's own footprint is unchanged: people or cars elsewhere do not shorten
 it, and the window's first and last images are checked at full resolution (a thumbnail misses the pixel or
-so a board moves at the slow ends of a carry). A board found still for less than ``min_still_s`` is listed
-as a miss. Stretches of the stream in which nothing moved at all are windows without a search, as before:
+so a board moves at the slow ends of a carry). Where the regions around a board never came to rest (people
+or cars all about it), stretches that no window covers are swept for the board every ``_SWEEP_S`` too. A
+board found still for less than ``min_still_s`` is listed as a miss. Stretches of the stream in which nothing moved at all are windows without a search, as before:
 an isolated snapshot, or a stream with one still pose.
 """
 
@@ -33,14 +34,14 @@ from caal.model import CameraImage, PoseWindow
 
 #: earlier runs' first images kept per region to tell new content from the background seen again
 _HISTORY = 6
-#: a board's box is grown by this many corner spacings (its white margin) for its own stillness test
-_BOARD_MARGIN_SPACINGS = 1.0
 #: images read at a time while following a found board's stillness forwards and backwards
 _CHUNK = 16
 #: a window's first and last images (this many at each end) count as still only when their corners lie
 #: within this of the found image's (median, full-resolution px)
 _END_CHECKS = 2
 _END_STILL_PX = 0.3
+#: where no board window was found, the board is searched for this often anyway, s
+_SWEEP_S = 1.0
 
 
 @dataclass
@@ -103,12 +104,21 @@ def region_boxes(shape: tuple[int, int], size: int) -> np.ndarray:
     return np.array([(x, y, x + sw, y + sh) for y in ys for x in xs], dtype=int)
 
 
-def moved(crops: np.ndarray, anchors: np.ndarray, noise: float, config: WindowConfig) -> np.ndarray:
+def moved(crops: np.ndarray, anchors: np.ndarray, noise: float, config: WindowConfig, where: np.ndarray | None = None,
+          gain: np.ndarray | float | None = None) -> np.ndarray:
     """(...) bool over the leading axes: whether some ``motion_box_px`` square of a crop (..., h, w) float32
-    has over ``motion_fraction`` of its pixels changed against its anchor (same shape), after a per-crop gain
-    for exposure; a pixel has changed above ``motion_min_gray`` and ``motion_noise_sigmas`` x ``noise``."""
-    gain = (crops.mean(axis=(-2, -1), keepdims=True) + 1.0) / (anchors.mean(axis=(-2, -1), keepdims=True) + 1.0)
+    has over ``motion_fraction`` of its pixels changed against its anchor (same shape), after a gain for
+    exposure; a pixel has changed above ``motion_min_gray`` and ``motion_noise_sigmas`` x ``noise``.
+    ``where`` (h, w) bool: only these pixels count. ``gain`` (the leading shape, or a number): the whole
+    view's brightness ratio (exposure is global; a crop's own ratio would cancel a bright board leaving a
+    dark crop); None takes each crop's own."""
+    if gain is None:
+        gain = (crops.mean(axis=(-2, -1), keepdims=True) + 1.0) / (anchors.mean(axis=(-2, -1), keepdims=True) + 1.0)
+    else:
+        gain = np.asarray(gain, dtype=np.float32).reshape(np.shape(gain) + (1, 1))
     changed = (np.abs(crops - anchors * gain) > max(config.motion_min_gray, config.motion_noise_sigmas * noise)).astype(np.float32)
+    if where is not None:
+        changed *= where
     lead, (h, w) = changed.shape[:-2], changed.shape[-2:]
     b = min(max(int(config.motion_box_px), 1), h, w)
     # the fraction of changed pixels in every b x b square: one box filter over the crops stacked with b - 1
@@ -269,29 +279,40 @@ def find_still_boards(images: Iterable[CameraImage], read: Callable[[list[int]],
         by_middle.setdefault(run.stamps_ns[len(run.stamps_ns) // 2], []).append(run)
     found: list[StillBoard] = []
     searched = 0
-    for image in read(sorted(by_middle)):  # each decoded once at most, in stamp order
-        stamp = int(image.stamp_ns)
-        if any(b.stamps_ns[0] <= stamp <= b.stamps_ns[-1] for b in found):
-            continue  # this hold's board is found already
-        try:
-            gray = image.gray(1)
-        except CaalError:
-            continue  # reported by the first pass
-        searched += 1
-        runs = by_middle[stamp]
-        arrived = np.array([boxes[r.region] for r in runs])
-        corners = find_board(gray, (int(arrived[:, 0].min()), int(arrived[:, 1].min()), int(arrived[:, 2].max()), int(arrived[:, 3].max())))
-        if corners is None or len(corners) < 2:
-            continue
-        board = _board_window(read, seen, position[stamp], image, corners, noise, config, find_board)
-        if len(board.stamps_ns) < 2:
-            continue  # the board was moving: found while carried past a still region
-        same = next((b for b in found if b.stamps_ns[0] <= board.stamps_ns[-1] and board.stamps_ns[0] <= b.stamps_ns[-1]
-                     and np.linalg.norm(b.center_px - board.center_px) <= max(b.spacing_px, board.spacing_px)), None)
-        if same is None:
-            found.append(board)
-        else:
-            same.stamps_ns = sorted(set(same.stamps_ns) | set(board.stamps_ns))
+
+    def search(images, box_of) -> None:
+        nonlocal searched
+        for image in images:  # each decoded once at most, in stamp order
+            stamp = int(image.stamp_ns)
+            if any(b.stamps_ns[0] <= stamp <= b.stamps_ns[-1] for b in found):
+                continue  # this hold's board is found already
+            try:
+                gray = image.gray(1)
+            except CaalError:
+                continue  # reported by the first pass
+            searched += 1
+            corners = find_board(gray, box_of(stamp, gray.shape))
+            if corners is None or len(corners) < 2:
+                continue
+            board = _board_window(read, seen, position[stamp], image, corners, noise, config, find_board)
+            if len(board.stamps_ns) < 2:
+                continue  # the board was moving: found while carried past a still region
+            same = next((b for b in found if b.stamps_ns[0] <= board.stamps_ns[-1] and board.stamps_ns[0] <= b.stamps_ns[-1]
+                         and np.linalg.norm(b.center_px - board.center_px) <= max(b.spacing_px, board.spacing_px)), None)
+            if same is None:
+                found.append(board)
+            else:
+                same.stamps_ns = sorted(set(same.stamps_ns) | set(board.stamps_ns))
+
+    def arrived_box(stamp: int, shape) -> tuple[int, int, int, int]:
+        arrived = np.array([boxes[r.region] for r in by_middle[stamp]])
+        return int(arrived[:, 0].min()), int(arrived[:, 1].min()), int(arrived[:, 2].max()), int(arrived[:, 3].max())
+
+    search(read(sorted(by_middle)), arrived_box)
+    # where no window was found for a while (the regions around a board never came to rest: people or
+    # cars all about it), the board is looked for every ``_SWEEP_S`` anyway
+    still = [stamps for stamps, moved_there in motion.segments if not moved_there]  # windows already, searched or not
+    search(read(_uncovered(seen, found, still)), lambda stamp, shape: (0, 0, shape[1], shape[0]))
     boards, misses, durations = [], [], []
     for board in sorted(found, key=lambda b: b.stamps_ns[0]):
         if board.duration_s >= config.min_still_s:
@@ -337,11 +358,20 @@ def _board_window(read, seen: list[int], position: int, image: CameraImage, corn
     reduction = int(config.thumbnail_reduction)
     low, high = corners.min(axis=0), corners.max(axis=0)
     spacing = float(np.sqrt(np.prod(np.maximum(high - low, 1.0)) / len(corners)))
-    low, high = (low - _BOARD_MARGIN_SPACINGS * spacing) / reduction, (high + _BOARD_MARGIN_SPACINGS * spacing) / reduction
+    low, high = (low - 2 * spacing) / reduction, (high + 2 * spacing) / reduction
     first = smooth(image.gray(reduction), config)
     x0, y0 = np.maximum(np.floor(low).astype(int), 0)
     x1, y1 = np.minimum(np.ceil(high).astype(int) + 1, first.shape[::-1])
     anchor = first[y0:y1, x0:x1][None]
+    # the board itself (its corners' hull grown by 1.5 spacings: the outer squares and some white margin,
+    # which a thumbnail tells from the street where the squares blur to grey), not the box around it: a
+    # tilted board's box holds street, where people pass behind the board
+    centre = corners.mean(axis=0)
+    grown = (corners - centre) * (1.0 + 1.5 * spacing / max(float(np.linalg.norm(corners - centre, axis=1).max()), 1e-6)) + centre
+    hull = cv2.convexHull((grown / reduction - (x0, y0)).astype(np.float32))
+    board = np.zeros(anchor.shape[1:], np.uint8)
+    cv2.fillConvexPoly(board, np.round(hull).astype(np.int32), 1)
+    board = board.astype(bool)
     max_gap_ns = config.max_gap_s * 1e9
     stamps = [seen[position]]
     for step in (1, -1):
@@ -360,7 +390,8 @@ def _board_window(read, seen: list[int], position: int, image: CameraImage, corn
                     thumbnail = smooth(other.gray(reduction), config)
                 except CaalError:
                     continue  # reported by the first pass
-                if thumbnail.shape != first.shape or moved(thumbnail[y0:y1, x0:x1][None], anchor, noise, config)[0]:
+                if thumbnail.shape != first.shape or moved(thumbnail[y0:y1, x0:x1][None], anchor, noise, config, board,
+                                                           (thumbnail.mean() + 1.0) / (first.mean() + 1.0))[0]:
                     done = True
                     break
                 stamps.append(stamp)
@@ -394,6 +425,23 @@ def _trim_moving_ends(read, stamps: list[int], corners: np.ndarray, spacing: flo
     while last > first and stamps[last - 1] in moving and len(stamps) - last < _END_CHECKS:
         last -= 1
     return stamps[first:last]
+
+
+def _uncovered(seen: list[int], found: list[StillBoard], still: list[list[int]]) -> list[int]:
+    """Stamps ``_SWEEP_S`` apart through the stream where neither a found board nor a stretch without any
+    motion (``still``) covers it."""
+    covered = np.zeros(len(seen), dtype=bool)
+    stamps = np.asarray(seen, dtype=np.int64)
+    for span in [b.stamps_ns for b in found] + still:
+        covered |= (stamps >= span[0]) & (stamps <= span[-1])
+    picks, last = [], None
+    for stamp, inside in zip(seen, covered):
+        if inside:
+            last = stamp  # the sweep restarts a sweep step after each window
+        elif last is None or stamp - last >= _SWEEP_S * 1e9:
+            picks.append(stamp)
+            last = stamp
+    return picks
 
 
 def _seconds(stamps_ns: list[int], start_ns: int) -> str:
