@@ -350,8 +350,9 @@ def find_still_windows(images: Iterable[CameraImage], read: Callable[[list[int]]
 def _board_window(read, seen: list[int], position: int, image: CameraImage, corners: np.ndarray, noise: float, config: WindowConfig,
                   find_board: BoardFinder) -> StillBoard:
     """The board's still images around ``seen[position]`` (the image it was found in): the board's own
-    footprint (its corners' box grown by a spacing) compared, in thumbnails, with that image's, image after
-    image in both directions until it changes or the stream has a gap. People or cars elsewhere in the view
+    footprint (its corners' hull grown by 1.5 spacings) compared, in thumbnails and under the whole view's
+    exposure gain, with that image's, image after image in both directions until it changes or the stream
+    has a gap. People or cars elsewhere in the view
     do not matter; one in front of the board ends the window as motion would. A thumbnail misses a board
     that moves by a pixel or so (the slow ends of a carry), so the window's first and last images are then
     checked at full resolution (:func:`_trim_moving_ends`)."""
