@@ -146,9 +146,10 @@ def main() -> None:
     labels = ["main"] + (["before"] if args.caal_src else [])
     print(f"{args.seeds} seeds from {args.first_seed}, backdrops: {'Astyx photos' if PHOTOS else 'procedural'}; "
           f"median (worst) error against the truth; {time.perf_counter() - start:.0f} s")
+    paired = len(labels) > 1
     print("| data | camera.yaml | intrinsics | " + " | ".join(f"{label}: rot ° | {label}: trans cm | {label}: bound ° / cm | {label}: poses found"
-                                                       for label in labels) + " |")
-    print("|---|---|---|" + "---|---|---|---|" * len(labels))
+                                                       for label in labels) + (" | main − before, same seed: rot ° / trans cm (mean ± s.e.)" if paired else "") + " |")
+    print("|---|---|---|" + "---|---|---|---|" * len(labels) + ("---|" if paired else ""))
     for key, by_label in results.items():
         cells = []
         for label in labels:
@@ -160,6 +161,14 @@ def main() -> None:
             found_text = f"{min(found)}-{max(found)} of {ok[0]['held']}" if found else "-"
             note = f" [{failed} failed: {next(r['failed'] for r in rows if 'failed' in r)}]" if failed else ""
             cells += [_median_worst([r["rotation_deg"] for r in ok], 3) + note, _median_worst([r["translation_cm"] for r in ok], 2), bound, found_text]
+        if paired:
+            pairs = [(m, b) for m, b in zip(by_label.get("main", []), by_label.get("before", [])) if "failed" not in m and "failed" not in b]
+            if pairs:
+                d = np.array([[m["rotation_deg"] - b["rotation_deg"], m["translation_cm"] - b["translation_cm"]] for m, b in pairs])
+                se = d.std(axis=0, ddof=1) / np.sqrt(len(d)) if len(d) > 1 else np.full(2, np.nan)
+                cells.append(f"{d[:, 0].mean():+.3f} ± {se[0]:.3f} / {d[:, 1].mean():+.2f} ± {se[1]:.2f}")
+            else:
+                cells.append("-")
         print("| " + " | ".join(key) + " | " + " | ".join(cells) + " |")
 
 
