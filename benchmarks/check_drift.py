@@ -47,8 +47,9 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=100)
     parser.add_argument("--doppler", choices=("compensated", "raw", "none"), default="compensated",
                         help="what velocity the check gets: the data set's compensated one, the raw Doppler (compensated by caal), or none")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a CheckConfig field, e.g. cap_px=15 (tuning)")
     args = parser.parse_args()
-    config = CheckConfig()
+    config = CheckConfig(**{k: float(v) for k, v in (item.split("=", 1) for item in args.set)})
     outcome = {name: [] for name, _, _ in CASES}
     check_seconds = []
     for k in range(args.drives):
