@@ -91,7 +91,8 @@ def calibrate(src: Path | None, data: Path, out: Path, extra: list[str]) -> dict
     return row
 
 
-def run_seed(seed: int, workdir: str, caal_src: str | None, parts: tuple[str, ...] = ("folders", "recordings")) -> list[tuple]:
+def run_seed(seed: int, workdir: str, caal_src: str | None, parts: tuple[str, ...] = ("folders", "recordings"),
+             cameras: tuple[str, ...] = tuple(c[0] for c in CAMERAS), modes: tuple[str, ...] = MODES) -> list[tuple]:
     """Every condition of one seed: (row key, checkout, result)."""
     work = Path(workdir) / f"seed_{seed}"
     work.mkdir()
@@ -101,9 +102,9 @@ def run_seed(seed: int, workdir: str, caal_src: str | None, parts: tuple[str, ..
     for kind in KINDS if "folders" in parts else ():
         session = work / f"session_{KINDS.index(kind)}"
         simulate_calibration_session(session, seed, _spec(kind, backdrop), progress=False)
-        for name, focal, k1 in CAMERAS:
+        for name, focal, k1 in [c for c in CAMERAS if c[0] in cameras]:
             camera = _camera_yaml(session / "camera.yaml", work / f"camera_{KINDS.index(kind)}_{CAMERAS.index((name, focal, k1))}.yaml", focal, k1)
-            for mode in MODES:
+            for mode in modes:
                 for label, src in checkouts:
                     if label == "before" and mode != "default":
                         continue  # the older code has no intrinsics refinement to switch
@@ -133,13 +134,17 @@ def main() -> None:
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--caal-src", help="another checkout's src folder, run on the same data (the 'before' column)")
     parser.add_argument("--parts", default="folders,recordings", help="which rows: folders (sessions), recordings (bags vs folder + poses.csv), or both")
+    parser.add_argument("--cameras", default=",".join(c[0] for c in CAMERAS), help="camera.yaml rows, comma-separated")
+    parser.add_argument("--modes", default=",".join(MODES), help="intrinsics rows, comma-separated")
     args = parser.parse_args()
     parts = tuple(p for p in args.parts.split(",") if p)
+    cameras, modes = tuple(args.cameras.split(",")), tuple(args.modes.split(","))
     start = time.perf_counter()
     results: dict = {}
     with tempfile.TemporaryDirectory() as workdir, ProcessPoolExecutor(args.workers) as pool:
         seeds = range(args.first_seed, args.first_seed + args.seeds)
-        for seed, rows in zip(seeds, pool.map(run_seed, seeds, [workdir] * args.seeds, [args.caal_src] * args.seeds, [parts] * args.seeds)):
+        for seed, rows in zip(seeds, pool.map(run_seed, seeds, [workdir] * args.seeds, [args.caal_src] * args.seeds, [parts] * args.seeds,
+                                                 [cameras] * args.seeds, [modes] * args.seeds)):
             print(f"seed {seed} done, {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
             for key, label, row in rows:
                 results.setdefault(key, {}).setdefault(label, []).append(row)
