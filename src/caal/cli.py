@@ -956,19 +956,18 @@ def cmd_check(args) -> int:
             if args.calibration:
                 extrinsics_path = Path(args.calibration) / "extrinsics.yaml" if Path(args.calibration).is_dir() else Path(args.calibration)
                 corrected, origin = read_yaml_mapping(extrinsics_path), str(extrinsics_path)
-            for key in ("covariance", "sigma_rotation_deg", "sigma_translation_m"):
-                corrected.pop(key, None)  # they described the extrinsic before the correction
             from caal.geometry import matrix_to_rvec, quaternion_xyzw
 
+            # a correction the data cannot tell from zero is not written: the input stays as it was
+            T_out = np.asarray(result.T_cam_radar_corrected if result.flagged else rig.T_cam_radar, float)
+            corrected["T_cam_radar"] = T_out.tolist()
+            corrected.update(rotation_rvec=matrix_to_rvec(T_out[:3, :3]).tolist(), translation_m=T_out[:3, 3].tolist(),
+                             quaternion_xyzw=quaternion_xyzw(T_out[:3, :3]).tolist())
             if result.flagged:
-                T_corrected = np.asarray(result.T_cam_radar_corrected, float)
-                corrected["T_cam_radar"] = T_corrected.tolist()
-                corrected.update(rotation_rvec=matrix_to_rvec(T_corrected[:3, :3]).tolist(), translation_m=T_corrected[:3, 3].tolist(),
-                                 quaternion_xyzw=quaternion_xyzw(T_corrected[:3, :3]).tolist())
+                for key in ("covariance", "sigma_rotation_deg", "sigma_translation_m"):
+                    corrected.pop(key, None)  # they described the extrinsic before the correction
                 corrected["corrected_by"] = {"command": "caal check", "from": origin, **correction_yaml(result)}
             else:
-                # a correction the data cannot tell from zero is not written: the input stays as it was
-                corrected["T_cam_radar"] = np.asarray(rig.T_cam_radar, float).tolist()
                 corrected["checked_by"] = {"command": "caal check", "from": origin, "drift_flagged": False}
             files = {"check.yaml": yaml.safe_dump(correction_yaml(result) | {"skipped_frames": skipped}, sort_keys=False, default_flow_style=None),
                      "extrinsics.yaml": yaml.safe_dump(corrected, sort_keys=False, default_flow_style=None)}
