@@ -8,8 +8,8 @@ masks with a segmenter's errors), 100 frames. The extrinsic judged is the true o
 
 Per case: how often a drift is flagged, the correction's error against the truth (the rotation that
 restores the true extrinsic), and how often the truth lies within the reported covariance's 95 %
-region (3-DoF chi-square 7.81). Drives with seeds 0-3 were used to choose the settings; these start at
-``--seed`` (default 100). ``--doppler raw`` gives the check the raw Doppler only, as most ROS drivers
+region (3-DoF chi-square 7.81). Drives with seeds 0-9 were used to choose the settings (the likelihood's
+noise, floor and ``min_drift_deg``); report on others: these start at ``--seed`` (default 100). ``--doppler raw`` gives the check the raw Doppler only, as most ROS drivers
 publish it (bags and recordings): caal then compensates it with the radar velocity of each scan's static
 points, as ``caal check`` does; ``--doppler none`` gives no velocity (strong returns stand in).
 
@@ -47,7 +47,7 @@ def main() -> int:
     parser.add_argument("--seed", type=int, default=100)
     parser.add_argument("--doppler", choices=("compensated", "raw", "none"), default="compensated",
                         help="what velocity the check gets: the data set's compensated one, the raw Doppler (compensated by caal), or none")
-    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a CheckConfig field, e.g. cap_px=15 (tuning)")
+    parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a CheckConfig field, e.g. outlier_floor=0.2 (tuning)")
     args = parser.parse_args()
     config = CheckConfig(**{k: float(v) for k, v in (item.split("=", 1) for item in args.set)})
     outcome = {name: [] for name, _, _ in CASES}
@@ -63,7 +63,8 @@ def main() -> int:
             velocity = {"compensated": columns[:, 5], "none": None}.get(args.doppler)
             if args.doppler == "raw":
                 velocity, _ = compensated_velocity(columns[:, :3], columns[:, 4], None, np.random.default_rng([seed, index]))
-            prepared = prepare_frame(str(index), columns[:, :3], velocity, columns[:, 3], masks_from_entries(entries, spec.image_size), config)
+            prepared = prepare_frame(str(index), columns[:, :3], velocity, columns[:, 3], masks_from_entries(entries, spec.image_size),
+                                     float(camera.camera_matrix[0, 0]), config)
             if prepared is not None:
                 frames.append(prepared)
         errors_rng = np.random.default_rng([seed, 1])

@@ -100,3 +100,36 @@ def test_a_bag_with_raw_doppler_is_judged_like_a_data_set(drive_bags, tmp_path, 
     T_true = np.array(truth["T_cam_radar_true"])
     corrected = np.array(yaml.safe_load((tmp_path / "fix" / "extrinsics.yaml").read_text())["T_cam_radar"])
     assert np.degrees(np.linalg.norm(matrix_to_rvec(T_true[:3, :3] @ corrected[:3, :3].T))) < 0.6  # from 1.34 deg
+
+
+def test_clutter_beside_the_masks_does_not_pull_the_rotation():
+    """Hand-built frames: object points inside square masks with the exact extrinsic, and as many clutter points
+    in a band 40-80 px to the right of every mask. With the likelihood's floor the clutter weighs the same
+    wherever it is, so the correction stays at zero (a distance-to-mask cost would rotate towards the clutter)."""
+    from caal.check import CheckConfig, check_extrinsic, prepare_frame
+    from caal.io.masks import masks_from_entries
+    from caal.io.masks import encode_masks_json
+    from caal.model import CameraModel
+
+    rng = np.random.default_rng(5)
+    width, height, f = 960, 600, 800.0
+    camera = CameraModel(np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]]), np.zeros(5), width, height)
+    T = make_transform(np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], float), np.array([0.0, 0.1, 0.0]))  # radar FLU -> camera
+    T_radar_cam = np.linalg.inv(T)
+    frames = []
+    for index in range(40):
+        mask = np.zeros((height, width), np.uint8)
+        points = []
+        for _ in range(3):
+            u0, v0, size, depth = rng.uniform(150, 650), rng.uniform(150, 400), rng.uniform(60, 120), rng.uniform(8, 30)
+            mask[int(v0):int(v0 + size), int(u0):int(u0 + size)] = 1
+            inside = np.column_stack([rng.uniform(u0 + 5, u0 + size - 5, 8), rng.uniform(v0 + 5, v0 + size - 5, 8)])
+            clutter = np.column_stack([rng.uniform(u0 + size + 40, u0 + size + 80, 8), rng.uniform(v0, v0 + size, 8)])
+            for uv in (inside, clutter):
+                rays = np.column_stack([(uv - [width / 2, height / 2]) / f, np.ones(len(uv))]) * depth
+                points.append(rays @ T_radar_cam[:3, :3].T + T_radar_cam[:3, 3])
+        masks = masks_from_entries(encode_masks_json([mask], [1], ["car"], [0.9]), (width, height))
+        xyz = np.vstack(points)
+        frames.append(prepare_frame(str(index), xyz, np.full(len(xyz), 5.0), None, masks, f, CheckConfig()))
+    result = check_extrinsic(frames, T, camera)
+    assert np.degrees(np.abs(result.correction_rvec[:2])).max() < 0.1 and not result.flagged

@@ -6,16 +6,21 @@ Doppler only is compensated here, with the radar velocity its static points give
 only a radar without Doppler falls back to strong returns (mostly cars and signs, but also walls and
 poles behind them, which pull the estimate off). A rotation error of the extrinsic
 moves them all the same way out of the masks. ``check_extrinsic`` finds the small rotation ``omega``
-(about the camera axes, applied as ``R' = exp(omega) R``, DESIGN.md's convention) that brings them back:
+(about the camera axes, applied as ``R' = exp(omega) R``, DESIGN.md's convention) that brings them back,
+by maximum likelihood: a point lands where the radar's angular noise puts it around a place inside a mask,
+or anywhere (clutter, ghosts, missed instances), so its cost is
 
-    r_i(omega) = clip(S_f(project(R' p_i + t)) + margin, 0, cap)
+    c_i(omega) = -log(floor + (1 - floor) * (G * M_f)(project(R' p_i + t)))
 
-where ``S_f`` is the signed distance (px) to the edge of frame f's masks (negative inside) and ``margin``
-is ``inside_margin_px``, with a robust (soft-L1) loss; a coarse grid over pitch and yaw starts a simplex
-search. Frames are independent observations, so the covariance is the sandwich (frame-clustered)
-estimate ``H^-1 (sum_f g_f g_f^T) H^-1``. A drift is flagged when the one-sided 95 % lower bound of the
-correction's size exceeds ``min_drift_deg``. Translation is not estimated: at the ranges of traffic,
-centimetres move a point by a pixel or less.
+with ``M_f`` frame f's union of masks, ``G`` a Gaussian of the radar's azimuth and elevation noise in
+pixels (image x and y) and ``floor`` the likelihood of a point anywhere. The floor makes far points
+count the same wherever they are: clutter and ghosts beside the masks do not pull the estimate (the
+distance-to-mask cost of earlier versions let them, biasing pitch and roll by 0.1-0.3 deg and raising
+false alarms). A coarse grid over pitch and yaw starts a simplex search. Frames are independent
+observations, so the covariance is the sandwich (frame-clustered) estimate ``H^-1 (sum_f g_f g_f^T) H^-1``.
+A drift is flagged when the one-sided 95 % lower bound of the correction's size exceeds ``min_drift_deg``.
+Translation is not estimated: at the ranges of traffic, centimetres move a point by a pixel or less, and
+the masks' own errors bias a translation fit by more than the 5 cm one would want to detect.
 """
 
 from __future__ import annotations
@@ -44,20 +49,21 @@ class CheckConfig:
     moving_mps: float = 1.0
     #: strong points (RCS at least this, dBsm) are the evidence when the radar gives no compensated velocity
     strong_rcs_dbsm: float = 10.0
-    #: distance maps are computed at this many pixels across (the image scaled down)
+    #: likelihood maps are computed at this many pixels across (the image scaled down)
     map_width_px: int = 480
-    #: residuals are capped here, px: a point further from every mask is clutter, not evidence
-    cap_px: float = 60.0
-    #: a point this deep inside a mask is as good as any deeper one, px (without it, every rotation that
-    #: keeps the points inside is equally good and the estimate wanders)
-    inside_margin_px: float = 8.0
-    #: robust loss scale, px
-    loss_scale_px: float = 6.0
+    #: the radar's angular noise (1-sigma, deg), blurring where a point lands about the mask it belongs to:
+    #: azimuth along image x, elevation along image y (a radar mounted about level); imaging radars
+    #: measure elevation worse than azimuth
+    azimuth_sigma_deg: float = 0.5
+    elevation_sigma_deg: float = 1.0
+    #: the likelihood of a point that belongs to no mask (clutter, ghosts, missed instances), relative to
+    #: one well inside a mask: the cost of a point far from every mask, whatever the distance
+    outlier_floor: float = 0.4
     #: coarse search over pitch and yaw: +-range, step, deg
     grid_range_deg: float = 3.0
     grid_step_deg: float = 0.5
     #: a drift is flagged when the correction's one-sided 95 % lower bound is at least this, deg
-    min_drift_deg: float = 0.25
+    min_drift_deg: float = 0.2
     #: frames used at most (spread over the drive)
     max_frames: int = 300
     #: a frame needs this many candidate points in view
@@ -66,19 +72,21 @@ class CheckConfig:
 
 @dataclass
 class CheckFrame:
-    """One frame's evidence: candidate radar points and the distance to its masks.
+    """One frame's evidence: candidate radar points and the cost of landing at each place of its image.
 
     Attributes
     ----------
     frame_id : str
     points_radar_m : (K, 3) candidate points (moving or strong), radar frame
-    distance_px : (h, w) float32, distance to the nearest mask pixel in full-resolution px, at ``scale``
+    cost_map : (h, w) float32, a point's cost (negative log-likelihood) at each map pixel, at ``scale``
+    inside_map : (h, w) uint8, 1 inside a mask
     scale : map pixels per image pixel
     """
 
     frame_id: str
     points_radar_m: np.ndarray
-    distance_px: np.ndarray
+    cost_map: np.ndarray
+    inside_map: np.ndarray
     scale: float
 
 
@@ -149,68 +157,73 @@ def candidate_points(xyz_radar_m: np.ndarray, velocity_compensated_mps: np.ndarr
     return np.zeros(len(xyz_radar_m), dtype=bool)
 
 
-def distance_map(union_mask: np.ndarray, config: CheckConfig) -> tuple[np.ndarray, float]:
-    """The residual a point gets at each place, on a map ``config.map_width_px`` wide, and the map's scale.
+def cost_map(union_mask: np.ndarray, focal_px: float, config: CheckConfig) -> tuple[np.ndarray, np.ndarray, float]:
+    """A point's cost at each place, the masks, and the maps' scale (map px per image px), on maps
+    ``config.map_width_px`` wide.
 
-    The signed distance to the masks' edge (full-resolution px: positive outside, negative inside) plus
-    ``inside_margin_px``, clipped to [0, ``cap_px``].
+    union_mask : (H, W) bool, the frame's masks together; focal_px : the camera's focal length, px.
+    The cost is ``-log(floor + (1 - floor) * blurred)``, ``blurred`` the mask convolved with the radar's
+    angular noise in pixels (see the module docstring): 0 deep inside a mask, ``-log(floor)`` far from all.
     """
     height, width = union_mask.shape
     scale = min(1.0, config.map_width_px / width)
-    small = cv2.resize(union_mask.astype(np.uint8) * 255, (max(1, round(width * scale)), max(1, round(height * scale))), interpolation=cv2.INTER_AREA) > 127
-    if not small.any():
-        return np.full(small.shape, config.cap_px, np.float32), scale
-    outside = cv2.distanceTransform((~small).astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    inside = cv2.distanceTransform(small.astype(np.uint8), cv2.DIST_L2, cv2.DIST_MASK_PRECISE)
-    signed = (outside - inside) / scale
-    return np.clip(signed + config.inside_margin_px, 0.0, config.cap_px).astype(np.float32), scale
+    size = (max(1, round(width * scale)), max(1, round(height * scale)))
+    small = (cv2.resize(union_mask.astype(np.uint8) * 255, size, interpolation=cv2.INTER_AREA) > 127).astype(np.uint8)
+    sigma_x = max(0.3, focal_px * np.radians(config.azimuth_sigma_deg) * scale)
+    sigma_y = max(0.3, focal_px * np.radians(config.elevation_sigma_deg) * scale)
+    blurred = cv2.GaussianBlur(small.astype(np.float32), (0, 0), sigmaX=sigma_x, sigmaY=sigma_y, borderType=cv2.BORDER_CONSTANT)
+    floor = config.outlier_floor
+    return (-np.log(floor + (1.0 - floor) * np.clip(blurred, 0.0, 1.0))).astype(np.float32), small, scale
 
 
-def prepare_frame(frame_id: str, xyz_radar_m, velocity_compensated_mps, rcs_dbsm, masks, config: CheckConfig) -> CheckFrame | None:
-    """A frame's candidate points and the distance map of its masks (an :class:`InstanceMasks`), or None when
-    it has fewer than ``min_points_per_frame`` candidates or no mask."""
+def prepare_frame(frame_id: str, xyz_radar_m, velocity_compensated_mps, rcs_dbsm, masks, focal_px: float, config: CheckConfig) -> CheckFrame | None:
+    """A frame's candidate points and the cost map of its masks (an :class:`InstanceMasks`; ``focal_px`` the
+    camera's), or None when it has fewer than ``min_points_per_frame`` candidates or no mask."""
     chosen = candidate_points(xyz_radar_m, velocity_compensated_mps, rcs_dbsm, config)
     if chosen.sum() < config.min_points_per_frame or len(masks) == 0:
         return None
     union = np.zeros(masks.size, dtype=bool)
     for j in range(len(masks)):
         union |= masks.decode(j) > 0
-    distance, scale = distance_map(union, config)
-    return CheckFrame(frame_id, np.asarray(xyz_radar_m, dtype=float)[chosen], distance, scale)
+    cost, inside, scale = cost_map(union, focal_px, config)
+    return CheckFrame(frame_id, np.asarray(xyz_radar_m, dtype=float)[chosen], cost, inside, scale)
 
 
 class _Evidence:
-    """All frames' candidate points, projected with a corrected rotation and looked up in their distance maps."""
+    """All frames' candidate points, projected with a corrected rotation and looked up in their frames' maps."""
 
     def __init__(self, frames: list[CheckFrame], T_cam_radar: np.ndarray, camera: CameraModel, config: CheckConfig):
         self.frames, self.camera, self.config = frames, camera, config
         self.R, self.t = T_cam_radar[:3, :3], T_cam_radar[:3, 3]
-        self.points = [f.points_radar_m for f in frames]
-        self.frame_of = np.concatenate([np.full(len(p), k) for k, p in enumerate(self.points)])
+        self.far_cost = float(-np.log(config.outlier_floor))
 
-    def residuals(self, omega: np.ndarray) -> np.ndarray:
+    def _lookup(self, omega: np.ndarray, maps: str, outside: float, interpolation: int) -> list[np.ndarray]:
+        """Per frame, (K,) the value of each point's place on the frame's ``maps`` (``outside`` off the image or behind the camera)."""
         R = rvec_to_matrix(omega) @ self.R
         out = []
-        for frame, points in zip(self.frames, self.points):
-            cam = points @ R.T + self.t
-            residual = np.full(len(points), self.config.cap_px, np.float32)
+        for frame in self.frames:
+            cam = frame.points_radar_m @ R.T + self.t
+            value = np.full(len(cam), outside, np.float32)
             front = cam[:, 2] > 0.5
             if front.any():
                 pixels = self.camera.project(cam[front])
                 map_xy = ((pixels + 0.5) * frame.scale - 0.5).astype(np.float32).reshape(1, -1, 2)
-                looked = cv2.remap(frame.distance_px, map_xy[..., 0], map_xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_CONSTANT,
-                                   borderValue=self.config.cap_px).ravel()
-                residual[front] = looked
-            out.append(residual)
-        return np.concatenate(out).astype(float)
+                value[front] = cv2.remap(getattr(frame, maps).astype(np.float32, copy=False), map_xy[..., 0], map_xy[..., 1], interpolation,
+                                         borderMode=cv2.BORDER_CONSTANT, borderValue=outside).ravel()
+            out.append(value)
+        return out
 
     def frame_costs(self, omega: np.ndarray) -> np.ndarray:
-        """(F,) each frame's robust cost (soft-L1 of its points' residuals)."""
-        z = (self.residuals(omega) / self.config.loss_scale_px) ** 2
-        return np.bincount(self.frame_of, weights=2.0 * (np.sqrt(1.0 + z) - 1.0), minlength=len(self.frames))
+        """(F,) each frame's cost (its points' negative log-likelihoods summed)."""
+        return np.array([c.sum(dtype=float) for c in self._lookup(omega, "cost_map", self.far_cost, cv2.INTER_LINEAR)])
 
     def cost(self, omega: np.ndarray) -> float:
         return float(self.frame_costs(omega).sum())
+
+    def inside_share(self, omega: np.ndarray) -> tuple[float, int]:
+        """The share of the points that land inside a mask, and their number."""
+        inside = np.concatenate(self._lookup(omega, "inside_map", 0.0, cv2.INTER_NEAREST))
+        return float(np.mean(inside > 0.5)), len(inside)
 
 
 def check_extrinsic(frames: list[CheckFrame], T_cam_radar: np.ndarray, camera: CameraModel, config: CheckConfig | None = None) -> CheckResult:
@@ -228,7 +241,7 @@ def check_extrinsic(frames: list[CheckFrame], T_cam_radar: np.ndarray, camera: C
     # coarse: pitch (camera x) and yaw (camera y) shift the points most; roll starts at 0
     steps = np.radians(np.arange(-config.grid_range_deg, config.grid_range_deg + 1e-9, config.grid_step_deg))
     start = min(((evidence.cost(np.array([a, b, 0.0])), a, b) for a in steps for b in steps))[1:]
-    # the cost is piecewise smooth (distance maps): a simplex search, not derivatives
+    # the cost is piecewise smooth (bilinear maps): a simplex search, not derivatives
     simplex = np.array([start[0], start[1], 0.0]) + np.vstack([np.zeros(3), np.eye(3)]) * np.radians(config.grid_step_deg / 2)
     fit = minimize(evidence.cost, simplex[0], method="Nelder-Mead", options={"initial_simplex": simplex, "xatol": np.radians(0.002), "fatol": 1e-3, "maxiter": 400})
     omega = fit.x
@@ -254,19 +267,17 @@ def check_extrinsic(frames: list[CheckFrame], T_cam_radar: np.ndarray, camera: C
     H_inv = np.linalg.inv(H)
     F = len(frames)
     covariance = H_inv @ (scores.T @ scores) @ H_inv * F / max(F - 1, 1)
-    r0 = evidence.residuals(omega)
     drift_deg = float(np.degrees(np.linalg.norm(omega)))
     # flagged when even the one-sided 95 % lower bound of the drift's size exceeds min_drift_deg
     direction = omega / max(np.linalg.norm(omega), 1e-12)
     sigma_along_deg = float(np.degrees(np.sqrt(max(direction @ covariance @ direction, 0.0))))
     lower_deg = drift_deg - _ONE_SIDED_95 * sigma_along_deg
     flagged = lower_deg >= config.min_drift_deg
-    # inside a mask: residual below the margin
-    inside_before = float(np.mean(evidence.residuals(np.zeros(3)) < config.inside_margin_px))
-    inside_after = float(np.mean(r0 < config.inside_margin_px))
+    inside_before, points = evidence.inside_share(np.zeros(3))
+    inside_after, _ = evidence.inside_share(omega)
     T_corrected = make_transform(rvec_to_matrix(omega) @ T_cam_radar[:3, :3], T_cam_radar[:3, 3])
     return CheckResult(omega, covariance, drift_deg, lower_deg, np.degrees(np.sqrt(np.abs(np.diag(covariance)))), bool(flagged), inside_before, inside_after,
-                       T_corrected, len(frames), int(len(r0)), notes)
+                       T_corrected, len(frames), points, notes)
 
 
 def check_source(source, masks_dir, config: CheckConfig | None = None, progress: bool = True):
@@ -303,7 +314,7 @@ def check_source(source, masks_dir, config: CheckConfig | None = None, progress:
         if speed is not None:
             compensated_here += 1
             speeds.append(speed)
-        prepared = prepare_frame(frame_id, scan.xyz_radar_m, velocity, rcs, masks, config)
+        prepared = prepare_frame(frame_id, scan.xyz_radar_m, velocity, rcs, masks, float(frame.rig.camera.camera_matrix[0, 0]), config)
         if prepared is not None:
             frames.append(prepared)
     if rig is None:

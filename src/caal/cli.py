@@ -940,9 +940,11 @@ def cmd_check(args) -> int:
 
     if args.frames < 10:
         raise CaalError(f"--frames must be at least 10, got {args.frames}")
-    if not 0 <= args.min_drift_deg <= 10:
+    if args.min_drift_deg is not None and not 0 <= args.min_drift_deg <= 10:
         raise CaalError(f"--min-drift-deg must be from 0 to 10 degrees, got {args.min_drift_deg}")
-    config = CheckConfig(max_frames=args.frames, min_drift_deg=args.min_drift_deg)
+    config = CheckConfig(max_frames=args.frames)
+    if args.min_drift_deg is not None:
+        config.min_drift_deg = args.min_drift_deg
     inputs = [args.source, args.masks, args.calibration, args.camera, *args.msg]
     with output_folder(args.out, inputs, kind="check", force=args.force) if args.out else contextlib.nullcontext():
         source = _labeling_source(args)
@@ -1131,7 +1133,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--masks", required=True, help="instance masks of the drive's images (caal segment)")
     p.add_argument("--out", help="write check.yaml and the corrected calibration here (a new folder)")
     p.add_argument("--frames", type=int, default=300, help="frames used at most, spread over the drive (default 300)")
-    p.add_argument("--min-drift-deg", type=float, default=0.25, help="flag a drift when the correction's 95 %% lower bound reaches this (default 0.25)")
+    p.add_argument("--min-drift-deg", type=float, default=None, help="flag a drift when the correction's 95 %% lower bound reaches this (default 0.2)")
     p.add_argument("--force", action="store_true", help="replace a previous caal check output in --out (nothing else is ever replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_check)
