@@ -107,8 +107,7 @@ def test_clutter_beside_the_masks_does_not_pull_the_rotation():
     in a band 40-80 px to the right of every mask. With the likelihood's floor the clutter weighs the same
     wherever it is, so the correction stays at zero (a distance-to-mask cost would rotate towards the clutter)."""
     from caal.check import CheckConfig, check_extrinsic, prepare_frame
-    from caal.io.masks import masks_from_entries
-    from caal.io.masks import encode_masks_json
+    from caal.io.masks import encode_masks_json, masks_from_entries
     from caal.model import CameraModel
 
     rng = np.random.default_rng(5)
