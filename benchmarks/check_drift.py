@@ -11,9 +11,9 @@ restores the true extrinsic), and how often the truth lies within the reported c
 region (3-DoF chi-square 7.81). Drives with seeds 0-9 were used to choose the settings (the likelihood's
 noise, floor and ``min_drift_deg``); report on others: these start at ``--seed`` (default 100). ``--doppler raw`` gives the check the raw Doppler only, as most ROS drivers
 publish it (bags and recordings): caal then compensates it with the radar velocity of each scan's static
-points, as ``caal check`` does; ``--doppler none`` gives no velocity (strong returns stand in).
+points, as ``caal check`` does. (A radar without Doppler is refused by ``caal check``.)
 
-    python benchmarks/check_drift.py [--drives 50] [--frames 100] [--seed 100] [--doppler compensated|raw|none]
+    python benchmarks/check_drift.py [--drives 50] [--frames 100] [--seed 100] [--doppler compensated|raw]
 """
 
 from __future__ import annotations
@@ -45,8 +45,8 @@ def main() -> int:
     parser.add_argument("--drives", type=int, default=50)
     parser.add_argument("--frames", type=int, default=100)
     parser.add_argument("--seed", type=int, default=100)
-    parser.add_argument("--doppler", choices=("compensated", "raw", "none"), default="compensated",
-                        help="what velocity the check gets: the data set's compensated one, the raw Doppler (compensated by caal), or none")
+    parser.add_argument("--doppler", choices=("compensated", "raw"), default="compensated",
+                        help="what velocity the check gets: the data set's compensated one, or the raw Doppler (compensated by caal)")
     parser.add_argument("--set", action="append", default=[], metavar="NAME=VALUE", help="a CheckConfig field, e.g. outlier_floor=0.2 (tuning)")
     args = parser.parse_args()
     config = CheckConfig(**{k: float(v) for k, v in (item.split("=", 1) for item in args.set)})
@@ -60,10 +60,10 @@ def main() -> int:
         frames = []
         for index in range(args.frames):
             columns, _, _, _, entries = simulate_frame(rng, spec, T_true, camera.camera_matrix)
-            velocity = {"compensated": columns[:, 5], "none": None}.get(args.doppler)
+            velocity = columns[:, 5]
             if args.doppler == "raw":
                 velocity, _ = compensated_velocity(columns[:, :3], columns[:, 4], None, np.random.default_rng([seed, index]))
-            prepared = prepare_frame(str(index), columns[:, :3], velocity, columns[:, 3], masks_from_entries(entries, spec.image_size),
+            prepared = prepare_frame(str(index), columns[:, :3], velocity, masks_from_entries(entries, spec.image_size),
                                      float(camera.camera_matrix[0, 0]), config)
             if prepared is not None:
                 frames.append(prepared)

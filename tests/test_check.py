@@ -129,6 +129,33 @@ def test_clutter_beside_the_masks_does_not_pull_the_rotation():
                 points.append(rays @ T_radar_cam[:3, :3].T + T_radar_cam[:3, 3])
         masks = masks_from_entries(encode_masks_json([mask], [1], ["car"], [0.9]), (width, height))
         xyz = np.vstack(points)
-        frames.append(prepare_frame(str(index), xyz, np.full(len(xyz), 5.0), None, masks, f, CheckConfig()))
+        frames.append(prepare_frame(str(index), xyz, np.full(len(xyz), 5.0), masks, f, CheckConfig()))
     result = check_extrinsic(frames, T, camera)
     assert np.degrees(np.abs(result.correction_rvec[:2])).max() < 0.1 and not result.flagged
+
+
+def test_a_radar_without_doppler_is_refused_in_one_line(drives, capsys, monkeypatch):
+    """Without Doppler there is no telling moving objects from walls behind them: the check refuses (exit 2)
+    rather than judge by strong returns."""
+    import caal.cli as cli
+
+    opened = cli._labeling_source
+
+    def without_doppler(args):
+        source = opened(args)
+        read = source.read_frames
+
+        def read_frames(ids):
+            for frame_id, frame in read(ids):
+                if not isinstance(frame, Exception):
+                    frame.scan.velocity_mps = frame.scan.velocity_compensated_mps = None
+                yield frame_id, frame
+
+        source.read_frames = read_frames
+        return source
+
+    monkeypatch.setattr(cli, "_labeling_source", without_doppler)
+    data = drives / "correct"
+    assert main(["check", str(data), "--masks", str(data / "masks"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no Doppler velocity" in err[0] and "Traceback" not in err[0]

@@ -2,9 +2,10 @@
 
 On a correct extrinsic, the radar points of objects fall inside the objects' instance masks. Points of
 moving objects (ego-motion-compensated Doppler) are objects by definition. A radar that publishes raw
-Doppler only is compensated here, with the radar velocity its static points give (:mod:`caal.ego_motion`);
-only a radar without Doppler falls back to strong returns (mostly cars and signs, but also walls and
-poles behind them, which pull the estimate off). A rotation error of the extrinsic
+Doppler only is compensated here, with the radar velocity its static points give (:mod:`caal.ego_motion`).
+A radar without Doppler is refused: strong returns, the only other evidence, are walls and poles behind
+the objects as often as the objects (on simulated drives they flag 90 % of correct extrinsics, with
+corrections 0.6 deg off). A rotation error of the extrinsic
 moves them all the same way out of the masks. ``check_extrinsic`` finds the small rotation ``omega``
 (about the camera axes, applied as ``R' = exp(omega) R``, DESIGN.md's convention) that brings them back,
 by maximum likelihood: a point lands where the radar's angular noise puts it around a place inside a mask,
@@ -47,8 +48,6 @@ class CheckConfig:
 
     #: moving points: |ego-compensated radial velocity| at least this, m/s
     moving_mps: float = 1.0
-    #: strong points (RCS at least this, dBsm) are the evidence when the radar gives no compensated velocity
-    strong_rcs_dbsm: float = 10.0
     #: likelihood maps are computed at this many pixels across (the image scaled down)
     map_width_px: int = 480
     #: the radar's angular noise (1-sigma, deg), blurring where a point lands about the mask it belongs to:
@@ -77,7 +76,7 @@ class CheckFrame:
     Attributes
     ----------
     frame_id : str
-    points_radar_m : (K, 3) candidate points (moving or strong), radar frame
+    points_radar_m : (K, 3) candidate points (moving), radar frame
     cost_map : (h, w) float32, a point's cost (negative log-likelihood) at each map pixel, at ``scale``
     inside_map : (h, w) uint8, 1 inside a mask
     scale : map pixels per image pixel
@@ -146,15 +145,12 @@ def compensated_velocity(xyz_radar_m: np.ndarray, velocity_mps: np.ndarray | Non
     return compensate(xyz_radar_m, velocity_mps, ego.velocity_radar_mps), float(np.linalg.norm(ego.velocity_radar_mps))
 
 
-def candidate_points(xyz_radar_m: np.ndarray, velocity_compensated_mps: np.ndarray | None, rcs_dbsm: np.ndarray | None, config: CheckConfig) -> np.ndarray:
-    """Boolean (N,) of the points that should lie in a mask: the moving ones when the radar gives an
-    ego-compensated velocity (walls and poles behind objects are strong too, and pull the estimate off),
-    else the strong ones."""
-    if velocity_compensated_mps is not None:
-        return np.abs(velocity_compensated_mps) >= config.moving_mps
-    if rcs_dbsm is not None:
-        return rcs_dbsm >= config.strong_rcs_dbsm
-    return np.zeros(len(xyz_radar_m), dtype=bool)
+def candidate_points(velocity_compensated_mps: np.ndarray | None, config: CheckConfig) -> np.ndarray | None:
+    """Boolean (N,) of the points that should lie in a mask: the moving ones (ego-compensated radial velocity
+    at least ``moving_mps``); None without a compensated velocity."""
+    if velocity_compensated_mps is None:
+        return None
+    return np.abs(velocity_compensated_mps) >= config.moving_mps
 
 
 def cost_map(union_mask: np.ndarray, focal_px: float, config: CheckConfig) -> tuple[np.ndarray, np.ndarray, float]:
@@ -176,11 +172,11 @@ def cost_map(union_mask: np.ndarray, focal_px: float, config: CheckConfig) -> tu
     return (-np.log(floor + (1.0 - floor) * np.clip(blurred, 0.0, 1.0))).astype(np.float32), small, scale
 
 
-def prepare_frame(frame_id: str, xyz_radar_m, velocity_compensated_mps, rcs_dbsm, masks, focal_px: float, config: CheckConfig) -> CheckFrame | None:
+def prepare_frame(frame_id: str, xyz_radar_m, velocity_compensated_mps, masks, focal_px: float, config: CheckConfig) -> CheckFrame | None:
     """A frame's candidate points and the cost map of its masks (an :class:`InstanceMasks`; ``focal_px`` the
     camera's), or None when it has fewer than ``min_points_per_frame`` candidates or no mask."""
-    chosen = candidate_points(xyz_radar_m, velocity_compensated_mps, rcs_dbsm, config)
-    if chosen.sum() < config.min_points_per_frame or len(masks) == 0:
+    chosen = candidate_points(velocity_compensated_mps, config)
+    if chosen is None or chosen.sum() < config.min_points_per_frame or len(masks) == 0:
         return None
     union = np.zeros(masks.size, dtype=bool)
     for j in range(len(masks)):
@@ -236,7 +232,7 @@ def check_extrinsic(frames: list[CheckFrame], T_cam_radar: np.ndarray, camera: C
     """
     config = config or CheckConfig()
     if len(frames) < 10:
-        raise ValueError(f"only {len(frames)} frames have moving or strong radar points and masks; at least 10 are needed")
+        raise ValueError(f"only {len(frames)} frames have moving radar points and masks; at least 10 are needed")
     evidence = _Evidence(frames, T_cam_radar, camera, config)
     # coarse: pitch (camera x) and yaw (camera y) shift the points most; roll starts at 0
     steps = np.radians(np.arange(-config.grid_range_deg, config.grid_range_deg + 1e-9, config.grid_step_deg))
@@ -297,7 +293,7 @@ def check_source(source, masks_dir, config: CheckConfig | None = None, progress:
     if len(frame_ids) > config.max_frames:
         frame_ids = [frame_ids[k] for k in np.unique(np.linspace(0, len(frame_ids) - 1, config.max_frames).round().astype(int))]
     frames, skipped, rig = [], {}, None
-    compensated_here, speeds = 0, []
+    compensated_here, speeds, without_doppler = 0, [], 0
     rng = np.random.default_rng(0)
     for frame_id, frame in progress_bar(source.read_frames(frame_ids), total=len(frame_ids), desc="check", unit="frame", enabled=progress):
         try:
@@ -309,16 +305,20 @@ def check_source(source, masks_dir, config: CheckConfig | None = None, progress:
             continue
         rig = rig or frame.rig
         scan = frame.scan
-        rcs = scan.rcs_like_dbsm() if scan.strength is not None else None
+        without_doppler += scan.velocity_mps is None and scan.velocity_compensated_mps is None
         velocity, speed = compensated_velocity(scan.xyz_radar_m, scan.velocity_mps, scan.velocity_compensated_mps, rng)
         if speed is not None:
             compensated_here += 1
             speeds.append(speed)
-        prepared = prepare_frame(frame_id, scan.xyz_radar_m, velocity, rcs, masks, float(frame.rig.camera.camera_matrix[0, 0]), config)
+        prepared = prepare_frame(frame_id, scan.xyz_radar_m, velocity, masks, float(frame.rig.camera.camera_matrix[0, 0]), config)
         if prepared is not None:
             frames.append(prepared)
     if rig is None:
         raise CaalError("no frame could be read", getattr(source, "path", None))
+    if without_doppler and len(frames) < 10:
+        raise CaalError(f"{without_doppler} of the scans read have no Doppler velocity: caal check judges an extrinsic by the points of "
+                        "moving objects and cannot tell them without it (strong returns alone are walls and poles as often as objects)",
+                        getattr(source, "path", None))
     try:
         result = check_extrinsic(frames, rig.T_cam_radar, rig.camera, config)
     except ValueError as exc:
