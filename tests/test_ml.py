@@ -229,23 +229,3 @@ def test_weak_reflector_pose_is_rescued_by_the_camera(small_session, tmp_path):
     assert rescued.usable and rescued.radar_problem.startswith("no reflector")
     apex = np.array(truth["poses"][1]["apex_radar_m"])
     assert np.linalg.norm(rescued.radar_point_m - apex) < 0.1  # the reflector, not clutter
-
-
-def test_corners_of_a_pose_are_fused_by_each_images_own_noise():
-    """Ten images of one pose, each with its own corner noise (0.05-0.5 px, as focus and exposure vary):
-    the fused corners are nearer the truth than the median's, and a misdetected corner in one image does
-    not move its fused corner."""
-    from caal.calibration.ml import weighted_corner_mean
-
-    rng = np.random.default_rng(4)
-    truth = rng.uniform(100, 900, size=(48, 2))
-    errors_fused, errors_median = [], []
-    for _ in range(200):
-        sigma = rng.uniform(0.05, 0.5, size=10)
-        stack = truth + rng.normal(size=(10, 48, 2)) * sigma[:, None, None]
-        errors_fused.append(np.sqrt(np.mean((weighted_corner_mean(stack) - truth) ** 2)))
-        errors_median.append(np.sqrt(np.mean((np.median(stack, axis=0) - truth) ** 2)))
-    assert np.mean(errors_fused) < 0.8 * np.mean(errors_median)  # (a plain mean: 1.1 times the median's)
-    stack = truth + rng.normal(size=(10, 48, 2)) * 0.1
-    stack[3, 7] += [6.0, -4.0]
-    assert np.linalg.norm(weighted_corner_mean(stack)[7] - truth[7]) < 0.15

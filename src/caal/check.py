@@ -174,7 +174,8 @@ def cost_map(union_mask: np.ndarray, focal_px: float, config: CheckConfig) -> tu
 
 def prepare_frame(frame_id: str, xyz_radar_m, velocity_compensated_mps, masks, focal_px: float, config: CheckConfig) -> CheckFrame | None:
     """A frame's candidate points and the cost map of its masks (an :class:`InstanceMasks`; ``focal_px`` the
-    camera's), or None when it has fewer than ``min_points_per_frame`` candidates or no mask."""
+    camera's), or None without a compensated velocity, with fewer than ``min_points_per_frame`` candidates or
+    without a mask."""
     chosen = candidate_points(velocity_compensated_mps, config)
     if chosen is None or chosen.sum() < config.min_points_per_frame or len(masks) == 0:
         return None

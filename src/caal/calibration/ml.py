@@ -1,6 +1,6 @@
 """Beyond the paper: a maximum-likelihood extrinsic from every frame, the board pose and the reflector apex.
 
-Per static pose, every image's chessboard corners are fused (each image weighted by its own noise) and every radar frame's
+Per static pose, every image's chessboard corners are fused (median) and every radar frame's
 reflector point is fused (frames that disagree with the pose's median are dropped). Once a first fit
 predicts where each apex is, every frame's reflector is re-picked there (the strongest static detection
 near the prediction, counted only when it lies within ``frame_gate_sigmas``): this recovers frames where
@@ -74,7 +74,7 @@ class FusedPose:
 
     Attributes
     ----------
-    corners_px : (N, 2) the per-image corners fused (:func:`weighted_corner_mean`); images : how many were fused
+    corners_px : (N, 2) median of the per-image corners; images : how many were fused
     radar_spherical : (3,) mean range_m, azimuth_rad, elevation_rad of the consensus frames (NaN when no
         frame had a reflector cluster)
     radar_frames_spherical : (F, 3) the consensus frames' reflector points
@@ -115,41 +115,10 @@ class MLSolution:
 
 
 def fuse_corners(detections: list[np.ndarray]) -> np.ndarray:
-    """Per-image corner arrays (N, 2), each aligned to the first (OpenCV may reverse the order), fused by
-    :func:`weighted_corner_mean`."""
+    """Median of per-image corner arrays (N, 2), each aligned to the first (OpenCV may reverse the order)."""
     reference = detections[0]
     aligned = [d if np.linalg.norm(d[0] - reference[0]) <= np.linalg.norm(d[-1] - reference[0]) else d[::-1] for d in detections]
-    return weighted_corner_mean(np.stack(aligned))
-
-
-#: a corner further than this many of its image's spreads from the other images' median is left out
-_CORNER_OUTLIER_SPREADS = 4.0
-#: spreads below this (px) count as this: no image is trusted beyond what a corner detector delivers
-_MIN_CORNER_SPREAD_PX = 0.02
-
-
-def weighted_corner_mean(per_image_px: np.ndarray) -> np.ndarray:
-    """(n, N, 2) the same N corners in n images of one still pose -> (N, 2) fused.
-
-    Images of one pose differ in focus, exposure and noise (auto-exposure, a hand-held board), so each is
-    weighted by its own noise: 1 / s_i^2, with s_i the robust spread per axis (1.4826 MAD) of its corners
-    about the median of the other images; a corner further than 4 sqrt(2) s_i from that median is left out
-    (a misdetection).
-    For Gaussian corner noise this is the efficient estimate (the median's variance is ~1.6 times larger).
-    With fewer than three images, the median (for two, their mean).
-    """
-    stack = np.asarray(per_image_px, dtype=float)
-    n = len(stack)
-    if n < 3:
-        return np.median(stack, axis=0)
-    others = np.stack([np.median(np.delete(stack, i, axis=0), axis=0) for i in range(n)])  # (n, N, 2)
-    residual = stack - others
-    spread = np.maximum(MAD_TO_SIGMA * np.median(np.abs(residual).reshape(n, -1), axis=1), _MIN_CORNER_SPREAD_PX)  # (n,)
-    keep = np.linalg.norm(residual, axis=2) <= _CORNER_OUTLIER_SPREADS * np.sqrt(2.0) * spread[:, None]  # (n, N)
-    weight = keep / spread[:, None] ** 2
-    total = weight.sum(axis=0)
-    fused = np.einsum("in,inc->nc", weight, stack) / np.where(total > 0, total, 1.0)[:, None]
-    return np.where((total > 0)[:, None], fused, np.median(stack, axis=0))
+    return np.median(np.stack(aligned), axis=0)
 
 
 def fuse_radar(points_radar_m: np.ndarray, consensus_m: float) -> tuple[np.ndarray, np.ndarray]:

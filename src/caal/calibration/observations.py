@@ -15,7 +15,7 @@ import numpy as np
 
 from caal.calibration import FeatureNotFound
 from caal.calibration.camera_features import BoardSearch, ChessboardDetection
-from caal.calibration.ml import FusedPose, board_pose, fuse_corners, fuse_radar, weighted_corner_mean
+from caal.calibration.ml import FusedPose, board_pose, fuse_corners, fuse_radar
 from caal.calibration.radar_features import ReflectorDetection, extract_reflector, filter_points
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
@@ -295,7 +295,7 @@ def add_radar(obs: PoseObservation, session: CalibrationSession, config: Calibra
 
 
 def fuse_board(detections: list[ChessboardDetection]) -> tuple[np.ndarray, np.ndarray | None, list[np.ndarray]]:
-    """The pose's corners fused over its images (:func:`~caal.calibration.ml.weighted_corner_mean`), their ids (ChArUco: the corners every image saw;
+    """The pose's corners fused over its images (median), their ids (ChArUco: the corners every image saw;
     None for a checkerboard, whose corners are all seen) and each image's corners of those ids."""
     if detections[0].corner_ids is None:
         per_image = [d.corners_px for d in detections]
@@ -304,4 +304,4 @@ def fuse_board(detections: list[ChessboardDetection]) -> tuple[np.ndarray, np.nd
     for d in detections[1:]:
         common = np.intersect1d(common, d.corner_ids)
     per_image = [d.corners_px[np.searchsorted(d.corner_ids, common)] for d in detections]
-    return weighted_corner_mean(np.stack(per_image)), common, per_image
+    return np.median(np.stack(per_image), axis=0), common, per_image
