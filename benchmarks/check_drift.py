@@ -9,9 +9,10 @@ masks with a segmenter's errors), 100 frames. The extrinsic judged is the true o
 Per case: how often a drift is flagged, the correction's error against the truth (the rotation that
 restores the true extrinsic), and how often the truth lies within the reported covariance's 95 %
 region (3-DoF chi-square 7.81). Drives with seeds 0-9 were used to choose the settings (the likelihood's
-noise, floor and ``min_drift_deg``); report on others: these start at ``--seed`` (default 100). ``--doppler raw`` gives the check the raw Doppler only, as most ROS drivers
-publish it (bags and recordings): caal then compensates it with the radar velocity of each scan's static
-points, as ``caal check`` does. (A radar without Doppler is refused by ``caal check``.)
+noise, floor and ``min_drift_deg``; 10-29 to confirm them); report on others: these start at ``--seed``
+(default 100). ``--doppler raw`` gives the check the raw Doppler only, as most ROS drivers publish it
+(bags and recordings): caal then compensates it with the radar velocity of each scan's static points, as
+``caal check`` does. (A radar without Doppler is refused by ``caal check``.)
 
     python benchmarks/check_drift.py [--drives 50] [--frames 100] [--seed 100] [--doppler compensated|raw]
 """
