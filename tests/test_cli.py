@@ -157,6 +157,11 @@ def test_demo_small(tmp_path):
     assert len(list((tmp_path / "demo" / "labels").glob("*.label"))) == 8
     full_pa = float(proc.stdout.split("4D-CAAL full")[1].split("PA")[1].split("%")[0])
     assert full_pa > 80.0
+    # the closing hint checks the drive against its own rig (not the calibration rig's extrinsic)
+    hint = next(line for line in proc.stdout.splitlines() if line.startswith("next: caal check"))
+    words = hint.split("   (")[0].split()
+    assert words[words.index("--calibration") + 1].endswith("drive/calibration")
+    assert all(Path(words[k]).exists() for k in (3, words.index("--masks") + 1, words.index("--calibration") + 1))
 
 
 def test_calibrate_method_flag(small_session, tmp_path, capsys):

@@ -486,6 +486,8 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     picture = labeling_report_png(frame, masks, method.label(frame, masks, config, ClassMap()), truth.astype(int))
     write_bytes_atomic(labels_dir / "report.png", picture)
     print(f"wrote {len(report.done)} .label and .conf files, classes.json, {labels_dir / 'report.md'} and {labels_dir / 'report.png'} (one frame against the truth)")
+    # the drive has its own rig: checking it against the calibration rig's extrinsic would "find" a drift
+    print(f"next: caal check {drive} --masks {sim / 'masks'} --calibration {sim / 'calibration'}   (does the drive's extrinsic still fit?)")
 
 
 def _require_rerun() -> None:
