@@ -107,6 +107,7 @@ def test_clutter_beside_the_masks_does_not_pull_the_rotation():
     in a band 40-80 px to the right of every mask. With the likelihood's floor the clutter weighs the same
     wherever it is, so the correction stays at zero (a distance-to-mask cost would rotate towards the clutter)."""
     from caal.check import CheckConfig, check_extrinsic, prepare_frame
+    from caal.geometry import invert_transform
     from caal.io.masks import encode_masks_json, masks_from_entries
     from caal.model import CameraModel
 
@@ -114,7 +115,7 @@ def test_clutter_beside_the_masks_does_not_pull_the_rotation():
     width, height, f = 960, 600, 800.0
     camera = CameraModel(np.array([[f, 0, width / 2], [0, f, height / 2], [0, 0, 1.0]]), np.zeros(5), width, height)
     T = make_transform(np.array([[0, -1, 0], [0, 0, -1], [1, 0, 0]], float), np.array([0.0, 0.1, 0.0]))  # radar FLU -> camera
-    T_radar_cam = np.linalg.inv(T)
+    T_radar_cam = invert_transform(T)
     frames = []
     for index in range(40):
         mask = np.zeros((height, width), np.uint8)
