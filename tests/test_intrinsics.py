@@ -255,3 +255,26 @@ def test_caal_intrinsics_refuses_to_write_into_its_input_and_needs_views(near_bo
     assert main(["intrinsics", str(few), "--target", str(near_board_images / "target.yaml"), "--out", str(tmp_path / "c.yaml"), "--quiet"]) == 2
     assert "at least 4 views are needed" in capsys.readouterr().err
     assert not (tmp_path / "c.yaml").exists()
+
+
+def _pose_problem(rng, shared_sigma: float, poses: int = 24, rows: int = 10, n: int = 2):
+    """A linear problem laid out as the ML one (extrinsic 6, scale 1, intrinsics n): Jacobian, residuals, pose rows."""
+    J = rng.normal(size=(poses * rows, 7 + n))
+    r = rng.normal(size=poses * rows) + np.repeat(rng.normal(scale=shared_sigma, size=poses), rows)
+    return J, r, np.arange(0, poses * rows + 1, rows)
+
+
+def test_the_noise_covariance_grows_by_what_a_poses_rows_share():
+    from caal.calibration.intrinsics_refinement import _consider_covariance
+
+    rng = np.random.default_rng(3)
+    for shared_sigma, low, high in ((0.0, 1.0, 1.6), (1.5, 2.0, 40.0)):
+        J, r, starts = _pose_problem(rng, shared_sigma)
+        held = np.r_[0:7]
+        model = np.linalg.inv(J[:, held].T @ J[:, held])[:6, :6]
+        covariance, noise, sensitivity = _consider_covariance(J, r, starts, 2, np.eye(2) * 0.5, None)
+        ratio = np.diag(noise) / np.diag(model)
+        assert np.all(ratio >= 1 - 1e-9) and low <= ratio.mean() <= high, (shared_sigma, ratio)
+        # camera.yaml's part is the sensitivity through the prior, whatever the noise part
+        np.testing.assert_allclose(covariance - noise, sensitivity @ (np.eye(2) * 0.5) @ sensitivity.T, atol=1e-12)
+        np.testing.assert_allclose(sensitivity, (np.linalg.inv(J[:, held].T @ J[:, held]) @ J[:, held].T @ J[:, 7:])[:6])

@@ -944,6 +944,11 @@ def cmd_check(args) -> int:
         raise CaalError(f"--frames must be at least 10, got {args.frames}")
     if args.min_drift_deg is not None and not 0 <= args.min_drift_deg <= 10:
         raise CaalError(f"--min-drift-deg must be from 0 to 10 degrees, got {args.min_drift_deg}")
+    if args.masks is None:
+        return _check_with_target(args)
+    for flag, value in (("--target", args.target), ("--poses", args.poses)):
+        if value:
+            raise CaalError(f"{flag} is for a target recording (without --masks); drive data is checked by its masks")
     config = CheckConfig(max_frames=args.frames)
     if args.min_drift_deg is not None:
         config.min_drift_deg = args.min_drift_deg
@@ -990,6 +995,56 @@ def cmd_check(args) -> int:
         kind = "the corrected calibration" if result.flagged else "the calibration as given (no drift: nothing to correct)"
         print(f"wrote {Path(args.out) / 'check.yaml'} and {kind} {Path(args.out) / 'extrinsics.yaml'}")
     return EXIT_POOR if result.flagged else EXIT_OK
+
+
+def _check_with_target(args) -> int:
+    """``caal check`` on a target recording: calibrate it and test the stored extrinsic against the result."""
+    import yaml
+
+    from caal.calibration.outputs import calibration_files
+    from caal.calibration.target_check import TargetCheckConfig, check_with_target
+    from caal.config import load_calibration_config
+    from caal.io.atomic import write_files_atomic
+    from caal.io.extrinsics import read_rig_calibration
+    from caal.io.target import read_target
+    from caal.io.yamlio import read_yaml_mapping
+
+    if not args.calibration:
+        raise CaalError("give --masks (drive data: checked by its instance masks) or --calibration with a target recording "
+                        "(a session, recording or bag of the board: the extrinsic is tested against a new calibration)")
+    config = TargetCheckConfig()
+    if args.min_drift_deg is not None:
+        config.min_drift_deg = args.min_drift_deg
+    given = read_rig_calibration(args.calibration)
+    extrinsics_path = Path(args.calibration) / "extrinsics.yaml" if Path(args.calibration).is_dir() else Path(args.calibration)
+    stored = read_yaml_mapping(extrinsics_path)
+    inputs = [args.source, args.calibration, args.camera, args.target, args.poses, *args.msg]
+    with output_folder(args.out, inputs, kind="check", force=args.force) if args.out else contextlib.nullcontext():
+        source = _open_source(args, target=read_target(args.target) if args.target else None)
+        try:
+            verdict, result = check_with_target(source, given.T_cam_radar, given.covariance, load_calibration_config(None, []), config,
+                                                progress=not args.quiet, intrinsics_given=stored.get("intrinsics"))
+        finally:
+            _print_skipped(source)
+        if args.out:
+            check_text = yaml.safe_dump(verdict.to_yaml(), sort_keys=False, default_flow_style=None)
+            if verdict.flagged:  # the new calibration replaces the stored one
+                files = calibration_files(result) | {"check.yaml": check_text}
+            else:
+                kept = dict(stored, checked_by={"command": "caal check", "from": str(extrinsics_path), "drift_flagged": False,
+                                                "target_recording": str(args.source)})
+                files = {"check.yaml": check_text, "extrinsics.yaml": yaml.safe_dump(kept, sort_keys=False, default_flow_style=None)}
+                if (extrinsics_path.parent / "camera.yaml").exists():
+                    files["camera.yaml"] = (extrinsics_path.parent / "camera.yaml").read_bytes()
+            write_files_atomic(Path(args.out), files)
+    print(f"new calibration of the target recording: used {len(result.used)} of {len(result.observations)} poses, RMSE {result.rmse_px:.2f} px")
+    print(verdict.summary())
+    for note in verdict.notes:
+        print(f"caal: note: {note}", file=sys.stderr)
+    if args.out:
+        kind = "the new calibration" if verdict.flagged else "the calibration as given (no drift)"
+        print(f"wrote {Path(args.out) / 'check.yaml'} and {kind} {Path(args.out) / 'extrinsics.yaml'}")
+    return EXIT_POOR if verdict.flagged else EXIT_OK
 
 
 def cmd_segment(args) -> int:
@@ -1126,16 +1181,21 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_label)
 
-    p = sub.add_parser("check", help="check a calibration on ordinary drive data (no target): flag a drift, estimate its correction",
-                       description="Radar points of moving objects should fall inside the camera's instance masks; a drifted extrinsic "
-                                   "moves them out. Exit code 0: no drift; 3: drift flagged (the correction is printed, and written with --out).")
+    p = sub.add_parser("check", help="check a calibration on drive data (with --masks) or on a target recording: flag a drift, estimate its correction",
+                       description="Drive data (--masks): radar points of moving objects should fall inside the camera's instance masks; a "
+                                   "drifted extrinsic moves them out (rotation only). A target recording (no --masks): it is calibrated and "
+                                   "the stored extrinsic tested against the result in rotation and translation. Exit code 0: no drift; "
+                                   "3: drift flagged (the correction is printed, and written with --out).")
     _add_source_options(p, "labeling")
     p.add_argument("--calibration", help="the rig calibration to check (a folder with extrinsics.yaml [, camera.yaml]); "
-                                         "a data set's own calibration files when not given")
-    p.add_argument("--masks", required=True, help="instance masks of the drive's images (caal segment)")
+                                         "drive data: a data set's own calibration files when not given")
+    p.add_argument("--masks", help="instance masks of the drive's images (caal segment); without it PATH is a target recording")
+    p.add_argument("--target", help="target recording: target.yaml (default: the session's, else caal's board)")
+    p.add_argument("--poses", metavar="CSV", help="target recording: poses.csv instead of finding the still windows")
     p.add_argument("--out", help="write check.yaml and the corrected calibration here (a new folder)")
     p.add_argument("--frames", type=int, default=300, help="frames used at most, spread over the drive (default 300)")
-    p.add_argument("--min-drift-deg", type=float, default=None, help="flag a drift when the correction's 95 %% lower bound reaches this (default 0.2)")
+    p.add_argument("--min-drift-deg", type=float, default=None, help="flag a drift when the correction's 95 %% lower bound reaches this (default 0.2); "
+                   "target recording: the smallest rotation difference flagged (default 0.2; translation: 2 cm)")
     p.add_argument("--force", action="store_true", help="replace a previous caal check output in --out (nothing else is ever replaced)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_check)

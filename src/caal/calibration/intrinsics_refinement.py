@@ -220,17 +220,35 @@ class _DataWeighted:
         return J
 
 
-def _consider_covariance(J: np.ndarray, n: int, prior_covariance: np.ndarray, source) -> np.ndarray:
+def _consider_covariance(J: np.ndarray, r: np.ndarray, row_starts: np.ndarray, n: int, prior_covariance: np.ndarray,
+                         source) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(6, 6) covariance of the extrinsic estimated with the intrinsics held, plus what their prior covariance
-    (n, n) moves it by: ``A^-1 + S Sigma S^T`` with ``S = A^-1 B``. ``J``: the data rows' Jacobian (no prior
-    rows) with the ``n`` intrinsics' columns after the board scale's."""
+    (n, n) moves it by: ``A^-1 + S Sigma S^T`` with ``S = A^-1 B``. ``J``, ``r``: the data rows' Jacobian and
+    residuals (no prior rows) with the ``n`` intrinsics' columns after the board scale's; ``row_starts``
+    (K + 1,): each pose's first row.
+
+    ``A^-1`` is scaled, per parameter, by how much more the estimate scatters between poses than the noise
+    model says (the pose-clustered sandwich over the model's variance, never below 1): what a pose's frames
+    share (the reflector seen a little off its apex, a clutter return beside it) the model does not see,
+    and two recordings of one rig then disagree by more than it says.
+
+    Returns that covariance, the noise part ``A^-1`` (6, 6) alone and the extrinsic's rows of ``S`` (6, n):
+    two sessions holding the same camera.yaml share its error, so their difference has covariance
+    ``A1^-1 + A2^-1 + (S1 - S2) Sigma (S1 - S2)^T`` (:mod:`caal.calibration.target_check`)."""
     columns = np.ones(J.shape[1], dtype=bool)
     columns[7 : 7 + n] = False
     J_held, J_intrinsics = J[:, columns], J[:, ~columns]
     A_inverse = _inverse(J_held.T @ J_held, source)
     sensitivity = A_inverse @ (J_held.T @ J_intrinsics)  # minus d(estimate)/d(intrinsics)
+    linearised = r - J_held @ (A_inverse @ (J_held.T @ r))
+    scores = np.array([J_held[a:b].T @ linearised[a:b] for a, b in zip(row_starts[:-1], row_starts[1:])])  # (K, P)
+    poses = len(scores)
+    if poses > 7:  # fewer poses than the extrinsic and scale have parameters say nothing of their scatter
+        sandwich = A_inverse @ (scores.T @ scores) @ A_inverse * poses / (poses - 1)
+        scale = np.sqrt(np.maximum(1.0, np.diag(sandwich) / np.diag(A_inverse)))
+        A_inverse = A_inverse * np.outer(scale, scale)
     covariance = A_inverse + sensitivity @ prior_covariance @ sensitivity.T
-    return covariance[:6, :6]
+    return covariance[:6, :6], A_inverse[:6, :6], sensitivity[:6]
 
 
 def _named(names, values) -> dict:
@@ -383,7 +401,8 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
         residuals = final.residuals(x_final)
         covariance, T_out, boards_out, scale_out = covariance_full[:6, :6], T_fit, boards_fit, float(x_final[6])
     else:
-        covariance = _consider_covariance(J_given[:data_rows], n, trusted.covariance, source)
+        covariance, noise_covariance, sensitivity = _consider_covariance(J_given[:data_rows], r_given[:data_rows], at_given.row_starts, n,
+                                                                         trusted.covariance, source)
         values, sigma, intrinsics_covariance = prior.given, trusted.sigma, trusted.covariance
         # held as given; a camera.yaml the session rejected is written with the sigma it was trusted to
         used = camera if inflation == 1.0 else camera.with_parameters(camera.parameters, {**(camera.intrinsics_sigma or {}), **_named(prior.names, sigma)})
@@ -402,6 +421,11 @@ def intrinsics_stage(poses, grid, offset_m, camera, T_cam_radar, boards, log_sca
         "parameters": list(prior.names),
         "covariance": np.asarray(intrinsics_covariance, dtype=float).round(15).tolist(),
     }
+    if not refine:
+        # what a later session holding the same camera.yaml needs to tell a moved extrinsic from the shared
+        # intrinsics error (caal check with a target)
+        report["extrinsic_covariance_intrinsics_exact"] = np.asarray(noise_covariance, dtype=float).round(18).tolist()
+        report["extrinsic_sensitivity"] = np.asarray(sensitivity, dtype=float).round(15).tolist()
     if check is None:
         report["check"] = {"consistent": None, "why": "the session does not fix the intrinsics: not checked"}
     else:

@@ -26,18 +26,24 @@ def ros_static_transform_command(T_cam_radar: np.ndarray, camera_frame: str = "c
     )
 
 
-def write_calibration_outputs(result, out_dir: str | Path) -> list[Path]:
-    """Render every file first, then write them all (temporary names, renamed once all are written).
+def calibration_files(result) -> dict[str, str | bytes]:
+    """{file name: content} of a rig calibration: extrinsics.yaml, camera.yaml, calib_kitti.txt, report.png.
 
-    ``result`` is a :class:`caal.calibration.result.CalibrationResult`; returns the paths written.
-    """
+    ``result`` is a :class:`caal.calibration.result.CalibrationResult`."""
     from caal.viz import calibration_report_png
 
     camera = result.camera
-    contents = {
+    return {
         "extrinsics.yaml": extrinsics_yaml_text(result.to_record()),
         "camera.yaml": camera_info_text(camera),
         "calib_kitti.txt": kitti_calib_text(camera.camera_matrix, result.T_cam_radar),
         "report.png": calibration_report_png(result),
     }
-    return write_files_atomic(Path(out_dir), contents)
+
+
+def write_calibration_outputs(result, out_dir: str | Path) -> list[Path]:
+    """Render every file first, then write them all (temporary names, renamed once all are written).
+
+    ``result`` is a :class:`caal.calibration.result.CalibrationResult`; returns the paths written.
+    """
+    return write_files_atomic(Path(out_dir), calibration_files(result))

@@ -50,6 +50,8 @@ class SessionSpec:
     #: more radars beside the front one (``radar/``): corner radars written to ``radar_2/``, ``radar_3/``, ...
     #: (left, right, left, ...), each yawed ~30 deg outwards, seeing the poses inside its own field of view
     extra_radars: int = 0
+    #: draw the rig (extrinsic, camera) from this seed instead of the session's: sessions of one rig
+    rig_seed: int | None = None
 
 
 #: corner radar mounts relative to the front radar: (x, y, z) m and yaw deg, alternating left and right
@@ -86,7 +88,7 @@ def simulate_calibration_session(out_dir: str | Path, seed: int = 0, spec: Sessi
     """
     spec = spec or SessionSpec()
     rng = np.random.default_rng(seed)
-    rig = make_rig(rng, spec.radar, spec.camera)
+    rig = make_rig(rng if spec.rig_seed is None else np.random.default_rng([spec.rig_seed, 7]), spec.radar, spec.camera)
     placements = place_targets(rig, spec.target, spec.num_poses, rng, spec.range_m, spec.max_tilt_deg)
     scene = make_static_scene(rig, rng, spec.scene)
     renderer = SceneRenderer(rig, rng, read_backdrop(spec))
