@@ -43,9 +43,40 @@ def test_label_and_evaluate(sim_dataset, tmp_path, capsys):
         assert stats["points_labeled"] == int((instance_id > 0).sum())
     capsys.readouterr()
     assert main(["evaluate", str(sim_dataset), "--format", "vod", "--pred", str(out), "--truth", str(sim_dataset / "truth"), "--masks", str(sim_dataset / "masks")]) == 0
-    line = [text for text in capsys.readouterr().out.splitlines() if text.startswith("PA ")][0]
+    out_text = capsys.readouterr().out
+    line = [text for text in out_text.splitlines() if text.startswith("PA ")][0]
     pa = float(line.split("PA ")[1].split(" %")[0])
     assert pa > 85.0
+    panoptic = [text for text in out_text.splitlines() if text.startswith("panoptic")][0]
+    assert 0 < float(panoptic.split("PQ ")[1].split(" %")[0]) < 100
+
+
+def test_labels_that_are_the_truth_score_full_panoptic_quality(sim_dataset, tmp_path, capsys):
+    # the truth written as predictions (its own class names, mapped by name): every instance found exactly
+    from caal.labeling.batch import evaluate_labels
+    from caal.labeling.classes import ClassMap
+    from caal.io.labels import classes_json_text, pack_labels, write_label_file
+
+    source = open_source(sim_dataset, "vod")
+    truth_names = json.loads((sim_dataset / "truth" / "classes.json").read_text())
+    ours = ClassMap()
+    pred = tmp_path / "pred"
+    pred.mkdir()
+    (pred / "classes.json").write_text(classes_json_text(ours.names_by_id()))
+    dropped = None
+    for frame_id, frame in source.read_frames(source.frame_ids()):
+        class_id, instance = read_label_file(sim_dataset / "truth" / f"{frame_id}.label", frame.num_points)
+        mapped = np.array([0 if c == 0 else ours.class_id(truth_names[str(c)]) for c in class_id], dtype=np.uint16)
+        if dropped is None and (instance > 0).any():  # one instance left out in the first frame that has one
+            dropped = int(instance[instance > 0][0])
+            mapped[instance == dropped], instance = 0, np.where(instance == dropped, 0, instance)
+        write_label_file(pred / f"{frame_id}.label", pack_labels(mapped, instance))
+    scores, report = evaluate_labels(pred, source, sim_dataset / "truth", masks_dir=sim_dataset / "masks")
+    p = scores["panoptic"]
+    n = p["true_instances"]
+    assert p["instance_precision"] == 1.0 and p["SQ"] == pytest.approx(1.0)
+    # the one left out: recall (n - 1) / n, its IoU 0 in the mean (when it projects into the image)
+    assert p["instance_recall"] == pytest.approx((n - 1) / n) and p["mIoU_all"] == pytest.approx((n - 1) / n)
 
 
 def test_stage_effects_have_the_papers_sign(sim_dataset):

@@ -844,6 +844,23 @@ def _print_scores(scores: dict) -> None:
     print(f"{'  '.join(parts)}  ({scores['matched_instances']} matched of {scores['true_instances']} true instances)")
 
 
+def _pct(value: float) -> str:
+    return f"{100 * value:.1f}" if np.isfinite(value) else "-"
+
+
+def _print_panoptic(panoptic: dict) -> None:
+    """The panoptic figures of ``caal evaluate``: every true instance counts."""
+    print(f"panoptic (every true instance counts; a match is IoU > 0.5): PQ {_pct(panoptic['PQ'])} %  SQ {_pct(panoptic['SQ'])} %  "
+          f"RQ {_pct(panoptic['RQ'])} % (mean over object classes; with the background PQ_all {_pct(panoptic['PQ_all'])})")
+    print(f"  mean IoU over all {panoptic['true_instances']} true instances (a missed one counts 0): {_pct(panoptic['mIoU_all'])} %; "
+          f"instance recall {_pct(panoptic['instance_recall'])} %, precision {_pct(panoptic['instance_precision'])} %")
+    print("  | class / range | PQ | SQ | RQ | mIoU (all instances) | instances | TP | FP | FN |")
+    print("  |---|---|---|---|---|---|---|---|---|")
+    rows = [(name, q) for name, q in panoptic["per_class"].items()] + [(band, q) for band, q in panoptic["per_range"].items()]
+    for name, q in rows:
+        print(f"  | {name} | {_pct(q['PQ'])} | {_pct(q['SQ'])} | {_pct(q['RQ'])} | {_pct(q['mIoU_all'])} | {q['instances']} | {q['TP']} | {q['FP']} | {q['FN']} |")
+
+
 def cmd_evaluate(args) -> int:
     from caal.labeling.batch import evaluate_labels
 
@@ -860,6 +877,8 @@ def cmd_evaluate(args) -> int:
         raise CaalError(f"no frame could be scored ({len(report.failed)} failed, reasons above)", args.pred)
     truth = f"per-point truth in {args.truth}" if args.truth else f"points inside the 3D boxes (+{args.box_margin_m} m)"
     print(f"{len(report.done)} frames, truth: {truth}")
+    _print_panoptic(scores["panoptic"])
+    print("point figures (background points included in PA; mIoU over matched instance pairs only, a missed instance costs nothing):")
     _print_scores(scores)
     if scores.get("without_confidence"):
         print(f"{scores['without_confidence']} of {len(report.done)} scored frames have no .conf file: no confidence figures")
@@ -1200,7 +1219,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.set_defaults(func=cmd_check)
 
-    p = sub.add_parser("evaluate", help="PA, mIoU, precision and recall of written labels")
+    p = sub.add_parser("evaluate", help="panoptic quality (PQ, SQ, RQ), IoU over all true instances, and the point figures of written labels")
     _add_labeling_options(p, masks=False, method=False)
     p.add_argument("--pred", required=True, help="folder of .label files written by caal label")
     p.add_argument("--masks", help="masks folder: gives the image size for frames without an image")

@@ -29,7 +29,7 @@ from caal.io.masks import read_frame_masks
 from caal.labeling.classes import ClassMap
 from caal.labeling.methods import LABELING_METHODS
 from caal.labeling.report import ClassNames, LabelingStatistics, WrittenLabels, attach_images, overlay_bgr, overlay_grid_png, report_markdown, spread
-from caal.metrics import LabelingScores, correct_points, reliability
+from caal.metrics import LabelingScores, PanopticScores, correct_points, reliability
 from caal.model import LabelingFrame
 from caal.progress import progress as progress_bar
 
@@ -276,6 +276,40 @@ def _truth_for(frame: LabelingFrame, truth_dir: Path | None, margin_m: float) ->
     return boxes_truth(frame, margin_m)
 
 
+def labels_class_map(folder: Path | None) -> ClassMap:
+    """The class map a labels folder was written with (its ``classes.json``), else the default one."""
+    from caal.labeling.classes import DEFAULT_ALIASES
+
+    path = None if folder is None else Path(folder) / "classes.json"
+    if path is None or not path.exists():
+        return ClassMap()
+    try:
+        names = {int(k): str(v) for k, v in json.loads(path.read_text(encoding="utf-8")).items()}
+    except (ValueError, AttributeError, UnicodeDecodeError) as exc:
+        raise CaalError(f"not a classes.json ({{\"id\": \"name\"}}): {exc}", path) from None
+    classes = [names[k] for k in sorted(names) if k > 0]
+    if not classes or sorted(k for k in names if k > 0) != list(range(1, len(classes) + 1)):
+        raise CaalError("class ids must run 1, 2, ... without gaps", path)
+    return ClassMap(classes, {k: v for k, v in DEFAULT_ALIASES.items() if v in [c.lower() for c in classes]})
+
+
+def _truth_classes(frame: LabelingFrame, truth_dir: Path | None, margin_m: float, class_map: ClassMap, truth_names: dict[int, str] | None):
+    """(class (N,), instance (N,)) of the truth, classes in ``class_map``'s ids: a truth folder's own class ids
+    mapped by name (its classes.json), or the 3D boxes' labels."""
+    if truth_dir is not None:
+        classes, instance = read_label_file(truth_dir / f"{frame.frame_id}.label", frame.num_points)
+        classes = classes.astype(np.int64)
+        if truth_names is not None:
+            lookup = np.zeros(max(truth_names, default=0) + 1, dtype=np.int64)
+            for k, name in truth_names.items():
+                lookup[k] = 0 if k == 0 else class_map.class_id(name)
+            classes = np.where(classes < len(lookup), lookup[np.minimum(classes, len(lookup) - 1)], class_map.class_id("other"))
+        return classes, instance.astype(np.int64)
+    instance = boxes_truth(frame, margin_m)
+    box_classes = np.concatenate([[0], class_map.class_ids([box.label for box in frame.boxes])]).astype(np.int64)
+    return box_classes[instance], instance
+
+
 def _ablate_chunk(context: dict, frame_ids: list[str]):
     source, masks_dir, truth_dir, margin_m, configs = (context[k] for k in ("source", "masks_dir", "truth_dir", "margin_m", "configs"))
     method = LABELING_METHODS.get(context["method"])()
@@ -376,6 +410,10 @@ def evaluate_labels(
 ) -> tuple[dict, BatchReport]:
     """Score written ``.label`` files against per-point truth (``truth_dir``) or the source's boxes.
 
+    The summary holds the point figures of :class:`~caal.metrics.LabelingScores` and, under ``panoptic``,
+    :class:`~caal.metrics.PanopticScores`' (classes in the ids of ``pred_dir/classes.json``; a truth folder's
+    classes mapped to them by name through its own classes.json, the boxes' by their labels).
+
     The points scored are those that project into the image, as :func:`ablate` scores them: the image's
     size comes from the frame's image, else from ``masks_dir``, else from the calibration's camera model;
     a frame whose image size is known from none of them fails (give ``masks_dir``). When every frame has a
@@ -389,14 +427,22 @@ def evaluate_labels(
     truth_dir = None if truth_dir is None else existing_folder(truth_dir, "truth folder")
     masks_dir = None if masks_dir is None else existing_folder(masks_dir, "masks folder")
     scores = LabelingScores()
+    class_map = labels_class_map(pred_dir)
+    names = class_map.names_by_id()
+    panoptic = PanopticScores(max(names) + 1)
+    truth_names = None
+    if truth_dir is not None and (Path(truth_dir) / "classes.json").exists():
+        truth_names = labels_class_map(truth_dir).names_by_id()
     report = BatchReport()
     confidences, outcomes, without_confidence = [], [], 0
     for frame_id, frame in source.read_frames(_frame_ids(source)):
         try:
             if isinstance(frame, CaalError):
                 raise frame
-            _, pred = read_label_file(Path(pred_dir) / f"{frame_id}.label", frame.num_points)
-            truth = _truth_for(frame, None if truth_dir is None else Path(truth_dir), box_margin_m)
+            pred_class, pred = read_label_file(Path(pred_dir) / f"{frame_id}.label", frame.num_points)
+            if pred_class.max(initial=0) > max(names):
+                raise CaalError(f"class id {int(pred_class.max())} is not in the labels' classes.json (0-{max(names)})", Path(pred_dir) / f"{frame_id}.label")
+            true_class, truth = _truth_classes(frame, None if truth_dir is None else Path(truth_dir), box_margin_m, class_map, truth_names)
             size, no_instances = frame.image_size, False
             if size is None and masks_dir is not None:
                 height, width = read_frame_masks(masks_dir, frame.image_id).size
@@ -412,6 +458,8 @@ def evaluate_labels(
             conf_path = Path(pred_dir) / f"{frame_id}.conf"
             confidence = read_confidence_file(conf_path, frame.num_points)[in_image] if conf_path.exists() else None  # before scoring: a bad file fails the frame
             scores.add(pred.astype(np.int64), truth, in_image)
+            range_m = np.linalg.norm(frame.scan.xyz_radar_m[in_image], axis=1)
+            panoptic.add(pred_class[in_image], pred.astype(np.int64)[in_image], true_class[in_image], truth[in_image], range_m)
             if confidence is not None:
                 confidences.append(confidence)
                 outcomes.append(correct_points(pred.astype(np.int64)[in_image], truth[in_image]))
@@ -421,6 +469,7 @@ def evaluate_labels(
         except CaalError as exc:
             report.failed[frame_id] = str(exc)
     summary = scores.summary()
+    summary["panoptic"] = panoptic.summary(names)
     summary["without_confidence"] = without_confidence if confidences else 0
     if confidences and not without_confidence:
         confidence, correct = np.concatenate(confidences), np.concatenate(outcomes)
