@@ -8,9 +8,10 @@ made from the real images (caal.segmentation.silhouettes):
   instances, random scores; seeded per frame).
 
 Truth: radar points inside a 3D box grown by 0.25 m. **Tuning** used the even-numbered frames of astyx_extra
-(24 frames); every table here is on the **rest** (48 real frames), unless it says otherwise. PA, mIoU,
-precision and recall as ``caal evaluate`` defines them; precision and recall count a point only when its
-instance is right (instance precision / recall). Also: the same on simulated frames, the ablation of robust's
+(24 frames); every table here is on the **rest** (the other real frames, astyx_more's 96 among them), unless it
+says otherwise. Figures as ``caal evaluate`` defines them: panoptic quality (PQ, SQ, RQ over the object
+classes, every true instance counts), the mean IoU over all true instances (a missed one 0), instance recall
+and precision (matches at IoU > 0.5), then the older point accuracy (PA) and matched-pair mIoU. Also: the same on simulated frames, the ablation of robust's
 parts, the confidence's reliability (expected calibration error, a diagram), and the time per frame.
 
     python benchmarks/labeling_robust.py [--data ../shared/data] [--cache DIR] [--sim-frames 200] [--out DIR]
@@ -28,13 +29,12 @@ from pathlib import Path
 
 import numpy as np
 
-from caal.cli import ablation_table
 from caal.io.masks import masks_from_entries
 from caal.labeling.batch import boxes_truth
 from caal.labeling.classes import ClassMap
 from caal.labeling.methods import LABELING_METHODS
 from caal.labeling.robust import FEATURES, assign_robust, confidence_of
-from caal.metrics import LabelingScores, correct_points, reliability
+from caal.metrics import LabelingScores, PanopticScores, correct_points, reliability
 from caal.segmentation.silhouettes import id_map_entries, perturb_silhouettes, silhouette_id_map
 from caal.sources import open_source
 from caal.viz import reliability_png
@@ -43,6 +43,7 @@ SETS = {
     "vod": (Path("vod") / "radar" / "training", "vod"),
     "astyx": (Path("astyx"), "astyx"),
     "astyx_extra": (Path("astyx_extra"), "astyx"),
+    "astyx_more": (Path("astyx_more"), "astyx"),
     "aimotive": (Path("aimotive"), "aimotive"),
 }
 KINDS = ("silhouette", "perturbed")
@@ -88,42 +89,87 @@ def simulated_frames(count: int, folder: Path):
 
     simulate_labeling_dataset(folder, seed=11, spec=LabelingSceneSpec(num_frames=count), progress=False)
     source = open_source(folder, "vod")
+    names = {int(k): v for k, v in json.loads((folder / "truth" / "classes.json").read_text()).items()}
+    lookup = np.array([0 if k == 0 else CLASS_MAP.class_id(names[k]) for k in range(max(names) + 1)], dtype=np.int64)
     items = []
     for index, (frame_id, frame) in enumerate(source.read_frames(source.frame_ids())):
         entries = json.loads((folder / "masks" / f"{frame.image_id}.json").read_text())
-        truth = read_label_file(folder / "truth" / f"{frame_id}.label", frame.num_points)[1].astype(np.int64)
-        items.append(("sim", index, frame, {"simulated": entries}, truth))
+        classes, instance = read_label_file(folder / "truth" / f"{frame_id}.label", frame.num_points)
+        items.append(("sim", index, frame, {"simulated": entries}, (lookup[classes], instance.astype(np.int64))))
     return items
 
 
+CLASS_MAP = ClassMap()
+
+
+def box_classes(frame, instance: np.ndarray) -> np.ndarray:
+    """(N,) class id (caal's map) of box truth ``instance`` (N,) (box k + 1)."""
+    return np.concatenate([[0], CLASS_MAP.class_ids([box.label for box in frame.boxes])]).astype(np.int64)[instance]
+
+
 def score(items, kind: str, method: str, preset: str | None, truth_of) -> tuple[dict, float]:
-    """Scores over ``items`` and the labeling time per frame (ms)."""
+    """Scores over ``items`` (the point figures, and the panoptic ones under ``panoptic``) and the labeling
+    time per frame (ms). ``truth_of(item)``: (class (N,), instance (N,))."""
     labeling = LABELING_METHODS.get(method)()
     config = labeling.config(preset)
     scores, elapsed = LabelingScores(), 0.0
-    class_map = ClassMap()
+    names = CLASS_MAP.names_by_id()
+    panoptic = PanopticScores(max(names) + 1)
     for item in items:
         frame, entries = item[2], item[3]
         masks = masks_from_entries(entries[kind], frame.image_size)
         start = time.perf_counter()
-        labels = labeling.label(frame, masks, config, class_map)
+        labels = labeling.label(frame, masks, config, CLASS_MAP)
         elapsed += time.perf_counter() - start
-        scores.add(labels.instance_id.astype(np.int64), truth_of(item), labels.valid)
-    return scores.summary(), 1000 * elapsed / max(len(items), 1)
+        true_class, truth = truth_of(item)
+        scores.add(labels.instance_id.astype(np.int64), truth, labels.valid)
+        v = labels.valid
+        panoptic.add(labels.class_id[v], labels.instance_id.astype(np.int64)[v], true_class[v], truth[v], np.linalg.norm(frame.scan.xyz_radar_m[v], axis=1))
+    return scores.summary() | {"panoptic": panoptic.summary(names)}, 1000 * elapsed / max(len(items), 1)
 
 
-def comparison_table(items, kind: str, truth_of) -> str:
-    rows = ["| method | PA (%) | mIoU (%) | instance precision (%) | instance recall (%) | ms / frame |", "|---|---|---|---|---|---|"]
-    timings = {}
+def _p(value) -> str:
+    return f"{100 * value:.1f}" if np.isfinite(value) else "-"
+
+
+def comparison_table(items, kind: str, truth_of, breakdown: bool = True) -> str:
+    rows = ["| method | PQ | SQ | RQ | mIoU, all true instances | instance recall | instance precision | point PA | matched-pair mIoU | ms / frame |",
+            "|---|---|---|---|---|---|---|---|---|---|"]
+    timings, summaries = {}, {}
     paper = {preset: score(items, kind, "paper", preset, truth_of) for preset in LABELING_METHODS.get("paper").presets}
-    best = max((p for p in paper if p not in ("A0", "full")), key=lambda p: paper[p][0]["mIoU"])
-    for title, method, preset in (("paper A0", "paper", "A0"), ("paper full", "paper", "full"), (f"paper {best} (best other row)", "paper", best),
+    best = max((p for p in paper if p not in ("A0", "full")), key=lambda p: paper[p][0]["panoptic"]["PQ"])
+    for title, method, preset in (("paper A0", "paper", "A0"), ("paper full", "paper", "full"), (f"paper {best} (best other row by PQ)", "paper", best),
                                   ("robust", "robust", None)):
         summary, ms = paper[preset] if method == "paper" else score(items, kind, method, preset, truth_of)
-        timings[title] = ms
-        rows.append(f"| {title} | {100 * summary['PA']:.1f} | {100 * summary['mIoU']:.1f} | {100 * summary['precision']:.1f} | "
-                    f"{100 * summary['recall']:.1f} | {ms:.2f} |")
-    return "\n".join(rows) + f"\n\nrobust / paper full time: {timings['robust'] / timings['paper full']:.2f}x"
+        timings[title], summaries[title] = ms, summary
+        q = summary["panoptic"]
+        rows.append(f"| {title} | {_p(q['PQ'])} | {_p(q['SQ'])} | {_p(q['RQ'])} | {_p(q['mIoU_all'])} | {_p(q['instance_recall'])} | "
+                    f"{_p(q['instance_precision'])} | {_p(summary['PA'])} | {_p(summary['mIoU'])} | {ms:.2f} |")
+    text = "\n".join(rows) + f"\n\n{summaries['robust']['panoptic']['true_instances']} true instances; robust / paper full time: {timings['robust'] / timings['paper full']:.2f}x"
+    if breakdown:
+        text += "\n\nper class and range band, PQ / mIoU over all true instances (instances), paper full -> robust:\n\n| class / range | paper full | robust |\n|---|---|---|"
+        full, robust = summaries["paper full"]["panoptic"], summaries["robust"]["panoptic"]
+        for group in ("per_class", "per_range"):
+            for name in robust[group]:
+                if name == "background":
+                    continue
+                cells = [f"{_p(r[group][name]['PQ'])} / {_p(r[group][name]['mIoU_all'])} ({r[group][name]['instances']})" if name in r[group] else "-"
+                         for r in (full, robust)]
+                text += f"\n| {name} | {cells[0]} | {cells[1]} |"
+    return text
+
+
+def panoptic_ablation(results: dict) -> str:
+    """Robust's presets by the panoptic figures, each with its change against the whole method."""
+    labeling = LABELING_METHODS.get("robust")
+    base = results[labeling.ablation_base]["panoptic"]
+    keys = ("PQ", "mIoU_all", "instance_recall", "instance_precision")
+    lines = ["| configuration | PQ | mIoU, all true instances | instance recall | instance precision | point PA |", "|---|---|---|---|---|---|"]
+    for name, summary in results.items():
+        q = summary["panoptic"]
+        cells = [_p(q[k]) + ("" if name == labeling.ablation_base else f" ({100 * (q[k] - base[k]):+.1f})") for k in keys]
+        lines.append(f"| {labeling.titles.get(name, name)} | {' | '.join(cells)} | {_p(summary['PA'])} |")
+    return "\n".join(lines)
 
 
 def confidence_samples(items, kinds, truth_of):
@@ -133,7 +179,7 @@ def confidence_samples(items, kinds, truth_of):
     features, labelled, correct = [], [], []
     for item in items:
         frame = item[2]
-        truth = truth_of(item)
+        truth = truth_of(item)[1]
         for kind in kinds:
             masks = masks_from_entries(item[3][kind], frame.image_size)
             assignment = assign_robust(frame, masks, config)
@@ -156,7 +202,7 @@ def fit_confidence(items, truth_of) -> None:
         model = LogisticRegression(C=10.0, max_iter=5000).fit(features[rows], correct[rows])
         coefficients = np.concatenate([model.intercept_, model.coef_[0]])
         print(f"{name} = np.array([{', '.join(f'{c:.4f}' for c in coefficients)}])  # {rows.sum()} points, {100 * correct[rows].mean():.1f} % right")
-    outside = np.concatenate([truth_of(item)[~_in_image(item[2], item[3][KINDS[0]])] == 0 for item in items])
+    outside = np.concatenate([truth_of(item)[1][~_in_image(item[2], item[3][KINDS[0]])] == 0 for item in items])
     print(f"CONFIDENCE_OUT_OF_IMAGE = {outside.mean():.4f}  # {len(outside)} points outside the image")
 
 
@@ -182,6 +228,7 @@ def main() -> int:
         tune = [item for item in items if is_tuning(item[0], item[1])]
         held_out = [item for item in items if not is_tuning(item[0], item[1])]
         box_truth = {id(item[2]): boxes_truth(item[2], MARGIN_M) for item in items}
+        box_truth = {key: (box_classes(item[2], box_truth[key]), box_truth[key]) for item in items for key in [id(item[2])]}
         real_truth = lambda item: box_truth[id(item[2])]  # noqa: E731
         if args.fit_confidence:
             fit_confidence(tune, real_truth)
@@ -194,11 +241,11 @@ def main() -> int:
             print(comparison_table(held_out, kind, real_truth))
             print()
         print("## Per data set (held-out frames, silhouette masks): paper full -> robust\n")
-        print("| set | frames | PA (%) | mIoU (%) | instance precision (%) | instance recall (%) |\n|---|---|---|---|---|---|")
+        print("| set | frames | PQ | mIoU, all true instances | instance recall | instance precision |\n|---|---|---|---|---|---|")
         for name in sets:
             group = [item for item in held_out if item[0] == name]
-            paper_scores, robust_scores = (score(group, "silhouette", method, preset, real_truth)[0] for method, preset in (("paper", "full"), ("robust", None)))
-            cells = [f"{100 * paper_scores[key]:.1f} -> {100 * robust_scores[key]:.1f}" for key in ("PA", "mIoU", "precision", "recall")]
+            paper_scores, robust_scores = (score(group, "silhouette", method, preset, real_truth)[0]["panoptic"] for method, preset in (("paper", "full"), ("robust", None)))
+            cells = [f"{_p(paper_scores[key])} -> {_p(robust_scores[key])}" for key in ("PQ", "mIoU_all", "instance_recall", "instance_precision")]
             print(f"| {name} | {len(group)} | {' | '.join(cells)} |")
         print()
         sim = simulated_frames(args.sim_frames, Path(tmp) / "sim")
@@ -211,7 +258,7 @@ def main() -> int:
                                              ("simulated frames", sim, "simulated", sim_truth)):
             print(f"## Ablation of robust's parts ({title}); (change) against the whole method\n")
             results = {name: score(group, kind, "robust", name, truth_of)[0] for name in labeling.presets}
-            print(ablation_table(results, "robust"))
+            print(panoptic_ablation(results))
             print()
         print("## Confidence (points in the image: held-out real frames, both mask kinds; simulated frames)\n")
         curves = {}
