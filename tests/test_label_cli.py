@@ -155,3 +155,21 @@ def test_classes_file_sets_the_ids(sim_dataset, tmp_path, capsys):
     (tmp_path / "bad.yaml").write_text("classes: car\n")
     assert main(["label", str(sim_dataset), "--masks", str(sim_dataset / "masks"), "--out", str(tmp_path / "l2"), "--classes", str(tmp_path / "bad.yaml")]) == 2
     assert "'classes' must be a non-empty list" in capsys.readouterr().err
+
+
+def test_ablate_scores_panoptic_quality_as_evaluate_does(sim_dataset, tmp_path):
+    from caal.labeling.batch import evaluate_labels
+
+    out = tmp_path / "labels"
+    assert main(["label", str(sim_dataset), "--format", "vod", "--masks", str(sim_dataset / "masks"), "--out", str(out), "--quiet", "--method", "robust"]) == 0
+    evaluated, _ = evaluate_labels(out, open_source(sim_dataset, "vod"), sim_dataset / "truth", masks_dir=sim_dataset / "masks")
+    results, report = ablate(open_source(sim_dataset, "vod"), sim_dataset / "masks", sim_dataset / "truth", presets=["default"], method="robust",
+                             progress=False, out_dir=tmp_path / "ablation")
+    assert not report.failed
+    for key in ("PQ", "SQ", "RQ", "mIoU_all", "instance_recall", "instance_precision"):
+        assert results["default"]["panoptic"][key] == pytest.approx(evaluated["panoptic"][key]), key
+    # a rerun resumes from the kept frames, panoptic counts included
+    again, report = ablate(open_source(sim_dataset, "vod"), sim_dataset / "masks", sim_dataset / "truth", presets=["default"], method="robust",
+                           progress=False, out_dir=tmp_path / "ablation")
+    assert report.resumed == len(report.done) > 0
+    assert again["default"]["panoptic"]["PQ"] == pytest.approx(results["default"]["panoptic"]["PQ"])

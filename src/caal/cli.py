@@ -911,10 +911,17 @@ def ablation_table(results: dict, method: str = "paper") -> str:
 
     labeling = LABELING_METHODS.get(method)
     base = results.get(labeling.ablation_base)
-    lines = ["| Configuration | PA (%) | mIoU (%) | precision (%) | recall (%) |", "|---|---|---|---|---|"]
+    # the paper's columns (point figures: PA counts background points, mIoU only matched pairs), then the
+    # panoptic ones (every true instance counts) when the results have them
+    panoptic = all("panoptic" in scores for scores in results.values()) and bool(results)
+    head = "| Configuration | PA (%) | mIoU (%) | precision (%) | recall (%) |" + (" PQ (%) | mIoU, all true instances (%) |" if panoptic else "")
+    lines = [head, "|---" * (head.count("|") - 1) + "|"]
     for name, scores in results.items():
         delta = base if base is not None and name != labeling.ablation_base else None
         cells = [percent(scores, "PA", delta_from=delta), percent(scores, "mIoU", delta_from=delta), percent(scores, "precision"), percent(scores, "recall")]
+        if panoptic:
+            figures, base_figures = scores["panoptic"], None if delta is None else delta["panoptic"]
+            cells += [percent(figures, "PQ", delta_from=base_figures), percent(figures, "mIoU_all", delta_from=base_figures)]
         lines.append(f"| {labeling.titles.get(name, name)} | {' | '.join(cells)} |")
     return "\n".join(lines)
 

@@ -313,9 +313,10 @@ def _truth_classes(frame: LabelingFrame, truth_dir: Path | None, margin_m: float
 def _ablate_chunk(context: dict, frame_ids: list[str]):
     source, masks_dir, truth_dir, margin_m, configs = (context[k] for k in ("source", "masks_dir", "truth_dir", "margin_m", "configs"))
     method = LABELING_METHODS.get(context["method"])()
-    scores = {name: LabelingScores() for name in configs}
-    failed = {}
     class_map = ClassMap()
+    classes = max(class_map.names_by_id()) + 1
+    scores = {name: (LabelingScores(), PanopticScores(classes)) for name in configs}
+    failed = {}
     skipped_before = len(source.skipped)
     for frame_id, frame in source.read_frames(frame_ids):
         if _orphaned():
@@ -324,17 +325,21 @@ def _ablate_chunk(context: dict, frame_ids: list[str]):
             if isinstance(frame, CaalError):
                 raise frame
             masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size)
-            truth = _truth_for(frame, None if truth_dir is None else Path(truth_dir), margin_m)
-            frame_scores = {name: LabelingScores() for name in configs}
+            true_class, truth = _truth_classes(frame, None if truth_dir is None else Path(truth_dir), margin_m, class_map, context.get("truth_names"))
+            range_m = np.linalg.norm(frame.scan.xyz_radar_m, axis=1)
+            frame_scores = {name: (LabelingScores(), PanopticScores(classes)) for name in configs}
             for name, config in configs.items():
                 labels = method.label(frame, masks, config, class_map)
-                frame_scores[name].add(labels.instance_id.astype(np.int64), truth, labels.valid)
+                frame_scores[name][0].add(labels.instance_id.astype(np.int64), truth, labels.valid)
+                v = labels.valid
+                frame_scores[name][1].add(labels.class_id[v], labels.instance_id.astype(np.int64)[v], true_class[v], truth[v], range_m[v])
             if context.get("out_dir") is not None:  # kept per frame: a rerun resumes from them
-                record = {name: frame_scores[name].to_dict() for name in configs}
+                record = {name: points.to_dict() | {"panoptic": panoptic.to_dict()} for name, (points, panoptic) in frame_scores.items()}
                 write_text_atomic(context["out_dir"] / "frames" / f"{frame_id}.json", json.dumps(record) + "\n")
                 context["manifest"].record(frame_id, context["fingerprints"][frame_id])
             for name in configs:
-                scores[name].merge(frame_scores[name])
+                scores[name][0].merge(frame_scores[name][0])
+                scores[name][1].merge(frame_scores[name][1])
         except CaalError as exc:
             failed[frame_id] = str(exc)
     return scores, failed, source.skipped[skipped_before:]
@@ -355,8 +360,11 @@ def ablate(
 ) -> tuple[dict[str, dict], BatchReport]:
     """Scores of each of the method's presets (default: all of them) on one source; frames read once.
 
-    With ``out_dir`` each frame's scores are kept there (``frames/<frame_id>.json``) and a rerun with the
-    same inputs and settings resumes from them (``force`` starts over).
+    Each preset's summary holds the point figures of :class:`~caal.metrics.LabelingScores` and, under
+    ``panoptic``, :class:`~caal.metrics.PanopticScores`' (caal's fixed class map; a truth folder's classes
+    mapped by name through its classes.json). With ``out_dir`` each frame's scores are kept there
+    (``frames/<frame_id>.json``) and a rerun with the same inputs and settings resumes from them (``force``
+    starts over; a frame kept without the panoptic counts, by an older caal, is scored again).
     """
     labeling = LABELING_METHODS.get(method)()
     base = base or labeling.config()
@@ -365,9 +373,14 @@ def ablate(
     masks_dir = existing_folder(masks_dir, "masks folder")
     truth_dir = None if truth_dir is None else existing_folder(truth_dir, "truth folder")
     frame_ids = _frame_ids(source)
-    totals = {name: LabelingScores() for name in presets}
+    names = ClassMap().names_by_id()
+    totals = {name: (LabelingScores(), PanopticScores(max(names) + 1)) for name in presets}
     report = BatchReport(total=len(frame_ids))
-    context = {"source": source, "masks_dir": masks_dir, "truth_dir": truth_dir, "margin_m": box_margin_m, "method": method, "configs": configs}
+    truth_names = None
+    if truth_dir is not None and (Path(truth_dir) / "classes.json").exists():
+        truth_names = labels_class_map(truth_dir).names_by_id()
+    context = {"source": source, "masks_dir": masks_dir, "truth_dir": truth_dir, "margin_m": box_margin_m, "method": method, "configs": configs,
+               "truth_names": truth_names}
     todo = frame_ids
     if out_dir is not None:
         out_dir = Path(out_dir)
@@ -381,10 +394,11 @@ def ablate(
         todo = []
         for frame_id in frame_ids:
             kept = out_dir / "frames" / f"{frame_id}.json"
-            if manifest.is_done(frame_id, fingerprints[frame_id], [kept]):
-                record = json.loads(kept.read_text(encoding="utf-8"))
+            record = json.loads(kept.read_text(encoding="utf-8")) if manifest.is_done(frame_id, fingerprints[frame_id], [kept]) else None
+            if record is not None and all("panoptic" in record.get(name, {}) for name in presets):
                 for name in presets:
-                    totals[name].merge(LabelingScores.from_dict(record[name]))
+                    totals[name][0].merge(LabelingScores.from_dict(record[name]))
+                    totals[name][1].merge(PanopticScores.from_dict(record[name]["panoptic"]))
                 report.done.append(frame_id)
             else:
                 todo.append(frame_id)
@@ -394,11 +408,12 @@ def ablate(
     with progress_bar(total=len(todo), desc="ablate", unit="frame", enabled=progress) as bar:
         for (scores, failed), chunk in zip(_run(_ablate_chunk, context, chunks, workers), chunks):
             for name in presets:
-                totals[name].merge(scores[name])
+                totals[name][0].merge(scores[name][0])
+                totals[name][1].merge(scores[name][1])
             report.failed.update(failed)
             report.done += [f for f in chunk if f not in failed]
             bar.update(len(chunk))
-    return {name: totals[name].summary() for name in presets}, report
+    return {name: totals[name][0].summary() | {"panoptic": totals[name][1].summary(names)} for name in presets}, report
 
 
 def evaluate_labels(
