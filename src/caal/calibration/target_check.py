@@ -14,10 +14,9 @@ its error: then the difference's covariance is ``A_new^-1 + A_given^-1 + (S_new 
 S_given)^T`` (noise parts, sensitivities to the intrinsics and their prior covariance, all in the
 ``intrinsics:`` block of extrinsics.yaml), far smaller along the camera's depth axis, where a focal length
 error moves both the same way. Under "the extrinsic has not changed" ``m2`` follows a chi-square with 6
-degrees of freedom. A drift is flagged when
-``m2`` exceeds its ``1 - alpha`` quantile *and* the difference is one that matters: a rotation of at least
-``min_drift_deg`` or a translation of at least ``min_shift_m`` (a very precise recording would otherwise
-flag millimetres).
+degrees of freedom. A drift is flagged when ``m2`` exceeds its ``1 - alpha`` quantile *and* the difference
+is one that matters: a rotation of at least ``min_drift_deg`` or a translation of at least ``min_shift_m``
+(a very precise recording would otherwise flag millimetres).
 """
 
 from __future__ import annotations
