@@ -269,13 +269,6 @@ def write_labeling_report(source, masks_dir: Path, out_dir: Path, stats: Labelin
         (out_dir / "report.png").unlink(missing_ok=True)  # an earlier run's would not show these labels
 
 
-def _truth_for(frame: LabelingFrame, truth_dir: Path | None, margin_m: float) -> np.ndarray:
-    if truth_dir is not None:
-        _, instance = read_label_file(truth_dir / f"{frame.frame_id}.label", frame.num_points)
-        return instance.astype(np.int64)
-    return boxes_truth(frame, margin_m)
-
-
 def labels_class_map(folder: Path | None) -> ClassMap:
     """The class map a labels folder was written with (its ``classes.json``), else the default one."""
     from caal.labeling.classes import DEFAULT_ALIASES
@@ -291,6 +284,13 @@ def labels_class_map(folder: Path | None) -> ClassMap:
     if not classes or sorted(k for k in names if k > 0) != list(range(1, len(classes) + 1)):
         raise CaalError("class ids must run 1, 2, ... without gaps", path)
     return ClassMap(classes, {k: v for k, v in DEFAULT_ALIASES.items() if v in [c.lower() for c in classes]})
+
+
+def _truth_names(truth_dir: Path | None) -> dict[int, str] | None:
+    """A truth folder's class names by id (its classes.json), or None (no folder, or no classes.json)."""
+    if truth_dir is None or not (Path(truth_dir) / "classes.json").exists():
+        return None
+    return labels_class_map(truth_dir).names_by_id()
 
 
 def _truth_classes(frame: LabelingFrame, truth_dir: Path | None, margin_m: float, class_map: ClassMap, truth_names: dict[int, str] | None):
@@ -376,9 +376,7 @@ def ablate(
     names = ClassMap().names_by_id()
     totals = {name: (LabelingScores(), PanopticScores(max(names) + 1)) for name in presets}
     report = BatchReport(total=len(frame_ids))
-    truth_names = None
-    if truth_dir is not None and (Path(truth_dir) / "classes.json").exists():
-        truth_names = labels_class_map(truth_dir).names_by_id()
+    truth_names = _truth_names(truth_dir)
     context = {"source": source, "masks_dir": masks_dir, "truth_dir": truth_dir, "margin_m": box_margin_m, "method": method, "configs": configs,
                "truth_names": truth_names}
     todo = frame_ids
@@ -445,9 +443,7 @@ def evaluate_labels(
     class_map = labels_class_map(pred_dir)
     names = class_map.names_by_id()
     panoptic = PanopticScores(max(names) + 1)
-    truth_names = None
-    if truth_dir is not None and (Path(truth_dir) / "classes.json").exists():
-        truth_names = labels_class_map(truth_dir).names_by_id()
+    truth_names = _truth_names(truth_dir)
     report = BatchReport()
     confidences, outcomes, without_confidence = [], [], 0
     for frame_id, frame in source.read_frames(_frame_ids(source)):
