@@ -431,3 +431,26 @@ def test_intrinsics_from_a_bag(recording, tmp_path, capsys):
     for k, name in enumerate(("fx", "fy", "cx", "cy")):
         assert fitted.intrinsics_sigma[name] < 0.05 * truth.parameters[0], name
         assert abs(fitted.parameters[k] - truth.parameters[k]) < 4 * fitted.intrinsics_sigma[name], name
+
+
+def test_a_throttled_camera_uses_every_hold(tmp_path):
+    # 3 Hz during holds and carries (a throttled topic): a found window's first or last image may catch the
+    # board arriving or leaving; that image is dropped, not the pose (seed 7 has two such windows)
+    spec = RecordingSpec(SessionSpec(num_poses=6, target=BIG_SQUARES, camera=replace(SMALL_CAMERA, frame_rate_hz=3.0)), hold_s=1.7, move_s=2.7,
+                         blur_sigma_px=(0.6, 1.2), noise_scale=(0.7, 1.6), distractors=2)
+    rec = Recording(7, spec)
+    simulate_calibration_bag(tmp_path / "rec.bag", None, rec.seed, rec.spec, "ars548", False, recording=rec)
+    truth = yaml.safe_load(truth_paths(tmp_path / "rec.bag")[0].read_text())
+    result = calibrate(open_source(tmp_path / "rec.bag", None, SourceOptions(target=BIG_SQUARES)), CalibrationConfig(), progress=False)
+    assert len(result.used) == len(truth["poses"]) == 6
+    trimmed = 0
+    for planned, obs, true in zip(result.session.poses, result.observations, truth["poses"]):
+        dropped = {i.stamp_ns for i in planned.images} - {i.stamp_ns for i in obs.pose.images}
+        assert len(dropped) == obs.images_moving
+        trimmed += obs.images_moving
+        # only images outside the true hold were dropped, and the scans follow the images kept
+        assert all(not true["start_ns"] <= s <= true["end_ns"] for s in dropped)
+        assert all(obs.pose.images[0].stamp_ns <= s.stamp_ns <= obs.pose.images[-1].stamp_ns for s in obs.pose.scans)
+    assert trimmed >= 1
+    T_true = np.array(truth["T_cam_radar"])
+    assert rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3]) < 0.5

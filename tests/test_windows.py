@@ -174,3 +174,33 @@ def test_passers_by_never_cover_the_board():
             (u0, v0), (u1, v1) = np.floor(corners.min(axis=0)).astype(int), np.ceil(corners.max(axis=0)).astype(int)
             assert not differs[v0 : v1 + 1, u0 : u1 + 1].any()  # the board's pixels are as without them
     assert changed_frames >= len(events) // 2  # and they are in the view
+
+
+def _detections(shifts_px, rng):
+    """Checkerboard detections (7x4 corners, 40 px squares) shifted by ``shifts_px`` each, 0.1 px noise."""
+    from caal.calibration.camera_features import ChessboardDetection
+
+    grid = np.stack(np.meshgrid(np.arange(7) * 40.0 + 300, np.arange(4) * 40.0 + 200), -1).reshape(-1, 2)
+    out = []
+    for shift in shifts_px:
+        corners = grid + [shift, 0.0] + rng.normal(0, 0.1, grid.shape)
+        out.append(ChessboardDetection(corners, corners.mean(axis=0), 1.0, "sb"))
+    return out
+
+
+def test_still_span_drops_the_ends_where_the_board_arrives_or_leaves():
+    from caal.calibration.observations import still_span
+
+    rng = np.random.default_rng(3)
+    limit = CONFIG.corner_stability_px
+    assert still_span(_detections([0, 0, 0, 0, 0], rng), limit) == (0, 5)  # still: all kept
+    # a throttled camera's first image caught the board 2 px before it stopped, its last one 4 px after it left
+    assert still_span(_detections([-2.0, 0, 0, 0, 0, 4.0], rng), limit) == (1, 5)
+    assert still_span(_detections([0, 0, 0, 3.0], rng), limit) == (0, 3)
+    # a board that kept moving never agrees: two images remain, and they still disagree (add_radar rejects)
+    first, last = still_span(_detections([0, 5, 10, 15, 20], rng), limit)
+    assert last - first == 2
+    from caal.calibration.observations import corner_disagreement_px, fuse_board
+
+    corners, _, per_image = fuse_board(_detections([0, 5, 10, 15, 20], rng)[first:last])
+    assert corner_disagreement_px(per_image, corners) > limit

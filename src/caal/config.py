@@ -130,7 +130,8 @@ class WindowConfig:
     edge_images: int = 1
     #: ... when its images come faster than one per this many seconds (a throttled camera's are all kept)
     settle_s: float = 0.15
-    #: a found window whose boards differ by more than this between images is not still, px
+    #: a found window's images whose boards differ by more than this from the others' are not still (the
+    #: window's ends are dropped until the rest agree; a window that never agrees is skipped), px
     corner_stability_px: float = 1.5
     #: recordings are checked for motion in overlapping square regions of this side (thumbnail px), so that
     #: people or cars moving elsewhere do not break the board's stillness

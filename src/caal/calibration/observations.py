@@ -96,6 +96,8 @@ class PoseObservation:
     board_crop: tuple | None = None
     #: images of the pose that could not be decoded ("<where>: <why>"), skipped
     unreadable: list = field(default_factory=list)
+    #: images at the ends of a found window dropped because the board moved in them
+    images_moving: int = 0
 
     @property
     def usable(self) -> bool:
@@ -175,14 +177,55 @@ def extract_first_frames(
     return obs
 
 
-def corner_disagreement_px(detections: list[np.ndarray], fused: np.ndarray) -> float:
-    """Largest median corner distance (px) between one image's corners and the fused corners."""
-    worst = 0.0
-    for corners in detections:
+def corner_disagreements_px(detections: list[np.ndarray], fused: np.ndarray) -> np.ndarray:
+    """(N,) each image's median corner distance (px) to the fused corners (M, 2); ``detections``: N (M, 2)."""
+    out = np.zeros(len(detections))
+    for k, corners in enumerate(detections):
         if np.linalg.norm(corners[0] - fused[0]) > np.linalg.norm(corners[-1] - fused[0]):
             corners = corners[::-1]
-        worst = max(worst, float(np.median(np.linalg.norm(corners - fused, axis=1))))
-    return worst
+        out[k] = float(np.median(np.linalg.norm(corners - fused, axis=1)))
+    return out
+
+
+def corner_disagreement_px(detections: list[np.ndarray], fused: np.ndarray) -> float:
+    """Largest median corner distance (px) between one image's corners and the fused corners."""
+    return float(corner_disagreements_px(detections, fused).max(initial=0.0))
+
+
+def still_span(detections: list[ChessboardDetection], limit_px: float) -> tuple[int, int]:
+    """[first, last) of the detections (in time order) whose boards agree within ``limit_px``: while some
+    image's corners differ from the fused ones by more, the end image that differs more is dropped (a found
+    window's first or last image may show the board arriving or leaving: a throttled camera's frame period
+    is longer than the settling), down to two images."""
+    first, last = 0, len(detections)
+    while last - first > 2:
+        corners, _, per_image = fuse_board(detections[first:last])
+        moved = corner_disagreements_px(per_image, corners)
+        if moved.max() <= limit_px:
+            break
+        if moved[0] >= moved[-1]:
+            first += 1
+        else:
+            last -= 1
+    return first, last
+
+
+def _keep_still_span(obs: PoseObservation, detected: list[CameraImage], session: CalibrationSession, config: CalibrationConfig,
+                     timings: dict) -> None:
+    """Drop the found window's end images whose board moved (:func:`still_span`) from ``obs``: its
+    detections, and the images and radar scans outside the span of those kept."""
+    first, last = still_span(obs.board_detections, config.windows.corner_stability_px)
+    if (first, last) == (0, len(detected)):
+        return
+    low, high = detected[first].stamp_ns, detected[last - 1].stamp_ns
+    pose = obs.pose
+    obs.pose = replace(pose, images=[i for i in pose.images if low <= i.stamp_ns <= high], scans=[s for s in pose.scans if low <= s.stamp_ns <= high])
+    obs.images_moving = len(detected) - (last - first)
+    obs.board_detections = obs.board_detections[first:last]
+    obs.boards_found = last - first
+    if first > 0:  # the report shows the first kept image
+        obs.chessboard, obs.image = obs.board_detections[0], detected[first]
+        obs.board_crop = crop_around_board(decode_gray(obs.image, session.camera, timings), obs.chessboard.corners_px)
 
 
 def extract_all_frames(
@@ -199,6 +242,7 @@ def extract_all_frames(
         return obs
     search = _board_search(search, session, config)
     # the board is searched for even when this radar has no scan: another radar of the rig may
+    detected = []
     for image in pose.images:
         try:
             gray = decode_gray(image, session.camera, timings)
@@ -210,6 +254,7 @@ def extract_all_frames(
         try:
             detection = search.detect(gray)
             obs.board_detections.append(detection)
+            detected.append(image)
             if obs.chessboard is None:
                 obs.chessboard, obs.image = detection, image
                 obs.board_crop = crop_around_board(gray, detection.corners_px)
@@ -220,6 +265,8 @@ def extract_all_frames(
     if pose.problem:
         obs.reason = pose.problem
         return obs
+    if pose.found and len(detected) > 2:
+        _keep_still_span(obs, detected, session, config, timings)
     return add_radar(obs, session, config, timings)
 
 
@@ -230,7 +277,8 @@ def with_other_radar(obs: PoseObservation, scans: list[RadarScan], session: Cali
     if pose.problem is None and not scans:
         pose.problem = "no radar scan of this radar inside the pose window"
     other = PoseObservation(pose, image=obs.image, chessboard=obs.chessboard, boards_searched=obs.boards_searched, boards_found=obs.boards_found,
-                            board_detections=obs.board_detections, board_reasons=obs.board_reasons, board_crop=obs.board_crop)
+                            board_detections=obs.board_detections, board_reasons=obs.board_reasons, board_crop=obs.board_crop,
+                            images_moving=obs.images_moving)
     if pose.problem:
         other.reason = pose.problem
         return other
