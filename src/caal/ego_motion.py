@@ -32,10 +32,30 @@ class EgoVelocity:
     ----------
     velocity_radar_mps : (3,) m/s, the radar's velocity over the ground, radar frame
     static : (N,) bool, the points consistent with a static world
+    covariance_mps2 : (3, 3) (m/s)^2, the least-squares covariance: the static points' Doppler scatter about the
+        fit times (A^T A)^-1 (a weakly fixed axis, v_z of a flat scan, gets a large variance, not a false precision)
     """
 
     velocity_radar_mps: np.ndarray
     static: np.ndarray
+    covariance_mps2: np.ndarray
+
+    @property
+    def static_share(self) -> float:
+        """The share of the scan's points consistent with a static world."""
+        return float(self.static.mean()) if len(self.static) else 0.0
+
+
+def _fit(u: np.ndarray, v: np.ndarray, index: np.ndarray, inliers: np.ndarray, count: int, static_agree: bool) -> EgoVelocity:
+    """Least squares ``-u . v_radar = v`` on the inliers and its covariance; the static points (of all ``count``)
+    are those that agree with the fit (``static_agree``) or the inliers themselves."""
+    A = -u[inliers]
+    velocity, *_ = np.linalg.lstsq(A, v[inliers], rcond=1e-3)
+    residual = A @ velocity - v[inliers]
+    variance = float(residual @ residual) / max(len(residual) - 3, 1)
+    static = np.zeros(count, dtype=bool)
+    static[index[np.abs(-(u @ velocity) - v) < _INLIER_MPS if static_agree else inliers]] = True
+    return EgoVelocity(velocity, static, variance * np.linalg.pinv(A.T @ A, rcond=1e-6))
 
 
 def estimate_ego_velocity(xyz_radar_m: np.ndarray, radial_mps: np.ndarray, rng: np.random.Generator | None = None) -> EgoVelocity | None:
@@ -64,11 +84,7 @@ def estimate_ego_velocity(xyz_radar_m: np.ndarray, radial_mps: np.ndarray, rng: 
         return None
     # least squares on the consensus; a 4D radar's small elevation spread leaves v_z weakly fixed, which the
     # compensation inherits only in proportion to each point's own elevation
-    velocity, *_ = np.linalg.lstsq(-u[inliers], v[inliers], rcond=1e-3)
-    inliers = np.abs(-(u @ velocity) - v) < _INLIER_MPS
-    static = np.zeros(len(xyz), dtype=bool)
-    static[index[inliers]] = True
-    return EgoVelocity(velocity, static)
+    return _fit(u, v, index, inliers, len(xyz), static_agree=True)
 
 
 def _planar(u: np.ndarray, v: np.ndarray, index: np.ndarray, count: int) -> EgoVelocity | None:
@@ -78,10 +94,7 @@ def _planar(u: np.ndarray, v: np.ndarray, index: np.ndarray, count: int) -> EgoV
     inliers = residual < max(_INLIER_MPS, 2.0 * float(np.median(residual)))
     if inliers.sum() < _MIN_POINTS:
         return None
-    velocity, *_ = np.linalg.lstsq(-u[inliers], v[inliers], rcond=1e-3)
-    static = np.zeros(count, dtype=bool)
-    static[index[inliers]] = True
-    return EgoVelocity(velocity, static)
+    return _fit(u, v, index, inliers, count, static_agree=False)
 
 
 def compensate(xyz_radar_m: np.ndarray, radial_mps: np.ndarray, velocity_radar_mps: np.ndarray) -> np.ndarray:

@@ -145,6 +145,41 @@ def simulate_frame(rng: np.random.Generator, spec: LabelingSceneSpec, T_cam_rada
     ego_speed = rng.uniform(0.0, 12.0)
     ego_velocity = np.array([ego_speed, 0.0, 0.0])
     objects = _place_objects(rng, int(rng.integers(3, 11)))
+    columns, instance, class_index = measure_scan(objects, _street_background, ego_velocity, rng, spec)
+    masks = _render_masks(objects, T_cam_radar, camera_matrix, spec, rng)
+    return columns, instance, class_index, objects, masks
+
+
+def _street_background(rng: np.random.Generator) -> list[tuple[np.ndarray, np.ndarray]]:
+    """Static background in the radar frame, [(points (P, 3), rcs (P,))]: ground clutter, building walls, a
+    facade across the far end, poles."""
+    ground_z = -0.8
+    parts = []
+    n = int(rng.integers(80, 200))
+    r = np.sqrt(rng.uniform(3.0**2, 70.0**2, n))
+    az = rng.uniform(-np.radians(55), np.radians(55), n)
+    parts.append((np.column_stack([r * np.cos(az), r * np.sin(az), ground_z + np.abs(rng.normal(0, 0.08, n))]), rng.normal(-8.0, 6.0, n)))
+    for side in (-1.0, 1.0):
+        m = int(rng.integers(30, 80))
+        parts.append((np.column_stack([rng.uniform(5, 70, m), side * rng.uniform(11, 14) + rng.normal(0, 0.2, m), ground_z + rng.uniform(0, 6, m)]), rng.normal(2.0, 6.0, m)))
+    m = int(rng.integers(20, 60))
+    parts.append((np.column_stack([rng.uniform(50, 65) + rng.normal(0, 0.3, m), rng.uniform(-15, 15, m), ground_z + rng.uniform(0, 8, m)]), rng.normal(3.0, 6.0, m)))
+    poles = rng.uniform([5, -12], [60, 12], size=(int(rng.integers(3, 9)), 2))
+    for x, y in poles:
+        k = int(rng.integers(1, 4))
+        parts.append((np.column_stack([np.full(k, x), np.full(k, y), ground_z + rng.uniform(0.3, 4, k)]), rng.normal(8.0, 4.0, k)))
+    return parts
+
+
+def measure_scan(objects: list[SceneObject], background, ego_velocity: np.ndarray, rng: np.random.Generator, spec: LabelingSceneSpec):
+    """One radar scan of ``objects`` (radar frame) and the static ``background(rng)`` ([(points (P, 3), rcs (P,))]),
+    seen by a radar moving at ``ego_velocity`` (3,) m/s (radar axes): returns on the faces the radar sees (not
+    through nearer objects), multipath ghosts, background behind objects mostly hidden, raw and ego-compensated
+    Doppler, spherical noise and the field of view.
+
+    Returns points (N, 7) VoD columns (x, y, z, rcs, v_r, v_r_compensated, time), truth instance (N,) (the
+    objects' ``instance_id``, 0 = background) and truth class index (N,) (into CLASS_NAMES, + 1; 0 = background).
+    """
     parts, truth_inst = [], []
 
     def add(points, velocity_world, rcs, instance):
@@ -173,21 +208,8 @@ def simulate_frame(rng: np.random.Generator, spec: LabelingSceneSpec, T_cam_rada
             extension = rng.uniform(1.5, 6.0, len(ghosts))
             ghosts = ghosts * (1 + extension / np.linalg.norm(ghosts, axis=1))[:, None]
             add(ghosts, obj.velocity_radar_mps, rng.normal(rcs_mean - 8.0, rcs_sigma, len(ghosts)), 0)
-    ground_z = -0.8
-    # static background: ground clutter, building walls, a facade across the far end, poles
-    n = int(rng.integers(80, 200))
-    r = np.sqrt(rng.uniform(3.0**2, 70.0**2, n))
-    az = rng.uniform(-np.radians(55), np.radians(55), n)
-    add(np.column_stack([r * np.cos(az), r * np.sin(az), ground_z + np.abs(rng.normal(0, 0.08, n))]), 0.0, rng.normal(-8.0, 6.0, n), 0)
-    for side in (-1.0, 1.0):
-        m = int(rng.integers(30, 80))
-        add(np.column_stack([rng.uniform(5, 70, m), side * rng.uniform(11, 14) + rng.normal(0, 0.2, m), ground_z + rng.uniform(0, 6, m)]), 0.0, rng.normal(2.0, 6.0, m), 0)
-    m = int(rng.integers(20, 60))
-    add(np.column_stack([rng.uniform(50, 65) + rng.normal(0, 0.3, m), rng.uniform(-15, 15, m), ground_z + rng.uniform(0, 8, m)]), 0.0, rng.normal(3.0, 6.0, m), 0)
-    poles = rng.uniform([5, -12], [60, 12], size=(int(rng.integers(3, 9)), 2))
-    for x, y in poles:
-        k = int(rng.integers(1, 4))
-        add(np.column_stack([np.full(k, x), np.full(k, y), ground_z + rng.uniform(0.3, 4, k)]), 0.0, rng.normal(8.0, 4.0, k), 0)
+    for points, rcs in background(rng):
+        add(points, 0.0, rcs, 0)
 
     points = np.vstack([p[0] for p in parts])
     velocity_world = np.vstack([p[1] for p in parts])
@@ -217,8 +239,7 @@ def simulate_frame(rng: np.random.Generator, spec: LabelingSceneSpec, T_cam_rada
     class_index = np.zeros(len(instance), dtype=np.int64)
     for obj in objects:
         class_index[instance == obj.instance_id] = CLASS_NAMES.index(obj.class_name) + 1
-    masks = _render_masks(objects, T_cam_radar, camera_matrix, spec, rng)
-    return columns, instance, class_index, objects, masks
+    return columns, instance, class_index
 
 
 def _render_masks(objects, T_cam_radar, camera_matrix, spec: LabelingSceneSpec, rng):
@@ -233,11 +254,7 @@ def _render_masks(objects, T_cam_radar, camera_matrix, spec: LabelingSceneSpec, 
         area = int(mask.sum())
         if area < 80 or rng.uniform() < spec.missed_instance_probability * (1 + 200.0 / max(area, 1) ** 0.5):
             continue
-        # boundary error: dilate or erode by up to ~3 % of the object's size
-        radius = int(round(rng.normal(0.0, 0.02) * np.sqrt(area)))
-        if radius:
-            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(radius) + 1, 2 * abs(radius) + 1))
-            mask = cv2.dilate(mask, kernel) if radius > 0 else cv2.erode(mask, kernel)
+        mask = boundary_error(mask, area, rng)
         if mask.sum() < 20:
             continue
         masks.append(mask)
@@ -246,16 +263,33 @@ def _render_masks(objects, T_cam_radar, camera_matrix, spec: LabelingSceneSpec, 
         scores.append(float(np.clip(rng.normal(0.85, 0.08), 0.3, 0.999)))
         next_id += 1
     for _ in range(rng.poisson(spec.false_instances_per_frame)):
-        mask = np.zeros((height, width), np.uint8)
-        center = (int(rng.uniform(100, width - 100)), int(rng.uniform(height * 0.35, height * 0.7)))
-        axes = (int(rng.uniform(15, 120)), int(rng.uniform(20, 120)))
-        cv2.ellipse(mask, center, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+        mask, label, score = false_instance(spec.image_size, rng)
         masks.append(mask)
         ids.append(next_id)
-        labels.append(CLASS_NAMES[rng.integers(len(CLASS_NAMES))])
-        scores.append(float(rng.uniform(0.3, 0.7)))
+        labels.append(label)
+        scores.append(score)
         next_id += 1
     return encode_masks_json(masks, ids, labels, scores)
+
+
+def false_instance(image_size: tuple[int, int], rng: np.random.Generator) -> tuple[np.ndarray, str, float]:
+    """A segmenter's false instance in an image of ``image_size`` (width, height): an ellipse (H, W) uint8 in the
+    road's band of rows, a random class and a low score."""
+    width, height = image_size
+    mask = np.zeros((height, width), np.uint8)
+    center = (int(rng.uniform(100, width - 100)), int(rng.uniform(height * 0.35, height * 0.7)))
+    axes = (int(rng.uniform(15, 120)), int(rng.uniform(20, 120)))
+    cv2.ellipse(mask, center, axes, float(rng.uniform(0, 180)), 0, 360, 1, -1)
+    return mask, CLASS_NAMES[rng.integers(len(CLASS_NAMES))], float(rng.uniform(0.3, 0.7))
+
+
+def boundary_error(mask: np.ndarray, area: int, rng: np.random.Generator) -> np.ndarray:
+    """``mask`` (H, W) uint8 dilated or eroded by about 2 % of the object's size (its ``area`` px), as a segmenter's edges are."""
+    radius = int(round(rng.normal(0.0, 0.02) * np.sqrt(area)))
+    if radius:
+        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(radius) + 1, 2 * abs(radius) + 1))
+        mask = cv2.dilate(mask, kernel) if radius > 0 else cv2.erode(mask, kernel)
+    return mask
 
 
 def _kitti_label_rows(objects: list[SceneObject], T_cam_radar: np.ndarray) -> str:

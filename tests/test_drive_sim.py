@@ -1,0 +1,119 @@
+"""The drive simulator with time: its truth checked against physics (poses vs velocities, static Doppler vs the
+radar's own motion, boxes vs the tracks' motion), and its masks failing as a per-frame segmenter does."""
+
+from dataclasses import replace
+
+import numpy as np
+import pytest
+
+from caal.io.masks import masks_from_entries
+from caal.sim.drive import DriveSpec, simulate_drive
+from caal.sim.labeling_scene import CLASS_NAMES, LabelingSceneSpec
+
+#: a half-size image keeps the drives fast; 2 s at 13 Hz
+SMALL = DriveSpec(duration_s=2.0, scene=LabelingSceneSpec(image_size=(968, 608), focal_px=748.0))
+
+
+@pytest.fixture(scope="module")
+def drive():
+    return simulate_drive(4, SMALL)
+
+
+def _yaw(T):
+    return np.arctan2(T[1, 0], T[0, 0])
+
+
+def test_the_radars_poses_follow_its_velocity_and_yaw_rate(drive):
+    frames = drive.frames
+    assert len(frames) == 26
+    for a, b in zip(frames, frames[1:]):
+        dt = (b.stamp_ns - a.stamp_ns) / 1e9
+        assert dt == pytest.approx(1 / 13, abs=1e-6)
+        # the mean of the two frames' velocities (world axes) carries the radar from one pose to the next
+        v_world = (a.T_world_radar[:3, :3] @ a.velocity_radar_mps + b.T_world_radar[:3, :3] @ b.velocity_radar_mps) / 2
+        moved = b.T_world_radar[:3, 3] - a.T_world_radar[:3, 3]
+        assert np.linalg.norm(moved[:2] - v_world[:2] * dt) < 0.01 * np.linalg.norm(moved) + 0.005
+        turn = np.angle(np.exp(1j * (_yaw(b.T_world_radar) - _yaw(a.T_world_radar))))
+        assert turn == pytest.approx((a.yaw_rate_rad_s + b.yaw_rate_rad_s) / 2 * dt, abs=2e-4)
+    # a turning ego moves its front-bumper radar sideways: the lever arm is in the radar's velocity
+    k = int(np.argmax([abs(f.yaw_rate_rad_s) for f in frames]))
+    assert frames[k].velocity_radar_mps[1] == pytest.approx(3.6 * frames[k].yaw_rate_rad_s, rel=1e-6)
+
+
+def test_static_returns_doppler_is_the_radars_own_motion(drive):
+    # least squares over the static points (ego-compensated Doppler ~ 0): v_r = -los . v_radar
+    for frame in drive.frames[::5]:
+        xyz, raw, compensated = frame.columns[:, :3].astype(float), frame.columns[:, 4], frame.columns[:, 5]
+        static = (frame.track_id == 0) & (np.abs(compensated) < 0.3)
+        assert static.sum() > 50
+        los = xyz[static] / np.linalg.norm(xyz[static], axis=1)[:, None]
+        fitted, *_ = np.linalg.lstsq(-los, raw[static], rcond=None)
+        assert np.linalg.norm(fitted[:2] - frame.velocity_radar_mps[:2]) < 0.1
+
+
+def test_tracks_keep_their_ids_and_move_as_their_velocities_say(drive):
+    seen = {}
+    for a, b in zip(drive.frames, drive.frames[1:]):
+        dt = (b.stamp_ns - a.stamp_ns) / 1e9
+        for track_id, box in a.boxes.items():
+            world_a = a.T_world_radar[:3, :3] @ box.center_m + a.T_world_radar[:3, 3]
+            world_b = b.T_world_radar[:3, :3] @ b.boxes[track_id].center_m + b.T_world_radar[:3, 3]
+            v_a = a.T_world_radar[:3, :3] @ a.velocities_radar_mps[track_id]
+            v_b = b.T_world_radar[:3, :3] @ b.velocities_radar_mps[track_id]
+            assert np.linalg.norm(world_b - world_a - (v_a + v_b) / 2 * dt) < 0.002
+    inside = []
+    for frame in drive.frames:
+        for track_id in np.unique(frame.track_id[frame.track_id > 0]):
+            points = frame.columns[frame.track_id == track_id, :3]
+            inside.extend(frame.boxes[int(track_id)].contains(points, 0.6))
+            seen[int(track_id)] = seen.get(int(track_id), 0) + 1
+    # measured points scatter by the radar's noise (0.8 deg in elevation, 0.8 m at 60 m): most stay near their box
+    assert np.mean(inside) >= 0.8
+    assert max(seen.values()) >= 20  # one object seen over most of the drive, under one id
+
+
+def test_masks_have_per_frame_ids_and_a_segmenters_failures():
+    spec = replace(SMALL, miss_start_probability=0.25, fragment_probability=0.3, class_confusion_probability=0.0)
+    drive = simulate_drive(9, spec)
+    ids_of_track, missed, fragments = {}, 0, 0
+    for frame in drive.frames:
+        masks = masks_from_entries(frame.masks, spec.scene.image_size)
+        assert sorted(masks.ids) == list(range(1, len(masks) + 1))
+        owners = [frame.mask_track_ids[int(i)] for i in masks.ids]
+        for mask_id, owner, label in zip(masks.ids, owners, masks.labels):
+            if owner:
+                ids_of_track.setdefault(owner, set()).add(int(mask_id))
+                assert label == next(t.class_name for t in drive.tracks if t.track_id == owner)  # no confusion asked
+        fragments += len(owners) - len(set(owners) - {0}) - owners.count(0)
+        visible = {int(t) for t in np.unique(frame.track_id) if t and (frame.track_id == t).sum() >= 5}
+        missed += len(visible - set(owners))
+    assert max(len(v) for v in ids_of_track.values()) >= 3  # one object, several ids over the drive
+    assert missed >= 5 and fragments >= 5
+
+
+def test_class_confusion_and_reproducibility():
+    spec = replace(SMALL, duration_s=1.0, class_confusion_probability=1.0)
+    one, two = simulate_drive(2, spec), simulate_drive(2, spec)
+    assert all(np.array_equal(a.columns, b.columns) and a.masks == b.masks for a, b in zip(one.frames, two.frames))
+    classes = {t.track_id: t.class_name for t in one.tracks}
+    frame = one.frames[0]
+    masks = masks_from_entries(frame.masks, spec.scene.image_size)
+    labelled = [(label, classes[frame.mask_track_ids[int(i)]]) for i, label in zip(masks.ids, masks.labels) if frame.mask_track_ids[int(i)]]
+    assert labelled and all(label != truth and label in CLASS_NAMES for label, truth in labelled)
+
+
+def test_ego_velocity_from_doppler_and_its_covariance_on_a_drive(drive):
+    # caal.ego_motion on every scan: the radar's velocity against the drive's truth, inside its own covariance
+    from scipy.stats import chi2
+
+    from caal.ego_motion import estimate_ego_velocity
+
+    errors, inside = [], []
+    for frame in drive.frames:
+        ego = estimate_ego_velocity(frame.columns[:, :3], frame.columns[:, 4])
+        error = ego.velocity_radar_mps[:2] - frame.velocity_radar_mps[:2]
+        errors.append(np.linalg.norm(error))
+        inside.append(error @ np.linalg.solve(ego.covariance_mps2[:2, :2], error) <= chi2.ppf(0.99, 2))
+        assert 0.5 < ego.static_share <= 1.0
+    assert np.median(errors) < 0.03 and max(errors) < 0.1
+    assert np.mean(inside) >= 0.9
