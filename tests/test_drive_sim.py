@@ -117,3 +117,15 @@ def test_ego_velocity_from_doppler_and_its_covariance_on_a_drive(drive):
         assert 0.5 < ego.static_share <= 1.0
     assert np.median(errors) < 0.03 and max(errors) < 0.1
     assert np.mean(inside) >= 0.9
+
+
+def test_yaw_rate_from_registering_consecutive_scans(drive):
+    from caal.temporal.ego_motion import scan_motions
+
+    motions = scan_motions([(f.stamp_ns, f.columns[:, :3].astype(float), f.columns[:, 4].astype(float)) for f in drive.frames])
+    assert motions[0].yaw_rate_rad_s is None and all(m.velocity is not None for m in motions)
+    estimated = np.degrees([m.yaw_rate_rad_s for m in motions[1:]])
+    true = np.degrees([(a.yaw_rate_rad_s + b.yaw_rate_rad_s) / 2 for a, b in zip(drive.frames, drive.frames[1:])])
+    assert np.ptp(true) > 2.0  # the drive turns both ways or changes its turn: the estimate must follow
+    assert np.median(np.abs(estimated - true)) < 1.0
+    assert np.corrcoef(estimated, true)[0, 1] > 0.8

@@ -61,6 +61,9 @@ class DriveSpec:
     fragment_probability: float = 0.05
     class_confusion_probability: float = 0.03
     scene: LabelingSceneSpec = field(default_factory=LabelingSceneSpec)
+    #: render the masks (False: radar and truth only, for ego-motion and tracking studies; masks are then empty,
+    #: and the scans differ from the same seed's drive with masks: the masks draw from the same generator)
+    masks: bool = True
 
 
 @dataclass
@@ -246,7 +249,7 @@ def static_world(rng: np.random.Generator, path: EgoPath) -> tuple[np.ndarray, n
     return np.vstack(points), np.concatenate(rcs)
 
 
-def _drive_masks(objects: list[SceneObject], track_of: dict, missing: set, T_cam_radar, camera: CameraModel, spec: DriveSpec, rng):
+def _drive_masks(objects: list[SceneObject], missing: set, T_cam_radar, camera: CameraModel, spec: DriveSpec, rng):
     """The frame's masks (masks JSON) and {mask id: track id}: silhouettes with occlusion, ids drawn anew each
     frame, missed objects left out, fragments, class confusions, moved edges, false instances."""
     scene = spec.scene
@@ -274,7 +277,7 @@ def _drive_masks(objects: list[SceneObject], track_of: dict, missing: set, T_cam
             if piece.sum() >= 20:
                 masks.append(piece)
                 labels.append(label)
-                owners.append(track_of[obj.instance_id])
+                owners.append(obj.instance_id)
                 scores.append(float(np.clip(rng.normal(0.85, 0.08), 0.3, 0.999)))
     for _ in range(rng.poisson(scene.false_instances_per_frame)):
         mask, label, score = false_instance(scene.image_size, rng)
@@ -325,7 +328,7 @@ def simulate_drive(seed: int = 0, spec: DriveSpec | None = None) -> Drive:
             elif rng.uniform() < spec.miss_start_probability:
                 missing_left[track.track_id] = int(rng.geometric(1.0 / spec.miss_run_frames))
         missing = {tid for tid, left in missing_left.items() if left > 0}
-        masks, mask_tracks = _drive_masks(objects, {o.instance_id: o.instance_id for o in objects}, missing, T_true, camera, spec, rng)
+        masks, mask_tracks = _drive_masks(objects, missing, T_true, camera, spec, rng) if spec.masks else ([], {})
         frames.append(DriveFrame(int(round(t_s * 1e9)), columns, track_id, class_index, masks, mask_tracks, T_world_radar,
                                  velocity_radar, yaw_rate, boxes, velocities))
     return Drive(frames, T_true, T_written, camera, tracks, path)

@@ -1,0 +1,99 @@
+"""The ego's motion between consecutive radar scans: velocity from each scan's Doppler, yaw from registration.
+
+The radar's velocity comes from one scan alone (:func:`caal.ego_motion.estimate_ego_velocity`, the static
+points' Doppler). A single radar's Doppler cannot tell a turn (Kellner et al. need the mounting or a second
+radar), so the yaw between two scans comes from registering their static points: with the translation
+fixed by the velocities (``v dt``), the rotation about the radar's z axis that lays the later scan's static
+points onto the earlier one's, a one-parameter search (robust nearest-neighbour cost on the ground plane,
+then a parabola through the best three) — cheap and without an ICP's local minima.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from caal.ego_motion import EgoVelocity, estimate_ego_velocity
+
+#: yaw between scans searched over +- this, rad (40 deg/s at 13 Hz), in steps of _COARSE_RAD, then of _STEP_RAD
+#: about the best coarse one
+_SEARCH_RAD = np.radians(3.0)
+_COARSE_RAD = np.radians(0.25)
+_STEP_RAD = np.radians(0.025)
+#: nearest-neighbour distances are capped at this in the registration cost (a scatterer seen in one scan only), m
+_CAP_M = 0.75
+#: static points farther than this are left out of the registration (angle noise grows with range), m
+_MAX_RANGE_M = 60.0
+_MIN_POINTS = 10
+
+
+@dataclass
+class ScanMotion:
+    """The ego's motion at one scan.
+
+    Attributes
+    ----------
+    velocity : the radar's velocity from this scan's Doppler (None without a static majority)
+    yaw_rate_rad_s : the yaw rate from registering this scan on the previous one (None for the first scan,
+        or without enough static points in either)
+    """
+
+    velocity: EgoVelocity | None
+    yaw_rate_rad_s: float | None
+
+
+def _rotation_z(angle: np.ndarray) -> np.ndarray:
+    c, s = np.cos(angle), np.sin(angle)
+    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+
+
+def _registration_cost(tree: cKDTree, current_xy_m: np.ndarray, translation_m: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """(A,) the robust cost of each yaw in ``angles``: capped squared nearest-neighbour distances summed."""
+    moved = np.einsum("aij,qj->aqi", _rotation_z(angles), current_xy_m) + translation_m  # (A, Q, 2)
+    distance, _ = tree.query(moved.reshape(-1, 2), distance_upper_bound=_CAP_M)
+    return (np.minimum(distance, _CAP_M).reshape(len(angles), -1) ** 2).sum(axis=1)
+
+
+def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation_m: np.ndarray) -> float | None:
+    """The rotation (rad, about z) of the current scan's frame in the previous one's: static points (P, 2) and
+    (Q, 2) on the ground plane of each scan, ``translation_m`` (2,) the current radar's position in the
+    previous radar's frame. A coarse grid over +- ``_SEARCH_RAD``, a fine one about its best, a parabola
+    through the fine grid's best three. None with fewer than ``_MIN_POINTS`` points in either."""
+    if len(previous_xy_m) < _MIN_POINTS or len(current_xy_m) < _MIN_POINTS:
+        return None
+    tree = cKDTree(previous_xy_m)
+    coarse = np.arange(-_SEARCH_RAD, _SEARCH_RAD + _COARSE_RAD / 2, _COARSE_RAD)
+    best = coarse[int(np.argmin(_registration_cost(tree, current_xy_m, translation_m, coarse)))]
+    angles = best + np.arange(-_COARSE_RAD, _COARSE_RAD + _STEP_RAD / 2, _STEP_RAD)
+    total = _registration_cost(tree, current_xy_m, translation_m, angles)
+    k = int(np.clip(np.argmin(total), 1, len(angles) - 2))
+    left, mid, right = total[k - 1 : k + 2]
+    curvature = left - 2 * mid + right
+    shift = 0.5 * (left - right) / curvature if curvature > 0 else 0.0
+    return float(angles[k] + np.clip(shift, -1.0, 1.0) * _STEP_RAD)
+
+
+def scan_motions(scans, rng: np.random.Generator | None = None) -> list[ScanMotion]:
+    """Per scan of ``scans`` ([(stamp_ns, points (N, 3) m radar frame, raw radial velocity (N,) m/s)], in time
+    order): its velocity from Doppler and its yaw rate from registration on the scan before it."""
+    motions, previous = [], None
+    for stamp_ns, xyz, radial in scans:
+        velocity = estimate_ego_velocity(xyz, radial, rng)
+        yaw_rate = None
+        static_xy = None
+        if velocity is not None:
+            near = velocity.static & (np.linalg.norm(xyz[:, :2], axis=1) < _MAX_RANGE_M)
+            static_xy = np.asarray(xyz[near, :2], dtype=float)
+        if previous is not None and static_xy is not None and previous[1] is not None:
+            dt_s = (stamp_ns - previous[0]) / 1e9
+            # the mean of the two velocities, in the previous frame (the current one turned by about half the yaw)
+            translation = (previous[2][:2] + velocity.velocity_radar_mps[:2]) / 2 * dt_s
+            yaw = yaw_between(previous[1], static_xy, translation)
+            if yaw is not None and dt_s > 0:
+                # once more with the translation turned by half the yaw found (the path's chord)
+                yaw_rate = yaw_between(previous[1], static_xy, _rotation_z(np.array(yaw / 2)) @ translation) / dt_s
+        motions.append(ScanMotion(velocity, yaw_rate))
+        previous = (stamp_ns, static_xy, velocity.velocity_radar_mps) if velocity is not None else (stamp_ns, None, None)
+    return motions
