@@ -129,3 +129,33 @@ def test_yaw_rate_from_registering_consecutive_scans(drive):
     assert np.ptp(true) > 2.0  # the drive turns both ways or changes its turn: the estimate must follow
     assert np.median(np.abs(estimated - true)) < 1.0
     assert np.corrcoef(estimated, true)[0, 1] > 0.8
+
+
+def test_simulate_drive_writes_a_bag_that_caal_labels(tmp_path, capsys):
+    import json
+
+    from caal.cli import main
+    from caal.io.labels import read_label_file
+
+    assert main(["simulate", "drive", "--bag", str(tmp_path / "d.bag"), "--seconds", "1", "--quiet"]) == 2  # needs --out too
+    assert "--out" in capsys.readouterr().err and not (tmp_path / "d.bag").exists()
+    assert main(["simulate", "drive", "--bag", str(tmp_path / "d.bag"), "--out", str(tmp_path / "d"), "--seconds", "1", "--seed", "3", "--quiet"]) == 0
+    truth = tmp_path / "d" / "truth"
+    ego = np.loadtxt(truth / "ego.csv", delimiter=",", skiprows=1)
+    assert ego.shape == (13, 21)
+    # the written ego motion is the drive's own: positions advance by the velocity (world axes) times the period
+    velocity_world = np.einsum("kij,kj->ki", ego[:, 1:17].reshape(-1, 4, 4)[:, :3, :3], ego[:, 17:20])
+    steps = np.diff(ego[:, [4, 8]], axis=0)
+    assert np.allclose(steps, (velocity_world[1:, :2] + velocity_world[:-1, :2]) / 2 / 13.0, atol=0.01)
+    stamps = [line.split(",")[0] for line in (truth / "ego.csv").read_text().splitlines()[1:]]  # ns: exact as text, not as floats
+    for stamp in stamps:
+        boxes = json.loads((truth / "boxes" / f"{stamp}.json").read_text())
+        assert boxes and all(b["class"] and len(b["center_m"]) == 3 for b in boxes)
+    assert len(list((truth / "mask_tracks").glob("*.json"))) == 13
+    assert main(["label", str(tmp_path / "d.bag"), "--masks", str(tmp_path / "d" / "masks"), "--calibration", str(tmp_path / "d" / "calibration"),
+                 "--out", str(tmp_path / "labels"), "--quiet"]) == 0
+    labels = sorted((tmp_path / "labels").glob("*.label"))
+    assert len(labels) == 13
+    _, instance = read_label_file(labels[5])
+    _, true_track = read_label_file(truth / labels[5].name)
+    assert (instance > 0).sum() > 0 and len(instance) == len(true_track)

@@ -378,6 +378,16 @@ def check_new_bag(bag: str | Path, flag: str = "--bag") -> None:
 
 def _simulate(args) -> int:
     start = time.perf_counter()
+    if args.what == "drive":
+        from caal.sim.bags import simulate_drive_bag
+        from caal.sim.drive import DriveSpec
+
+        if args.bag is None or args.out is None:
+            raise CaalError("simulate drive needs --bag PATH and --out FOLDER (the masks, the truth over time and the calibration)")
+        written = simulate_drive_bag(args.bag, args.out, args.seed, DriveSpec(duration_s=args.seconds), args.radar_preset, progress=not args.quiet)
+        print(f"wrote {', '.join(map(str, written))} ({args.seconds:g} s drive at 13 Hz, seed {args.seed}) in {time.perf_counter() - start:.1f} s; "
+              f"per-point track ids in {Path(args.out) / 'truth'}, the ego's motion in {Path(args.out) / 'truth' / 'ego.csv'}")
+        return 0
     if args.what == "labeling":
         from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
 
@@ -1176,7 +1186,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("simulate", help="write a simulated session, recording, drive or bag with ground truth")
     kinds = p.add_subparsers(dest="what", required=True, parser_class=_Parser)
     for what, help_text in (("calibration", "a calibration session (--out) or a continuous recording as a bag (--bag)"),
-                            ("labeling", "a labeling data set in the View-of-Delft layout (--out) or a drive as a bag (--bag --out)")):
+                            ("labeling", "a labeling data set in the View-of-Delft layout (--out) or a drive as a bag (--bag --out)"),
+                            ("drive", "a drive with time as a bag (--bag --out): ego motion, objects on tracks, per-frame masks, truth over time")):
         k = kinds.add_parser(what, help=help_text, description=help_text)
         k.add_argument("--out", help="folder to create (must not exist or be empty); with --bag: the same frames as a folder"
                        + (" and the masks, truth and calibration" if what == "labeling" else ""))
@@ -1189,8 +1200,10 @@ def build_parser() -> argparse.ArgumentParser:
             k.add_argument("--move-s", type=ranged(0.05, 60, " s"), default=0.6, help="--bag: how long carrying it to the next pose takes (default 0.6 s)")
             k.add_argument("--time-offset-ms", type=float, default=0.0,
                            help="--bag: the radar clock's offset, t_camera = t_radar_stamp + offset (default 0; calibrate estimates it)")
-        else:
+        elif what == "labeling":
             k.add_argument("--frames", type=int, default=200, help="frames to simulate (default 200)")
+        else:
+            k.add_argument("--seconds", type=ranged(0.2, 600, " s"), default=10.0, help="length of the drive (default 10 s, scans at 13 Hz)")
         k.add_argument("--force", action="store_true", help="replace a previous caal simulate output in --out (a bag is never replaced)")
         k.add_argument("--quiet", action="store_true", help="no progress bars")
         k.set_defaults(func=cmd_simulate)

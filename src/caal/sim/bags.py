@@ -129,42 +129,97 @@ def _mask_picture(entries: list[dict], size: tuple[int, int]) -> np.ndarray:
 def simulate_labeling_bag(bag: str | Path, out_dir: str | Path | None, seed: int, spec=None, preset: str = "ars548",
                           progress: bool = True, jpeg_quality: int = 90) -> list[Path]:
     """Write a simulated drive as a bag, and masks, truth, calibration and the same frames as a folder in ``out_dir``."""
-    from caal.sim.labeling_scene import CLASS_NAMES, LabelingSceneSpec, draw_rig, simulate_frame
+    from caal.sim.labeling_scene import LabelingSceneSpec, draw_rig, simulate_frame
 
     if out_dir is None:
         raise CaalError("simulate labeling --bag needs --out FOLDER for the masks, the per-point truth and the calibration")
     spec = spec or LabelingSceneSpec()
     rng = np.random.default_rng(seed)
     T_true, T_calibrated, camera = draw_rig(rng, spec)  # the same draws as simulate_labeling_dataset: the same rig for a seed
-    picture_rng = np.random.default_rng(seed + 1)
+
+    def scans():
+        for index in range(spec.num_frames):
+            columns, instance, class_index, _, masks = simulate_frame(rng, spec, T_true, camera.camera_matrix)
+            yield START_NS + index * _DRIVE_PERIOD_NS, columns, instance, class_index, masks
+
     with staging_folder(out_dir) as staging, BagWriter(bag) as writer:
-        for sub in ("images", "radar", "masks", "truth", "calibration"):
-            (staging / sub).mkdir()
-        (staging / "camera.yaml").write_text(camera_info_text(camera))
-        (staging / "calibration" / "camera.yaml").write_text(camera_info_text(camera))
-        (staging / "calibration" / "extrinsics.yaml").write_text(yaml.safe_dump({"T_cam_radar": T_calibrated.tolist(), "method": "simulated"}, default_flow_style=None))
-        writer.camera_info(CAMERA_INFO_TOPIC, START_NS, camera)
-        for index in progress_bar(range(spec.num_frames), desc="simulate", unit="frame", enabled=progress):
-            columns, instance, class_index, objects, masks = simulate_frame(rng, spec, T_true, camera.camera_matrix)
-            radar_stamp = START_NS + index * _DRIVE_PERIOD_NS
-            offset = _DRIVE_UNPAIRED_OFFSET_NS if index % _DRIVE_UNPAIRED_EVERY == _DRIVE_UNPAIRED_EVERY - 1 else int(picture_rng.integers(-_DRIVE_IMAGE_OFFSET_NS, _DRIVE_IMAGE_OFFSET_NS))
-            image_stamp = radar_stamp + offset
-            columns = columns.astype(np.float64)
-            scan = RadarScan.from_cartesian(str(radar_stamp), radar_stamp, columns[:, :3], velocity_mps=columns[:, 4], strength=columns[:, 3], strength_kind="rcs_dbsm")
-            jpeg = encode_jpeg(_mask_picture(masks, spec.image_size), jpeg_quality)
-            # messages in the order they arrive
-            for stamp, write in sorted([(radar_stamp, "radar"), (image_stamp, "image")]):
-                if write == "radar":
-                    writer.scan(RADAR_TOPIC, scan, preset)
-                else:
-                    writer.image(IMAGE_TOPIC, image_stamp, jpeg=jpeg)
-            (staging / "radar" / f"{radar_stamp}.csv").write_text(radar_csv_text(as_published(scan, preset), cartesian=True))
-            (staging / "images" / f"{image_stamp}.jpg").write_bytes(jpeg)
-            (staging / "masks" / f"{image_stamp}.json").write_text(json.dumps(masks))
-            pack_labels(class_index, instance).astype("<u4").tofile(staging / "truth" / f"{radar_stamp}.label")
-        classes = {"0": "unlabeled"} | {str(i + 1): name for i, name in enumerate(CLASS_NAMES)}
-        (staging / "truth" / "classes.json").write_text(json.dumps(classes, indent=2) + "\n")
+        _write_labeled_scans(writer, staging, scans(), spec.num_frames, camera, T_calibrated, spec.image_size, seed, preset, progress, jpeg_quality)
         (staging / "truth_calibration.json").write_text(
             json.dumps({"T_cam_radar_true": T_true.tolist(), "T_cam_radar_written": T_calibrated.tolist(), "seed": seed, "radar_preset": preset}, indent=1)
         )
+    return [Path(bag), Path(out_dir)]
+
+
+def _write_labeled_scans(writer, staging: Path, scans, count: int, camera, T_calibrated, image_size, seed: int, preset: str, progress: bool,
+                         jpeg_quality: int, unpaired_every: int = _DRIVE_UNPAIRED_EVERY) -> dict:
+    """Write ``scans`` ((radar stamp ns, VoD columns (N, 7), truth instance (N,), truth class (N,), masks JSON)) to
+    the bag and as a recording folder with masks, truth and the calibration; each scan with an image up to 15 ms
+    away (every ``unpaired_every``-th 60 ms away, none for 0: at 100 ms scans no scan pairs with it). Returns
+    {radar stamp: image stamp}."""
+    from caal.sim.labeling_scene import CLASS_NAMES
+
+    picture_rng = np.random.default_rng(seed + 1)
+    for sub in ("images", "radar", "masks", "truth", "calibration"):
+        (staging / sub).mkdir()
+    (staging / "camera.yaml").write_text(camera_info_text(camera))
+    (staging / "calibration" / "camera.yaml").write_text(camera_info_text(camera))
+    (staging / "calibration" / "extrinsics.yaml").write_text(yaml.safe_dump({"T_cam_radar": T_calibrated.tolist(), "method": "simulated"}, default_flow_style=None))
+    writer.camera_info(CAMERA_INFO_TOPIC, START_NS, camera)
+    paired = {}
+    for index, (radar_stamp, columns, instance, class_index, masks) in enumerate(progress_bar(scans, total=count, desc="simulate", unit="frame", enabled=progress)):
+        unpaired = unpaired_every > 0 and index % unpaired_every == unpaired_every - 1
+        offset = _DRIVE_UNPAIRED_OFFSET_NS if unpaired else int(picture_rng.integers(-_DRIVE_IMAGE_OFFSET_NS, _DRIVE_IMAGE_OFFSET_NS))
+        image_stamp = radar_stamp + offset
+        paired[radar_stamp] = image_stamp
+        columns = columns.astype(np.float64)
+        scan = RadarScan.from_cartesian(str(radar_stamp), radar_stamp, columns[:, :3], velocity_mps=columns[:, 4], strength=columns[:, 3], strength_kind="rcs_dbsm")
+        jpeg = encode_jpeg(_mask_picture(masks, image_size), jpeg_quality)
+        # messages in the order they arrive
+        for stamp, write in sorted([(radar_stamp, "radar"), (image_stamp, "image")]):
+            if write == "radar":
+                writer.scan(RADAR_TOPIC, scan, preset)
+            else:
+                writer.image(IMAGE_TOPIC, image_stamp, jpeg=jpeg)
+        (staging / "radar" / f"{radar_stamp}.csv").write_text(radar_csv_text(as_published(scan, preset), cartesian=True))
+        (staging / "images" / f"{image_stamp}.jpg").write_bytes(jpeg)
+        (staging / "masks" / f"{image_stamp}.json").write_text(json.dumps(masks))
+        pack_labels(class_index, instance).astype("<u4").tofile(staging / "truth" / f"{radar_stamp}.label")
+    classes = {"0": "unlabeled"} | {str(i + 1): name for i, name in enumerate(CLASS_NAMES)}
+    (staging / "truth" / "classes.json").write_text(json.dumps(classes, indent=2) + "\n")
+    return paired
+
+
+def simulate_drive_bag(bag: str | Path, out_dir: str | Path | None, seed: int, spec=None, preset: str = "ars548",
+                       progress: bool = True, jpeg_quality: int = 90) -> list[Path]:
+    """Write a drive with time (:mod:`caal.sim.drive`) as a bag, and ``out_dir`` as for a labeling bag (masks,
+    per-point truth with the **track** id as instance, calibration, the frames as a recording folder), plus the
+    truth over time: ``truth/ego.csv`` (per scan: stamp, the radar's pose in the world (16 values, row-major),
+    its velocity in radar axes, the yaw rate), ``truth/boxes/<radar_stamp_ns>.json`` (every object: track id,
+    class, centre, size, rotation in the radar frame, velocity) and ``truth/mask_tracks/<image_stamp_ns>.json``
+    ({mask id: track id, 0 = a false instance})."""
+    from caal.sim.drive import DriveSpec, simulate_drive
+
+    if out_dir is None:
+        raise CaalError("simulate drive --bag needs --out FOLDER for the masks, the truth and the calibration")
+    spec = spec or DriveSpec()
+    drive = simulate_drive(seed, spec)
+    scans = ((START_NS + f.stamp_ns, f.columns, f.track_id, f.class_index, f.masks) for f in drive.frames)
+    with staging_folder(out_dir) as staging, BagWriter(bag) as writer:
+        paired = _write_labeled_scans(writer, staging, scans, len(drive.frames), drive.camera, drive.T_cam_radar_written, spec.scene.image_size, seed,
+                                      preset, progress, jpeg_quality, unpaired_every=0)  # every scan has its image
+        for sub in ("boxes", "mask_tracks"):
+            (staging / "truth" / sub).mkdir()
+        rows = ["stamp_ns," + ",".join(f"T{r}{c}" for r in range(4) for c in range(4)) + ",vx_mps,vy_mps,vz_mps,yaw_rate_rad_s"]
+        for frame in drive.frames:
+            stamp = START_NS + frame.stamp_ns
+            rows.append(",".join([str(stamp), *(f"{v:.9g}" for v in frame.T_world_radar.ravel()), *(f"{v:.9g}" for v in frame.velocity_radar_mps),
+                                  f"{frame.yaw_rate_rad_s:.9g}"]))
+            boxes = [{"track_id": k, "class": box.label, "center_m": box.center_m.tolist(), "size_m": box.size_m.tolist(),
+                      "rotation": box.rotation.tolist(), "velocity_mps": frame.velocities_radar_mps[k].tolist()} for k, box in frame.boxes.items()]
+            (staging / "truth" / "boxes" / f"{stamp}.json").write_text(json.dumps(boxes))
+            (staging / "truth" / "mask_tracks" / f"{paired[stamp]}.json").write_text(json.dumps({str(k): v for k, v in frame.mask_track_ids.items()}))
+        (staging / "truth" / "ego.csv").write_text("\n".join(rows) + "\n")
+        (staging / "truth_calibration.json").write_text(json.dumps(
+            {"T_cam_radar_true": drive.T_cam_radar_true.tolist(), "T_cam_radar_written": drive.T_cam_radar_written.tolist(), "seed": seed,
+             "radar_preset": preset, "radar_rate_hz": spec.radar_rate_hz}, indent=1))
     return [Path(bag), Path(out_dir)]
