@@ -159,3 +159,35 @@ def test_simulate_drive_writes_a_bag_that_caal_labels(tmp_path, capsys):
     _, instance = read_label_file(labels[5])
     _, true_track = read_label_file(truth / labels[5].name)
     assert (instance > 0).sum() > 0 and len(instance) == len(true_track)
+
+
+def _truth_detections(frame, rng=None, drop=0.0):
+    """One detection per true object of a drive frame (the truth's points: the tracker alone is tested), some dropped."""
+    from caal.temporal.tracker import Detection
+
+    detections = []
+    for track_id in np.unique(frame.track_id[frame.track_id > 0]):
+        points = frame.columns[frame.track_id == track_id, :3].astype(float)
+        if len(points) < 2 or (rng is not None and rng.uniform() < drop):
+            continue
+        centre = np.median(points, axis=0)
+        world = frame.T_world_radar[:3, :3] @ centre + frame.T_world_radar[:3, 3]
+        name = CLASS_NAMES[frame.class_index[frame.track_id == track_id][0] - 1]
+        detections.append(Detection(world[:2], name, len(points), int(track_id), float(np.linalg.norm(centre))))
+    return detections
+
+
+@pytest.mark.parametrize("drop", [0.0, 0.25])
+def test_tracker_keeps_one_id_per_object_through_missed_frames(drop):
+    # the true objects' points as detections (a quarter of them missing at random): each object keeps its track id
+    from caal.temporal.tracker import Tracker
+
+    drive = simulate_drive(7, DriveSpec(duration_s=6.0, masks=False))
+    tracker, rng, ids_of = Tracker(), np.random.default_rng(1), {}
+    for frame in drive.frames:
+        for true_id, track_id in tracker.step(frame.stamp_ns / 1e9, _truth_detections(frame, rng, drop)).items():
+            ids_of.setdefault(true_id, []).append(track_id)
+    switches = sum(sum(a != b for a, b in zip(ids, ids[1:])) for ids in ids_of.values())
+    detections = sum(len(ids) for ids in ids_of.values())
+    assert detections > 150 and switches <= 2
+    assert tracker._next_id - 1 <= len(ids_of) + 2  # about one track per object

@@ -1,0 +1,165 @@
+"""Tracks over the labeled instances of a drive: a constant-velocity Kalman filter per object on the ground
+plane (world frame), frame-to-frame association by the Hungarian method on the Mahalanobis distance.
+
+Each frame gives detections: one per labeled instance, its centre (the median of its points, world frame
+x, y), its class and how many points it has. A track predicts where its object is now; detections and tracks
+are paired by :func:`scipy.optimize.linear_sum_assignment` over the squared Mahalanobis distance of the
+innovation, pairs beyond the ``gate`` (chi-square, 2 dof) or of incompatible classes left out. An unpaired
+detection starts a track; a track unpaired for more than ``max_missed`` frames ends. The position noise of a
+detection grows with its range (the radar's angle noise, shrinking with its point count) and with its class's
+size (which faces the radar sees moves the points' median).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.optimize import linear_sum_assignment
+from scipy.stats import chi2
+
+from caal.labeling.classes import canonical_class
+from caal.labeling.robust import CLASS_EXTENT_M
+
+#: classes (caal's canonical names) a segmenter confuses: a track of one may take a detection of the other
+_COMPATIBLE = {frozenset(("car", "truck")), frozenset(("pedestrian", "cyclist"))}
+
+
+@dataclass
+class TrackerConfig:
+    """The tracker's noise model and track management."""
+
+    #: acceleration noise (white, per axis), m/s^2
+    accel_sigma_mps2: float = 2.0
+    #: a detection's position noise: this floor plus the radar's angle noise at its range, over sqrt(points)
+    position_sigma_m: float = 0.3
+    angle_sigma_deg: float = 0.6
+    #: the points' median moves by this fraction of the class's extent (CLASS_EXTENT_M) from frame to frame, 1 sigma
+    extent_fraction: float = 0.3
+    #: pairs beyond this chi-square probability (2 dof) are not associated
+    gate_probability: float = 0.999
+    #: a track unpaired for more frames than this ends
+    max_missed: int = 5
+    #: a new track's velocity is unknown within this, m/s
+    initial_velocity_sigma_mps: float = 8.0
+
+
+@dataclass
+class Detection:
+    """One labeled instance of a frame: ``centre_m`` (2,) world x, y; its class; its point count; and which
+    instance of the frame it is (``key``, e.g. the frame's instance id)."""
+
+    centre_m: np.ndarray
+    class_name: str
+    points: int
+    key: int
+    range_m: float = 10.0
+
+
+@dataclass
+class Track:
+    """A track's state: x = (x, y, vx, vy) in the world, its covariance P (4, 4), and its history."""
+
+    track_id: int
+    x: np.ndarray
+    P: np.ndarray
+    class_votes: dict = field(default_factory=dict)
+    missed: int = 0
+    #: (frame index, detection key) of every frame it was paired in
+    history: list = field(default_factory=list)
+
+    @property
+    def class_name(self) -> str:
+        return max(self.class_votes, key=self.class_votes.get)
+
+
+def _compatible(a: str, b: str) -> bool:
+    a, b = canonical_class(a), canonical_class(b)
+    return a == b or frozenset((a, b)) in _COMPATIBLE
+
+
+class Tracker:
+    """Frame-by-frame tracking (module docstring): call :meth:`step` once per frame, in time order."""
+
+    def __init__(self, config: TrackerConfig | None = None):
+        self.config = config or TrackerConfig()
+        self.tracks: list[Track] = []
+        self.ended: list[Track] = []
+        self._next_id = 1
+        self._frame = -1
+        self._last_time_s: float | None = None
+
+    def _measurement_variance(self, detection: Detection) -> float:
+        """m^2: the floor, the radar's angle noise at the detection's range over its points, and the object's own
+        extent (which faces the radar sees moves the points' median by a fraction of the object's length)."""
+        config = self.config
+        angle = detection.range_m * np.radians(config.angle_sigma_deg)
+        extent = CLASS_EXTENT_M.get(canonical_class(detection.class_name), CLASS_EXTENT_M["other"])[0]
+        return float(config.position_sigma_m**2 + angle**2 / max(detection.points, 1) + (config.extent_fraction * extent) ** 2)
+
+    def _predict(self, dt_s: float) -> None:
+        F = np.eye(4)
+        F[0, 2] = F[1, 3] = dt_s
+        q = self.config.accel_sigma_mps2**2
+        G = np.array([[dt_s**2 / 2, 0], [0, dt_s**2 / 2], [dt_s, 0], [0, dt_s]])
+        Q = q * G @ G.T
+        for track in self.tracks:
+            track.x = F @ track.x
+            track.P = F @ track.P @ F.T + Q
+
+    def step(self, time_s: float, detections: list[Detection]) -> dict[int, int]:
+        """Advance to ``time_s`` and take the frame's detections; returns {detection key: track id}."""
+        self._frame += 1
+        if self._last_time_s is not None:
+            self._predict(time_s - self._last_time_s)
+        self._last_time_s = time_s
+        assigned: dict[int, int] = {}
+        used_tracks, used_detections = set(), set()
+        if self.tracks and detections:
+            # every (track, detection) pair at once: innovations (T, D, 2) and their covariances (T, D, 2, 2)
+            predicted = np.array([t.x[:2] for t in self.tracks])
+            S_tracks = np.array([t.P[:2, :2] for t in self.tracks])
+            R = np.array([self._measurement_variance(d) for d in detections])
+            innovation = np.array([d.centre_m for d in detections])[None, :, :] - predicted[:, None, :]
+            S = S_tracks[:, None] + R[None, :, None, None] * np.eye(2)
+            cost = np.einsum("tdi,tdi->td", innovation, np.linalg.solve(S, innovation[..., None])[..., 0])
+            classes = [d.class_name for d in detections]
+            allowed = np.array([[_compatible(t.class_name, c) for c in classes] for t in self.tracks])
+            cost = np.where(allowed, cost, np.inf)
+            gate = chi2.ppf(self.config.gate_probability, 2)
+            finite = np.where(cost <= gate, cost, gate * 10)
+            rows, cols = linear_sum_assignment(finite)
+            for t, d in zip(rows, cols):
+                if cost[t, d] <= gate:
+                    self._update(self.tracks[t], detections[d])
+                    used_tracks.add(t)
+                    used_detections.add(d)
+                    assigned[detections[d].key] = self.tracks[t].track_id
+        for t, track in enumerate(self.tracks):
+            if t not in used_tracks:
+                track.missed += 1
+        for d, detection in enumerate(detections):
+            if d not in used_detections:
+                track = self._start(detection)
+                assigned[detection.key] = track.track_id
+        self.ended += [t for t in self.tracks if t.missed > self.config.max_missed]
+        self.tracks = [t for t in self.tracks if t.missed <= self.config.max_missed]
+        return assigned
+
+    def _update(self, track: Track, detection: Detection) -> None:
+        H = np.eye(2, 4)
+        S = H @ track.P @ H.T + self._measurement_variance(detection) * np.eye(2)
+        K = track.P @ H.T @ np.linalg.inv(S)
+        track.x = track.x + K @ (detection.centre_m - track.x[:2])
+        track.P = (np.eye(4) - K @ H) @ track.P
+        track.missed = 0
+        track.class_votes[detection.class_name] = track.class_votes.get(detection.class_name, 0) + detection.points
+        track.history.append((self._frame, detection.key))
+
+    def _start(self, detection: Detection) -> Track:
+        P = np.diag([self._measurement_variance(detection)] * 2 + [self.config.initial_velocity_sigma_mps**2] * 2)
+        track = Track(self._next_id, np.array([*detection.centre_m, 0.0, 0.0]), P, {detection.class_name: detection.points})
+        track.history.append((self._frame, detection.key))
+        self._next_id += 1
+        self.tracks.append(track)
+        return track
