@@ -4,7 +4,8 @@ consecutive scans (``caal.temporal.ego_motion``), against the drive's truth.
 Held-out drive seeds (``--first-seed``, default 100; tuning used seeds 4-6). References in the same run: a
 yaw rate of zero (what a tool without registration assumes) and, for the velocity, the previous scan's
 estimate (a tracker's prediction without this scan). Printed: median / 95th percentile of the error, the share
-of scans whose velocity error lies inside its own 99 % covariance ellipse (horizontal), and the time per scan.
+of scans whose velocity error lies inside its own 99 % covariance ellipse (horizontal), the dead-reckoned pose's
+error at the end of each drive, and the time per scan.
 
     python benchmarks/ego_motion.py [--drives 20] [--first-seed 100] [--seconds 6]
 """
@@ -18,7 +19,7 @@ import numpy as np
 from scipy.stats import chi2
 
 from caal.sim.drive import DriveSpec, simulate_drive
-from caal.temporal.ego_motion import scan_motions
+from caal.temporal.ego_motion import integrate_poses, scan_motions
 
 
 def main() -> None:
@@ -29,6 +30,7 @@ def main() -> None:
     args = parser.parse_args()
     velocity_error, previous_error, inside, yaw_error, yaw_zero, seconds, scans = [], [], [], [], [], 0.0, 0
     no_estimate = 0
+    drift, yaw_drift = [], []
     for seed in range(args.first_seed, args.first_seed + args.drives):
         drive = simulate_drive(seed, DriveSpec(duration_s=args.seconds, masks=False))
         inputs = [(f.stamp_ns, f.columns[:, :3].astype(float), f.columns[:, 4].astype(float)) for f in drive.frames]
@@ -36,6 +38,11 @@ def main() -> None:
         motions = scan_motions(inputs)
         seconds += time.perf_counter() - start
         scans += len(inputs)
+        # dead reckoning over the whole drive: where the last scan's pose ends up, against the truth
+        poses = integrate_poses([f.stamp_ns for f in drive.frames], motions)
+        true = np.linalg.inv(drive.frames[0].T_world_radar) @ drive.frames[-1].T_world_radar
+        drift.append(100 * np.linalg.norm(poses[-1, :2, 3] - true[:2, 3]) / max(np.linalg.norm(true[:2, 3]), 1.0))
+        yaw_drift.append(abs(np.degrees(np.arctan2(poses[-1, 1, 0], poses[-1, 0, 0]) - np.arctan2(true[1, 0], true[0, 0]))))
         for k, (motion, frame) in enumerate(zip(motions, drive.frames)):
             if motion.velocity is None:
                 no_estimate += 1
@@ -58,6 +65,8 @@ def main() -> None:
           f"{np.median(previous_error):.3f} | {np.percentile(previous_error, 95):.3f} |")
     print(f"| yaw-rate error, deg/s | {np.median(yaw_error):.2f} | {np.percentile(yaw_error, 95):.2f} | zero yaw rate | {np.median(yaw_zero):.2f} | {np.percentile(yaw_zero, 95):.2f} |")
     print()
+    print(f"dead reckoning over a drive: position error at its end {np.median(drift):.2f} % of the distance travelled (median; worst "
+          f"{max(drift):.2f} %), heading error {np.median(yaw_drift):.2f} deg (worst {max(yaw_drift):.2f} deg)")
     print(f"velocity error inside its 99 % covariance ellipse: {100 * np.mean(inside):.1f} % of scans; time {1000 * seconds / scans:.1f} ms per scan")
 
 

@@ -191,3 +191,19 @@ def test_tracker_keeps_one_id_per_object_through_missed_frames(drop):
     detections = sum(len(ids) for ids in ids_of.values())
     assert detections > 150 and switches <= 2
     assert tracker._next_id - 1 <= len(ids_of) + 2  # about one track per object
+
+
+def test_dead_reckoned_poses_follow_the_drive(drive):
+    # velocity from Doppler and yaw from registration, integrated: over the 2 s drive (about 20 m) the radar's
+    # estimated track stays within a metre and a degree of the truth
+    from caal.temporal.ego_motion import integrate_poses, scan_motions
+
+    stamps = [f.stamp_ns for f in drive.frames]
+    poses = integrate_poses(stamps, scan_motions([(f.stamp_ns, f.columns[:, :3].astype(float), f.columns[:, 4].astype(float)) for f in drive.frames]))
+    first = np.linalg.inv(drive.frames[0].T_world_radar)
+    true = np.array([first @ f.T_world_radar for f in drive.frames])
+    travelled = np.linalg.norm(true[-1, :2, 3])
+    assert travelled > 8.0
+    assert np.max(np.linalg.norm(poses[:, :2, 3] - true[:, :2, 3], axis=1)) < 0.05 * travelled
+    yaw_error = np.degrees(np.arctan2(poses[:, 1, 0], poses[:, 0, 0]) - np.arctan2(true[:, 1, 0], true[:, 0, 0]))
+    assert np.max(np.abs(yaw_error)) < 1.0

@@ -97,3 +97,25 @@ def scan_motions(scans, rng: np.random.Generator | None = None) -> list[ScanMoti
         motions.append(ScanMotion(velocity, yaw_rate))
         previous = (stamp_ns, static_xy, velocity.velocity_radar_mps) if velocity is not None else (stamp_ns, None, None)
     return motions
+
+
+def integrate_poses(stamps_ns: list[int], motions: list[ScanMotion]) -> np.ndarray:
+    """(K, 4, 4) each scan's radar pose in the world (the first scan's radar frame, on the ground plane: yaw and
+    position only), dead-reckoned from the scans' velocities and yaw rates (a missing one holds the last;
+    midpoint rule). Drift grows with time: for associating frames seconds apart, not for a map."""
+    poses = np.tile(np.eye(4), (len(stamps_ns), 1, 1))
+    yaw, position = 0.0, np.zeros(2)
+    velocity_last, rate_last = np.zeros(2), 0.0
+    for k in range(1, len(stamps_ns)):
+        dt_s = (stamps_ns[k] - stamps_ns[k - 1]) / 1e9
+        previous = motions[k - 1].velocity.velocity_radar_mps[:2] if motions[k - 1].velocity is not None else velocity_last
+        current = motions[k].velocity.velocity_radar_mps[:2] if motions[k].velocity is not None else previous
+        rate = motions[k].yaw_rate_rad_s if motions[k].yaw_rate_rad_s is not None else rate_last
+        turn = rate * dt_s
+        # the two velocities in the world: the previous at the previous yaw, the current one turned on by the step
+        position = position + (_rotation_z(np.array(yaw)) @ previous + _rotation_z(np.array(yaw + turn)) @ current) / 2 * dt_s
+        yaw += turn
+        velocity_last, rate_last = current, rate
+        poses[k, :2, :2] = _rotation_z(np.array(yaw))
+        poses[k, :2, 3] = position
+    return poses
