@@ -207,3 +207,24 @@ def test_dead_reckoned_poses_follow_the_drive(drive):
     assert np.max(np.linalg.norm(poses[:, :2, 3] - true[:, :2, 3], axis=1)) < 0.05 * travelled
     yaw_error = np.degrees(np.arctan2(poses[:, 1, 0], poses[:, 0, 0]) - np.arctan2(true[:, 1, 0], true[:, 0, 0]))
     assert np.max(np.abs(yaw_error)) < 1.0
+
+
+def test_track_instances_gives_each_point_its_objects_track(drive):
+    # per-frame instance ids renumbered at random every frame (as a segmenter's are), poses from the truth:
+    # every point of one object gets one track id over the drive, and different objects different ones
+    from caal.temporal.tracker import track_instances
+
+    rng = np.random.default_rng(0)
+    frames = []
+    for frame in drive.frames:
+        renumber = np.concatenate([[0], rng.permutation(np.arange(1, 50))])
+        instance = renumber[frame.track_id]
+        classes = {int(renumber[t]): CLASS_NAMES[frame.class_index[frame.track_id == t][0] - 1] for t in np.unique(frame.track_id) if t}
+        frames.append((frame.stamp_ns, frame.columns[:, :3], instance, classes, frame.T_world_radar))
+    per_point, tracker = track_instances(frames, min_points=2)
+    pairs = set()
+    for frame, tracks in zip(drive.frames, per_point):
+        assert len(tracks) == len(frame.track_id) and not tracks[frame.track_id == 0].any()
+        pairs |= {(int(t), int(k)) for t, k in zip(frame.track_id, tracks) if t and k}
+    truth_ids, track_ids = {t for t, _ in pairs}, {k for _, k in pairs}
+    assert len(pairs) <= len(truth_ids) + 1 and len(track_ids) >= len(truth_ids) - 1  # one to one, one slip at most

@@ -163,3 +163,33 @@ class Tracker:
         self._next_id += 1
         self.tracks.append(track)
         return track
+
+
+def track_instances(frames, config: TrackerConfig | None = None, min_points: int = 1) -> tuple[list[np.ndarray], Tracker]:
+    """Track the labeled instances of a drive.
+
+    ``frames``: per scan in time order, ``(stamp_ns, xyz_radar_m (N, 3), instance_id (N,), {instance id: class},
+    T_world_radar (4, 4))`` (0 = unlabeled; the pose from odometry, the truth or
+    :func:`caal.temporal.ego_motion.integrate_poses`). An instance with fewer than ``min_points`` points is not
+    tracked. Returns per scan the (N,) uint32 track id of each point (0 = none) and the tracker (its tracks,
+    ended and live, with their histories)."""
+    tracker = Tracker(config)
+    per_point = []
+    for stamp_ns, xyz, instance, class_of, T_world_radar in frames:
+        xyz = np.asarray(xyz, dtype=float)
+        instance = np.asarray(instance)
+        ids, inverse, counts = np.unique(instance, return_inverse=True, return_counts=True)
+        centres = np.stack([np.bincount(inverse, weights=xyz[:, axis]) / counts for axis in range(3)], axis=1) if len(ids) else np.zeros((0, 3))
+        detections = []
+        for k, key in enumerate(ids):
+            if key == 0 or counts[k] < min_points:
+                continue
+            centre = np.median(xyz[instance == key], axis=0) if counts[k] > 2 else centres[k]
+            world = T_world_radar[:3, :3] @ centre + T_world_radar[:3, 3]
+            detections.append(Detection(world[:2], class_of.get(int(key), "other"), int(counts[k]), int(key), float(np.linalg.norm(centre))))
+        assigned = tracker.step(stamp_ns / 1e9, detections)
+        lookup = np.zeros(len(ids), dtype=np.uint32)
+        for k, key in enumerate(ids):
+            lookup[k] = assigned.get(int(key), 0)
+        per_point.append(lookup[inverse] if len(ids) else np.zeros(0, dtype=np.uint32))
+    return per_point, tracker
