@@ -7,17 +7,26 @@ estimate (a tracker's prediction without this scan). Printed: median / 95th perc
 of scans whose velocity error lies inside its own 99 % covariance ellipse (horizontal), the dead-reckoned pose's
 error at the end of each drive, and the time per scan.
 
-    python benchmarks/ego_motion.py [--drives 20] [--first-seed 100] [--seconds 6]
+On ``../shared/data/aimotive_seq`` (25 consecutive real frames at 15 Hz, front and rear long-range radar;
+no odometry ships with it) the figures are what the data allows: both radars sit on one rigid body, so their
+velocities (turned into the body frame) must agree along the car's axis, and their sideways difference over
+the 4.9 m between them is the yaw rate (Kellner et al., two Doppler radars), against which the yaw rate from
+registering the front radar's consecutive scans is compared.
+
+    python benchmarks/ego_motion.py [--drives 20] [--first-seed 100] [--seconds 6] [--aimotive DIR]
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import time
+from pathlib import Path
 
 import numpy as np
 from scipy.stats import chi2
 
+from caal.ego_motion import estimate_ego_velocity
 from caal.sim.drive import DriveSpec, simulate_drive
 from caal.temporal.ego_motion import integrate_poses, scan_motions
 
@@ -27,7 +36,11 @@ def main() -> None:
     parser.add_argument("--drives", type=int, default=20)
     parser.add_argument("--first-seed", type=int, default=100)
     parser.add_argument("--seconds", type=float, default=6.0)
+    parser.add_argument("--aimotive", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared" / "data" / "aimotive_seq")
     args = parser.parse_args()
+    if args.aimotive.is_dir():
+        aimotive(args.aimotive)
+        print()
     velocity_error, previous_error, inside, yaw_error, yaw_zero, seconds, scans = [], [], [], [], [], 0.0, 0
     no_estimate = 0
     drift, yaw_drift = [], []
@@ -68,6 +81,46 @@ def main() -> None:
     print(f"dead reckoning over a drive: position error at its end {np.median(drift):.2f} % of the distance travelled (median; worst "
           f"{max(drift):.2f} %), heading error {np.median(yaw_drift):.2f} deg (worst {max(yaw_drift):.2f} deg)")
     print(f"velocity error inside its 99 % covariance ellipse: {100 * np.mean(inside):.1f} % of scans; time {1000 * seconds / scans:.1f} ms per scan")
+
+
+def aimotive(root: Path) -> None:
+    """The two radars of aimotive_seq against each other (module docstring)."""
+    from caal.sources import open_source
+    from caal.sources.base import SourceOptions
+
+    calibration = json.loads((root / "sensor" / "calibration" / "calibration.json").read_text())
+    per_radar = {}
+    for name in ("F_LRR_C", "B_LRR_C"):
+        source = open_source(root, "aimotive", SourceOptions(radar_topic=name))
+        T_body_radar = np.array(calibration[name]["RT_body_from_sensor"], dtype=float)
+        frames = dict(source.read_frames(source.frame_ids()))
+        per_radar[name] = (T_body_radar, frames)
+    (T_front, front), (T_rear, rear) = per_radar["F_LRR_C"], per_radar["B_LRR_C"]
+    common = sorted(set(front) & set(rear))
+    stamps = [int(json.loads((root / "dynamic" / "box" / "3d_body" / f"frame_{k}.json").read_text())["Timestamp"]) * 1000 for k in common]  # us -> ns
+    along, two_radar_rate, shares, velocities = [], [], [], []
+    for k in common:
+        ego_f = estimate_ego_velocity(front[k].scan.xyz_radar_m, front[k].scan.velocity_mps)
+        ego_r = estimate_ego_velocity(rear[k].scan.xyz_radar_m, rear[k].scan.velocity_mps)
+        if ego_f is None or ego_r is None:
+            two_radar_rate.append(np.nan)
+            continue
+        v_f, v_r = T_front[:3, :3] @ ego_f.velocity_radar_mps, T_rear[:3, :3] @ ego_r.velocity_radar_mps
+        along.append(abs(v_f[0] - v_r[0]))
+        # v_rear = v_front + w x (r_rear - r_front): the sideways difference over the x baseline
+        two_radar_rate.append((v_r[1] - v_f[1]) / (T_rear[0, 3] - T_front[0, 3]))
+        shares.append(min(ego_f.static_share, ego_r.static_share))
+        velocities.append(v_f[0])
+    motions = scan_motions([(s, front[k].scan.xyz_radar_m, front[k].scan.velocity_mps) for s, k in zip(stamps, common)])
+    registered = np.array([np.nan if m.yaw_rate_rad_s is None else m.yaw_rate_rad_s for m in motions])
+    both = np.isfinite(registered) & np.isfinite(two_radar_rate)
+    print(f"aimotive_seq ({root}): {len(common)} frames, both radars; ego speed {np.median(velocities):.2f} m/s (median), static share "
+          f"{100 * np.median(shares):.0f} % (median, the smaller of the two radars)")
+    print(f"  front vs rear radar speed along the car: |difference| median {np.median(along):.3f} m/s, worst {max(along):.3f} m/s")
+    diff = np.degrees(registered[both] - np.array(two_radar_rate)[both])
+    print(f"  yaw rate: two-radar {np.degrees(np.nanmedian(two_radar_rate)):+.2f} deg/s median (range {np.degrees(np.nanmin(two_radar_rate)):+.2f} .. "
+          f"{np.degrees(np.nanmax(two_radar_rate)):+.2f}); front-radar registration minus two-radar: median {np.median(diff):+.2f}, "
+          f"|.| median {np.median(np.abs(diff)):.2f} deg/s over {int(both.sum())} frame pairs")
 
 
 if __name__ == "__main__":
