@@ -9,7 +9,8 @@ board poses and noise), both calibrated with the default settings. The later rec
 - that calibration of a rig whose radar has since moved by 5 cm along the camera x, y or z axis, or turned by
   0.5 deg about one of them (the earlier calibration's error carried over): detection.
 
-    python benchmarks/check_target.py --sessions 20 --first-seed 100 --poses 12 --workers 2
+    python benchmarks/check_target.py --sessions 20 --first-seed 100 --poses 12 --workers 2 [--save runs.pkl]
+    python benchmarks/check_target.py --poses 24 --load runs_100.pkl runs_120.pkl     # pooled, no calibrating
 """
 
 from __future__ import annotations
@@ -56,15 +57,25 @@ def main() -> int:
     parser.add_argument("--poses", type=int, default=12, help="poses of each check recording (default 12)")
     parser.add_argument("--workers", type=int, default=2)
     parser.add_argument("--save", help="also pickle every calibration here (truth, estimate, covariance, intrinsics block)")
+    parser.add_argument("--load", nargs="+", help="report on calibrations --save pickled earlier (several runs pooled) instead of calibrating")
     args = parser.parse_args()
     started = time.perf_counter()
-    seeds = list(range(args.first_seed, args.first_seed + args.sessions))
-    with tempfile.TemporaryDirectory() as workdir, ProcessPoolExecutor(args.workers) as pool:
-        both = list(pool.map(calibrate_one, seeds + [s + EARLIER for s in seeds], seeds + seeds, [args.poses] * 2 * len(seeds), [workdir] * 2 * len(seeds)))
-    runs, earlier_runs = both[: len(seeds)], both[len(seeds):]
-    if args.save:
-        with open(args.save, "wb") as file:
-            pickle.dump(both, file)
+    if args.load:
+        runs, earlier_runs = [], []
+        for path in args.load:
+            with open(path, "rb") as file:
+                saved = pickle.load(file)
+            runs += saved[: len(saved) // 2]
+            earlier_runs += saved[len(saved) // 2 :]
+        seeds = [r["seed"] for r in runs]
+    else:
+        seeds = list(range(args.first_seed, args.first_seed + args.sessions))
+        with tempfile.TemporaryDirectory() as workdir, ProcessPoolExecutor(args.workers) as pool:
+            both = list(pool.map(calibrate_one, seeds + [s + EARLIER for s in seeds], seeds + seeds, [args.poses] * 2 * len(seeds), [workdir] * 2 * len(seeds)))
+        runs, earlier_runs = both[: len(seeds)], both[len(seeds):]
+        if args.save:
+            with open(args.save, "wb") as file:
+                pickle.dump(both, file)
     config = TargetCheckConfig()
     cases = {"truth, no covariance": [], "an earlier calibration (+ its covariance)": []}
     drifts = {}
@@ -95,7 +106,7 @@ def main() -> int:
             # the radar moved by delta after the earlier recording: its calibration is the old truth plus its error
             cases[name].append(check(moved(moved(run["T_true"], -delta), earlier_error), earlier["covariance"], earlier["intrinsics"]))
     errors = np.array(errors)
-    print(f"{len(runs)} rigs (seeds {seeds[0]}-{seeds[-1]}, earlier recordings + {EARLIER}), {args.poses} poses each, default calibration; "
+    print(f"{len(runs)} rigs (seeds {min(seeds)}-{max(seeds)}, earlier recordings + {EARLIER}), {args.poses} poses each, default calibration; "
           f"poses used median {np.median([r['used'] for r in runs]):.0f}; camera.yaml's shared error taken out in {shared}/{len(runs)}; "
           f"{time.perf_counter() - started:.0f} s")
     print(f"new calibration vs truth: median {np.degrees(np.median(np.linalg.norm(errors[:, :3], axis=1))):.3f} deg, "
