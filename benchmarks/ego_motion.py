@@ -43,7 +43,7 @@ def main() -> None:
         print()
     velocity_error, previous_error, inside, yaw_error, yaw_zero, seconds, scans = [], [], [], [], [], 0.0, 0
     no_estimate = 0
-    drift, yaw_drift = [], []
+    drift, yaw_drift, yaw_z = [], [], []
     for seed in range(args.first_seed, args.first_seed + args.drives):
         drive = simulate_drive(seed, DriveSpec(duration_s=args.seconds, masks=False))
         inputs = [(f.stamp_ns, f.columns[:, :3].astype(float), f.columns[:, 4].astype(float)) for f in drive.frames]
@@ -68,6 +68,7 @@ def main() -> None:
             if motion.yaw_rate_rad_s is not None:
                 true = np.degrees((drive.frames[k - 1].yaw_rate_rad_s + frame.yaw_rate_rad_s) / 2)
                 yaw_error.append(abs(np.degrees(motion.yaw_rate_rad_s) - true))
+                yaw_z.append((np.degrees(motion.yaw_rate_rad_s) - true) / np.degrees(motion.yaw_rate_sigma_rad_s))
                 yaw_zero.append(abs(true))
     print(f"{args.drives} drives (seeds {args.first_seed}-{args.first_seed + args.drives - 1}), {args.seconds:g} s at 13 Hz each, {scans} scans; "
           f"no velocity estimate on {no_estimate}")
@@ -80,6 +81,8 @@ def main() -> None:
     print()
     print(f"dead reckoning over a drive: position error at its end {np.median(drift):.2f} % of the distance travelled (median; worst "
           f"{max(drift):.2f} %), heading error {np.median(yaw_drift):.2f} deg (worst {max(yaw_drift):.2f} deg)")
+    yaw_z = np.array(yaw_z)
+    print(f"yaw-rate error within its own 1.96 sigma: {100 * np.mean(np.abs(yaw_z) < 1.96):.1f} % of scan pairs (rms error / sigma {np.sqrt(np.mean(yaw_z**2)):.2f})")
     print(f"velocity error inside its 99 % covariance ellipse: {100 * np.mean(inside):.1f} % of scans; time {1000 * seconds / scans:.1f} ms per scan")
 
 

@@ -228,3 +228,13 @@ def test_track_instances_gives_each_point_its_objects_track(drive):
         pairs |= {(int(t), int(k)) for t, k in zip(frame.track_id, tracks) if t and k}
     truth_ids, track_ids = {t for t, _ in pairs}, {k for _, k in pairs}
     assert len(pairs) <= len(truth_ids) + 1 and len(track_ids) >= len(truth_ids) - 1  # one to one, one slip at most
+
+
+def test_yaw_rate_sigma_is_honest(drive):
+    # the registration's sigma against the truth on a drive the scale was not measured on (tuning: seeds 4-6, 4 s
+    # without masks, whose scans differ from this drive's: the masks draw from the same generator)
+    from caal.temporal.ego_motion import scan_motions
+
+    motions = scan_motions([(f.stamp_ns, f.columns[:, :3].astype(float), f.columns[:, 4].astype(float)) for f in drive.frames])
+    z = [(m.yaw_rate_rad_s - (a.yaw_rate_rad_s + b.yaw_rate_rad_s) / 2) / m.yaw_rate_sigma_rad_s for m, a, b in zip(motions[1:], drive.frames, drive.frames[1:])]
+    assert 0.6 < np.sqrt(np.mean(np.square(z))) < 1.6

@@ -27,6 +27,9 @@ _CAP_M = 0.75
 #: static points farther than this are left out of the registration (angle noise grows with range), m
 _MAX_RANGE_M = 60.0
 _MIN_POINTS = 10
+#: the least-squares sigma of the yaw is this many times too small (nearest neighbours are not the same
+#: scatterer, and both scans are noisy): rms error / sigma measured on the tuning drives (seeds 4-6, 153 pairs)
+_SIGMA_SCALE = 2.2
 
 
 @dataclass
@@ -38,10 +41,12 @@ class ScanMotion:
     velocity : the radar's velocity from this scan's Doppler (None without a static majority)
     yaw_rate_rad_s : the yaw rate from registering this scan on the previous one (None for the first scan,
         or without enough static points in either)
+    yaw_rate_sigma_rad_s : its 1-sigma (least squares, :func:`yaw_between`)
     """
 
     velocity: EgoVelocity | None
     yaw_rate_rad_s: float | None
+    yaw_rate_sigma_rad_s: float | None = None
 
 
 def _rotation_z(angle: np.ndarray) -> np.ndarray:
@@ -56,11 +61,13 @@ def _registration_cost(tree: cKDTree, current_xy_m: np.ndarray, translation_m: n
     return (np.minimum(distance, _CAP_M).reshape(len(angles), -1) ** 2).sum(axis=1)
 
 
-def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation_m: np.ndarray) -> float | None:
-    """The rotation (rad, about z) of the current scan's frame in the previous one's: static points (P, 2) and
-    (Q, 2) on the ground plane of each scan, ``translation_m`` (2,) the current radar's position in the
-    previous radar's frame. A coarse grid over +- ``_SEARCH_RAD``, a fine one about its best, a parabola
-    through the fine grid's best three. None with fewer than ``_MIN_POINTS`` points in either."""
+def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation_m: np.ndarray) -> tuple[float, float] | None:
+    """The rotation (rad, about z) of the current scan's frame in the previous one's and its 1-sigma (rad): static
+    points (P, 2) and (Q, 2) on the ground plane of each scan, ``translation_m`` (2,) the current radar's position
+    in the previous radar's frame. A coarse grid over +- ``_SEARCH_RAD``, a fine one about its best, a parabola
+    through the fine grid's best three. The sigma is the least-squares one (the matched points' scatter per
+    coordinate over the sum of their squared lever arms, Gauss-Newton) times ``_SIGMA_SCALE``.
+    None with fewer than ``_MIN_POINTS`` points in either."""
     if len(previous_xy_m) < _MIN_POINTS or len(current_xy_m) < _MIN_POINTS:
         return None
     tree = cKDTree(previous_xy_m)
@@ -72,7 +79,15 @@ def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation
     left, mid, right = total[k - 1 : k + 2]
     curvature = left - 2 * mid + right
     shift = 0.5 * (left - right) / curvature if curvature > 0 else 0.0
-    return float(angles[k] + np.clip(shift, -1.0, 1.0) * _STEP_RAD)
+    yaw = float(angles[k] + np.clip(shift, -1.0, 1.0) * _STEP_RAD)
+    moved = current_xy_m @ _rotation_z(np.array(yaw)).T + translation_m
+    distance, _ = tree.query(moved, distance_upper_bound=_CAP_M)
+    matched = np.isfinite(distance) & (distance < _CAP_M)
+    lever = np.linalg.norm(moved[matched] - translation_m, axis=1)
+    if matched.sum() < 3 or not lever.any():
+        return yaw, np.inf
+    scatter = float(np.sum(distance[matched] ** 2)) / max(2 * int(matched.sum()) - 1, 1)  # per coordinate, m^2
+    return yaw, _SIGMA_SCALE * float(np.sqrt(scatter / np.sum(lever**2)))
 
 
 def scan_motions(scans, rng: np.random.Generator | None = None) -> list[ScanMotion]:
@@ -81,7 +96,7 @@ def scan_motions(scans, rng: np.random.Generator | None = None) -> list[ScanMoti
     motions, previous = [], None
     for stamp_ns, xyz, radial in scans:
         velocity = estimate_ego_velocity(xyz, radial, rng)
-        yaw_rate = None
+        yaw_rate = yaw_sigma = None
         static_xy = None
         if velocity is not None:
             near = velocity.static & (np.linalg.norm(xyz[:, :2], axis=1) < _MAX_RANGE_M)
@@ -90,11 +105,12 @@ def scan_motions(scans, rng: np.random.Generator | None = None) -> list[ScanMoti
             dt_s = (stamp_ns - previous[0]) / 1e9
             # the mean of the two velocities, in the previous frame (the current one turned by about half the yaw)
             translation = (previous[2][:2] + velocity.velocity_radar_mps[:2]) / 2 * dt_s
-            yaw = yaw_between(previous[1], static_xy, translation)
-            if yaw is not None and dt_s > 0:
+            first = yaw_between(previous[1], static_xy, translation)
+            if first is not None and dt_s > 0:
                 # once more with the translation turned by half the yaw found (the path's chord)
-                yaw_rate = yaw_between(previous[1], static_xy, _rotation_z(np.array(yaw / 2)) @ translation) / dt_s
-        motions.append(ScanMotion(velocity, yaw_rate))
+                yaw, sigma = yaw_between(previous[1], static_xy, _rotation_z(np.array(first[0] / 2)) @ translation)
+                yaw_rate, yaw_sigma = yaw / dt_s, sigma / dt_s
+        motions.append(ScanMotion(velocity, yaw_rate, yaw_sigma))
         previous = (stamp_ns, static_xy, velocity.velocity_radar_mps) if velocity is not None else (stamp_ns, None, None)
     return motions
 
