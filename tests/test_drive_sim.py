@@ -153,12 +153,30 @@ def test_simulate_drive_writes_a_bag_that_caal_labels(tmp_path, capsys):
         assert boxes and all(b["class"] and len(b["center_m"]) == 3 for b in boxes)
     assert len(list((truth / "mask_tracks").glob("*.json"))) == 13
     assert main(["label", str(tmp_path / "d.bag"), "--masks", str(tmp_path / "d" / "masks"), "--calibration", str(tmp_path / "d" / "calibration"),
-                 "--out", str(tmp_path / "labels"), "--quiet"]) == 0
+                 "--out", str(tmp_path / "labels"), "--tracks", "--quiet"]) == 0
+    assert "tracked" in capsys.readouterr().out
     labels = sorted((tmp_path / "labels").glob("*.label"))
     assert len(labels) == 13
     _, instance = read_label_file(labels[5])
     _, true_track = read_label_file(truth / labels[5].name)
     assert (instance > 0).sum() > 0 and len(instance) == len(true_track)
+    # over time: a track id per point, stable where the truth's is (the mask ids change every frame)
+    pairs, per_frame, written = set(), set(), set()
+    for label in labels:
+        tracks = np.fromfile(label.with_suffix(".track"), dtype="<u4")
+        written |= set(tracks[tracks > 0].tolist())
+        _, instance = read_label_file(label)
+        _, true_track = read_label_file(truth / label.name)
+        assert len(tracks) == len(instance) and np.array_equal(tracks > 0, instance > 0)
+        pairs |= {(int(t), int(k)) for t, k in zip(true_track, tracks) if t and k}
+        per_frame |= {(int(t), int(i), label.stem) for t, i in zip(true_track, instance) if t and i}
+    objects = {t for t, _ in pairs}
+    assert len(pairs) < len({(t, i) for t, i, _ in per_frame}) and len(pairs) <= 2 * len(objects)
+    rows = [json.loads(line) for line in (tmp_path / "labels" / "tracks.jsonl").read_text().splitlines()]
+    assert {r["id"] for r in rows} == written and all(r["frames"][0]["frame_id"] == r["first_frame"] for r in rows)
+    ego_rows = [json.loads(line) for line in (tmp_path / "labels" / "ego_motion.jsonl").read_text().splitlines()]
+    assert [r["stamp_ns"] for r in ego_rows] == [int(s) for s in stamps]
+    assert all(abs(r["velocity_mps"][0] - v) < 0.1 for r, v in zip(ego_rows, ego[:, 17]))
 
 
 def _truth_detections(frame, rng=None, drop=0.0):
@@ -238,3 +256,14 @@ def test_yaw_rate_sigma_is_honest(drive):
     motions = scan_motions([(f.stamp_ns, f.columns[:, :3].astype(float), f.columns[:, 4].astype(float)) for f in drive.frames])
     z = [(m.yaw_rate_rad_s - (a.yaw_rate_rad_s + b.yaw_rate_rad_s) / 2) / m.yaw_rate_sigma_rad_s for m, a, b in zip(motions[1:], drive.frames, drive.frames[1:])]
     assert 0.6 < np.sqrt(np.mean(np.square(z))) < 1.6
+
+
+def test_tracks_need_time_stamps(tmp_path, capsys):
+    from caal.cli import main
+    from caal.sim.labeling_scene import simulate_labeling_dataset
+
+    data = simulate_labeling_dataset(tmp_path / "vod", 1, LabelingSceneSpec(num_frames=2), progress=False)
+    code = main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "labels"), "--tracks", "--quiet"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--tracks needs a recording or a bag" in err and len(err.strip().splitlines()) == 1
+    assert not (tmp_path / "labels").exists()

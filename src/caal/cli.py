@@ -773,6 +773,8 @@ def cmd_label(args) -> int:
                                   *_stream_settings(args))
     with output_folder(args.out, inputs, kind="labels", force=args.force, resume=True, run=run, made_from=made_from):
         source = _labeling_source(args)
+        if args.tracks and source.name not in ("bag", "recording"):
+            raise CaalError(f"--tracks needs a recording or a bag (scans with time stamps); this is a {source.name} data set", args.source)
         _warn_fit(source, args.masks, args.calibration)
         start = time.perf_counter()
         try:
@@ -783,13 +785,21 @@ def cmd_label(args) -> int:
         if report.failed and not report.done and not report.resumed:
             _print_failed_frames(report)
             raise CaalError(f"every frame failed ({len(report.failed)}, reasons above): nothing was labeled", args.out)  # no folder left behind
-    elapsed = time.perf_counter() - start
+        elapsed = time.perf_counter() - start
+        tracking = None
+        if args.tracks:
+            from caal.temporal.pipeline import track_labels
+
+            tracking = track_labels(source, args.out, progress=not args.quiet)
     preset = f", preset {args.preset or method.default_preset}" if method.presets else ""
     if report.resumed:
         print(f"resumed: {report.resumed} of {report.total} frames already done (--force recomputes them)")
     print(f"labeled {len(report.done)} frames in {elapsed:.1f} s ({len(report.done) / max(elapsed, 1e-9):.1f} frames/s), method {method.name}{preset} -> {args.out}")
     if (Path(args.out) / "report.md").exists():
         print(f"report: {Path(args.out) / 'report.md'} (points per class and stage, skipped frames), {Path(args.out) / 'report.png'} (overlays)")
+    if tracking is not None:
+        coasted = f"; {len(tracking.unlabeled)} scans without labels, tracks coasted through them" if tracking.unlabeled else ""
+        print(f"tracked {tracking.tracks} objects over {tracking.frames} scans -> {args.out}/*.track, tracks.jsonl, ego_motion.jsonl{coasted}")
     code = _report_failures(report, "labeled")
     return 2 if source.skipped else code  # frames of unreadable messages are missing from the output
 
@@ -1214,6 +1224,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--preset", choices=_labeling_presets(), help="a preset of the method: the paper's Table IV rows A0-A5, full (its default); robust: default and its ablation rows")
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
     p.add_argument("--force", action="store_true", help="recompute frames a previous run finished (default: resume, skipping them)")
+    p.add_argument("--tracks", action="store_true",
+                   help="recordings and bags: also track the labeled objects over the drive (ego motion from the radar): <frame_id>.track, "
+                        "tracks.jsonl, ego_motion.jsonl")
     p.add_argument("--workers", type=workers_arg, default="auto", help="processes: a number or auto (default: the cores this process may use)")
     _add_executor_options(p)
     _add_config_options(p, "filter, completion, robust", "robust.elevation_sigma_deg=1.0")

@@ -90,48 +90,70 @@ def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation
     return yaw, _SIGMA_SCALE * float(np.sqrt(scatter / np.sum(lever**2)))
 
 
-def scan_motions(scans, rng: np.random.Generator | None = None) -> list[ScanMotion]:
-    """Per scan of ``scans`` ([(stamp_ns, points (N, 3) m radar frame, raw radial velocity (N,) m/s)], in time
-    order): its velocity from Doppler and its yaw rate from registration on the scan before it."""
-    motions, previous = [], None
-    for stamp_ns, xyz, radial in scans:
-        velocity = estimate_ego_velocity(xyz, radial, rng)
-        yaw_rate = yaw_sigma = None
-        static_xy = None
+class EgoMotion:
+    """The ego's motion scan by scan (a stream): :meth:`step` takes the next scan and returns its
+    :class:`ScanMotion` and the radar's dead-reckoned pose in the world (the first scan's radar frame)."""
+
+    def __init__(self, rng: np.random.Generator | None = None):
+        self.rng = rng
+        self._previous = None  # (stamp_ns, static xy (P, 2) or None, velocity (3,) or None)
+        self._yaw, self._position = 0.0, np.zeros(2)
+        self._velocity_last, self._rate_last = np.zeros(2), 0.0
+
+    def step(self, stamp_ns: int, xyz_radar_m: np.ndarray, radial_mps: np.ndarray) -> tuple[ScanMotion, np.ndarray]:
+        xyz = np.asarray(xyz_radar_m, dtype=float)
+        velocity = estimate_ego_velocity(xyz, radial_mps, self.rng)
+        yaw_rate = yaw_sigma = static_xy = None
         if velocity is not None:
             near = velocity.static & (np.linalg.norm(xyz[:, :2], axis=1) < _MAX_RANGE_M)
-            static_xy = np.asarray(xyz[near, :2], dtype=float)
-        if previous is not None and static_xy is not None and previous[1] is not None:
-            dt_s = (stamp_ns - previous[0]) / 1e9
+            static_xy = xyz[near, :2]
+        previous = self._previous
+        dt_s = (stamp_ns - previous[0]) / 1e9 if previous is not None else 0.0
+        if previous is not None and static_xy is not None and previous[1] is not None and dt_s > 0:
             # the mean of the two velocities, in the previous frame (the current one turned by about half the yaw)
             translation = (previous[2][:2] + velocity.velocity_radar_mps[:2]) / 2 * dt_s
             first = yaw_between(previous[1], static_xy, translation)
-            if first is not None and dt_s > 0:
+            if first is not None:
                 # once more with the translation turned by half the yaw found (the path's chord)
                 yaw, sigma = yaw_between(previous[1], static_xy, _rotation_z(np.array(first[0] / 2)) @ translation)
                 yaw_rate, yaw_sigma = yaw / dt_s, sigma / dt_s
-        motions.append(ScanMotion(velocity, yaw_rate, yaw_sigma))
-        previous = (stamp_ns, static_xy, velocity.velocity_radar_mps) if velocity is not None else (stamp_ns, None, None)
-    return motions
+        motion = ScanMotion(velocity, yaw_rate, yaw_sigma)
+        if previous is not None:
+            self._dead_reckon(dt_s, previous[2], motion)
+        self._previous = (stamp_ns, static_xy, velocity.velocity_radar_mps if velocity is not None else None)
+        pose = np.eye(4)
+        pose[:2, :2] = _rotation_z(np.array(self._yaw))
+        pose[:2, 3] = self._position
+        return motion, pose
+
+    def _dead_reckon(self, dt_s: float, previous_velocity, motion: ScanMotion) -> None:
+        """Advance the pose by one scan (midpoint rule; a missing velocity or yaw rate holds the last)."""
+        previous = previous_velocity[:2] if previous_velocity is not None else self._velocity_last
+        current = motion.velocity.velocity_radar_mps[:2] if motion.velocity is not None else previous
+        rate = motion.yaw_rate_rad_s if motion.yaw_rate_rad_s is not None else self._rate_last
+        turn = rate * dt_s
+        # the two velocities in the world: the previous at the previous yaw, the current one turned on by the step
+        self._position = self._position + (_rotation_z(np.array(self._yaw)) @ previous + _rotation_z(np.array(self._yaw + turn)) @ current) / 2 * dt_s
+        self._yaw += turn
+        self._velocity_last, self._rate_last = current, rate
+
+
+def scan_motions(scans, rng: np.random.Generator | None = None) -> list[ScanMotion]:
+    """Per scan of ``scans`` ([(stamp_ns, points (N, 3) m radar frame, raw radial velocity (N,) m/s)], in time
+    order): its velocity from Doppler and its yaw rate from registration on the scan before it."""
+    estimator = EgoMotion(rng)
+    return [estimator.step(stamp_ns, xyz, radial)[0] for stamp_ns, xyz, radial in scans]
 
 
 def integrate_poses(stamps_ns: list[int], motions: list[ScanMotion]) -> np.ndarray:
     """(K, 4, 4) each scan's radar pose in the world (the first scan's radar frame, on the ground plane: yaw and
     position only), dead-reckoned from the scans' velocities and yaw rates (a missing one holds the last;
     midpoint rule). Drift grows with time: for associating frames seconds apart, not for a map."""
+    estimator = EgoMotion()
     poses = np.tile(np.eye(4), (len(stamps_ns), 1, 1))
-    yaw, position = 0.0, np.zeros(2)
-    velocity_last, rate_last = np.zeros(2), 0.0
     for k in range(1, len(stamps_ns)):
-        dt_s = (stamps_ns[k] - stamps_ns[k - 1]) / 1e9
-        previous = motions[k - 1].velocity.velocity_radar_mps[:2] if motions[k - 1].velocity is not None else velocity_last
-        current = motions[k].velocity.velocity_radar_mps[:2] if motions[k].velocity is not None else previous
-        rate = motions[k].yaw_rate_rad_s if motions[k].yaw_rate_rad_s is not None else rate_last
-        turn = rate * dt_s
-        # the two velocities in the world: the previous at the previous yaw, the current one turned on by the step
-        position = position + (_rotation_z(np.array(yaw)) @ previous + _rotation_z(np.array(yaw + turn)) @ current) / 2 * dt_s
-        yaw += turn
-        velocity_last, rate_last = current, rate
-        poses[k, :2, :2] = _rotation_z(np.array(yaw))
-        poses[k, :2, 3] = position
+        previous = motions[k - 1].velocity.velocity_radar_mps if motions[k - 1].velocity is not None else None
+        estimator._dead_reckon((stamps_ns[k] - stamps_ns[k - 1]) / 1e9, previous, motions[k])
+        poses[k, :2, :2] = _rotation_z(np.array(estimator._yaw))
+        poses[k, :2, 3] = estimator._position
     return poses

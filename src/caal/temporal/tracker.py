@@ -65,7 +65,7 @@ class Track:
     P: np.ndarray
     class_votes: dict = field(default_factory=dict)
     missed: int = 0
-    #: (frame index, detection key) of every frame it was paired in
+    #: (frame index, detection key, state x (4,) after the update) of every frame it was paired in
     history: list = field(default_factory=list)
 
     @property
@@ -154,15 +154,36 @@ class Tracker:
         track.P = (np.eye(4) - K @ H) @ track.P
         track.missed = 0
         track.class_votes[detection.class_name] = track.class_votes.get(detection.class_name, 0) + detection.points
-        track.history.append((self._frame, detection.key))
+        track.history.append((self._frame, detection.key, track.x.copy()))
 
     def _start(self, detection: Detection) -> Track:
         P = np.diag([self._measurement_variance(detection)] * 2 + [self.config.initial_velocity_sigma_mps**2] * 2)
         track = Track(self._next_id, np.array([*detection.centre_m, 0.0, 0.0]), P, {detection.class_name: detection.points})
-        track.history.append((self._frame, detection.key))
+        track.history.append((self._frame, detection.key, track.x.copy()))
         self._next_id += 1
         self.tracks.append(track)
         return track
+
+
+def frame_detections(xyz_radar_m: np.ndarray, instance: np.ndarray, class_of: dict, T_world_radar: np.ndarray, min_points: int = 1) -> tuple[list[Detection], np.ndarray, np.ndarray]:
+    """A frame's detections (one per instance id > 0 with at least ``min_points`` points: the median of its points
+    in the world), and the frame's instance ids and each point's index into them (``np.unique``'s)."""
+    xyz = np.asarray(xyz_radar_m, dtype=float)
+    ids, inverse, counts = np.unique(np.asarray(instance), return_inverse=True, return_counts=True)
+    detections = []
+    for k, key in enumerate(ids):
+        if key == 0 or counts[k] < min_points:
+            continue
+        centre = np.median(xyz[inverse == k], axis=0)
+        world = T_world_radar[:3, :3] @ centre + T_world_radar[:3, 3]
+        detections.append(Detection(world[:2], class_of.get(int(key), "other"), int(counts[k]), int(key), float(np.linalg.norm(centre))))
+    return detections, ids, inverse
+
+
+def point_tracks(ids: np.ndarray, inverse: np.ndarray, assigned: dict[int, int]) -> np.ndarray:
+    """(N,) uint32 each point's track id from its instance (``frame_detections``' ids and inverse; 0 = none)."""
+    lookup = np.array([assigned.get(int(key), 0) for key in ids], dtype=np.uint32)
+    return lookup[inverse] if len(ids) else np.zeros(len(inverse), dtype=np.uint32)
 
 
 def track_instances(frames, config: TrackerConfig | None = None, min_points: int = 1) -> tuple[list[np.ndarray], Tracker]:
@@ -176,20 +197,6 @@ def track_instances(frames, config: TrackerConfig | None = None, min_points: int
     tracker = Tracker(config)
     per_point = []
     for stamp_ns, xyz, instance, class_of, T_world_radar in frames:
-        xyz = np.asarray(xyz, dtype=float)
-        instance = np.asarray(instance)
-        ids, inverse, counts = np.unique(instance, return_inverse=True, return_counts=True)
-        centres = np.stack([np.bincount(inverse, weights=xyz[:, axis]) / counts for axis in range(3)], axis=1) if len(ids) else np.zeros((0, 3))
-        detections = []
-        for k, key in enumerate(ids):
-            if key == 0 or counts[k] < min_points:
-                continue
-            centre = np.median(xyz[instance == key], axis=0) if counts[k] > 2 else centres[k]
-            world = T_world_radar[:3, :3] @ centre + T_world_radar[:3, 3]
-            detections.append(Detection(world[:2], class_of.get(int(key), "other"), int(counts[k]), int(key), float(np.linalg.norm(centre))))
-        assigned = tracker.step(stamp_ns / 1e9, detections)
-        lookup = np.zeros(len(ids), dtype=np.uint32)
-        for k, key in enumerate(ids):
-            lookup[k] = assigned.get(int(key), 0)
-        per_point.append(lookup[inverse] if len(ids) else np.zeros(0, dtype=np.uint32))
+        detections, ids, inverse = frame_detections(xyz, instance, class_of, T_world_radar, min_points)
+        per_point.append(point_tracks(ids, inverse, tracker.step(stamp_ns / 1e9, detections)))
     return per_point, tracker
