@@ -92,7 +92,7 @@ def calibrate(src: Path | None, data: Path, out: Path, extra: list[str]) -> dict
 
 
 def run_seed(seed: int, workdir: str, caal_src: str | None, parts: tuple[str, ...] = ("folders", "recordings"),
-             cameras: tuple[str, ...] = tuple(c[0] for c in CAMERAS), modes: tuple[str, ...] = MODES) -> list[tuple]:
+             cameras: tuple[str, ...] = tuple(c[0] for c in CAMERAS), modes: tuple[str, ...] = MODES, rates: tuple[str, ...] = tuple(RATES)) -> list[tuple]:
     """Every condition of one seed: (row key, checkout, result)."""
     work = Path(workdir) / f"seed_{seed}"
     work.mkdir()
@@ -111,7 +111,7 @@ def run_seed(seed: int, workdir: str, caal_src: str | None, parts: tuple[str, ..
                     extra = ["--camera", str(camera)] + ([] if mode == "default" else ["--set", f"intrinsics.refine={mode}"])
                     out = work / f"out_{len(rows)}"
                     rows.append(((f"folder, {kind}", name, mode), label, calibrate(src, session, out, extra)))
-    for rate, (hz, hold, move) in RATES.items() if "recordings" in parts else ():
+    for rate, (hz, hold, move) in [(r, v) for r, v in RATES.items() if r in rates] if "recordings" in parts else ():
         spec = RecordingSpec(SessionSpec(camera=CameraSpec(frame_rate_hz=hz), backdrop_image=backdrop), hold_s=hold, move_s=move,
                              blur_sigma_px=(0.6, 1.2), noise_scale=(0.7, 1.6), distractors=2)
         bag, folder = work / f"rec_{hz:g}.bag", work / f"rec_{hz:g}"
@@ -136,6 +136,7 @@ def main() -> None:
     parser.add_argument("--parts", default="folders,recordings", help="which rows: folders (sessions), recordings (bags vs folder + poses.csv), or both")
     parser.add_argument("--cameras", default=",".join(c[0] for c in CAMERAS), help="camera.yaml rows, comma-separated")
     parser.add_argument("--modes", default=",".join(MODES), help="intrinsics rows, comma-separated")
+    parser.add_argument("--rates", default=",".join(RATES), help="recording rows' camera rates, comma-separated (e.g. '3 Hz')")
     args = parser.parse_args()
     parts = tuple(p for p in args.parts.split(",") if p)
     cameras, modes = tuple(args.cameras.split(",")), tuple(args.modes.split(","))
@@ -144,7 +145,7 @@ def main() -> None:
     with tempfile.TemporaryDirectory() as workdir, ProcessPoolExecutor(args.workers) as pool:
         seeds = range(args.first_seed, args.first_seed + args.seeds)
         for seed, rows in zip(seeds, pool.map(run_seed, seeds, [workdir] * args.seeds, [args.caal_src] * args.seeds, [parts] * args.seeds,
-                                                 [cameras] * args.seeds, [modes] * args.seeds)):
+                                                 [cameras] * args.seeds, [modes] * args.seeds, [tuple(args.rates.split(","))] * args.seeds)):
             print(f"seed {seed} done, {time.perf_counter() - start:.0f} s", file=sys.stderr, flush=True)
             for key, label, row in rows:
                 results.setdefault(key, {}).setdefault(label, []).append(row)
@@ -175,6 +176,15 @@ def main() -> None:
             else:
                 cells.append("-")
         print("| " + " | ".join(key) + " | " + " | ".join(cells) + " |")
+    # each continuous bag against its own frames with the true windows (poses.csv), seed by seed
+    for rate in RATES:
+        bag, folder = results.get((f"bag, continuous {rate}", "exact", "default"), {}), results.get((f"folder + true poses.csv, {rate}", "exact", "default"), {})
+        pairs = [(b, f) for b, f in zip(bag.get("main", []), folder.get("main", [])) if "failed" not in b and "failed" not in f]
+        if len(pairs) > 1:
+            d = np.array([[b["rotation_deg"] - f["rotation_deg"], b["translation_cm"] - f["translation_cm"]] for b, f in pairs])
+            se = d.std(axis=0, ddof=1) / np.sqrt(len(d))
+            print(f"main, bag {rate} − its folder with the true poses.csv, same seed: {d[:, 0].mean():+.3f} ± {se[0]:.3f}° / {d[:, 1].mean():+.2f} ± {se[1]:.2f} cm "
+                  f"(mean ± s.e.); bag better on {int((d[:, 1] < 0).sum())} of {len(d)} seeds in translation")
 
 
 if __name__ == "__main__":
