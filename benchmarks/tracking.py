@@ -7,6 +7,7 @@ the per-frame instance ids as they come (a new id each frame: what labels withou
 on the truth's own instances (the tracker alone, with perfect per-frame labels). Ego poses from the radar
 (``integrate_poses``: Doppler velocity + registered yaw), not from the truth.
 
+    pip install motmetrics      # the field's MOT evaluator (not a caal dependency)
     python benchmarks/tracking.py [--drives 10] [--first-seed 100] [--seconds 6]
 """
 
