@@ -67,7 +67,7 @@ class DriveSpec:
 
 
 @dataclass
-class Track:
+class ObjectPath:
     """One object's motion: constant speed and turn rate from its start pose (world frame)."""
 
     track_id: int
@@ -159,7 +159,7 @@ class Drive:
     T_cam_radar_true: np.ndarray
     T_cam_radar_written: np.ndarray
     camera: CameraModel
-    tracks: list[Track]
+    tracks: list[ObjectPath]
     ego: EgoPath
 
 
@@ -194,9 +194,9 @@ def road_points(path: EgoPath, ahead_m, lateral_m) -> tuple[np.ndarray, np.ndarr
     return base + lateral_m[:, None] * np.column_stack([-along[:, 1], along[:, 0]]), heading
 
 
-def place_tracks(rng: np.random.Generator, path: EgoPath, spec: DriveSpec) -> list[Track]:
+def place_tracks(rng: np.random.Generator, path: EgoPath, spec: DriveSpec) -> list[ObjectPath]:
     """Objects around the ego's path at the start: lane traffic (same way, oncoming, parked) and crossers."""
-    tracks: list[Track] = []
+    tracks: list[ObjectPath] = []
     ego_speed = float(path.speed_mps[0])
     count = int(rng.integers(spec.num_objects[0], spec.num_objects[1] + 1))
     for _ in range(400):
@@ -223,7 +223,7 @@ def place_tracks(rng: np.random.Generator, path: EgoPath, spec: DriveSpec) -> li
             speed = rng.uniform(*CLASSES[name][4]) if rng.uniform() < CLASSES[name][3] else 0.0
         if any(np.hypot(*(xy - t.start_xy_m)) < (max(size[:2]) + max(t.size_m[:2])) / 2 + 0.5 for t in tracks):
             continue
-        tracks.append(Track(len(tracks) + 1, str(name), size, xy, float(heading), float(speed), float(yaw_rate)))
+        tracks.append(ObjectPath(len(tracks) + 1, str(name), size, xy, float(heading), float(speed), float(yaw_rate)))
     return tracks
 
 

@@ -90,15 +90,44 @@ def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation
     return yaw, _SIGMA_SCALE * float(np.sqrt(scatter / np.sum(lever**2)))
 
 
+class DeadReckoning:
+    """The radar's pose on the ground plane (yaw and position, in the first scan's radar frame), advanced scan by
+    scan from the velocities and yaw rates (midpoint rule; a missing velocity or yaw rate holds the last).
+    Drift grows with time: for associating frames seconds apart, not for a map."""
+
+    def __init__(self):
+        self.yaw_rad, self.position_m = 0.0, np.zeros(2)
+        self._velocity_last, self._rate_last = np.zeros(2), 0.0
+
+    @property
+    def pose(self) -> np.ndarray:
+        """(4, 4) radar -> world."""
+        pose = np.eye(4)
+        pose[:2, :2] = _rotation_z(np.array(self.yaw_rad))
+        pose[:2, 3] = self.position_m
+        return pose
+
+    def advance(self, dt_s: float, previous: ScanMotion, current: ScanMotion) -> np.ndarray:
+        """The pose after one scan period ``dt_s`` from the scan ``previous`` to ``current``."""
+        before = previous.velocity.velocity_radar_mps[:2] if previous.velocity is not None else self._velocity_last
+        now = current.velocity.velocity_radar_mps[:2] if current.velocity is not None else before
+        rate = current.yaw_rate_rad_s if current.yaw_rate_rad_s is not None else self._rate_last
+        turn = rate * dt_s
+        # the two velocities in the world: the previous at the previous yaw, the current one turned on by the step
+        self.position_m = self.position_m + (_rotation_z(np.array(self.yaw_rad)) @ before + _rotation_z(np.array(self.yaw_rad + turn)) @ now) / 2 * dt_s
+        self.yaw_rad += turn
+        self._velocity_last, self._rate_last = now, rate
+        return self.pose
+
+
 class EgoMotion:
     """The ego's motion scan by scan (a stream): :meth:`step` takes the next scan and returns its
     :class:`ScanMotion` and the radar's dead-reckoned pose in the world (the first scan's radar frame)."""
 
     def __init__(self, rng: np.random.Generator | None = None):
         self.rng = rng
-        self._previous = None  # (stamp_ns, static xy (P, 2) or None, velocity (3,) or None)
-        self._yaw, self._position = 0.0, np.zeros(2)
-        self._velocity_last, self._rate_last = np.zeros(2), 0.0
+        self._previous = None  # (stamp_ns, static xy (P, 2) or None, its ScanMotion)
+        self._reckoning = DeadReckoning()
 
     def step(self, stamp_ns: int, xyz_radar_m: np.ndarray, radial_mps: np.ndarray) -> tuple[ScanMotion, np.ndarray]:
         xyz = np.asarray(xyz_radar_m, dtype=float)
@@ -111,31 +140,16 @@ class EgoMotion:
         dt_s = (stamp_ns - previous[0]) / 1e9 if previous is not None else 0.0
         if previous is not None and static_xy is not None and previous[1] is not None and dt_s > 0:
             # the mean of the two velocities, in the previous frame (the current one turned by about half the yaw)
-            translation = (previous[2][:2] + velocity.velocity_radar_mps[:2]) / 2 * dt_s
+            translation = (previous[2].velocity.velocity_radar_mps[:2] + velocity.velocity_radar_mps[:2]) / 2 * dt_s
             first = yaw_between(previous[1], static_xy, translation)
             if first is not None:
                 # once more with the translation turned by half the yaw found (the path's chord)
                 yaw, sigma = yaw_between(previous[1], static_xy, _rotation_z(np.array(first[0] / 2)) @ translation)
                 yaw_rate, yaw_sigma = yaw / dt_s, sigma / dt_s
         motion = ScanMotion(velocity, yaw_rate, yaw_sigma)
-        if previous is not None:
-            self._dead_reckon(dt_s, previous[2], motion)
-        self._previous = (stamp_ns, static_xy, velocity.velocity_radar_mps if velocity is not None else None)
-        pose = np.eye(4)
-        pose[:2, :2] = _rotation_z(np.array(self._yaw))
-        pose[:2, 3] = self._position
+        pose = self._reckoning.advance(dt_s, previous[2], motion) if previous is not None else self._reckoning.pose
+        self._previous = (stamp_ns, static_xy, motion)
         return motion, pose
-
-    def _dead_reckon(self, dt_s: float, previous_velocity, motion: ScanMotion) -> None:
-        """Advance the pose by one scan (midpoint rule; a missing velocity or yaw rate holds the last)."""
-        previous = previous_velocity[:2] if previous_velocity is not None else self._velocity_last
-        current = motion.velocity.velocity_radar_mps[:2] if motion.velocity is not None else previous
-        rate = motion.yaw_rate_rad_s if motion.yaw_rate_rad_s is not None else self._rate_last
-        turn = rate * dt_s
-        # the two velocities in the world: the previous at the previous yaw, the current one turned on by the step
-        self._position = self._position + (_rotation_z(np.array(self._yaw)) @ previous + _rotation_z(np.array(self._yaw + turn)) @ current) / 2 * dt_s
-        self._yaw += turn
-        self._velocity_last, self._rate_last = current, rate
 
 
 def scan_motions(scans, rng: np.random.Generator | None = None) -> list[ScanMotion]:
@@ -146,14 +160,9 @@ def scan_motions(scans, rng: np.random.Generator | None = None) -> list[ScanMoti
 
 
 def integrate_poses(stamps_ns: list[int], motions: list[ScanMotion]) -> np.ndarray:
-    """(K, 4, 4) each scan's radar pose in the world (the first scan's radar frame, on the ground plane: yaw and
-    position only), dead-reckoned from the scans' velocities and yaw rates (a missing one holds the last;
-    midpoint rule). Drift grows with time: for associating frames seconds apart, not for a map."""
-    estimator = EgoMotion()
-    poses = np.tile(np.eye(4), (len(stamps_ns), 1, 1))
+    """(K, 4, 4) each scan's radar pose in the world (:class:`DeadReckoning` over ``motions``, one per stamp)."""
+    reckoning = DeadReckoning()
+    poses = [reckoning.pose]
     for k in range(1, len(stamps_ns)):
-        previous = motions[k - 1].velocity.velocity_radar_mps if motions[k - 1].velocity is not None else None
-        estimator._dead_reckon((stamps_ns[k] - stamps_ns[k - 1]) / 1e9, previous, motions[k])
-        poses[k, :2, :2] = _rotation_z(np.array(estimator._yaw))
-        poses[k, :2, 3] = estimator._position
-    return poses
+        poses.append(reckoning.advance((stamps_ns[k] - stamps_ns[k - 1]) / 1e9, motions[k - 1], motions[k]))
+    return np.array(poses)
