@@ -100,7 +100,7 @@ def aimotive(root: Path) -> None:
         per_radar[name] = (T_body_radar, frames)
     (T_front, front), (T_rear, rear) = per_radar["F_LRR_C"], per_radar["B_LRR_C"]
     common = sorted(set(front) & set(rear))
-    stamps = [int(json.loads((root / "dynamic" / "box" / "3d_body" / f"frame_{k}.json").read_text())["Timestamp"]) * 1000 for k in common]  # us -> ns
+    stamps = [int(json.loads((root / "dynamic" / "box" / "3d_body" / f"frame_{k}.json").read_text())["Timestamp"]) for k in common]  # ns
     along, two_radar_rate, shares, velocities = [], [], [], []
     for k in common:
         ego_f = estimate_ego_velocity(front[k].scan.xyz_radar_m, front[k].scan.velocity_mps)

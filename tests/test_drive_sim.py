@@ -258,12 +258,13 @@ def test_yaw_rate_sigma_is_honest(drive):
     assert 0.6 < np.sqrt(np.mean(np.square(z))) < 1.6
 
 
-def test_tracks_need_time_stamps(tmp_path, capsys):
+@pytest.mark.parametrize("flag", ["--tracks", "--temporal"])
+def test_tracks_need_time_stamps(tmp_path, capsys, flag):
     from caal.cli import main
     from caal.sim.labeling_scene import simulate_labeling_dataset
 
     data = simulate_labeling_dataset(tmp_path / "vod", 1, LabelingSceneSpec(num_frames=2), progress=False)
-    code = main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "labels"), "--tracks", "--quiet"])
+    code = main(["label", str(data), "--masks", str(data / "masks"), "--out", str(tmp_path / "labels"), flag, "--quiet"])
     err = capsys.readouterr().err
-    assert code == 2 and "--tracks needs a recording or a bag" in err and len(err.strip().splitlines()) == 1
+    assert code == 2 and f"{flag} needs a recording or a bag" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "labels").exists()

@@ -770,15 +770,18 @@ def cmd_label(args) -> int:
     class_map = read_class_map(args.classes) if args.classes else ClassMap()
     inputs = [args.source, args.masks, args.calibration, args.classes, args.boxes, args.camera, args.config, *args.msg]
     run, made_from = run_identity(args, ("source", "masks", "calibration", "classes", "boxes", "camera"), method.name, args.preset, config,
-                                  *_stream_settings(args))
+                                  *_stream_settings(args), *([{"temporal": "default"}] if args.temporal else []))
     with output_folder(args.out, inputs, kind="labels", force=args.force, resume=True, run=run, made_from=made_from):
         source = _labeling_source(args)
-        if args.tracks and source.name not in ("bag", "recording"):
-            raise CaalError(f"--tracks needs a recording or a bag (scans with time stamps); this is a {source.name} data set", args.source)
+        over_time = "--temporal" if args.temporal else "--tracks" if args.tracks else None
+        if over_time and source.name not in ("bag", "recording"):
+            raise CaalError(f"{over_time} needs a recording or a bag (scans with time stamps); this is a {source.name} data set", args.source)
         _warn_fit(source, args.masks, args.calibration)
+        # with --temporal the per-frame labels are the refinement's input: they keep a folder (and a resumable run) of their own
+        frames_out = Path(args.out) / "per_frame" if args.temporal else Path(args.out)
         start = time.perf_counter()
         try:
-            report = label_dataset(source, args.masks, args.out, config, args.workers, not args.quiet, method.name, class_map, args.force,
+            report = label_dataset(source, args.masks, frames_out, config, args.workers, not args.quiet, method.name, class_map, args.force,
                                    args.preset or method.default_preset, args.executor, args.ray_address)
         finally:
             _print_skipped(source)
@@ -787,10 +790,16 @@ def cmd_label(args) -> int:
             raise CaalError(f"every frame failed ({len(report.failed)}, reasons above): nothing was labeled", args.out)  # no folder left behind
         elapsed = time.perf_counter() - start
         tracking = None
-        if args.tracks:
+        if over_time:
             from caal.temporal.pipeline import track_labels
+            from caal.temporal.refine import RefineConfig
 
-            tracking = track_labels(source, args.out, progress=not args.quiet)
+            start = time.perf_counter()
+            refine = RefineConfig() if args.temporal else None
+            tracking = track_labels(source, args.out, progress=not args.quiet, refine=refine, frames_dir=frames_out if args.temporal else None)
+            if args.temporal:
+                _refined_report(source, args, report, class_map, method.name, time.perf_counter() - start)
+            tracking_s = time.perf_counter() - start
     preset = f", preset {args.preset or method.default_preset}" if method.presets else ""
     if report.resumed:
         print(f"resumed: {report.resumed} of {report.total} frames already done (--force recomputes them)")
@@ -799,9 +808,26 @@ def cmd_label(args) -> int:
         print(f"report: {Path(args.out) / 'report.md'} (points per class and stage, skipped frames), {Path(args.out) / 'report.png'} (overlays)")
     if tracking is not None:
         coasted = f"; {len(tracking.unlabeled)} scans without labels, tracks coasted through them" if tracking.unlabeled else ""
-        print(f"tracked {tracking.tracks} objects over {tracking.frames} scans -> {args.out}/*.track, tracks.jsonl, ego_motion.jsonl{coasted}")
+        print(f"tracked {tracking.tracks} objects over {tracking.frames} scans in {tracking_s:.1f} s ({tracking.frames / max(tracking_s, 1e-9):.1f} scans/s) "
+              f"-> {args.out}/*.track, tracks.jsonl, ego_motion.jsonl{coasted}")
+        if tracking.refined is not None:
+            r = tracking.refined
+            print(f"refined with the tracks: {r['filled']} missed instances filled, {r['merged']} split ones joined, {r['dropped']} one- or two-frame "
+                  f"instances dropped, {r['class']} points' class set by their track -> {args.out}/*.label (per-frame labels: {frames_out})")
     code = _report_failures(report, "labeled")
     return 2 if source.skipped else code  # frames of unreadable messages are missing from the output
+
+
+def _refined_report(source, args, report, class_map, method: str, seconds: float) -> None:
+    """``report.md`` / ``report.png`` of the refined labels in ``--out`` (the per-frame run's are in per_frame/)."""
+    from caal.labeling.batch import write_labeling_report
+    from caal.labeling.report import LabelingStatistics
+
+    frame_ids = source.frame_ids()
+    labeled = [f for f in frame_ids if (Path(args.out) / f"{f}.json").exists()]
+    run = {"method": f"{method} + temporal refinement", "preset": args.preset, "source": source.path, "masks": Path(args.masks), "seconds": seconds,
+           "done": len(report.done), "resumed": report.resumed, "total": report.total}
+    write_labeling_report(source, Path(args.masks), Path(args.out), LabelingStatistics(), run, report, frame_ids, labeled, class_map)
 
 
 #: ``caal label``'s method when none is named
@@ -1227,6 +1253,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--tracks", action="store_true",
                    help="recordings and bags: also track the labeled objects over the drive (ego motion from the radar): <frame_id>.track, "
                         "tracks.jsonl, ego_motion.jsonl")
+    p.add_argument("--temporal", action="store_true",
+                   help="recordings and bags: track (as --tracks) and refine the labels with the tracks: objects the segmenter missed "
+                        "for a few frames filled in, split instances joined, one- and two-frame instances dropped, class by the track's "
+                        "vote; the per-frame labels stay in OUT/per_frame")
     p.add_argument("--workers", type=workers_arg, default="auto", help="processes: a number or auto (default: the cores this process may use)")
     _add_executor_options(p)
     _add_config_options(p, "filter, completion, robust", "robust.elevation_sigma_deg=1.0")

@@ -17,11 +17,12 @@ from scipy.spatial import cKDTree
 
 from caal.ego_motion import EgoVelocity, estimate_ego_velocity
 
-#: yaw between scans searched over +- this, rad (40 deg/s at 13 Hz), in steps of _COARSE_RAD, then of _STEP_RAD
-#: about the best coarse one
+#: yaw between scans searched over +- this, rad (40 deg/s at 13 Hz), in steps of _COARSE_RAD, then of a quarter
+#: of that about the best coarse one, then of _STEP_RAD; the coarse grid on at most _COARSE_POINTS points
 _SEARCH_RAD = np.radians(3.0)
 _COARSE_RAD = np.radians(0.25)
 _STEP_RAD = np.radians(0.025)
+_COARSE_POINTS = 96
 #: nearest-neighbour distances are capped at this in the registration cost (a scatterer seen in one scan only), m
 _CAP_M = 0.75
 #: static points farther than this are left out of the registration (angle noise grows with range), m
@@ -40,7 +41,7 @@ class ScanMotion:
     ----------
     velocity : the radar's velocity from this scan's Doppler (None without a static majority)
     yaw_rate_rad_s : the yaw rate from registering this scan on the previous one (None for the first scan,
-        or without enough static points in either)
+        without enough static points in either, or with fewer than three matched)
     yaw_rate_sigma_rad_s : its 1-sigma (least squares, :func:`yaw_between`)
     """
 
@@ -56,30 +57,49 @@ def _rotation_z(angle: np.ndarray) -> np.ndarray:
 
 def _registration_cost(tree: cKDTree, current_xy_m: np.ndarray, translation_m: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """(A,) the robust cost of each yaw in ``angles``: capped squared nearest-neighbour distances summed."""
-    moved = np.einsum("aij,qj->aqi", _rotation_z(angles), current_xy_m) + translation_m  # (A, Q, 2)
+    c, s = np.cos(angles)[:, None], np.sin(angles)[:, None]
+    x, y = current_xy_m[:, 0], current_xy_m[:, 1]
+    moved = np.stack([c * x - s * y + translation_m[0], s * x + c * y + translation_m[1]], axis=-1)  # (A, Q, 2)
     distance, _ = tree.query(moved.reshape(-1, 2), distance_upper_bound=_CAP_M)
     return (np.minimum(distance, _CAP_M).reshape(len(angles), -1) ** 2).sum(axis=1)
 
 
-def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation_m: np.ndarray) -> tuple[float, float] | None:
-    """The rotation (rad, about z) of the current scan's frame in the previous one's and its 1-sigma (rad): static
-    points (P, 2) and (Q, 2) on the ground plane of each scan, ``translation_m`` (2,) the current radar's position
-    in the previous radar's frame. A coarse grid over +- ``_SEARCH_RAD``, a fine one about its best, a parabola
-    through the fine grid's best three. The sigma is the least-squares one (the matched points' scatter per
-    coordinate over the sum of their squared lever arms, Gauss-Newton) times ``_SIGMA_SCALE``.
-    None with fewer than ``_MIN_POINTS`` points in either."""
-    if len(previous_xy_m) < _MIN_POINTS or len(current_xy_m) < _MIN_POINTS:
-        return None
-    tree = cKDTree(previous_xy_m)
-    coarse = np.arange(-_SEARCH_RAD, _SEARCH_RAD + _COARSE_RAD / 2, _COARSE_RAD)
-    best = coarse[int(np.argmin(_registration_cost(tree, current_xy_m, translation_m, coarse)))]
-    angles = best + np.arange(-_COARSE_RAD, _COARSE_RAD + _STEP_RAD / 2, _STEP_RAD)
+def _fine_yaw(tree: cKDTree, current_xy_m: np.ndarray, translation_m: np.ndarray, centre_rad: float, half_steps: int) -> float:
+    """The yaw of least cost on the fine grid (``_STEP_RAD``) within ``half_steps`` steps of ``centre_rad``, moved
+    to the vertex of the parabola through the best three."""
+    angles = centre_rad + _STEP_RAD * np.arange(-half_steps, half_steps + 1)
     total = _registration_cost(tree, current_xy_m, translation_m, angles)
     k = int(np.clip(np.argmin(total), 1, len(angles) - 2))
     left, mid, right = total[k - 1 : k + 2]
     curvature = left - 2 * mid + right
     shift = 0.5 * (left - right) / curvature if curvature > 0 else 0.0
-    yaw = float(angles[k] + np.clip(shift, -1.0, 1.0) * _STEP_RAD)
+    return float(angles[k] + np.clip(shift, -1.0, 1.0) * _STEP_RAD)
+
+
+def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation_m: np.ndarray, tree: cKDTree | None = None,
+                guess_rad: float | None = None) -> tuple[float, float] | None:
+    """The rotation (rad, about z) of the current scan's frame in the previous one's and its 1-sigma (rad): static
+    points (P, 2) and (Q, 2) on the ground plane of each scan, ``translation_m`` (2,) the current radar's position
+    in the previous radar's frame; ``tree`` the previous points' cKDTree when the caller has it.
+
+    Without ``guess_rad``: a coarse grid over +- ``_SEARCH_RAD`` and one four times finer about its best (both on at
+    most ``_COARSE_POINTS`` of the current points), then the fine grid (``_STEP_RAD``, +- 4 steps) about that on
+    all, and a parabola through the fine grid's best three. With ``guess_rad`` (a yaw found before, the
+    translation since refined a little): the fine grid (+- 2 steps) about it alone. The sigma is the least-squares one (the matched points' scatter per coordinate over
+    the sum of their squared lever arms, Gauss-Newton) times ``_SIGMA_SCALE``. None with fewer than
+    ``_MIN_POINTS`` points in either."""
+    if len(previous_xy_m) < _MIN_POINTS or len(current_xy_m) < _MIN_POINTS:
+        return None
+    tree = tree if tree is not None else cKDTree(previous_xy_m)
+    if guess_rad is None:
+        few = current_xy_m[:: max(1, -(-len(current_xy_m) // _COARSE_POINTS))]
+        coarse = np.arange(-_SEARCH_RAD, _SEARCH_RAD + _COARSE_RAD / 2, _COARSE_RAD)
+        best = coarse[int(np.argmin(_registration_cost(tree, few, translation_m, coarse)))]
+        middle = best + (_COARSE_RAD / 4) * np.arange(-4, 5)
+        guess_rad = middle[int(np.argmin(_registration_cost(tree, few, translation_m, middle)))]
+        yaw = _fine_yaw(tree, current_xy_m, translation_m, guess_rad, 4)
+    else:
+        yaw = _fine_yaw(tree, current_xy_m, translation_m, guess_rad, 2)
     moved = current_xy_m @ _rotation_z(np.array(yaw)).T + translation_m
     distance, _ = tree.query(moved, distance_upper_bound=_CAP_M)
     matched = np.isfinite(distance) & (distance < _CAP_M)
@@ -90,14 +110,32 @@ def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation
     return yaw, _SIGMA_SCALE * float(np.sqrt(scatter / np.sum(lever**2)))
 
 
+#: the yaw rate dead reckoning follows is a random walk: it changes by this per square root of a second, rad/s;
+#: it starts at zero within _RATE_START_SIGMA (a car drives straight more often than not)
+_RATE_WALK = np.radians(5.0)
+_RATE_START_SIGMA = np.radians(3.0)
+
+
 class DeadReckoning:
     """The radar's pose on the ground plane (yaw and position, in the first scan's radar frame), advanced scan by
-    scan from the velocities and yaw rates (midpoint rule; a missing velocity or yaw rate holds the last).
-    Drift grows with time: for associating frames seconds apart, not for a map."""
+    scan from the velocities and yaw rates (midpoint rule; a missing velocity holds the last). The yaw rate used
+    is filtered (a scalar Kalman filter, random walk ``_RATE_WALK``): each measured rate weighs by its sigma, so a
+    scan pair that registered poorly (few static points, a sigma of several deg/s) moves it little, and without
+    measurements it holds. Drift grows with time: for associating frames seconds apart, not for a map."""
 
     def __init__(self):
         self.yaw_rad, self.position_m = 0.0, np.zeros(2)
-        self._velocity_last, self._rate_last = np.zeros(2), 0.0
+        self._velocity_last = np.zeros(2)
+        self._rate, self._rate_variance = 0.0, _RATE_START_SIGMA**2
+
+    def _filtered_rate(self, dt_s: float, current: ScanMotion) -> float:
+        self._rate_variance += _RATE_WALK**2 * dt_s
+        sigma = current.yaw_rate_sigma_rad_s
+        if current.yaw_rate_rad_s is not None and sigma is not None and np.isfinite(sigma) and sigma > 0:
+            gain = self._rate_variance / (self._rate_variance + sigma**2)
+            self._rate += gain * (current.yaw_rate_rad_s - self._rate)
+            self._rate_variance *= 1.0 - gain
+        return self._rate
 
     @property
     def pose(self) -> np.ndarray:
@@ -111,12 +149,11 @@ class DeadReckoning:
         """The pose after one scan period ``dt_s`` from the scan ``previous`` to ``current``."""
         before = previous.velocity.velocity_radar_mps[:2] if previous.velocity is not None else self._velocity_last
         now = current.velocity.velocity_radar_mps[:2] if current.velocity is not None else before
-        rate = current.yaw_rate_rad_s if current.yaw_rate_rad_s is not None else self._rate_last
-        turn = rate * dt_s
+        turn = self._filtered_rate(dt_s, current) * dt_s
         # the two velocities in the world: the previous at the previous yaw, the current one turned on by the step
         self.position_m = self.position_m + (_rotation_z(np.array(self.yaw_rad)) @ before + _rotation_z(np.array(self.yaw_rad + turn)) @ now) / 2 * dt_s
         self.yaw_rad += turn
-        self._velocity_last, self._rate_last = now, rate
+        self._velocity_last = now
         return self.pose
 
 
@@ -126,7 +163,7 @@ class EgoMotion:
 
     def __init__(self, rng: np.random.Generator | None = None):
         self.rng = rng
-        self._previous = None  # (stamp_ns, static xy (P, 2) or None, its ScanMotion)
+        self._previous = None  # (stamp_ns, static xy (P, 2) or None, its ScanMotion, their cKDTree or None)
         self._reckoning = DeadReckoning()
 
     def step(self, stamp_ns: int, xyz_radar_m: np.ndarray, radial_mps: np.ndarray) -> tuple[ScanMotion, np.ndarray]:
@@ -141,14 +178,16 @@ class EgoMotion:
         if previous is not None and static_xy is not None and previous[1] is not None and dt_s > 0:
             # the mean of the two velocities, in the previous frame (the current one turned by about half the yaw)
             translation = (previous[2].velocity.velocity_radar_mps[:2] + velocity.velocity_radar_mps[:2]) / 2 * dt_s
-            first = yaw_between(previous[1], static_xy, translation)
+            first = yaw_between(previous[1], static_xy, translation, previous[3])
             if first is not None:
                 # once more with the translation turned by half the yaw found (the path's chord)
-                yaw, sigma = yaw_between(previous[1], static_xy, _rotation_z(np.array(first[0] / 2)) @ translation)
-                yaw_rate, yaw_sigma = yaw / dt_s, sigma / dt_s
+                yaw, sigma = yaw_between(previous[1], static_xy, _rotation_z(np.array(first[0] / 2)) @ translation, previous[3], first[0])
+                if np.isfinite(sigma):  # fewer than three static points matched: no yaw rate
+                    yaw_rate, yaw_sigma = yaw / dt_s, sigma / dt_s
         motion = ScanMotion(velocity, yaw_rate, yaw_sigma)
         pose = self._reckoning.advance(dt_s, previous[2], motion) if previous is not None else self._reckoning.pose
-        self._previous = (stamp_ns, static_xy, motion)
+        tree = cKDTree(static_xy) if static_xy is not None and len(static_xy) >= _MIN_POINTS else None
+        self._previous = (stamp_ns, static_xy, motion, tree)
         return motion, pose
 
 

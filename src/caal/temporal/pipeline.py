@@ -1,5 +1,6 @@
 """Tracks for a labeled drive: read the scans and their per-frame labels in time order, estimate the ego's
-motion from the radar, track the labeled instances, and write the over-time outputs next to the labels.
+motion from the radar, track the labeled instances, optionally refine the labels with the tracks
+(:mod:`caal.temporal.refine`), and write the over-time outputs next to the labels.
 
 Outputs (in the labels folder, each file written atomically):
 
@@ -10,6 +11,11 @@ Outputs (in the labels folder, each file written atomically):
 - ``ego_motion.jsonl``: per scan ``frame_id``, ``stamp_ns``, ``velocity_mps`` (3, radar axes) and its
   ``velocity_sigma_mps``, ``yaw_rate_rad_s`` and its ``yaw_rate_sigma_rad_s`` (null where not known),
   ``static_share`` and ``source`` ("radar": the scan's Doppler and registration).
+
+With refinement the per-frame labels are read from their own folder (``caal label --temporal``: ``per_frame/``)
+and the refined ``<frame_id>.label``, ``.conf`` and ``.json`` (the per-frame sidecar plus ``temporal``: what
+refinement changed and why) are written into the labels folder; ``tracks.jsonl`` then leaves out the tracks
+refinement merged or dropped, and lists the frames a track was filled in with ``"filled": true``.
 """
 
 from __future__ import annotations
@@ -21,10 +27,12 @@ from pathlib import Path
 import numpy as np
 
 from caal.errors import CaalError
+from caal.ego_motion import compensate
 from caal.io.atomic import write_bytes_atomic, write_text_atomic
-from caal.io.labels import read_label_file
+from caal.io.labels import pack_labels, read_confidence_file, read_label_file, write_confidence_file, write_label_file
 from caal.progress import progress as progress_bar
 from caal.temporal.ego_motion import EgoMotion
+from caal.temporal.refine import FrameLabels, RefineConfig, refine_drive
 from caal.temporal.tracker import Tracker, TrackerConfig, frame_detections, point_tracks
 
 
@@ -34,6 +42,8 @@ class TrackingReport:
     tracks: int
     #: frames without a label file (failed or not labeled): the tracks coast through them
     unlabeled: list
+    #: with refinement: how many instances it filled, merged and dropped, and points whose class it changed
+    refined: dict | None = None
 
 
 def _class_names(labels_dir: Path) -> dict[int, str]:
@@ -50,16 +60,38 @@ def _rounded(values) -> list:
     return [None if not np.isfinite(v) else round(float(v), 4) for v in values]
 
 
-def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = None, progress: bool = True) -> TrackingReport:
+def _ego_row(frame_id: str, stamp_ns: int, motion) -> dict:
+    velocity = motion.velocity
+    return {"frame_id": frame_id, "stamp_ns": int(stamp_ns),
+            "velocity_mps": None if velocity is None else _rounded(velocity.velocity_radar_mps),
+            "velocity_sigma_mps": None if velocity is None else _rounded(np.sqrt(np.diag(velocity.covariance_mps2))),
+            "yaw_rate_rad_s": None if motion.yaw_rate_rad_s is None else round(motion.yaw_rate_rad_s, 5),
+            "yaw_rate_sigma_rad_s": None if motion.yaw_rate_sigma_rad_s is None else round(motion.yaw_rate_sigma_rad_s, 5),
+            "static_share": None if velocity is None else round(velocity.static_share, 3), "source": "radar"}
+
+
+def _frame_entry(frame_id: str, pose: np.ndarray, centre_world, velocity_world, filled: bool = False) -> dict:
+    """A track's frame in tracks.jsonl: centre and velocity turned into that scan's radar frame."""
+    R_radar_world, origin = pose[:2, :2].T, pose[:2, 3]
+    entry = {"frame_id": frame_id, "centre_m": _rounded(R_radar_world @ (np.asarray(centre_world) - origin)),
+             "velocity_mps": _rounded(R_radar_world @ np.asarray(velocity_world))}
+    return entry | ({"filled": True} if filled else {})
+
+
+def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = None, progress: bool = True,
+                 refine: RefineConfig | None = None, frames_dir: str | Path | None = None) -> TrackingReport:
     """Track the labeled instances of ``source`` (a recording or bag, scans with stamps and Doppler) whose
-    per-frame labels ``caal label`` wrote into ``labels_dir``; write the module's outputs there."""
+    per-frame labels ``caal label`` wrote into ``frames_dir`` (default ``labels_dir``); write the module's outputs
+    into ``labels_dir``. ``refine``: refine the labels with the tracks (then ``frames_dir`` must differ)."""
     labels_dir = Path(labels_dir)
-    names = _class_names(labels_dir)
+    frames_dir = labels_dir if frames_dir is None else Path(frames_dir)
+    if refine is not None and frames_dir == labels_dir:
+        raise ValueError("refined labels go beside the per-frame ones, not over them: give frames_dir")
+    names = _class_names(frames_dir)
     frame_ids = source.frame_ids()
     ego, tracker = EgoMotion(), Tracker(config)
-    poses, stamps, ego_rows, unlabeled, order = [], [], [], [], []
-    for index, (frame_id, frame) in enumerate(progress_bar(source.read_frames(frame_ids), total=len(frame_ids), desc="tracks", unit="scan",
-                                                           enabled=progress)):
+    poses, stamps, ego_rows, unlabeled, order, kept = [], [], [], [], [], []
+    for frame_id, frame in progress_bar(source.read_frames(frame_ids), total=len(frame_ids), desc="tracks", unit="scan", enabled=progress):
         scan = frame.scan
         if scan.stamp_ns is None:
             raise CaalError("tracking needs each scan's time stamp (a recording or a bag; this data set has none)", source.path)
@@ -71,35 +103,70 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
         poses.append(pose)
         stamps.append(scan.stamp_ns)
         order.append(frame_id)
-        velocity = motion.velocity
-        ego_rows.append({"frame_id": frame_id, "stamp_ns": int(scan.stamp_ns),
-                         "velocity_mps": None if velocity is None else _rounded(velocity.velocity_radar_mps),
-                         "velocity_sigma_mps": None if velocity is None else _rounded(np.sqrt(np.diag(velocity.covariance_mps2))),
-                         "yaw_rate_rad_s": None if motion.yaw_rate_rad_s is None else round(motion.yaw_rate_rad_s, 5),
-                         "yaw_rate_sigma_rad_s": None if motion.yaw_rate_sigma_rad_s is None else round(motion.yaw_rate_sigma_rad_s, 5),
-                         "static_share": None if velocity is None else round(velocity.static_share, 3), "source": "radar"})
-        label_path = labels_dir / f"{frame_id}.label"
-        if not label_path.exists():
+        ego_rows.append(_ego_row(frame_id, scan.stamp_ns, motion))
+        label_path = frames_dir / f"{frame_id}.label"
+        if label_path.exists():
+            class_id, instance = read_label_file(label_path, scan.num_points)
+        else:
             unlabeled.append(frame_id)
-            tracker.step(scan.stamp_ns / 1e9, [])
-            continue
-        class_id, instance = read_label_file(label_path, scan.num_points)
+            class_id = instance = np.zeros(scan.num_points, dtype=np.uint16)
         class_of = {}
         for key in np.unique(instance[instance > 0]):
             classes, counts = np.unique(class_id[instance == key], return_counts=True)
             class_of[int(key)] = names.get(int(classes[np.argmax(counts)]), "other")
-        detections, ids, inverse = frame_detections(scan.xyz_radar_m, instance, class_of, pose)
+        radial = None if motion.velocity is None else compensate(scan.xyz_radar_m, scan.velocity_mps, motion.velocity.velocity_radar_mps)
+        detections, ids, inverse = frame_detections(scan.xyz_radar_m, instance, class_of, pose, radial_mps=radial)
         tracks = point_tracks(ids, inverse, tracker.step(scan.stamp_ns / 1e9, detections))
-        write_bytes_atomic(labels_dir / f"{frame_id}.track", tracks.astype("<u4").tobytes())
+        if refine is None:
+            if label_path.exists():
+                write_bytes_atomic(labels_dir / f"{frame_id}.track", tracks.astype("<u4").tobytes())
+            continue
+        conf_path = frames_dir / f"{frame_id}.conf"
+        kept.append(FrameLabels(scan.xyz_radar_m.astype(np.float32), None if radial is None else radial.astype(np.float32), class_id.astype(np.int64),
+                                instance.astype(np.int64), read_confidence_file(conf_path, scan.num_points) if conf_path.exists() else None, tracks, pose))
+    all_tracks = sorted(tracker.ended + tracker.tracks, key=lambda t: t.track_id)
+    fills, gone, counts = {}, set(), None
+    if refine is not None:
+        refined, fill_list, gone = refine_drive(kept, all_tracks, {name: k for k, name in names.items()}, refine)
+        skip = set(unlabeled)
+        counts = {"filled": 0, "merged": 0, "dropped": 0, "class": 0}
+        for frame_id, result in zip(order, refined):
+            if frame_id in skip:
+                continue
+            _write_refined(frames_dir, labels_dir, frame_id, result)
+            for event in result.events:
+                counts[event["kind"]] += event["points"] if event["kind"] == "class" else 1
+        fills = {}
+        for fill in fill_list:
+            if order[fill.frame_index] not in skip:
+                fills.setdefault(fill.track_id, []).append(fill)
+        write_text_atomic(labels_dir / "classes.json", (frames_dir / "classes.json").read_text())
     lines = []
-    for track in sorted(tracker.ended + tracker.tracks, key=lambda t: t.track_id):
-        frames = []
-        for frame_index, _, x in track.history:
-            R_radar_world, origin = poses[frame_index][:2, :2].T, poses[frame_index][:2, 3]
-            frames.append({"frame_id": order[frame_index], "centre_m": _rounded(R_radar_world @ (x[:2] - origin)),
-                           "velocity_mps": _rounded(R_radar_world @ x[2:])})
+    for track in all_tracks:
+        if track.track_id in gone:
+            continue
+        frames = [(index, _frame_entry(order[index], poses[index], x[:2], x[2:])) for index, _, x in track.history]
+        frames += [(f.frame_index, _frame_entry(order[f.frame_index], poses[f.frame_index], f.centre_m, f.velocity_mps, True)) for f in fills.get(track.track_id, [])]
+        frames = [entry for _, entry in sorted(frames, key=lambda item: item[0])]
         lines.append(json.dumps({"id": track.track_id, "class": track.class_name, "first_frame": frames[0]["frame_id"],
                                  "last_frame": frames[-1]["frame_id"], "frames": frames}))
     write_text_atomic(labels_dir / "tracks.jsonl", "".join(line + "\n" for line in lines))
     write_text_atomic(labels_dir / "ego_motion.jsonl", "".join(json.dumps(row) + "\n" for row in ego_rows))
-    return TrackingReport(len(order), len(lines), unlabeled)
+    return TrackingReport(len(order), len(lines), unlabeled, counts)
+
+
+def _write_refined(frames_dir: Path, labels_dir: Path, frame_id: str, result) -> None:
+    """A refined frame's .label, .conf, .track and sidecar (the per-frame one, its labeled count updated, plus
+    ``temporal``: the events)."""
+    write_label_file(labels_dir / f"{frame_id}.label", pack_labels(result.class_id, result.instance_id))
+    if result.confidence is not None:
+        write_confidence_file(labels_dir / f"{frame_id}.conf", result.confidence)
+    write_bytes_atomic(labels_dir / f"{frame_id}.track", result.track_id.astype("<u4").tobytes())
+    sidecar_path = frames_dir / f"{frame_id}.json"
+    try:
+        sidecar = json.loads(sidecar_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        sidecar = {}
+    sidecar["points_labeled"] = int(np.count_nonzero(result.instance_id))
+    sidecar["temporal"] = {"events": result.events}
+    write_text_atomic(labels_dir / f"{frame_id}.json", json.dumps(sidecar) + "\n")

@@ -1,0 +1,178 @@
+"""Temporal refinement (caal.temporal.refine, caal label --temporal): a hand-made drive whose every change is
+known, a simulated drive scored against its truth, and the command's outputs."""
+
+import json
+
+import numpy as np
+import pytest
+
+from caal.temporal.refine import FrameLabels, RefineConfig, refine_drive
+from caal.temporal.tracker import track_instances
+
+CLASS_IDS = {"unlabeled": 0, "car": 1, "pedestrian": 2, "truck": 4}
+NAMES = {v: k for k, v in CLASS_IDS.items()}
+CAR_OFFSETS = np.array([[-1.0, -0.8, 0.5], [-1.0, 0.8, 0.5], [1.0, -0.8, 0.7], [1.0, 0.8, 0.7]])
+
+
+def _hand_made_drive():
+    """Nine scans at 10 Hz, the radar still (identity poses): a car driving away along x at 5 m/s (four points
+    about its centre, 20 m ahead), a clutter point 6 m beside it, a point near the car moving against it.
+
+    Per-frame labels: the car is instance 1 ("car"), except frame 2 (labeled "truck"), frame 4 (missed by the
+    segmenter: unlabeled), frame 6 (split into instances 1 and 2); a one-frame false "pedestrian" instance 3
+    in frame 4 at 30 m to the left."""
+    frames = []
+    for k in range(9):
+        centre = np.array([20.0 + 0.5 * k, 0.0, 0.0])
+        xyz = np.vstack([centre + CAR_OFFSETS, centre + [0.0, 6.0, 0.6], centre + [0.3, 1.0, 0.6], [5.0, 30.0, 0.5]])
+        ray = xyz / np.linalg.norm(xyz, axis=1)[:, None]
+        radial = ray @ [5.0, 0.0, 0.0]  # the car's own radial speed (ego still: compensated = raw)
+        radial[4], radial[6] = 0.0, 0.0  # clutter is static
+        radial[5] = ray[5] @ [-6.0, 0.0, 0.0]  # near the car, moving the other way
+        instance = np.array([1, 1, 1, 1, 0, 0, 0])
+        class_id = np.array([1, 1, 1, 1, 0, 0, 0])
+        if k == 2:
+            class_id[:4] = CLASS_IDS["truck"]
+        if k == 4:
+            instance[:4], class_id[:4] = 0, 0
+            instance[6], class_id[6] = 3, CLASS_IDS["pedestrian"]
+        if k == 6:
+            instance[2:4] = 2
+        frames.append((int(k * 1e8), xyz, instance, class_id, radial))
+    return frames
+
+
+def test_refinement_fills_joins_votes_and_drops_as_the_tracks_say():
+    raw = _hand_made_drive()
+    tracker_frames = [(stamp, xyz, instance, {int(i): NAMES[int(class_id[instance == i][0])] for i in np.unique(instance) if i}, np.eye(4))
+                      for stamp, xyz, instance, class_id, _ in raw]
+    tracked, tracker = track_instances(tracker_frames)
+    frames = [FrameLabels(xyz, radial, class_id, instance, np.full(len(xyz), 0.95), t, np.eye(4))
+              for (_, xyz, instance, class_id, radial), t in zip(raw, tracked)]
+    config = RefineConfig()
+    refined, fills, gone = refine_drive(frames, tracker.ended + tracker.tracks, CLASS_IDS, config)
+    car_track = int(tracked[0][0])
+    # the missed frame: the car's four points filled as one new instance of its track, class car, lower confidence;
+    # the clutter beside it (6 m) and the point moving against it (its Doppler disagrees) stay background
+    frame = refined[4]
+    filled = frame.instance_id[:4]
+    assert len(set(filled.tolist())) == 1 and filled[0] not in (0, 3)
+    assert np.all(frame.class_id[:4] == CLASS_IDS["car"]) and np.all(frame.track_id[:4] == car_track)
+    assert np.allclose(frame.confidence[:4], config.filled_confidence)
+    assert frame.instance_id[4] == 0 and frame.instance_id[5] == 0
+    assert [f.frame_index for f in fills if f.track_id == car_track] == [4]
+    assert np.allclose(fills[0].centre_m, [22.0, 0.0], atol=0.3)  # between frames 3 and 5
+    # the split frame: both halves one instance of the car's track
+    assert np.all(refined[6].instance_id[:4] == 1) and np.all(refined[6].track_id[:4] == car_track)
+    # class by the track's vote (seven frames car, one truck)
+    assert np.all(refined[2].class_id[:4] == CLASS_IDS["car"])
+    # the one-frame pedestrian: back to the background, and its track is gone from the list
+    assert refined[4].instance_id[6] == 0 and refined[4].class_id[6] == 0
+    assert np.isclose(refined[4].confidence[6], config.dropped_confidence)
+    assert int(tracked[4][6]) in gone and car_track not in gone
+    kinds = {e["kind"] for r in refined for e in r.events}
+    assert kinds == {"filled", "merged", "class", "dropped"}
+    # untouched elsewhere, and the inputs are not changed
+    assert np.array_equal(refined[0].instance_id, raw[0][2]) and raw[4][2][0] == 0
+    # with spurious instances kept, the pedestrian stays
+    kept, _, _ = refine_drive(frames, tracker.ended + tracker.tracks, CLASS_IDS, RefineConfig(spurious="keep"))
+    assert kept[4].instance_id[6] == 3
+
+
+def test_refinement_is_better_than_per_frame_labels_on_a_simulated_drive():
+    # against the drive's truth: objects the segmenter missed are recovered in many frames, the labels' instance
+    # precision does not fall (poses and Doppler compensation from the radar, not from the truth)
+    from caal.ego_motion import compensate
+    from caal.io.masks import masks_from_entries
+    from caal.labeling.classes import ClassMap
+    from caal.labeling.methods import LABELING_METHODS
+    from caal.metrics import match_instances
+    from caal.model import LabelingFrame, RadarScan, RigCalibration
+    from caal.sim.drive import DriveSpec, simulate_drive
+    from caal.sim.labeling_scene import LabelingSceneSpec
+    from caal.temporal.ego_motion import integrate_poses, scan_motions
+
+    drive = simulate_drive(21, DriveSpec(duration_s=5.0, scene=LabelingSceneSpec(image_size=(968, 608), focal_px=748.0)))
+    method, class_map = LABELING_METHODS.get("robust")(), ClassMap()
+    config, names = method.config(None), class_map.names_by_id()
+    rig, size = RigCalibration(drive.camera, drive.T_cam_radar_written), (drive.camera.width_px, drive.camera.height_px)
+    motions = scan_motions([(f.stamp_ns, f.columns[:, :3].astype(float), f.columns[:, 4].astype(float)) for f in drive.frames])
+    poses = integrate_poses([f.stamp_ns for f in drive.frames], motions)
+    per_frame, tracker_frames = [], []
+    for frame, pose in zip(drive.frames, poses):
+        c = frame.columns.astype(float)
+        scan = RadarScan.from_cartesian("f", frame.stamp_ns, c[:, :3], velocity_mps=c[:, 4], strength=c[:, 3], strength_kind="rcs_dbsm")
+        labels = method.label(LabelingFrame("f", scan, rig, "f", size), masks_from_entries(frame.masks, size), config, class_map)
+        instance = labels.instance_id.astype(np.int64)
+        per_frame.append(labels)
+        tracker_frames.append((frame.stamp_ns, c[:, :3], instance, {int(i): names[int(np.bincount(labels.class_id[instance == i]).argmax())] for i in np.unique(instance) if i}, pose))
+    tracked, tracker = track_instances(tracker_frames)
+    frames = [FrameLabels(f[1], compensate(f[1], fr.columns[:, 4], m.velocity.velocity_radar_mps), labels.class_id.astype(np.int64), f[2], labels.confidence, t, f[4])
+              for f, fr, m, labels, t in zip(tracker_frames, drive.frames, motions, per_frame, tracked)]
+    refined, _, _ = refine_drive(frames, tracker.ended + tracker.tracks, {v: k for k, v in names.items()})
+    recovered = {"before": [], "after": []}
+    matched = {"before": [0, 0], "after": [0, 0]}  # predicted instances matched (IoU > 0.5), predicted instances
+    for frame, labels, r in zip(drive.frames, per_frame, refined):
+        v = labels.valid
+        truth = frame.track_id[v].astype(np.int64)
+        shown = {t for t in frame.mask_track_ids.values() if t}
+        missed = [int(t) for t in np.unique(truth) if t and t not in shown]
+        for name, instance in (("before", labels.instance_id), ("after", r.instance_id)):
+            pred = np.asarray(instance, np.int64)[v]
+            matches = match_instances(pred, truth)
+            ious = {t: iou for t, iou in matches.values()}
+            recovered[name] += [ious.get(t, 0.0) > 0.5 for t in missed]
+            matched[name][0] += sum(iou > 0.5 for _, iou in matches.values())
+            matched[name][1] += len(np.unique(pred[pred > 0]))
+    assert len(recovered["before"]) >= 20
+    assert np.mean(recovered["after"]) >= np.mean(recovered["before"]) + 0.10
+    precision = {name: m[0] / m[1] for name, m in matched.items()}
+    assert precision["after"] >= precision["before"]
+
+
+@pytest.fixture(scope="module")
+def drive_bag(tmp_path_factory):
+    from caal.cli import main
+
+    folder = tmp_path_factory.mktemp("drive")
+    assert main(["simulate", "drive", "--bag", str(folder / "d.mcap"), "--out", str(folder / "d"), "--seconds", "3", "--seed", "5", "--quiet"]) == 0
+    return folder
+
+
+def test_label_temporal_writes_refined_labels_beside_the_per_frame_ones(drive_bag, tmp_path, capsys):
+    from caal.cli import main
+    from caal.io.labels import read_label_file
+
+    out = tmp_path / "labels"
+    args = ["label", str(drive_bag / "d.mcap"), "--masks", str(drive_bag / "d" / "masks"), "--calibration", str(drive_bag / "d" / "calibration"),
+            "--out", str(out), "--temporal", "--quiet", "--workers", "1"]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert "refined with the tracks" in printed
+    labels = sorted(out.glob("*.label"))
+    assert len(labels) == 39 and len(list((out / "per_frame").glob("*.label"))) == 39
+    events, changed = {}, 0
+    for label in labels:
+        sidecar = json.loads(label.with_suffix(".json").read_text())
+        for event in sidecar["temporal"]["events"]:
+            events[event["kind"]] = events.get(event["kind"], 0) + 1
+        classes, instance = read_label_file(label)
+        before_classes, before = read_label_file(out / "per_frame" / label.name)
+        tracks = np.fromfile(label.with_suffix(".track"), dtype="<u4")
+        assert len(tracks) == len(instance) and np.array_equal(tracks > 0, instance > 0)
+        confidence = np.fromfile(label.with_suffix(".conf"), dtype="<f4")
+        assert len(confidence) == len(instance)
+        changed += int(np.count_nonzero((instance != before) | (classes != before_classes)))
+        # what the sidecar lists is what differs from the per-frame labels
+        listed = sum(e["points"] for e in sidecar["temporal"]["events"] if e["kind"] in ("filled", "dropped"))
+        assert np.count_nonzero((instance > 0) != (before > 0)) == listed
+    assert events.get("filled", 0) > 0 and changed > 0
+    rows = [json.loads(line) for line in (out / "tracks.jsonl").read_text().splitlines()]
+    assert any(f.get("filled") for r in rows for f in r["frames"])
+    assert (out / "report.md").exists() and "temporal refinement" in (out / "report.md").read_text()
+    before = {p.name: p.read_bytes() for p in out.glob("*.label")}
+    # a rerun resumes the per-frame labels and refines again to the same labels
+    assert main(args) == 0
+    assert "resumed: 39 of 39" in capsys.readouterr().out
+    assert {p.name: p.read_bytes() for p in out.glob("*.label")} == before
+
