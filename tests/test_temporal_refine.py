@@ -176,3 +176,56 @@ def test_label_temporal_writes_refined_labels_beside_the_per_frame_ones(drive_ba
     assert "resumed: 39 of 39" in capsys.readouterr().out
     assert {p.name: p.read_bytes() for p in out.glob("*.label")} == before
 
+
+
+def test_accumulated_points_land_on_their_objects_where_they_are_now():
+    # a simulated drive with its true poses and velocities: an earlier scan's points of a moving object, moved by
+    # the ego and by the object's own motion, lie in the object's box at the current scan; moved by the ego alone
+    # (View-of-Delft's radar_5_scans) they trail behind it
+    from caal.sim.drive import DriveSpec, simulate_drive
+    from caal.temporal.accumulate import AccumulationScan, accumulate
+
+    drive = simulate_drive(8, DriveSpec(duration_s=2.0, masks=False))
+    scans, still = [], []
+    for frame in drive.frames:
+        velocity = {t: (frame.T_world_radar[:3, :3] @ v)[:2] for t, v in frame.velocities_radar_mps.items()}
+        columns = frame.columns[:, :6].astype(np.float32)
+        track = frame.track_id.astype(np.int64)
+        scans.append(AccumulationScan(frame.stamp_ns, columns, (track > 0).astype(np.int64), track, track, frame.T_world_radar, velocity))
+        still.append(AccumulationScan(frame.stamp_ns, columns, (track > 0).astype(np.int64), track, track, frame.T_world_radar, {}))
+    index = len(scans) - 1
+    current = drive.frames[index]
+    inside = {"tracks": [], "ego only": []}
+    for name, series in (("tracks", scans), ("ego only", still)):
+        cloud, class_id, instance = accumulate(series, index, 5)
+        assert cloud.shape[1] == 7 and len(class_id) == len(instance) == len(cloud)
+        assert set(np.unique(cloud[:, 6])) == {0.0, -1.0, -2.0, -3.0, -4.0}
+        n = current.columns.shape[0]
+        assert np.allclose(cloud[:n, :6], current.columns[:, :6]) and np.array_equal(instance[:n], current.track_id)
+        older = cloud[:, 6] < 0
+        for t, box in current.boxes.items():
+            moving = np.linalg.norm(current.velocities_radar_mps[t]) > 3.0
+            mine = older & (instance == t)  # this scan's instance of the track (the track ids here)
+            if moving and mine.sum() >= 5:
+                inside[name].append(np.mean(box.contains(cloud[mine, :3], 0.3)))
+    assert len(inside["tracks"]) >= 2
+    assert np.mean(inside["tracks"]) > 0.9 and np.mean(inside["ego only"]) < np.mean(inside["tracks"]) - 0.2
+
+
+def test_label_accumulate_writes_clouds_of_several_scans(drive_bag, tmp_path, capsys):
+    from caal.cli import main
+    from caal.io.labels import read_label_file
+
+    out = tmp_path / "acc"
+    args = ["label", str(drive_bag / "d.mcap"), "--masks", str(drive_bag / "d" / "masks"), "--calibration", str(drive_bag / "d" / "calibration"),
+            "--out", str(out), "--quiet", "--workers", "1", "--accumulate", "3"]
+    assert main(args) == 0
+    assert "accumulated 3 scans" in capsys.readouterr().out
+    stems = sorted(p.stem for p in out.glob("*.label"))
+    assert sorted(p.stem for p in (out / "accumulated").glob("*.bin")) == stems
+    sizes = [read_label_file(out / f"{s}.label")[0].size for s in stems]
+    for k, stem in enumerate(stems):
+        cloud = np.fromfile(out / "accumulated" / f"{stem}.bin", dtype="<f4").reshape(-1, 7)
+        assert len(cloud) == sum(sizes[max(0, k - 2) : k + 1])  # this scan and the two before it
+        assert len(read_label_file(out / "accumulated" / f"{stem}.label")[0]) == len(cloud)
+    assert main(args[:-1] + ["1"]) == 2 and "--accumulate must be from 2 to 20" in capsys.readouterr().err

@@ -769,11 +769,13 @@ def cmd_label(args) -> int:
     config = method.config(args.preset, args.config, args.set)
     class_map = read_class_map(args.classes) if args.classes else ClassMap()
     inputs = [args.source, args.masks, args.calibration, args.classes, args.boxes, args.camera, args.config, *args.msg]
+    if args.accumulate is not None and not 2 <= args.accumulate <= 20:
+        raise CaalError(f"--accumulate must be from 2 to 20 scans, got {args.accumulate}")
     run, made_from = run_identity(args, ("source", "masks", "calibration", "classes", "boxes", "camera"), method.name, args.preset, config,
                                   *_stream_settings(args), *([{"temporal": "default"}] if args.temporal else []))
     with output_folder(args.out, inputs, kind="labels", force=args.force, resume=True, run=run, made_from=made_from):
         source = _labeling_source(args)
-        over_time = "--temporal" if args.temporal else "--tracks" if args.tracks else None
+        over_time = "--temporal" if args.temporal else "--tracks" if args.tracks else "--accumulate" if args.accumulate else None
         if over_time and source.name not in ("bag", "recording"):
             raise CaalError(f"{over_time} needs a recording or a bag (scans with time stamps); this is a {source.name} data set", args.source)
         _warn_fit(source, args.masks, args.calibration)
@@ -796,7 +798,8 @@ def cmd_label(args) -> int:
 
             start = time.perf_counter()
             refine = RefineConfig() if args.temporal else None
-            tracking = track_labels(source, args.out, progress=not args.quiet, refine=refine, frames_dir=frames_out if args.temporal else None)
+            tracking = track_labels(source, args.out, progress=not args.quiet, refine=refine, frames_dir=frames_out if args.temporal else None,
+                                    accumulate=args.accumulate or 1)
             if args.temporal:
                 _refined_report(source, args, report, class_map, method.name, time.perf_counter() - start)
             tracking_s = time.perf_counter() - start
@@ -810,6 +813,8 @@ def cmd_label(args) -> int:
         coasted = f"; {len(tracking.unlabeled)} scans without labels, tracks coasted through them" if tracking.unlabeled else ""
         print(f"tracked {tracking.tracks} objects over {tracking.frames} scans in {tracking_s:.1f} s ({tracking.frames / max(tracking_s, 1e-9):.1f} scans/s) "
               f"-> {args.out}/*.track, tracks.jsonl, ego_motion.jsonl{coasted}")
+        if args.accumulate:
+            print(f"accumulated {args.accumulate} scans per labeled scan -> {args.out}/accumulated/*.bin, *.label")
         if tracking.refined is not None:
             r = tracking.refined
             print(f"refined with the tracks: {r['filled']} missed instances filled, {r['merged']} split ones joined, {r['dropped']} one- or two-frame "
@@ -1257,6 +1262,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recordings and bags: track (as --tracks) and refine the labels with the tracks: objects the segmenter missed "
                         "for a few frames filled in, split instances joined, one- and two-frame instances dropped, class by the track's "
                         "vote; the per-frame labels stay in OUT/per_frame")
+    p.add_argument("--accumulate", type=int, metavar="N",
+                   help="recordings and bags: also each scan with the N-1 before it, moved into its radar frame (tracked objects along "
+                        "their tracks) and labeled: OUT/accumulated/<frame_id>.bin (View-of-Delft radar_5_scans columns) and .label; tracks as --tracks")
     p.add_argument("--workers", type=workers_arg, default="auto", help="processes: a number or auto (default: the cores this process may use)")
     _add_executor_options(p)
     _add_config_options(p, "filter, completion, robust", "robust.elevation_sigma_deg=1.0")

@@ -50,9 +50,10 @@ class ScanMotion:
     yaw_rate_sigma_rad_s: float | None = None
 
 
-def _rotation_z(angle: np.ndarray) -> np.ndarray:
+def _rotation_z(angle: float) -> np.ndarray:
+    """(2, 2) the rotation by ``angle`` rad."""
     c, s = np.cos(angle), np.sin(angle)
-    return np.stack([np.stack([c, -s], -1), np.stack([s, c], -1)], -2)
+    return np.array([[c, -s], [s, c]])
 
 
 def _registration_cost(tree: cKDTree, current_xy_m: np.ndarray, translation_m: np.ndarray, angles: np.ndarray) -> np.ndarray:
@@ -100,7 +101,7 @@ def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation
         yaw = _fine_yaw(tree, current_xy_m, translation_m, guess_rad, 4)
     else:
         yaw = _fine_yaw(tree, current_xy_m, translation_m, guess_rad, 2)
-    moved = current_xy_m @ _rotation_z(np.array(yaw)).T + translation_m
+    moved = current_xy_m @ _rotation_z(yaw).T + translation_m
     distance, _ = tree.query(moved, distance_upper_bound=_CAP_M)
     matched = np.isfinite(distance) & (distance < _CAP_M)
     lever = np.linalg.norm(moved[matched] - translation_m, axis=1)
@@ -141,7 +142,7 @@ class DeadReckoning:
     def pose(self) -> np.ndarray:
         """(4, 4) radar -> world."""
         pose = np.eye(4)
-        pose[:2, :2] = _rotation_z(np.array(self.yaw_rad))
+        pose[:2, :2] = _rotation_z(self.yaw_rad)
         pose[:2, 3] = self.position_m
         return pose
 
@@ -151,7 +152,7 @@ class DeadReckoning:
         now = current.velocity.velocity_radar_mps[:2] if current.velocity is not None else before
         turn = self._filtered_rate(dt_s, current) * dt_s
         # the two velocities in the world: the previous at the previous yaw, the current one turned on by the step
-        self.position_m = self.position_m + (_rotation_z(np.array(self.yaw_rad)) @ before + _rotation_z(np.array(self.yaw_rad + turn)) @ now) / 2 * dt_s
+        self.position_m = self.position_m + (_rotation_z(self.yaw_rad) @ before + _rotation_z(self.yaw_rad + turn) @ now) / 2 * dt_s
         self.yaw_rad += turn
         self._velocity_last = now
         return self.pose
@@ -181,7 +182,7 @@ class EgoMotion:
             first = yaw_between(previous[1], static_xy, translation, previous[3])
             if first is not None:
                 # once more with the translation turned by half the yaw found (the path's chord)
-                yaw, sigma = yaw_between(previous[1], static_xy, _rotation_z(np.array(first[0] / 2)) @ translation, previous[3], first[0])
+                yaw, sigma = yaw_between(previous[1], static_xy, _rotation_z(first[0] / 2) @ translation, previous[3], first[0])
                 if np.isfinite(sigma):  # fewer than three static points matched: no yaw rate
                     yaw_rate, yaw_sigma = yaw / dt_s, sigma / dt_s
         motion = ScanMotion(velocity, yaw_rate, yaw_sigma)

@@ -15,7 +15,9 @@ Outputs (in the labels folder, each file written atomically):
 With refinement the per-frame labels are read from their own folder (``caal label --temporal``: ``per_frame/``)
 and the refined ``<frame_id>.label``, ``.conf`` and ``.json`` (the per-frame sidecar plus ``temporal``: what
 refinement changed and why) are written into the labels folder; ``tracks.jsonl`` then leaves out the tracks
-refinement merged or dropped, and lists the frames a track was filled in with ``"filled": true``.
+refinement merged or dropped, and lists the frames a track was filled in with ``"filled": true``. With
+accumulation, ``accumulated/<frame_id>.bin`` and ``.label``: the scan with the ones before it
+(:mod:`caal.temporal.accumulate`).
 """
 
 from __future__ import annotations
@@ -31,6 +33,7 @@ from caal.ego_motion import compensate
 from caal.io.atomic import write_bytes_atomic, write_text_atomic
 from caal.io.labels import pack_labels, read_confidence_file, read_label_file, write_confidence_file, write_label_file
 from caal.progress import progress as progress_bar
+from caal.temporal.accumulate import AccumulationScan, accumulate as accumulate_scans
 from caal.temporal.ego_motion import EgoMotion
 from caal.temporal.refine import FrameLabels, RefineConfig, refine_drive
 from caal.temporal.tracker import Tracker, TrackerConfig, frame_detections, point_tracks
@@ -79,10 +82,12 @@ def _frame_entry(frame_id: str, pose: np.ndarray, centre_world, velocity_world, 
 
 
 def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = None, progress: bool = True,
-                 refine: RefineConfig | None = None, frames_dir: str | Path | None = None) -> TrackingReport:
+                 refine: RefineConfig | None = None, frames_dir: str | Path | None = None, accumulate: int = 1) -> TrackingReport:
     """Track the labeled instances of ``source`` (a recording or bag, scans with stamps and Doppler) whose
     per-frame labels ``caal label`` wrote into ``frames_dir`` (default ``labels_dir``); write the module's outputs
-    into ``labels_dir``. ``refine``: refine the labels with the tracks (then ``frames_dir`` must differ)."""
+    into ``labels_dir``. ``refine``: refine the labels with the tracks (then ``frames_dir`` must differ).
+    ``accumulate`` > 1: also each scan with the ``accumulate - 1`` before it (:mod:`caal.temporal.accumulate`),
+    ``accumulated/<frame_id>.bin`` and ``.label``."""
     labels_dir = Path(labels_dir)
     frames_dir = labels_dir if frames_dir is None else Path(frames_dir)
     if refine is not None and frames_dir == labels_dir:
@@ -90,7 +95,7 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
     names = _class_names(frames_dir)
     frame_ids = source.frame_ids()
     ego, tracker = EgoMotion(), Tracker(config)
-    poses, stamps, ego_rows, unlabeled, order, kept = [], [], [], [], [], []
+    poses, stamps, ego_rows, unlabeled, order, kept, columns = [], [], [], [], [], [], []
     for frame_id, frame in progress_bar(source.read_frames(frame_ids), total=len(frame_ids), desc="tracks", unit="scan", enabled=progress):
         scan = frame.scan
         if scan.stamp_ns is None:
@@ -117,15 +122,19 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
         radial = None if motion.velocity is None else compensate(scan.xyz_radar_m, scan.velocity_mps, motion.velocity.velocity_radar_mps)
         detections, ids, inverse = frame_detections(scan.xyz_radar_m, instance, class_of, pose, radial_mps=radial)
         tracks = point_tracks(ids, inverse, tracker.step(scan.stamp_ns / 1e9, detections))
-        if refine is None:
-            if label_path.exists():
-                write_bytes_atomic(labels_dir / f"{frame_id}.track", tracks.astype("<u4").tobytes())
+        if refine is None and label_path.exists():
+            write_bytes_atomic(labels_dir / f"{frame_id}.track", tracks.astype("<u4").tobytes())
+        if refine is None and accumulate <= 1:
             continue
         conf_path = frames_dir / f"{frame_id}.conf"
         kept.append(FrameLabels(scan.xyz_radar_m.astype(np.float32), None if radial is None else radial.astype(np.float32), class_id.astype(np.int64),
-                                instance.astype(np.int64), read_confidence_file(conf_path, scan.num_points) if conf_path.exists() else None, tracks, pose))
+                                instance.astype(np.int64), read_confidence_file(conf_path, scan.num_points) if refine and conf_path.exists() else None,
+                                tracks, pose))
+        if accumulate > 1:
+            columns.append(_scan_columns(scan, radial))
     all_tracks = sorted(tracker.ended + tracker.tracks, key=lambda t: t.track_id)
     fills, gone, counts = {}, set(), None
+    refined = kept
     if refine is not None:
         refined, fill_list, gone = refine_drive(kept, all_tracks, {name: k for k, name in names.items()}, refine)
         skip = set(unlabeled)
@@ -141,6 +150,8 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
             if order[fill.frame_index] not in skip:
                 fills.setdefault(fill.track_id, []).append(fill)
         write_text_atomic(labels_dir / "classes.json", (frames_dir / "classes.json").read_text())
+    if accumulate > 1:
+        _write_accumulated(labels_dir / "accumulated", order, stamps, poses, columns, refined, all_tracks, fills, set(unlabeled), accumulate)
     lines = []
     for track in all_tracks:
         if track.track_id in gone:
@@ -170,3 +181,36 @@ def _write_refined(frames_dir: Path, labels_dir: Path, frame_id: str, result) ->
     sidecar["points_labeled"] = int(np.count_nonzero(result.instance_id))
     sidecar["temporal"] = {"events": result.events}
     write_text_atomic(labels_dir / f"{frame_id}.json", json.dumps(sidecar) + "\n")
+
+
+def _scan_columns(scan, radial) -> np.ndarray:
+    """(N, 6) float32 x, y, z, strength, v_r raw, v_r compensated (the scan's own, else from the ego's velocity; NaN: none)."""
+    out = np.full((scan.num_points, 6), np.nan, dtype=np.float32)
+    out[:, :3] = scan.xyz_radar_m
+    if scan.strength is not None:
+        out[:, 3] = scan.strength
+    out[:, 4] = scan.velocity_mps
+    compensated = scan.velocity_compensated_mps if scan.velocity_compensated_mps is not None else radial
+    if compensated is not None:
+        out[:, 5] = compensated
+    return out
+
+
+def _write_accumulated(folder: Path, order, stamps, poses, columns, labels, tracks, fills: dict, skip: set, count: int) -> None:
+    """``folder/<frame_id>.bin`` (M x 7 float32, View-of-Delft's radar_5_scans columns) and ``.label`` per labeled scan."""
+    velocities = [{} for _ in order]
+    for track in tracks:
+        for index, _, x in track.history:
+            velocities[index][track.track_id] = x[2:]
+    for track_id, track_fills in fills.items():
+        for fill in track_fills:
+            velocities[fill.frame_index][track_id] = fill.velocity_mps
+    scans = [AccumulationScan(stamp, c, lab.class_id, lab.instance_id, lab.track_id, pose, v)
+             for stamp, c, lab, pose, v in zip(stamps, columns, labels, poses, velocities)]
+    folder.mkdir(exist_ok=True)
+    for index, frame_id in enumerate(order):
+        if frame_id in skip:
+            continue
+        cloud, class_id, instance = accumulate_scans(scans, index, count)
+        write_bytes_atomic(folder / f"{frame_id}.bin", cloud.astype("<f4").tobytes())
+        write_label_file(folder / f"{frame_id}.label", pack_labels(class_id, instance))
