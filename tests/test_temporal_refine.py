@@ -229,3 +229,22 @@ def test_label_accumulate_writes_clouds_of_several_scans(drive_bag, tmp_path, ca
         assert len(cloud) == sum(sizes[max(0, k - 2) : k + 1])  # this scan and the two before it
         assert len(read_label_file(out / "accumulated" / f"{stem}.label")[0]) == len(cloud)
     assert main(args[:-1] + ["1"]) == 2 and "--accumulate must be from 2 to 20" in capsys.readouterr().err
+
+
+def test_ego_motion_over_runs_in_processes_is_the_one_pass_result(drive_bag, monkeypatch):
+    # the drive cut into runs of 10 scans in two processes: every scan's velocity and yaw rate as in one pass
+    import caal.temporal.pipeline as pipeline
+    from caal.io.extrinsics import read_rig_calibration
+    from caal.sources import open_source
+    from caal.sources.base import SourceOptions
+
+    source = open_source(drive_bag / "d.mcap", options=SourceOptions(calibration=read_rig_calibration(drive_bag / "d" / "calibration")))
+    ids = source.frame_ids()
+    one = pipeline.scan_motions_of(source, ids, workers=1, progress=False)
+    monkeypatch.setattr(pipeline, "_EGO_CHUNK", 10)
+    runs = pipeline.scan_motions_of(source, ids, workers=2, progress=False)
+    assert list(runs) == ids and sum(m.yaw_rate_rad_s is not None for m in runs.values()) == len(ids) - 1
+    for frame_id in ids:
+        a, b = one[frame_id], runs[frame_id]
+        assert np.array_equal(a.velocity.velocity_radar_mps, b.velocity.velocity_radar_mps)
+        assert a.yaw_rate_rad_s == b.yaw_rate_rad_s and a.yaw_rate_sigma_rad_s == b.yaw_rate_sigma_rad_s

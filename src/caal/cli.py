@@ -799,7 +799,7 @@ def cmd_label(args) -> int:
             start = time.perf_counter()
             refine = RefineConfig() if args.temporal else None
             tracking = track_labels(source, args.out, progress=not args.quiet, refine=refine, frames_dir=frames_out if args.temporal else None,
-                                    accumulate=args.accumulate or 1)
+                                    accumulate=args.accumulate or 1, workers=args.workers, executor=args.executor, ray_address=args.ray_address)
             if args.temporal:
                 _refined_report(source, args, report, class_map, method.name, time.perf_counter() - start)
             tracking_s = time.perf_counter() - start

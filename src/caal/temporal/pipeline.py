@@ -34,7 +34,7 @@ from caal.io.atomic import write_bytes_atomic, write_text_atomic
 from caal.io.labels import pack_labels, read_confidence_file, read_label_file, write_confidence_file, write_label_file
 from caal.progress import progress as progress_bar
 from caal.temporal.accumulate import AccumulationScan, accumulate as accumulate_scans
-from caal.temporal.ego_motion import EgoMotion
+from caal.temporal.ego_motion import DeadReckoning, EgoMotion, ScanMotion
 from caal.temporal.refine import FrameLabels, RefineConfig, refine_drive
 from caal.temporal.tracker import Tracker, TrackerConfig, frame_detections, point_tracks
 
@@ -81,30 +81,77 @@ def _frame_entry(frame_id: str, pose: np.ndarray, centre_world, velocity_world, 
     return entry | ({"filled": True} if filled else {})
 
 
+def _check_scan(source, frame_id: str, scan, stamp_before: int | None) -> None:
+    if scan.stamp_ns is None:
+        raise CaalError("tracking needs each scan's time stamp (a recording or a bag; this data set has none)", source.path)
+    if scan.velocity_mps is None:
+        raise CaalError("tracking needs the radar's Doppler (its ego-motion comes from it)", source.path)
+    if stamp_before is not None and scan.stamp_ns <= stamp_before:
+        raise CaalError(f"scan {frame_id} is not later than the one before it: tracking needs the scans in time order", source.path)
+
+
+def _ego_chunk(context: dict, frame_ids: list[str]) -> tuple[list, list[str]]:
+    """Each scan's :class:`ScanMotion` over a run of consecutive scans (the first only starts the registration
+    when ``context["overlap"]``: it belongs to the run before), and the lines the source skipped."""
+    source = context["source"]
+    skipped_before = len(source.skipped)
+    ego, out, stamp = EgoMotion(), [], None
+    for frame_id, frame in source.read_frames(frame_ids):
+        scan = frame.scan
+        _check_scan(source, frame_id, scan, stamp)
+        stamp = scan.stamp_ns
+        out.append((frame_id, ego.step(scan.stamp_ns, scan.xyz_radar_m, scan.velocity_mps)[0]))
+    return (out[1:] if context.get("overlap") and frame_ids[0] != context["first"] else out), source.skipped[skipped_before:]
+
+
+#: scans per run of the parallel ego-motion pass (each run repeats the scan before it)
+_EGO_CHUNK = 200
+
+
+def scan_motions_of(source, frame_ids: list[str], workers: int = 1, executor: str = "local", ray_address: str | None = None,
+                    progress: bool = True) -> dict[str, ScanMotion]:
+    """{frame id: ScanMotion} of a drive's scans: velocity and registered yaw rate, over runs of consecutive scans
+    in ``workers`` processes (or Ray tasks); each run starts one scan early, so every scan but the first is
+    registered on the one before it, as in one pass."""
+    from caal.labeling.batch import _run
+
+    if workers <= 1 or len(frame_ids) < 2 * _EGO_CHUNK:
+        chunks, overlap = [frame_ids], False
+    else:
+        size = max(_EGO_CHUNK, -(-len(frame_ids) // (4 * workers)))
+        chunks, overlap = [frame_ids[max(0, a - 1) : a + size] for a in range(0, len(frame_ids), size)], True
+    context = {"source": source, "overlap": overlap, "first": frame_ids[0] if frame_ids else None}
+    motions = {}
+    with progress_bar(total=len(frame_ids), desc="ego motion", unit="scan", enabled=progress) as bar:
+        for (results,) in _run(_ego_chunk, context, chunks, workers if overlap else 1, executor, ray_address):
+            motions.update(results)
+            bar.update(len(results))
+    return motions
+
+
 def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = None, progress: bool = True,
-                 refine: RefineConfig | None = None, frames_dir: str | Path | None = None, accumulate: int = 1) -> TrackingReport:
+                 refine: RefineConfig | None = None, frames_dir: str | Path | None = None, accumulate: int = 1,
+                 workers: int = 1, executor: str = "local", ray_address: str | None = None) -> TrackingReport:
     """Track the labeled instances of ``source`` (a recording or bag, scans with stamps and Doppler) whose
     per-frame labels ``caal label`` wrote into ``frames_dir`` (default ``labels_dir``); write the module's outputs
     into ``labels_dir``. ``refine``: refine the labels with the tracks (then ``frames_dir`` must differ).
     ``accumulate`` > 1: also each scan with the ``accumulate - 1`` before it (:mod:`caal.temporal.accumulate`),
-    ``accumulated/<frame_id>.bin`` and ``.label``."""
+    ``accumulated/<frame_id>.bin`` and ``.label``. The ego motion is computed first, over runs of the drive in
+    ``workers`` processes (:func:`scan_motions_of`); tracking and refinement then go through the drive in order."""
     labels_dir = Path(labels_dir)
     frames_dir = labels_dir if frames_dir is None else Path(frames_dir)
     if refine is not None and frames_dir == labels_dir:
         raise ValueError("refined labels go beside the per-frame ones, not over them: give frames_dir")
     names = _class_names(frames_dir)
     frame_ids = source.frame_ids()
-    ego, tracker = EgoMotion(), Tracker(config)
+    motions = scan_motions_of(source, frame_ids, workers, executor, ray_address, progress)
+    reckoning, tracker = DeadReckoning(), Tracker(config)
     poses, stamps, ego_rows, unlabeled, order, kept, columns = [], [], [], [], [], [], []
     for frame_id, frame in progress_bar(source.read_frames(frame_ids), total=len(frame_ids), desc="tracks", unit="scan", enabled=progress):
         scan = frame.scan
-        if scan.stamp_ns is None:
-            raise CaalError("tracking needs each scan's time stamp (a recording or a bag; this data set has none)", source.path)
-        if scan.velocity_mps is None:
-            raise CaalError("tracking needs the radar's Doppler (its ego-motion comes from it)", source.path)
-        if stamps and scan.stamp_ns <= stamps[-1]:
-            raise CaalError(f"scan {frame_id} is not later than the one before it: tracking needs the scans in time order", source.path)
-        motion, pose = ego.step(scan.stamp_ns, scan.xyz_radar_m, scan.velocity_mps)
+        _check_scan(source, frame_id, scan, stamps[-1] if stamps else None)
+        motion = motions[frame_id]
+        pose = reckoning.advance((scan.stamp_ns - stamps[-1]) / 1e9, motions[order[-1]], motion) if stamps else reckoning.pose
         poses.append(pose)
         stamps.append(scan.stamp_ns)
         order.append(frame_id)
