@@ -248,3 +248,47 @@ def test_ego_motion_over_runs_in_processes_is_the_one_pass_result(drive_bag, mon
         a, b = one[frame_id], runs[frame_id]
         assert np.array_equal(a.velocity.velocity_radar_mps, b.velocity.velocity_radar_mps)
         assert a.yaw_rate_rad_s == b.yaw_rate_rad_s and a.yaw_rate_sigma_rad_s == b.yaw_rate_sigma_rad_s
+
+
+def test_odometry_poses_interpolate_and_chain_static_transforms():
+    # hand-computed: halfway between the identity and (2 m ahead, turned 90 deg) lies 1 m ahead, turned 45 deg;
+    # the radar 3.6 m ahead of base_link through a chain written in both directions
+    from scipy.spatial.transform import Rotation
+
+    from caal.temporal.odometry import Odometry, radar_poses, static_chain
+
+    T1 = np.eye(4)
+    T1[:3, :3], T1[0, 3] = Rotation.from_euler("z", 90, degrees=True).as_matrix(), 2.0
+    odometry = Odometry(np.array([0, 1_000_000_000]), np.array([np.eye(4), T1]), "odom", "base_link")
+    mid = odometry.poses_at([500_000_000])[0]
+    assert np.allclose(mid[:3, 3], [1.0, 0.0, 0.0]) and np.isclose(Rotation.from_matrix(mid[:3, :3]).as_euler("zyx", degrees=True)[0], 45.0)
+    T_base_mount, T_radar_mount = np.eye(4), np.eye(4)
+    T_base_mount[0, 3], T_radar_mount[2, 3] = 3.6, -0.8  # mount in base_link; the mount as the radar sees it
+    edges = [("base_link", "mount", T_base_mount), ("radar", "mount", T_radar_mount)]
+    assert np.allclose(static_chain(edges, "base_link", "radar")[:3, 3], [3.6, 0.0, 0.8])
+    assert static_chain(edges, "base_link", "camera") is None
+    poses, note = radar_poses(odometry, edges, "radar", [0, 1_000_000_000])
+    assert np.allclose(poses[1][:3, 3], [2.0, 3.6, 0.8]) and "odometry" in note
+    assert radar_poses(odometry, edges[:1], "radar", [0])[0] is None
+    assert radar_poses(odometry, edges, "radar", [5_000_000_000])[0] is None  # outside its span
+
+
+@pytest.mark.parametrize("odometry", [True, False])
+def test_tracks_take_the_bags_odometry_when_it_has_one(tmp_path, capsys, odometry):
+    from caal.cli import main
+
+    bag, sim = tmp_path / "d.bag", tmp_path / "d"
+    assert main(["simulate", "drive", "--bag", str(bag), "--out", str(sim), "--seconds", "1.5", "--seed", "9", "--quiet"]
+                + ([] if odometry else ["--no-odometry"])) == 0
+    assert main(["label", str(bag), "--masks", str(sim / "masks"), "--calibration", str(sim / "calibration"), "--out", str(tmp_path / "l"),
+                 "--tracks", "--quiet", "--workers", "1"]) == 0
+    printed = capsys.readouterr().out
+    rows = [json.loads(line) for line in (tmp_path / "l" / "ego_motion.jsonl").read_text().splitlines()]
+    truth = np.loadtxt(sim / "truth" / "ego.csv", delimiter=",", skiprows=1)
+    if odometry:
+        assert "poses from the odometry (odom -> base_link -> radar)" in printed and {r["source"] for r in rows} == {"odometry"}
+        poses = np.array([r["T_odom_radar"] for r in rows])
+        assert np.max(np.abs(poses[:, :3, 3] - truth[:, [4, 8, 12]])) < 0.01  # the truth's world is the odometry's frame
+        assert np.max(np.abs(poses[:, :3, :3] - truth[:, 1:17].reshape(-1, 4, 4)[:, :3, :3])) < 1e-3
+    else:
+        assert "no odometry in the bag" in printed and {r["source"] for r in rows} == {"radar"} and "T_odom_radar" not in rows[0]

@@ -384,7 +384,8 @@ def _simulate(args) -> int:
 
         if args.bag is None or args.out is None:
             raise CaalError("simulate drive needs --bag PATH and --out FOLDER (the masks, the truth over time and the calibration)")
-        written = simulate_drive_bag(args.bag, args.out, args.seed, DriveSpec(duration_s=args.seconds), args.radar_preset, progress=not args.quiet)
+        written = simulate_drive_bag(args.bag, args.out, args.seed, DriveSpec(duration_s=args.seconds), args.radar_preset, progress=not args.quiet,
+                                     odometry=not args.no_odometry)
         print(f"wrote {', '.join(map(str, written))} ({args.seconds:g} s drive at 13 Hz, seed {args.seed}) in {time.perf_counter() - start:.1f} s; "
               f"per-point track ids in {Path(args.out) / 'truth'}, the ego's motion in {Path(args.out) / 'truth' / 'ego.csv'}")
         return 0
@@ -812,7 +813,7 @@ def cmd_label(args) -> int:
     if tracking is not None:
         coasted = f"; {len(tracking.unlabeled)} scans without labels, tracks coasted through them" if tracking.unlabeled else ""
         print(f"tracked {tracking.tracks} objects over {tracking.frames} scans in {tracking_s:.1f} s ({tracking.frames / max(tracking_s, 1e-9):.1f} scans/s) "
-              f"-> {args.out}/*.track, tracks.jsonl, ego_motion.jsonl{coasted}")
+              f"-> {args.out}/*.track, tracks.jsonl, ego_motion.jsonl{coasted}; {tracking.poses}")
         if args.accumulate:
             print(f"accumulated {args.accumulate} scans per labeled scan -> {args.out}/accumulated/*.bin, *.label")
         if tracking.refined is not None:
@@ -1245,6 +1246,7 @@ def build_parser() -> argparse.ArgumentParser:
             k.add_argument("--frames", type=int, default=200, help="frames to simulate (default 200)")
         else:
             k.add_argument("--seconds", type=ranged(0.2, 600, " s"), default=10.0, help="length of the drive (default 10 s, scans at 13 Hz)")
+            k.add_argument("--no-odometry", action="store_true", help="leave the ego's odometry (/odom) and /tf_static out of the bag")
         k.add_argument("--force", action="store_true", help="replace a previous caal simulate output in --out (a bag is never replaced)")
         k.add_argument("--quiet", action="store_true", help="no progress bars")
         k.set_defaults(func=cmd_simulate)

@@ -87,6 +87,8 @@ class BagWriter:
         types = {}
         for name, text in RADAR_MSGS_DEFINITIONS.items():
             types.update(get_types_from_msg(text, name))
+        if "tf2_msgs/msg/TFMessage" not in self.typestore.types:  # ROS 1's store lacks it
+            types.update(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"))
         self.typestore.register(types)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._tmp = Path(tempfile.mkdtemp(prefix=f".{self.path.name}.", dir=self.path.parent))
@@ -177,6 +179,37 @@ class BagWriter:
             )
             msgtype = "sensor_msgs/msg/PointCloud2"
         self._write(topic, msgtype, message, scan.stamp_ns if log_time_ns is None else log_time_ns)
+
+    def _pose_parts(self, T: np.ndarray):
+        from scipy.spatial.transform import Rotation
+
+        types = self._types()
+        x, y, z, w = Rotation.from_matrix(T[:3, :3]).as_quat()
+        return types["geometry_msgs/msg/Vector3"], types["geometry_msgs/msg/Quaternion"](x=float(x), y=float(y), z=float(z), w=float(w))
+
+    def odometry(self, topic: str, stamp_ns: int, T_world_base: np.ndarray, velocity_base_mps, yaw_rate_rad_s: float,
+                 frame_id: str = "odom", child_frame_id: str = "base_link") -> None:
+        """A ``nav_msgs/Odometry``: the pose of ``child_frame_id`` in ``frame_id`` and its twist (in the child frame)."""
+        types = self._types()
+        Vector3, quaternion = self._pose_parts(T_world_base)
+        position = types["geometry_msgs/msg/Point"](x=float(T_world_base[0, 3]), y=float(T_world_base[1, 3]), z=float(T_world_base[2, 3]))
+        pose = types["geometry_msgs/msg/PoseWithCovariance"](pose=types["geometry_msgs/msg/Pose"](position=position, orientation=quaternion),
+                                                             covariance=np.zeros(36))
+        v = [float(c) for c in velocity_base_mps]
+        twist = types["geometry_msgs/msg/TwistWithCovariance"](
+            twist=types["geometry_msgs/msg/Twist"](linear=Vector3(x=v[0], y=v[1], z=v[2]), angular=Vector3(x=0.0, y=0.0, z=float(yaw_rate_rad_s))),
+            covariance=np.zeros(36))
+        message = types["nav_msgs/msg/Odometry"](header=self._header(stamp_ns, frame_id), child_frame_id=child_frame_id, pose=pose, twist=twist)
+        self._write(topic, "nav_msgs/msg/Odometry", message, stamp_ns)
+
+    def static_transform(self, stamp_ns: int, parent: str, child: str, T_parent_child: np.ndarray, topic: str = "/tf_static") -> None:
+        """A ``tf2_msgs/TFMessage`` with one transform (``child`` in ``parent``)."""
+        types = self._types()
+        Vector3, quaternion = self._pose_parts(T_parent_child)
+        t = T_parent_child[:3, 3]
+        transform = types["geometry_msgs/msg/Transform"](translation=Vector3(x=float(t[0]), y=float(t[1]), z=float(t[2])), rotation=quaternion)
+        stamped = types["geometry_msgs/msg/TransformStamped"](header=self._header(stamp_ns, parent), child_frame_id=child, transform=transform)
+        self._write(topic, "tf2_msgs/msg/TFMessage", types["tf2_msgs/msg/TFMessage"](transforms=[stamped]), stamp_ns)
 
     def close(self, success: bool = True) -> None:
         """Finish the bag and move it into place (or remove it when ``success`` is False)."""

@@ -189,14 +189,20 @@ def _write_labeled_scans(writer, staging: Path, scans, count: int, camera, T_cal
     return paired
 
 
+#: the drive bag's odometry: topic, rate, frames (the ego's rear axle on the road is base_link)
+ODOMETRY_TOPIC, ODOMETRY_RATE_HZ = "/odom", 50.0
+
+
 def simulate_drive_bag(bag: str | Path, out_dir: str | Path | None, seed: int, spec=None, preset: str = "ars548",
-                       progress: bool = True, jpeg_quality: int = 90) -> list[Path]:
+                       progress: bool = True, jpeg_quality: int = 90, odometry: bool = True) -> list[Path]:
     """Write a drive with time (:mod:`caal.sim.drive`) as a bag, and ``out_dir`` as for a labeling bag (masks,
     per-point truth with the **track** id as instance, calibration, the frames as a recording folder), plus the
     truth over time: ``truth/ego.csv`` (per scan: stamp, the radar's pose in the world (16 values, row-major),
     its velocity in radar axes, the yaw rate), ``truth/boxes/<radar_stamp_ns>.json`` (every object: track id,
     class, centre, size, rotation in the radar frame, velocity) and ``truth/mask_tracks/<image_stamp_ns>.json``
-    ({mask id: track id, 0 = a false instance})."""
+    ({mask id: track id, 0 = a false instance}). With ``odometry`` the bag also has the ego's odometry
+    (``/odom``, nav_msgs/Odometry of ``base_link`` in ``odom`` at 50 Hz, exact) and ``/tf_static`` (the radar
+    on base_link)."""
     from caal.sim.drive import DriveSpec, simulate_drive
 
     if out_dir is None:
@@ -207,6 +213,13 @@ def simulate_drive_bag(bag: str | Path, out_dir: str | Path | None, seed: int, s
     with staging_folder(out_dir) as staging, BagWriter(bag) as writer:
         paired = _write_labeled_scans(writer, staging, scans, len(drive.frames), drive.camera, drive.T_cam_radar_written, spec.scene.image_size, seed,
                                       preset, progress, jpeg_quality, unpaired_every=0)  # every scan has its image
+        if odometry:
+            from caal.sim.drive import T_EGO_RADAR
+
+            writer.static_transform(START_NS, "base_link", "radar", T_EGO_RADAR)
+            for t_s in np.arange(0.0, spec.duration_s + 1e-9, 1.0 / ODOMETRY_RATE_HZ):
+                speed, yaw_rate = np.interp(t_s, drive.ego.times_s, drive.ego.speed_mps), np.interp(t_s, drive.ego.times_s, drive.ego.yaw_rate_rad_s)
+                writer.odometry(ODOMETRY_TOPIC, START_NS + int(round(t_s * 1e9)), drive.ego.T_world_ego(t_s), [speed, 0.0, 0.0], yaw_rate)
         for sub in ("boxes", "mask_tracks"):
             (staging / "truth" / sub).mkdir()
         rows = ["stamp_ns," + ",".join(f"T{r}{c}" for r in range(4) for c in range(4)) + ",vx_mps,vy_mps,vz_mps,yaw_rate_rad_s"]

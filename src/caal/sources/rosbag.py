@@ -408,6 +408,44 @@ class BagSource(StreamSource):
         return replace(self._layout, note=f"{unmatched} points of the clouds had no RadarScan message on {points} (dropped by the driver's queue?): "
                                           f"their Doppler velocity is taken as 0")
 
+    # --- the ego's motion ---------------------------------------------------------------------------
+    def odometry(self):
+        """The bag's first ``nav_msgs/Odometry`` topic as :class:`caal.temporal.odometry.Odometry` (messages that
+        cannot be decoded left out), or None without one."""
+        from caal.temporal.odometry import Odometry, transform_from
+
+        topics = sorted(t for t, m in self.topics().items() if m == "nav_msgs/msg/Odometry")
+        if not topics:
+            return None
+        stamps, poses, frames = [], [], None
+        for _, msg, error, _ in self._messages(topics[0]):
+            if error is not None:
+                continue
+            stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
+            if stamps and stamp <= stamps[-1]:
+                continue
+            stamps.append(stamp)
+            poses.append(transform_from(msg.pose.pose.position, msg.pose.pose.orientation))
+            frames = frames or (str(msg.header.frame_id).lstrip("/"), str(msg.child_frame_id).lstrip("/"))
+        if len(stamps) < 2:
+            return None
+        return Odometry(np.array(stamps, dtype=np.int64), np.array(poses), *frames)
+
+    def static_transforms(self) -> list[tuple[str, str, np.ndarray]]:
+        """``(parent, child, T_parent_child)`` of every transform on ``/tf_static`` (tf2_msgs/TFMessage)."""
+        from caal.temporal.odometry import transform_from
+
+        if self.topics().get("/tf_static") != "tf2_msgs/msg/TFMessage":
+            return []
+        edges = []
+        for _, msg, error, _ in self._messages("/tf_static"):
+            if error is not None:
+                continue
+            for t in msg.transforms:
+                edges.append((str(t.header.frame_id).lstrip("/"), str(t.child_frame_id).lstrip("/"),
+                              transform_from(t.transform.translation, t.transform.rotation)))
+        return edges
+
     # --- the Source interface ----------------------------------------------------------------------
     def sensor_frames(self) -> dict[str, str | None]:
         """``{"camera": frame_id, "radar": frame_id}`` of the image and radar topics' first messages (None: unset, or no such topic)."""

@@ -160,10 +160,11 @@ class DeadReckoning:
 
 class EgoMotion:
     """The ego's motion scan by scan (a stream): :meth:`step` takes the next scan and returns its
-    :class:`ScanMotion` and the radar's dead-reckoned pose in the world (the first scan's radar frame)."""
+    :class:`ScanMotion` and the radar's dead-reckoned pose in the world (the first scan's radar frame).
+    ``register`` False: the velocities alone (the poses come from elsewhere, e.g. odometry)."""
 
-    def __init__(self, rng: np.random.Generator | None = None):
-        self.rng = rng
+    def __init__(self, rng: np.random.Generator | None = None, register: bool = True):
+        self.rng, self.register = rng, register
         self._previous = None  # (stamp_ns, static xy (P, 2) or None, its ScanMotion, their cKDTree or None)
         self._reckoning = DeadReckoning()
 
@@ -176,7 +177,7 @@ class EgoMotion:
             static_xy = xyz[near, :2]
         previous = self._previous
         dt_s = (stamp_ns - previous[0]) / 1e9 if previous is not None else 0.0
-        if previous is not None and static_xy is not None and previous[1] is not None and dt_s > 0:
+        if self.register and previous is not None and static_xy is not None and previous[1] is not None and dt_s > 0:
             # the mean of the two velocities, in the previous frame (the current one turned by about half the yaw)
             translation = (previous[2].velocity.velocity_radar_mps[:2] + velocity.velocity_radar_mps[:2]) / 2 * dt_s
             first = yaw_between(previous[1], static_xy, translation, previous[3])

@@ -47,6 +47,8 @@ class TrackingReport:
     unlabeled: list
     #: with refinement: how many instances it filled, merged and dropped, and points whose class it changed
     refined: dict | None = None
+    #: where the poses came from (the odometry, or the radar and why)
+    poses: str = "ego motion from the radar"
 
 
 def _class_names(labels_dir: Path) -> dict[int, str]:
@@ -63,14 +65,32 @@ def _rounded(values) -> list:
     return [None if not np.isfinite(v) else round(float(v), 4) for v in values]
 
 
-def _ego_row(frame_id: str, stamp_ns: int, motion) -> dict:
+def _ego_row(frame_id: str, stamp_ns: int, motion, odometry_pose: np.ndarray | None = None) -> dict:
     velocity = motion.velocity
-    return {"frame_id": frame_id, "stamp_ns": int(stamp_ns),
-            "velocity_mps": None if velocity is None else _rounded(velocity.velocity_radar_mps),
-            "velocity_sigma_mps": None if velocity is None else _rounded(np.sqrt(np.diag(velocity.covariance_mps2))),
-            "yaw_rate_rad_s": None if motion.yaw_rate_rad_s is None else round(motion.yaw_rate_rad_s, 5),
-            "yaw_rate_sigma_rad_s": None if motion.yaw_rate_sigma_rad_s is None else round(motion.yaw_rate_sigma_rad_s, 5),
-            "static_share": None if velocity is None else round(velocity.static_share, 3), "source": "radar"}
+    row = {"frame_id": frame_id, "stamp_ns": int(stamp_ns),
+           "velocity_mps": None if velocity is None else _rounded(velocity.velocity_radar_mps),
+           "velocity_sigma_mps": None if velocity is None else _rounded(np.sqrt(np.diag(velocity.covariance_mps2))),
+           "yaw_rate_rad_s": None if motion.yaw_rate_rad_s is None else round(motion.yaw_rate_rad_s, 5),
+           "yaw_rate_sigma_rad_s": None if motion.yaw_rate_sigma_rad_s is None else round(motion.yaw_rate_sigma_rad_s, 5),
+           "static_share": None if velocity is None else round(velocity.static_share, 3), "source": "radar"}
+    if odometry_pose is not None:  # the pose tracking used: the odometry's, the radar in its frame
+        row |= {"source": "odometry", "T_odom_radar": [_rounded(r) for r in odometry_pose]}
+    return row
+
+
+def _odometry_poses(source, frame_ids: list[str]) -> tuple[np.ndarray | None, str]:
+    """The radar's poses from the source's odometry and static transforms (a bag's), or None and why not."""
+    if not hasattr(source, "odometry") or not frame_ids:
+        return None, "ego motion from the radar"
+    from caal.temporal.odometry import radar_poses
+
+    try:
+        stamps = [int(f) for f in frame_ids]  # a bag's frame ids are the scans' stamps
+    except ValueError:
+        return None, "ego motion from the radar"
+    odometry = source.odometry()
+    edges = source.static_transforms() if odometry is not None else []
+    return radar_poses(odometry, edges, source.sensor_frames().get("radar"), stamps)
 
 
 def _frame_entry(frame_id: str, pose: np.ndarray, centre_world, velocity_world, filled: bool = False) -> dict:
@@ -95,7 +115,7 @@ def _ego_chunk(context: dict, frame_ids: list[str]) -> tuple[list, list[str]]:
     when ``context["overlap"]``: it belongs to the run before), and the lines the source skipped."""
     source = context["source"]
     skipped_before = len(source.skipped)
-    ego, out, stamp = EgoMotion(), [], None
+    ego, out, stamp = EgoMotion(register=context.get("register", True)), [], None
     for frame_id, frame in source.read_frames(frame_ids):
         scan = frame.scan
         _check_scan(source, frame_id, scan, stamp)
@@ -109,10 +129,10 @@ _EGO_CHUNK = 200
 
 
 def scan_motions_of(source, frame_ids: list[str], workers: int = 1, executor: str = "local", ray_address: str | None = None,
-                    progress: bool = True) -> dict[str, ScanMotion]:
-    """{frame id: ScanMotion} of a drive's scans: velocity and registered yaw rate, over runs of consecutive scans
-    in ``workers`` processes (or Ray tasks); each run starts one scan early, so every scan but the first is
-    registered on the one before it, as in one pass."""
+                    progress: bool = True, register: bool = True) -> dict[str, ScanMotion]:
+    """{frame id: ScanMotion} of a drive's scans: velocity and registered yaw rate (``register``; else the velocity
+    alone), over runs of consecutive scans in ``workers`` processes (or Ray tasks); each run starts one scan
+    early, so every scan but the first is registered on the one before it, as in one pass."""
     from caal.labeling.batch import _run
 
     if workers <= 1 or len(frame_ids) < 2 * _EGO_CHUNK:
@@ -120,7 +140,7 @@ def scan_motions_of(source, frame_ids: list[str], workers: int = 1, executor: st
     else:
         size = max(_EGO_CHUNK, -(-len(frame_ids) // (4 * workers)))
         chunks, overlap = [frame_ids[max(0, a - 1) : a + size] for a in range(0, len(frame_ids), size)], True
-    context = {"source": source, "overlap": overlap, "first": frame_ids[0] if frame_ids else None}
+    context = {"source": source, "overlap": overlap, "first": frame_ids[0] if frame_ids else None, "register": register}
     motions = {}
     with progress_bar(total=len(frame_ids), desc="ego motion", unit="scan", enabled=progress) as bar:
         for (results,) in _run(_ego_chunk, context, chunks, workers if overlap else 1, executor, ray_address):
@@ -144,18 +164,22 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
         raise ValueError("refined labels go beside the per-frame ones, not over them: give frames_dir")
     names = _class_names(frames_dir)
     frame_ids = source.frame_ids()
-    motions = scan_motions_of(source, frame_ids, workers, executor, ray_address, progress)
+    odometry_poses, pose_note = _odometry_poses(source, frame_ids)
+    motions = scan_motions_of(source, frame_ids, workers, executor, ray_address, progress, register=odometry_poses is None)
     reckoning, tracker = DeadReckoning(), Tracker(config)
     poses, stamps, ego_rows, unlabeled, order, kept, columns = [], [], [], [], [], [], []
     for frame_id, frame in progress_bar(source.read_frames(frame_ids), total=len(frame_ids), desc="tracks", unit="scan", enabled=progress):
         scan = frame.scan
         _check_scan(source, frame_id, scan, stamps[-1] if stamps else None)
         motion = motions[frame_id]
-        pose = reckoning.advance((scan.stamp_ns - stamps[-1]) / 1e9, motions[order[-1]], motion) if stamps else reckoning.pose
+        if odometry_poses is not None:
+            pose = odometry_poses[len(order)]
+        else:
+            pose = reckoning.advance((scan.stamp_ns - stamps[-1]) / 1e9, motions[order[-1]], motion) if stamps else reckoning.pose
         poses.append(pose)
         stamps.append(scan.stamp_ns)
         order.append(frame_id)
-        ego_rows.append(_ego_row(frame_id, scan.stamp_ns, motion))
+        ego_rows.append(_ego_row(frame_id, scan.stamp_ns, motion, pose if odometry_poses is not None else None))
         label_path = frames_dir / f"{frame_id}.label"
         if label_path.exists():
             class_id, instance = read_label_file(label_path, scan.num_points)
@@ -210,7 +234,7 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
                                  "last_frame": frames[-1]["frame_id"], "frames": frames}))
     write_text_atomic(labels_dir / "tracks.jsonl", "".join(line + "\n" for line in lines))
     write_text_atomic(labels_dir / "ego_motion.jsonl", "".join(json.dumps(row) + "\n" for row in ego_rows))
-    return TrackingReport(len(order), len(lines), unlabeled, counts)
+    return TrackingReport(len(order), len(lines), unlabeled, counts, pose_note)
 
 
 def _write_refined(frames_dir: Path, labels_dir: Path, frame_id: str, result) -> None:
