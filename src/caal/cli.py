@@ -785,7 +785,7 @@ def cmd_label(args) -> int:
         start = time.perf_counter()
         try:
             report = label_dataset(source, args.masks, frames_out, config, args.workers, not args.quiet, method.name, class_map, args.force,
-                                   args.preset or method.default_preset, args.executor, args.ray_address)
+                                   args.preset or method.default_preset, args.executor, args.ray_address, write_report=not args.temporal)
         finally:
             _print_skipped(source)
         if report.failed and not report.done and not report.resumed:

@@ -188,6 +188,7 @@ def label_dataset(
     preset: str | None = None,
     executor: str = "local",
     ray_address: str | None = None,
+    write_report: bool = True,
 ) -> BatchReport:
     """Label every frame of ``source`` (a :class:`caal.sources.base.Source`) from ``masks_dir``.
 
@@ -195,7 +196,8 @@ def label_dataset(
     confidence per point) and ``classes.json`` (the class map's fixed ids) into ``out_dir``; the masks of a frame are ``masks_dir/<image_id>.json``. Resumable: frames
     a previous run finished with the same inputs and settings are left as they are (``force`` redoes them;
     :mod:`caal.io.manifest`). ``executor`` "ray" runs the frames as Ray tasks (:mod:`caal.ray_executor`; a
-    local Ray of ``workers`` CPUs, or the cluster at ``ray_address``); the outputs are the same.
+    local Ray of ``workers`` CPUs, or the cluster at ``ray_address``); the outputs are the same. ``write_report``
+    False: no report.md / report.png (a caller that writes its own over what it makes of these labels).
     """
     masks_dir, out_dir = Path(masks_dir), Path(out_dir)
     if not masks_dir.is_dir():
@@ -231,7 +233,7 @@ def label_dataset(
     classes = classes_json_text(class_map.names_by_id())
     if (report.done or report.resumed) and (not (out_dir / "classes.json").exists() or (out_dir / "classes.json").read_text(encoding="utf-8") != classes):
         write_text_atomic(out_dir / "classes.json", classes)  # once there are labels for it to describe
-    if report.done or report.resumed:
+    if (report.done or report.resumed) and write_report:
         resumed = [f for f in frame_ids if f not in context["fingerprints"]]
         run = {"method": method, "preset": preset, "source": source.path, "masks": masks_dir, "seconds": time.perf_counter() - start,
                "done": len(report.done), "resumed": report.resumed, "total": report.total}

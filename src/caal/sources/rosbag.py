@@ -412,24 +412,30 @@ class BagSource(StreamSource):
     def odometry(self):
         """The bag's first ``nav_msgs/Odometry`` topic as :class:`caal.temporal.odometry.Odometry` (messages that
         cannot be decoded left out), or None without one."""
-        from caal.temporal.odometry import Odometry, transform_from
+        from scipy.spatial.transform import Rotation
+
+        from caal.temporal.odometry import Odometry
 
         topics = sorted(t for t, m in self.topics().items() if m == "nav_msgs/msg/Odometry")
         if not topics:
             return None
-        stamps, poses, frames = [], [], None
+        stamps, values, frames = [], [], None
         for _, msg, error, _ in self._messages(topics[0]):
             if error is not None:
                 continue
             stamp = int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec)
             if stamps and stamp <= stamps[-1]:
                 continue
+            p, q = msg.pose.pose.position, msg.pose.pose.orientation
             stamps.append(stamp)
-            poses.append(transform_from(msg.pose.pose.position, msg.pose.pose.orientation))
+            values.append((p.x, p.y, p.z, q.x, q.y, q.z, q.w))
             frames = frames or (str(msg.header.frame_id).lstrip("/"), str(msg.child_frame_id).lstrip("/"))
         if len(stamps) < 2:
             return None
-        return Odometry(np.array(stamps, dtype=np.int64), np.array(poses), *frames)
+        values = np.array(values, dtype=float)
+        poses = np.tile(np.eye(4), (len(values), 1, 1))
+        poses[:, :3, :3], poses[:, :3, 3] = Rotation.from_quat(values[:, 3:]).as_matrix(), values[:, :3]
+        return Odometry(np.array(stamps, dtype=np.int64), poses, *frames)
 
     def static_transforms(self) -> list[tuple[str, str, np.ndarray]]:
         """``(parent, child, T_parent_child)`` of every transform on ``/tf_static`` (tf2_msgs/TFMessage)."""

@@ -20,7 +20,7 @@ from functools import lru_cache
 
 import numpy as np
 from scipy.optimize import linear_sum_assignment
-from scipy.stats import chi2
+from scipy.special import chdtri  # chi-square quantiles, without importing scipy.stats (slow to import)
 
 from caal.labeling.classes import canonical_class
 from caal.labeling.robust import CLASS_EXTENT_M
@@ -90,7 +90,7 @@ def _compatible(a: str, b: str) -> bool:
 
 
 #: a detection's radial speed is used when its innovation lies within this chi-square (1 dof, 99 %)
-_DOPPLER_GATE = float(chi2.ppf(0.99, 1))
+_DOPPLER_GATE = float(chdtri(1, 0.01))
 
 
 @lru_cache(maxsize=1024)
@@ -108,7 +108,7 @@ class Tracker:
         self._next_id = 1
         self._frame = -1
         self._last_time_s: float | None = None
-        self._gate = float(chi2.ppf(self.config.gate_probability, 2))
+        self._gate = float(chdtri(2, 1.0 - self.config.gate_probability))
 
     def _measurement_variance(self, detection: Detection) -> float:
         """m^2: the floor, the radar's angle noise at the detection's range over its points, and the object's own
