@@ -240,9 +240,9 @@ def test_ego_motion_over_runs_in_processes_is_the_one_pass_result(drive_bag, mon
 
     source = open_source(drive_bag / "d.mcap", options=SourceOptions(calibration=read_rig_calibration(drive_bag / "d" / "calibration")))
     ids = source.frame_ids()
-    one = pipeline.scan_motions_of(source, ids, workers=1, progress=False)
+    one = pipeline.scan_motions_of(source, ids, workers=1)
     monkeypatch.setattr(pipeline, "_EGO_CHUNK", 10)
-    runs = pipeline.scan_motions_of(source, ids, workers=2, progress=False)
+    runs = pipeline.scan_motions_of(source, ids, workers=2)
     assert list(runs) == ids and sum(m.yaw_rate_rad_s is not None for m in runs.values()) == len(ids) - 1
     for frame_id in ids:
         a, b = one[frame_id], runs[frame_id]

@@ -170,7 +170,7 @@ class EgoMotion:
 
     def step(self, stamp_ns: int, xyz_radar_m: np.ndarray, radial_mps: np.ndarray) -> tuple[ScanMotion, np.ndarray]:
         xyz = np.asarray(xyz_radar_m, dtype=float)
-        velocity = estimate_ego_velocity(xyz, radial_mps, self.rng)
+        velocity = estimate_ego_velocity(xyz, radial_mps, self.rng, sampling="fast")
         yaw_rate = yaw_sigma = static_xy = None
         if velocity is not None:
             near = velocity.static & (np.linalg.norm(xyz[:, :2], axis=1) < _MAX_RANGE_M)

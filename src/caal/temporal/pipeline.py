@@ -23,6 +23,7 @@ accumulation, ``accumulated/<frame_id>.bin`` and ``.label``: the scan with the o
 from __future__ import annotations
 
 import json
+from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -128,25 +129,28 @@ def _ego_chunk(context: dict, frame_ids: list[str]) -> tuple[list, list[str]]:
 _EGO_CHUNK = 200
 
 
-def scan_motions_of(source, frame_ids: list[str], workers: int = 1, executor: str = "local", ray_address: str | None = None,
-                    progress: bool = True, register: bool = True) -> dict[str, ScanMotion]:
-    """{frame id: ScanMotion} of a drive's scans: velocity and registered yaw rate (``register``; else the velocity
-    alone), over runs of consecutive scans in ``workers`` processes (or Ray tasks); each run starts one scan
-    early, so every scan but the first is registered on the one before it, as in one pass."""
+def iter_scan_motions(source, frame_ids: list[str], workers: int = 1, executor: str = "local", ray_address: str | None = None,
+                      register: bool = True) -> Iterator[tuple[str, ScanMotion]]:
+    """``(frame id, ScanMotion)`` of a drive's scans in order: velocity and registered yaw rate (``register``; else
+    the velocity alone), computed over runs of consecutive scans in ``workers`` processes (or Ray tasks) while the
+    caller goes through the ones already done; each run starts one scan early, so every scan but the first is
+    registered on the one before it, as in one pass."""
     from caal.labeling.batch import _run
 
-    if workers <= 1 or len(frame_ids) < 2 * _EGO_CHUNK:
+    if len(frame_ids) < 2 * _EGO_CHUNK:
         chunks, overlap = [frame_ids], False
     else:
         size = max(_EGO_CHUNK, -(-len(frame_ids) // (4 * workers)))
         chunks, overlap = [frame_ids[max(0, a - 1) : a + size] for a in range(0, len(frame_ids), size)], True
     context = {"source": source, "overlap": overlap, "first": frame_ids[0] if frame_ids else None, "register": register}
-    motions = {}
-    with progress_bar(total=len(frame_ids), desc="ego motion", unit="scan", enabled=progress) as bar:
-        for (results,) in _run(_ego_chunk, context, chunks, workers if overlap else 1, executor, ray_address):
-            motions.update(results)
-            bar.update(len(results))
-    return motions
+    for (results,) in _run(_ego_chunk, context, chunks, workers if overlap else 1, executor, ray_address):
+        yield from results
+
+
+def scan_motions_of(source, frame_ids: list[str], workers: int = 1, executor: str = "local", ray_address: str | None = None,
+                    register: bool = True) -> dict[str, ScanMotion]:
+    """{frame id: ScanMotion} of a drive's scans (:func:`iter_scan_motions`)."""
+    return dict(iter_scan_motions(source, frame_ids, workers, executor, ray_address, register))
 
 
 def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = None, progress: bool = True,
@@ -156,8 +160,8 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
     per-frame labels ``caal label`` wrote into ``frames_dir`` (default ``labels_dir``); write the module's outputs
     into ``labels_dir``. ``refine``: refine the labels with the tracks (then ``frames_dir`` must differ).
     ``accumulate`` > 1: also each scan with the ``accumulate - 1`` before it (:mod:`caal.temporal.accumulate`),
-    ``accumulated/<frame_id>.bin`` and ``.label``. The ego motion is computed first, over runs of the drive in
-    ``workers`` processes (:func:`scan_motions_of`); tracking and refinement then go through the drive in order."""
+    ``accumulated/<frame_id>.bin`` and ``.label``. The ego motion is computed over runs of the drive in ``workers``
+    processes (:func:`iter_scan_motions`) while tracking goes through the drive in order; refinement follows."""
     labels_dir = Path(labels_dir)
     frames_dir = labels_dir if frames_dir is None else Path(frames_dir)
     if refine is not None and frames_dir == labels_dir:
@@ -165,17 +169,30 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
     names = _class_names(frames_dir)
     frame_ids = source.frame_ids()
     odometry_poses, pose_note = _odometry_poses(source, frame_ids)
-    motions = scan_motions_of(source, frame_ids, workers, executor, ray_address, progress, register=odometry_poses is None)
+    motions = iter_scan_motions(source, frame_ids, workers, executor, ray_address, register=odometry_poses is None)
+    try:
+        return _track(source, frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate)
+    finally:
+        motions.close()  # a failed pass stops the ego-motion workers
+
+
+def _track(source, frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate) -> TrackingReport:
+    """:func:`track_labels`' pass through the drive (the ego motion comes from ``motions`` as it is computed)."""
     reckoning, tracker = DeadReckoning(), Tracker(config)
     poses, stamps, ego_rows, unlabeled, order, kept, columns = [], [], [], [], [], [], []
+    done, previous = {}, None
     for frame_id, frame in progress_bar(source.read_frames(frame_ids), total=len(frame_ids), desc="tracks", unit="scan", enabled=progress):
         scan = frame.scan
         _check_scan(source, frame_id, scan, stamps[-1] if stamps else None)
-        motion = motions[frame_id]
+        while frame_id not in done:
+            key, value = next(motions)
+            done[key] = value
+        motion = done.pop(frame_id)
         if odometry_poses is not None:
             pose = odometry_poses[len(order)]
         else:
-            pose = reckoning.advance((scan.stamp_ns - stamps[-1]) / 1e9, motions[order[-1]], motion) if stamps else reckoning.pose
+            pose = reckoning.advance((scan.stamp_ns - stamps[-1]) / 1e9, previous, motion) if stamps else reckoning.pose
+        previous = motion
         poses.append(pose)
         stamps.append(scan.stamp_ns)
         order.append(frame_id)
