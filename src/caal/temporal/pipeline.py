@@ -1,6 +1,7 @@
-"""Tracks for a labeled drive: read the scans and their per-frame labels in time order, estimate the ego's
-motion from the radar, track the labeled instances, optionally refine the labels with the tracks
-(:mod:`caal.temporal.refine`), and write the over-time outputs next to the labels.
+"""Tracks for a labeled drive: read the scans and their per-frame labels in time order, take the ego's poses
+from the bag's odometry (:mod:`caal.temporal.odometry`) or estimate its motion from the radar, track the
+labeled instances, optionally refine the labels with the tracks (:mod:`caal.temporal.refine`), and write the
+over-time outputs next to the labels.
 
 Outputs (in the labels folder, each file written atomically):
 
@@ -10,7 +11,8 @@ Outputs (in the labels folder, each file written atomically):
   ``velocity_mps`` (x, y, over the ground) in that scan's radar frame, from the track's filter);
 - ``ego_motion.jsonl``: per scan ``frame_id``, ``stamp_ns``, ``velocity_mps`` (3, radar axes) and its
   ``velocity_sigma_mps``, ``yaw_rate_rad_s`` and its ``yaw_rate_sigma_rad_s`` (null where not known),
-  ``static_share`` and ``source`` ("radar": the scan's Doppler and registration).
+  ``static_share`` and ``source`` ("radar": the scan's Doppler and registration; "odometry": the poses from the
+  odometry, then also ``T_odom_radar``; the velocity is the Doppler's either way).
 
 With refinement the per-frame labels are read from their own folder (``caal label --temporal``: ``per_frame/``)
 and the refined ``<frame_id>.label``, ``.conf`` and ``.json`` (the per-frame sidecar plus ``temporal``: what

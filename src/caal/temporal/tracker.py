@@ -3,12 +3,13 @@ plane (world frame), frame-to-frame association by the Hungarian method on the i
 
 Each frame gives detections: one per labeled instance, its centre (the median of its points, world frame
 x, y), its class, how many points it has and, when the scan has Doppler, its radial speed over the ground (the
-median of its points' ego-compensated radial velocities): a measurement of the velocity along the ray, which
-also starts a new track moving (a car ahead on a highway moves at tens of m/s in the world). A track predicts where its object is now; detections and tracks
-are paired by :func:`scipy.optimize.linear_sum_assignment` over the innovation's negative log-likelihood (its
-squared Mahalanobis distance plus log det of its covariance), pairs beyond the ``gate`` (chi-square, 2 dof, on
-the distance) or of incompatible classes left out. An unpaired
-detection starts a track; a track unpaired for more than ``max_missed`` frames ends. The position noise of a
+median of its points' ego-compensated radial velocities): a measurement of the velocity along the ray (left
+out when it is far from the track's), which also starts a new track moving (a car ahead on a highway moves at
+tens of m/s in the world). A track predicts where its object is now; detections and tracks are paired by
+:func:`scipy.optimize.linear_sum_assignment` over the innovation's negative log-likelihood (its squared
+Mahalanobis distance plus log det of its covariance), pairs beyond the ``gate`` (chi-square, 2 dof, on the
+distance) or of incompatible classes left out. An unpaired detection starts a track; a track unpaired for more
+than ``max_missed`` frames ends. The position noise of a
 detection grows with its range (the radar's angle noise, shrinking with its point count) and with its class's
 size (which faces the radar sees moves the points' median).
 """
