@@ -169,6 +169,13 @@ def test_label_temporal_writes_refined_labels_beside_the_per_frame_ones(drive_ba
     assert events.get("filled", 0) > 0 and changed > 0
     rows = [json.loads(line) for line in (out / "tracks.jsonl").read_text().splitlines()]
     assert any(f.get("filled") for r in rows for f in r["frames"])
+    # every track id of the .track files is listed, in exactly the frames where it labels points
+    where = {}
+    for label in labels:
+        for track_id in np.unique(np.fromfile(label.with_suffix(".track"), dtype="<u4")):
+            if track_id:
+                where.setdefault(int(track_id), set()).add(label.stem)
+    assert {r["id"]: {f["frame_id"] for f in r["frames"]} for r in rows} == where
     assert (out / "report.md").exists() and "temporal refinement" in (out / "report.md").read_text()
     before = {p.name: p.read_bytes() for p in out.glob("*.label")}
     # a rerun resumes the per-frame labels and refines again to the same labels
@@ -290,5 +297,7 @@ def test_tracks_take_the_bags_odometry_when_it_has_one(tmp_path, capsys, odometr
         poses = np.array([r["T_odom_radar"] for r in rows])
         assert np.max(np.abs(poses[:, :3, 3] - truth[:, [4, 8, 12]])) < 0.01  # the truth's world is the odometry's frame
         assert np.max(np.abs(poses[:, :3, :3] - truth[:, 1:17].reshape(-1, 4, 4)[:, :3, :3])) < 1e-3
+        rates = np.array([r["yaw_rate_rad_s"] for r in rows[1:]])  # the odometry's, between scans
+        assert rows[0]["yaw_rate_rad_s"] is None and np.max(np.abs(rates - (truth[1:, 20] + truth[:-1, 20]) / 2)) < 0.01
     else:
         assert "no odometry in the bag" in printed and {r["source"] for r in rows} == {"radar"} and "T_odom_radar" not in rows[0]

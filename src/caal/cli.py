@@ -812,7 +812,8 @@ def cmd_label(args) -> int:
         print(f"report: {Path(args.out) / 'report.md'} (points per class and stage, skipped frames), {Path(args.out) / 'report.png'} (overlays)")
     if tracking is not None:
         coasted = f"; {len(tracking.unlabeled)} scans without labels, tracks coasted through them" if tracking.unlabeled else ""
-        print(f"tracked {tracking.tracks} objects over {tracking.frames} scans in {tracking_s:.1f} s ({tracking.frames / max(tracking_s, 1e-9):.1f} scans/s) "
+        kept = f" ({tracking.tracks} still label points after refinement)" if tracking.refined is not None else ""
+        print(f"tracked {tracking.tracked} objects{kept} over {tracking.frames} scans in {tracking_s:.1f} s ({tracking.frames / max(tracking_s, 1e-9):.1f} scans/s) "
               f"-> {args.out}/*.track, tracks.jsonl, ego_motion.jsonl{coasted}; {tracking.poses}")
         if args.accumulate:
             print(f"accumulated {args.accumulate} scans per labeled scan -> {args.out}/accumulated/*.bin, *.label")
@@ -1258,15 +1259,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--classes", metavar="FILE", help="class map YAML/JSON {classes: [...], aliases: {label: class}} (default: docs/classes.md)")
     p.add_argument("--force", action="store_true", help="recompute frames a previous run finished (default: resume, skipping them)")
     p.add_argument("--tracks", action="store_true",
-                   help="recordings and bags: also track the labeled objects over the drive (ego motion from the radar): <frame_id>.track, "
+                   help="recordings and bags: also track the labeled objects over the drive (ego motion from the bag's odometry, else from "
+                        "the radar): <frame_id>.track, "
                         "tracks.jsonl, ego_motion.jsonl")
     p.add_argument("--temporal", action="store_true",
                    help="recordings and bags: track (as --tracks) and refine the labels with the tracks: objects the segmenter missed "
                         "for a few frames filled in, split instances joined, one- and two-frame instances dropped, class by the track's "
                         "vote; the per-frame labels stay in OUT/per_frame")
     p.add_argument("--accumulate", type=int, metavar="N",
-                   help="recordings and bags: also each scan with the N-1 before it, moved into its radar frame (tracked objects along "
-                        "their tracks) and labeled: OUT/accumulated/<frame_id>.bin (View-of-Delft radar_5_scans columns) and .label; tracks as --tracks")
+                   help="recordings and bags: also each scan with the N-1 before it (N from 2 to 20), moved into its radar frame (tracked "
+                        "objects along their tracks) and labeled: OUT/accumulated/<frame_id>.bin (View-of-Delft radar_5_scans columns) and .label; "
+                        "tracks as --tracks")
     p.add_argument("--workers", type=workers_arg, default="auto", help="processes: a number or auto (default: the cores this process may use)")
     _add_executor_options(p)
     _add_config_options(p, "filter, completion, robust", "robust.elevation_sigma_deg=1.0")

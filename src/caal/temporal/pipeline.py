@@ -11,8 +11,8 @@ Outputs (in the labels folder, each file written atomically):
   ``velocity_mps`` (x, y, over the ground) in that scan's radar frame, from the track's filter);
 - ``ego_motion.jsonl``: per scan ``frame_id``, ``stamp_ns``, ``velocity_mps`` (3, radar axes) and its
   ``velocity_sigma_mps``, ``yaw_rate_rad_s`` and its ``yaw_rate_sigma_rad_s`` (null where not known),
-  ``static_share`` and ``source`` ("radar": the scan's Doppler and registration; "odometry": the poses from the
-  odometry, then also ``T_odom_radar``; the velocity is the Doppler's either way).
+  ``static_share`` and ``source`` ("radar": the scan's Doppler and registration; "odometry": the poses and the
+  yaw rate (without sigma) from the odometry, then also ``T_odom_radar``; the velocity is the Doppler's either way).
 
 With refinement the per-frame labels are read from their own folder (``caal label --temporal``: ``per_frame/``)
 and the refined ``<frame_id>.label``, ``.conf`` and ``.json`` (the per-frame sidecar plus ``temporal``: what
@@ -52,6 +52,8 @@ class TrackingReport:
     refined: dict | None = None
     #: where the poses came from (the odometry, or the radar and why)
     poses: str = "ego motion from the radar"
+    #: tracks the tracker made (``tracks``: those listed, which label points after refinement)
+    tracked: int = 0
 
 
 def _class_names(labels_dir: Path) -> dict[int, str]:
@@ -68,7 +70,7 @@ def _rounded(values) -> list:
     return [None if not np.isfinite(v) else round(float(v), 4) for v in values]
 
 
-def _ego_row(frame_id: str, stamp_ns: int, motion, odometry_pose: np.ndarray | None = None) -> dict:
+def _ego_row(frame_id: str, stamp_ns: int, motion, odometry_pose: np.ndarray | None = None, odometry_yaw_rate: float | None = None) -> dict:
     velocity = motion.velocity
     row = {"frame_id": frame_id, "stamp_ns": int(stamp_ns),
            "velocity_mps": None if velocity is None else _rounded(velocity.velocity_radar_mps),
@@ -76,8 +78,9 @@ def _ego_row(frame_id: str, stamp_ns: int, motion, odometry_pose: np.ndarray | N
            "yaw_rate_rad_s": None if motion.yaw_rate_rad_s is None else round(motion.yaw_rate_rad_s, 5),
            "yaw_rate_sigma_rad_s": None if motion.yaw_rate_sigma_rad_s is None else round(motion.yaw_rate_sigma_rad_s, 5),
            "static_share": None if velocity is None else round(velocity.static_share, 3), "source": "radar"}
-    if odometry_pose is not None:  # the pose tracking used: the odometry's, the radar in its frame
-        row |= {"source": "odometry", "T_odom_radar": [_rounded(r) for r in odometry_pose]}
+    if odometry_pose is not None:  # the pose tracking used: the odometry's, the radar in its frame; its yaw rate (no sigma)
+        row |= {"source": "odometry", "T_odom_radar": [_rounded(r) for r in odometry_pose],
+                "yaw_rate_rad_s": None if odometry_yaw_rate is None else round(odometry_yaw_rate, 5), "yaw_rate_sigma_rad_s": None}
     return row
 
 
@@ -190,15 +193,19 @@ def _track(source, frame_ids, motions, odometry_poses, pose_note, labels_dir, fr
             key, value = next(motions)
             done[key] = value
         motion = done.pop(frame_id)
+        yaw_rate = None
         if odometry_poses is not None:
             pose = odometry_poses[len(order)]
+            if stamps:  # the odometry's own yaw rate between the scans
+                turn = poses[-1][:3, :3].T @ pose[:3, :3]
+                yaw_rate = float(np.arctan2(turn[1, 0], turn[0, 0])) / ((scan.stamp_ns - stamps[-1]) / 1e9)
         else:
             pose = reckoning.advance((scan.stamp_ns - stamps[-1]) / 1e9, previous, motion) if stamps else reckoning.pose
         previous = motion
         poses.append(pose)
         stamps.append(scan.stamp_ns)
         order.append(frame_id)
-        ego_rows.append(_ego_row(frame_id, scan.stamp_ns, motion, pose if odometry_poses is not None else None))
+        ego_rows.append(_ego_row(frame_id, scan.stamp_ns, motion, pose if odometry_poses is not None else None, yaw_rate))
         label_path = frames_dir / f"{frame_id}.label"
         if label_path.exists():
             class_id, instance = read_label_file(label_path, scan.num_points)
@@ -242,18 +249,28 @@ def _track(source, frame_ids, motions, odometry_poses, pose_note, labels_dir, fr
         write_text_atomic(labels_dir / "classes.json", (frames_dir / "classes.json").read_text())
     if accumulate > 1:
         _write_accumulated(labels_dir / "accumulated", order, stamps, poses, columns, refined, all_tracks, fills, set(unlabeled), accumulate)
+    # with refinement, a track is listed in the frames where it still labels points (merges and drops take some away)
+    present = None
+    if refine is not None:
+        present = {}
+        for index, result in enumerate(refined):
+            if order[index] not in skip:
+                for track_id in np.unique(result.track_id[result.track_id > 0]):
+                    present.setdefault(int(track_id), set()).add(index)
     lines = []
     for track in all_tracks:
-        if track.track_id in gone:
-            continue
         frames = [(index, _frame_entry(order[index], poses[index], x[:2], x[2:])) for index, _, x in track.history]
         frames += [(f.frame_index, _frame_entry(order[f.frame_index], poses[f.frame_index], f.centre_m, f.velocity_mps, True)) for f in fills.get(track.track_id, [])]
+        if present is not None:
+            frames = [(index, entry) for index, entry in frames if index in present.get(track.track_id, ())]
+        if not frames:
+            continue
         frames = [entry for _, entry in sorted(frames, key=lambda item: item[0])]
         lines.append(json.dumps({"id": track.track_id, "class": track.class_name, "first_frame": frames[0]["frame_id"],
                                  "last_frame": frames[-1]["frame_id"], "frames": frames}))
     write_text_atomic(labels_dir / "tracks.jsonl", "".join(line + "\n" for line in lines))
     write_text_atomic(labels_dir / "ego_motion.jsonl", "".join(json.dumps(row) + "\n" for row in ego_rows))
-    return TrackingReport(len(order), len(lines), unlabeled, counts, pose_note)
+    return TrackingReport(len(order), len(lines), unlabeled, counts, pose_note, len(all_tracks))
 
 
 def _write_refined(frames_dir: Path, labels_dir: Path, frame_id: str, result) -> None:
