@@ -65,6 +65,8 @@ def estimate_ego_velocity(xyz_radar_m: np.ndarray, radial_mps: np.ndarray, rng: 
     ``sampling`` "distinct" three different points per sample (the smallest of N random keys each), "fast" three
     indices drawn at once (a sample repeating a point is degenerate and left out by the determinant test; 30 times
     cheaper for the same hypotheses' quality)."""
+    if sampling not in ("distinct", "fast"):
+        raise ValueError(f"sampling must be 'distinct' or 'fast', got {sampling!r}")
     xyz = np.asarray(xyz_radar_m, dtype=float)
     radial = np.asarray(radial_mps, dtype=float)
     distance = np.linalg.norm(xyz, axis=1)

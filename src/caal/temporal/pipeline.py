@@ -230,10 +230,10 @@ def _track(source, frame_ids, motions, odometry_poses, pose_note, labels_dir, fr
         if accumulate > 1:
             columns.append(_scan_columns(scan, radial))
     all_tracks = sorted(tracker.ended + tracker.tracks, key=lambda t: t.track_id)
-    fills, gone, counts = {}, set(), None
+    fills, counts = {}, None
     refined = kept
     if refine is not None:
-        refined, fill_list, gone = refine_drive(kept, all_tracks, {name: k for k, name in names.items()}, refine)
+        refined, fill_list, _ = refine_drive(kept, all_tracks, {name: k for k, name in names.items()}, refine)  # which tracks remain: ``present`` below
         skip = set(unlabeled)
         counts = {"filled": 0, "merged": 0, "dropped": 0, "class": 0}
         for frame_id, result in zip(order, refined):
@@ -242,7 +242,6 @@ def _track(source, frame_ids, motions, odometry_poses, pose_note, labels_dir, fr
             _write_refined(frames_dir, labels_dir, frame_id, result)
             for event in result.events:
                 counts[event["kind"]] += event["points"] if event["kind"] == "class" else 1
-        fills = {}
         for fill in fill_list:
             if order[fill.frame_index] not in skip:
                 fills.setdefault(fill.track_id, []).append(fill)
