@@ -131,6 +131,26 @@ def test_yaw_rate_from_registering_consecutive_scans(drive):
     assert np.corrcoef(estimated, true)[0, 1] > 0.8
 
 
+def test_registration_finds_the_yaw_from_a_wrong_prediction_and_along_the_chord():
+    # hand-made: static scatterers seen from a radar that turns by 1.5 deg while moving 2 m along the chord of
+    # the turn; started from the right yaw, from a wrong prediction (0: the turn began) and without one, the
+    # yaw found is the true one
+    from caal.temporal.ego_motion import _rotation_z, yaw_between
+
+    rng = np.random.default_rng(3)
+    previous_xy = np.column_stack([rng.uniform(5, 50, 200), rng.uniform(-25, 25, 200)])
+    yaw, straight = np.radians(1.5), np.array([2.0, 0.0])
+    chord = _rotation_z(yaw / 2) @ straight  # the current radar's position in the previous frame
+    current_xy = (previous_xy - chord) @ _rotation_z(yaw)  # the same points in the current frame (R^T (p - t))
+    current_xy += rng.normal(0, 0.03, current_xy.shape)
+    for predicted in (yaw, 0.0, None):
+        found, sigma = yaw_between(previous_xy, current_xy, straight, predicted_rad=predicted)
+        assert abs(np.degrees(found - yaw)) < 0.01 and 0 < np.degrees(sigma) < 0.01
+    # the chord matters: a registration that took the straight translation as it is would be off
+    off, _ = yaw_between(previous_xy, (previous_xy - straight) @ _rotation_z(yaw), straight, predicted_rad=yaw)
+    assert abs(np.degrees(off - yaw)) > 0.01
+
+
 def test_simulate_drive_writes_a_bag_that_caal_labels(tmp_path, capsys):
     import json
 

@@ -150,6 +150,7 @@ class BagSource(StreamSource):
         state = dict(self.__dict__)
         state.pop("_typestore_cache", None)
         state.pop("_extra_types", None)
+        state.pop("_reader_types", None)
         return state
 
     # --- opening ------------------------------------------------------------------------------------
@@ -174,6 +175,11 @@ class BagSource(StreamSource):
             reader.open()
         except Exception as exc:  # rosbags raises many unrelated types for a file that is not a bag
             raise CaalError(damaged_bag_reason(exc), self.path) from exc
+        if getattr(self, "_reader_types", None) is not None:
+            # the types this bag's first opening made: each opening would make them anew, and a fresh typestore
+            # compiles its decoders again on first use (tens of ms per opening; a batch opens once per chunk)
+            reader.typestore = self._reader_types
+            return reader
         # a bag that defines some of its types uses only its own definitions: add caal's and --msg's it lacks
         missing = {name: fields for name, fields in self._extra_types.items() if name not in reader.typestore.types}
         if missing:
@@ -183,6 +189,7 @@ class BagSource(StreamSource):
                    if c.msgtype not in reader.typestore.types and _full_name(c.msgtype) in reader.typestore.types}
         if aliases:
             reader.typestore.register(aliases)
+        self._reader_types = reader.typestore
         return reader
 
     def topics(self) -> dict[str, str]:

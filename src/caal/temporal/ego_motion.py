@@ -3,9 +3,11 @@
 The radar's velocity comes from one scan alone (:func:`caal.ego_motion.estimate_ego_velocity`, the static
 points' Doppler). A single radar's Doppler cannot tell a turn (Kellner et al. need the mounting or a second
 radar), so the yaw between two scans comes from registering their static points: with the translation
-fixed by the velocities (``v dt``), the rotation about the radar's z axis that lays the later scan's static
-points onto the earlier one's, a one-parameter search (robust nearest-neighbour cost on the ground plane,
-then a parabola through the best three) — cheap and without an ICP's local minima.
+fixed by the velocities (``v dt``, along the turn's chord), the rotation about the radar's z axis that lays the
+later scan's static points onto the earlier one's on the ground plane — a one-parameter problem: iterated
+closest points (closed form per step) from the yaw the scan pair before predicts, or, every
+:data:`FULL_SEARCH_EVERY` scans and where the prediction fails, from a grid search over +- 3 deg (the
+robust nearest-neighbour cost), so that a wrong start cannot carry on.
 """
 
 from __future__ import annotations
@@ -17,12 +19,18 @@ from scipy.spatial import cKDTree
 
 from caal.ego_motion import EgoVelocity, estimate_ego_velocity
 
-#: yaw between scans searched over +- this, rad (40 deg/s at 13 Hz), in steps of _COARSE_RAD, then of a quarter
-#: of that about the best coarse one, then of _STEP_RAD; the coarse grid on at most _COARSE_POINTS points
+#: without a predicted yaw, the yaw between scans is searched over +- this, rad (40 deg/s at 13 Hz), in steps of
+#: _COARSE_RAD, then of a quarter of that about the best coarse one, on at most _COARSE_POINTS points
 _SEARCH_RAD = np.radians(3.0)
 _COARSE_RAD = np.radians(0.25)
-_STEP_RAD = np.radians(0.025)
 _COARSE_POINTS = 96
+#: the yaw then found by iterated closest points (at most _ICP_ITERATIONS, until it moves less than _ICP_DONE_RAD)
+_ICP_ITERATIONS = 6
+_ICP_DONE_RAD = 1e-6
+#: a registration that started from the predicted yaw and ended farther than this from it starts again with
+#: the search (the prediction was wrong, or it slid into another minimum), rad; chosen on the tuning drives
+#: (seeds 4-6, 20-25): 0.5 deg let a few wrong minima through
+_PREDICTION_TRUST_RAD = np.radians(0.25)
 #: nearest-neighbour distances are capped at this in the registration cost (a scatterer seen in one scan only), m
 _CAP_M = 0.75
 #: static points farther than this are left out of the registration (angle noise grows with range), m
@@ -65,49 +73,76 @@ def _registration_cost(tree: cKDTree, current_xy_m: np.ndarray, translation_m: n
     return (np.minimum(distance, _CAP_M).reshape(len(angles), -1) ** 2).sum(axis=1)
 
 
-def _fine_yaw(tree: cKDTree, current_xy_m: np.ndarray, translation_m: np.ndarray, centre_rad: float, half_steps: int) -> float:
-    """The yaw of least cost on the fine grid (``_STEP_RAD``) within ``half_steps`` steps of ``centre_rad``, moved
-    to the vertex of the parabola through the best three."""
-    angles = centre_rad + _STEP_RAD * np.arange(-half_steps, half_steps + 1)
-    total = _registration_cost(tree, current_xy_m, translation_m, angles)
-    k = int(np.clip(np.argmin(total), 1, len(angles) - 2))
-    left, mid, right = total[k - 1 : k + 2]
-    curvature = left - 2 * mid + right
-    shift = 0.5 * (left - right) / curvature if curvature > 0 else 0.0
-    return float(angles[k] + np.clip(shift, -1.0, 1.0) * _STEP_RAD)
+def _searched_yaw(tree: cKDTree, current_xy_m: np.ndarray, translation_m: np.ndarray) -> float:
+    """The yaw of least cost on a coarse grid over +- ``_SEARCH_RAD`` and on one four times finer about its
+    best, both on at most ``_COARSE_POINTS`` of the points (the finer one with the translation turned by half
+    the coarse best)."""
+    few = current_xy_m[:: max(1, -(-len(current_xy_m) // _COARSE_POINTS))]
+    best = 0.0
+    for angles in (np.arange(-_SEARCH_RAD, _SEARCH_RAD + _COARSE_RAD / 2, _COARSE_RAD), (_COARSE_RAD / 4) * np.arange(-4, 5)):
+        angles = best + angles
+        best = float(angles[int(np.argmin(_registration_cost(tree, few, _rotation_z(best / 2) @ translation_m, angles)))])
+    return best
+
+
+def _closest_point_yaw(tree: cKDTree, current_xy_m: np.ndarray, translation_m: np.ndarray, start_rad: float):
+    """Iterated closest points from ``start_rad``: pair each current point (turned by the yaw, moved by the
+    translation turned by half of it: the path's chord) with the nearest previous one within ``_CAP_M``, take
+    the yaw that lays the pairs onto each other (closed form for a rotation alone), repeat. Returns the yaw (rad),
+    the pairs' distances (M,) and the moved current points (M, 2) at it; None with fewer than three pairs."""
+    yaw, previous_xy = start_rad, tree.data
+    for _ in range(_ICP_ITERATIONS):
+        chord = _rotation_z(yaw / 2) @ translation_m
+        moved = current_xy_m @ _rotation_z(yaw).T + chord
+        distance, index = tree.query(moved, distance_upper_bound=_CAP_M)
+        paired = np.isfinite(distance)
+        if paired.sum() < 3:
+            return None
+        p, q = current_xy_m[paired], previous_xy[index[paired]] - chord
+        new = float(np.arctan2(np.sum(p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]), np.sum(p[:, 0] * q[:, 0] + p[:, 1] * q[:, 1])))
+        done = abs(new - yaw) < _ICP_DONE_RAD
+        yaw = new
+        if done:
+            break
+    chord = _rotation_z(yaw / 2) @ translation_m
+    moved = current_xy_m @ _rotation_z(yaw).T + chord
+    distance, _ = tree.query(moved, distance_upper_bound=_CAP_M)
+    paired = np.isfinite(distance)
+    return yaw, distance[paired], moved[paired] - chord
 
 
 def yaw_between(previous_xy_m: np.ndarray, current_xy_m: np.ndarray, translation_m: np.ndarray, tree: cKDTree | None = None,
-                guess_rad: float | None = None) -> tuple[float, float] | None:
+                predicted_rad: float | None = None) -> tuple[float, float] | None:
     """The rotation (rad, about z) of the current scan's frame in the previous one's and its 1-sigma (rad): static
     points (P, 2) and (Q, 2) on the ground plane of each scan, ``translation_m`` (2,) the current radar's position
-    in the previous radar's frame; ``tree`` the previous points' cKDTree when the caller has it.
+    in the previous radar's frame had it driven straight (the mean velocity times the scan period; a turn by
+    the yaw moves it along the chord, turned by half the yaw); ``tree`` the previous points' cKDTree when the
+    caller has it.
 
-    Without ``guess_rad``: a coarse grid over +- ``_SEARCH_RAD`` and one four times finer about its best (both on at
-    most ``_COARSE_POINTS`` of the current points), then the fine grid (``_STEP_RAD``, +- 4 steps) about that on
-    all, and a parabola through the fine grid's best three. With ``guess_rad`` (a yaw found before, the
-    translation since refined a little): the fine grid (+- 2 steps) about it alone. The sigma is the least-squares one (the matched points' scatter per coordinate over
-    the sum of their squared lever arms, Gauss-Newton) times ``_SIGMA_SCALE``. None with fewer than
-    ``_MIN_POINTS`` points in either."""
+    From ``predicted_rad`` (the yaw the scan pair before predicts), else from a grid search
+    (:func:`_searched_yaw`), iterated closest points (:func:`_closest_point_yaw`); one that started from the
+    prediction and ends more than ``_PREDICTION_TRUST_RAD`` from it starts again from the search. The sigma is
+    the least-squares one (the pairs' scatter per coordinate over the sum of their squared lever arms,
+    Gauss-Newton) times ``_SIGMA_SCALE``; inf with fewer than three pairs. None with fewer than ``_MIN_POINTS``
+    points in either."""
     if len(previous_xy_m) < _MIN_POINTS or len(current_xy_m) < _MIN_POINTS:
         return None
     tree = tree if tree is not None else cKDTree(previous_xy_m)
-    if guess_rad is None:
-        few = current_xy_m[:: max(1, -(-len(current_xy_m) // _COARSE_POINTS))]
-        coarse = np.arange(-_SEARCH_RAD, _SEARCH_RAD + _COARSE_RAD / 2, _COARSE_RAD)
-        best = coarse[int(np.argmin(_registration_cost(tree, few, translation_m, coarse)))]
-        middle = best + (_COARSE_RAD / 4) * np.arange(-4, 5)
-        guess_rad = middle[int(np.argmin(_registration_cost(tree, few, translation_m, middle)))]
-        yaw = _fine_yaw(tree, current_xy_m, translation_m, guess_rad, 4)
-    else:
-        yaw = _fine_yaw(tree, current_xy_m, translation_m, guess_rad, 2)
-    moved = current_xy_m @ _rotation_z(yaw).T + translation_m
-    distance, _ = tree.query(moved, distance_upper_bound=_CAP_M)
-    matched = np.isfinite(distance) & (distance < _CAP_M)
-    lever = np.linalg.norm(moved[matched] - translation_m, axis=1)
-    if matched.sum() < 3 or not lever.any():
+    found = None
+    if predicted_rad is not None:
+        found = _closest_point_yaw(tree, current_xy_m, translation_m, predicted_rad)
+        if found is not None and abs(found[0] - predicted_rad) > _PREDICTION_TRUST_RAD:
+            found = None
+    if found is None:
+        start = _searched_yaw(tree, current_xy_m, translation_m)
+        found = _closest_point_yaw(tree, current_xy_m, translation_m, start)
+        if found is None:
+            return start, np.inf
+    yaw, distance, lever_xy = found
+    lever = np.linalg.norm(lever_xy, axis=1)
+    if len(distance) < 3 or not lever.any():
         return yaw, np.inf
-    scatter = float(np.sum(distance[matched] ** 2)) / max(2 * int(matched.sum()) - 1, 1)  # per coordinate, m^2
+    scatter = float(np.sum(distance**2)) / max(2 * len(distance) - 1, 1)  # per coordinate, m^2
     return yaw, _SIGMA_SCALE * float(np.sqrt(scatter / np.sum(lever**2)))
 
 
@@ -158,15 +193,22 @@ class DeadReckoning:
         return self.pose
 
 
+#: a scan whose index in the drive is a multiple of this is registered without the yaw the pair before predicts
+#: (from the search): the results of a drive cut into runs that start at such scans equal those of one pass
+FULL_SEARCH_EVERY = 25
+
+
 class EgoMotion:
     """The ego's motion scan by scan (a stream): :meth:`step` takes the next scan and returns its
     :class:`ScanMotion` and the radar's dead-reckoned pose in the world (the first scan's radar frame).
-    ``register`` False: the velocities alone (the poses come from elsewhere, e.g. odometry)."""
+    ``register`` False: the velocities alone (the poses come from elsewhere, e.g. odometry). ``first_index``: the
+    first scan's index in the drive (a run of a drive cut into runs; :data:`FULL_SEARCH_EVERY`)."""
 
-    def __init__(self, rng: np.random.Generator | None = None, register: bool = True):
+    def __init__(self, rng: np.random.Generator | None = None, register: bool = True, first_index: int = 0):
         self.rng, self.register = rng, register
         self._previous = None  # (stamp_ns, static xy (P, 2) or None, its ScanMotion, their cKDTree or None)
         self._reckoning = DeadReckoning()
+        self._index = first_index
 
     def step(self, stamp_ns: int, xyz_radar_m: np.ndarray, radial_mps: np.ndarray) -> tuple[ScanMotion, np.ndarray]:
         xyz = np.asarray(xyz_radar_m, dtype=float)
@@ -177,15 +219,15 @@ class EgoMotion:
             static_xy = xyz[near, :2]
         previous = self._previous
         dt_s = (stamp_ns - previous[0]) / 1e9 if previous is not None else 0.0
+        index, self._index = self._index, self._index + 1
         if self.register and previous is not None and static_xy is not None and previous[1] is not None and dt_s > 0:
             # the mean of the two velocities, in the previous frame (the current one turned by about half the yaw)
             translation = (previous[2].velocity.velocity_radar_mps[:2] + velocity.velocity_radar_mps[:2]) / 2 * dt_s
-            first = yaw_between(previous[1], static_xy, translation, previous[3])
-            if first is not None:
-                # once more with the translation turned by half the yaw found (the path's chord)
-                yaw, sigma = yaw_between(previous[1], static_xy, _rotation_z(first[0] / 2) @ translation, previous[3], first[0])
-                if np.isfinite(sigma):  # fewer than three static points matched: no yaw rate
-                    yaw_rate, yaw_sigma = yaw / dt_s, sigma / dt_s
+            rate_before = previous[2].yaw_rate_rad_s
+            predicted = None if rate_before is None or index % FULL_SEARCH_EVERY == 0 else rate_before * dt_s
+            found = yaw_between(previous[1], static_xy, translation, previous[3], predicted)
+            if found is not None and np.isfinite(found[1]):  # fewer than three static points matched: no yaw rate
+                yaw_rate, yaw_sigma = found[0] / dt_s, found[1] / dt_s
         motion = ScanMotion(velocity, yaw_rate, yaw_sigma)
         pose = self._reckoning.advance(dt_s, previous[2], motion) if previous is not None else self._reckoning.pose
         tree = cKDTree(static_xy) if static_xy is not None and len(static_xy) >= _MIN_POINTS else None

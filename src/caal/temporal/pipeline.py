@@ -37,7 +37,7 @@ from caal.io.atomic import write_bytes_atomic, write_text_atomic
 from caal.io.labels import pack_labels, read_confidence_file, read_label_file, write_confidence_file, write_label_file
 from caal.progress import progress as progress_bar
 from caal.temporal.accumulate import AccumulationScan, accumulate as accumulate_scans
-from caal.temporal.ego_motion import DeadReckoning, EgoMotion, ScanMotion
+from caal.temporal.ego_motion import FULL_SEARCH_EVERY, DeadReckoning, EgoMotion, ScanMotion
 from caal.temporal.refine import FrameLabels, RefineConfig, refine_drive
 from caal.temporal.tracker import Tracker, TrackerConfig, frame_detections, point_tracks
 
@@ -117,16 +117,19 @@ def _check_scan(source, frame_id: str, scan, stamp_before: int | None) -> None:
 
 
 def _ego_chunk(context: dict, frame_ids: list[str]) -> tuple[list, list[str]]:
-    """Each scan's :class:`ScanMotion` over a run of consecutive scans (the first only starts the registration
+    """Each scan's ``(frame id, ScanMotion, RadarScan or None)`` over a run of consecutive scans (the scan itself
+    with ``context["with_scans"]``: the caller need not read it again; the first only starts the registration
     when ``context["overlap"]``: it belongs to the run before), and the lines the source skipped."""
     source = context["source"]
     skipped_before = len(source.skipped)
-    ego, out, stamp = EgoMotion(register=context.get("register", True)), [], None
+    ego, out, stamp = EgoMotion(register=context.get("register", True), first_index=context["starts"].get(frame_ids[0], 0) if frame_ids else 0), [], None
     for frame_id, frame in source.read_frames(frame_ids):
+        if isinstance(frame, CaalError):
+            raise frame
         scan = frame.scan
         _check_scan(source, frame_id, scan, stamp)
         stamp = scan.stamp_ns
-        out.append((frame_id, ego.step(scan.stamp_ns, scan.xyz_radar_m, scan.velocity_mps)[0]))
+        out.append((frame_id, ego.step(scan.stamp_ns, scan.xyz_radar_m, scan.velocity_mps)[0], scan if context.get("with_scans") else None))
     return (out[1:] if context.get("overlap") and frame_ids[0] != context["first"] else out), source.skipped[skipped_before:]
 
 
@@ -135,19 +138,23 @@ _EGO_CHUNK = 200
 
 
 def iter_scan_motions(source, frame_ids: list[str], workers: int = 1, executor: str = "local", ray_address: str | None = None,
-                      register: bool = True) -> Iterator[tuple[str, ScanMotion]]:
-    """``(frame id, ScanMotion)`` of a drive's scans in order: velocity and registered yaw rate (``register``; else
-    the velocity alone), computed over runs of consecutive scans in ``workers`` processes (or Ray tasks) while the
-    caller goes through the ones already done; each run starts one scan early, so every scan but the first is
-    registered on the one before it, as in one pass."""
+                      register: bool = True, with_scans: bool = False) -> Iterator[tuple[str, ScanMotion, object]]:
+    """``(frame id, ScanMotion, RadarScan or None)`` of a drive's scans (the scan with ``with_scans``), as the runs
+    finish (in order, except with Ray): velocity and registered yaw rate (``register``; else the velocity alone),
+    computed over runs of consecutive scans in ``workers`` processes (or Ray tasks) while the caller goes through
+    the ones already done; each run starts one scan early, so every scan but the first is registered on the one
+    before it, as in one pass."""
     from caal.labeling.batch import _run
 
     if len(frame_ids) < 2 * _EGO_CHUNK:
-        chunks, overlap = [frame_ids], False
+        chunks, overlap, starts = [frame_ids], False, [0]
     else:
-        size = max(_EGO_CHUNK, -(-len(frame_ids) // (4 * workers)))
-        chunks, overlap = [frame_ids[max(0, a - 1) : a + size] for a in range(0, len(frame_ids), size)], True
-    context = {"source": source, "overlap": overlap, "first": frame_ids[0] if frame_ids else None, "register": register}
+        # runs start at scans registered without a prediction (FULL_SEARCH_EVERY): as in one pass
+        size = -(-max(_EGO_CHUNK, -(-len(frame_ids) // (4 * workers))) // FULL_SEARCH_EVERY) * FULL_SEARCH_EVERY
+        starts = list(range(0, len(frame_ids), size))
+        chunks, overlap = [frame_ids[max(0, a - 1) : a + size] for a in starts], True
+    context = {"source": source, "overlap": overlap, "first": frame_ids[0] if frame_ids else None, "register": register, "with_scans": with_scans,
+               "starts": {chunk[0]: max(0, a - 1) for chunk, a in zip(chunks, starts) if chunk}}
     for (results,) in _run(_ego_chunk, context, chunks, workers if overlap else 1, executor, ray_address):
         yield from results
 
@@ -155,7 +162,17 @@ def iter_scan_motions(source, frame_ids: list[str], workers: int = 1, executor: 
 def scan_motions_of(source, frame_ids: list[str], workers: int = 1, executor: str = "local", ray_address: str | None = None,
                     register: bool = True) -> dict[str, ScanMotion]:
     """{frame id: ScanMotion} of a drive's scans (:func:`iter_scan_motions`)."""
-    return dict(iter_scan_motions(source, frame_ids, workers, executor, ray_address, register))
+    return {frame_id: motion for frame_id, motion, _ in iter_scan_motions(source, frame_ids, workers, executor, ray_address, register)}
+
+
+def _in_order(frame_ids: list[str], motions: Iterator) -> Iterator[tuple[str, ScanMotion, object]]:
+    """``motions``' items (:func:`iter_scan_motions`) in the order of ``frame_ids``."""
+    done = {}
+    for frame_id in frame_ids:
+        while frame_id not in done:
+            key, *value = next(motions)
+            done[key] = value
+        yield frame_id, *done.pop(frame_id)
 
 
 def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = None, progress: bool = True,
@@ -174,25 +191,20 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
     names = _class_names(frames_dir)
     frame_ids = source.frame_ids()
     odometry_poses, pose_note = _odometry_poses(source, frame_ids)
-    motions = iter_scan_motions(source, frame_ids, workers, executor, ray_address, register=odometry_poses is None)
+    motions = iter_scan_motions(source, frame_ids, workers, executor, ray_address, register=odometry_poses is None, with_scans=True)
     try:
-        return _track(source, frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate)
+        return _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate)
     finally:
         motions.close()  # a failed pass stops the ego-motion workers
 
 
-def _track(source, frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate) -> TrackingReport:
+def _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate) -> TrackingReport:
     """:func:`track_labels`' pass through the drive (the ego motion comes from ``motions`` as it is computed)."""
     reckoning, tracker = DeadReckoning(), Tracker(config)
     poses, stamps, ego_rows, unlabeled, order, kept, columns = [], [], [], [], [], [], []
-    done, previous = {}, None
-    for frame_id, frame in progress_bar(source.read_frames(frame_ids), total=len(frame_ids), desc="tracks", unit="scan", enabled=progress):
-        scan = frame.scan
-        _check_scan(source, frame_id, scan, stamps[-1] if stamps else None)
-        while frame_id not in done:
-            key, value = next(motions)
-            done[key] = value
-        motion = done.pop(frame_id)
+    previous = None
+    # the scans come with their ego motion (read and checked where it was computed)
+    for frame_id, motion, scan in progress_bar(_in_order(frame_ids, motions), total=len(frame_ids), desc="tracks", unit="scan", enabled=progress):
         yaw_rate = None
         if odometry_poses is not None:
             pose = odometry_poses[len(order)]
