@@ -769,11 +769,21 @@ def cmd_label(args) -> int:
         raise CaalError(f"method {method.name} has no preset {args.preset!r} (presets: {', '.join(method.presets) or 'none'})")
     config = method.config(args.preset, args.config, args.set)
     class_map = read_class_map(args.classes) if args.classes else ClassMap()
-    inputs = [args.source, args.masks, args.calibration, args.classes, args.boxes, args.camera, args.config, *args.msg]
+    inputs = [args.source, args.masks, args.calibration, args.classes, args.boxes, args.camera, args.config, args.box_sizes, *args.msg]
     if args.accumulate is not None and not 2 <= args.accumulate <= 20:
         raise CaalError(f"--accumulate must be from 2 to 20 scans, got {args.accumulate}")
+    boxes = None
+    if args.fit_boxes:
+        from caal.boxes.priors import read_size_priors
+
+        if args.temporal:
+            raise CaalError("--fit-boxes with --temporal is not built yet: boxes come from the per-frame labels (run without --temporal)")
+        boxes = {"priors": read_size_priors(args.box_sizes) if args.box_sizes else None}
+    elif args.box_sizes:
+        raise CaalError("--box-sizes is for --fit-boxes")
     run, made_from = run_identity(args, ("source", "masks", "calibration", "classes", "boxes", "camera"), method.name, args.preset, config,
-                                  *_stream_settings(args), *([{"temporal": "default"}] if args.temporal else []))
+                                  *_stream_settings(args), *([{"temporal": "default"}] if args.temporal else []),
+                                  *([{"fit_boxes": boxes}] if boxes is not None else []))
     with output_folder(args.out, inputs, kind="labels", force=args.force, resume=True, run=run, made_from=made_from):
         source = _labeling_source(args)
         over_time = "--temporal" if args.temporal else "--tracks" if args.tracks else "--accumulate" if args.accumulate else None
@@ -785,7 +795,7 @@ def cmd_label(args) -> int:
         start = time.perf_counter()
         try:
             report = label_dataset(source, args.masks, frames_out, config, args.workers, not args.quiet, method.name, class_map, args.force,
-                                   args.preset or method.default_preset, args.executor, args.ray_address, write_report=not args.temporal)
+                                   args.preset or method.default_preset, args.executor, args.ray_address, write_report=not args.temporal, boxes=boxes)
         finally:
             _print_skipped(source)
         if report.failed and not report.done and not report.resumed:
@@ -937,6 +947,9 @@ def cmd_evaluate(args) -> int:
         print(f"{scores['without_confidence']} of {len(report.done)} scored frames have no .conf file: no confidence figures")
     if args.reliability and "ece" not in scores:
         raise CaalError("no reliability diagram: the scored frames have no .conf files (label with --method robust)", args.pred)
+    boxes_dir = Path(args.pred) / "boxes"
+    if boxes_dir.is_dir():
+        _print_box_ap(boxes_dir, source, report.done, args.masks)
     if "ece" in scores:
         right = f", {100 * scores['confident_right']:.1f} % of them right" if np.isfinite(scores["confident_right"]) else ""
         print(f"confidence (.conf): expected calibration error {100 * scores['ece']:.2f} %; {scores['confident_points']} points at >= 0.9{right}")
@@ -950,6 +963,25 @@ def cmd_evaluate(args) -> int:
             write_bytes_atomic(args.reliability, picture, replace=args.force)
             print(f"wrote {args.reliability}")
     return _report_failures(report, "evaluated")
+
+
+def _print_box_ap(boxes_dir: Path, source, frame_ids: list[str], masks_dir) -> None:
+    """The AP table of written boxes (``--fit-boxes``) against the data set's own boxes."""
+    from caal.boxes.evaluate import EVALUATED, evaluate_boxes
+
+    try:
+        ap = evaluate_boxes(boxes_dir, source, frame_ids, masks_dir)
+    except CaalError as exc:
+        print(f"3D boxes in {boxes_dir} not scored: {exc.reason}")
+        return
+    print(f"3D boxes ({boxes_dir}) against the data set's boxes: AP % as the View-of-Delft devkit computes it (11 recall points; IoU "
+          f"{', '.join(f'{name} {threshold:g}' for name, threshold in EVALUATED)}; boxes under 40 px tall ignored; corridor: |x| <= 4 m, z <= 25 m)")
+    print("| area | class | true boxes counted | BEV AP | 3D AP |")
+    print("|---|---|---|---|---|")
+    for area in ("entire", "corridor"):
+        for name, _ in EVALUATED:
+            bev, counted = ap[(area, name, "bev")]
+            print(f"| {area} | {name} | {counted} | {bev:.1f} | {ap[(area, name, '3d')][0]:.1f} |")
 
 
 def _labeling_presets() -> list[str]:
@@ -1270,6 +1302,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="recordings and bags: also each scan with the N-1 before it (N from 2 to 20), moved into its radar frame (tracked "
                         "objects along their tracks) and labeled: OUT/accumulated/<frame_id>.bin (View-of-Delft radar_5_scans columns) and .label; "
                         "tracks as --tracks")
+    p.add_argument("--fit-boxes", action="store_true",
+                   help="also a 3D box per labeled instance (radar points, the mask's frustum, the class's size prior): OUT/boxes/<frame_id>.txt "
+                        "(KITTI label_2, camera frame, with a score) and .json (radar frame, with sigmas)")
+    p.add_argument("--box-sizes", metavar="FILE", help="with --fit-boxes: class size priors YAML/JSON {class: [length, width, height] or "
+                                                       "{size: [...], sigma: [...]}} over the defaults (docs/formats.md)")
     p.add_argument("--workers", type=workers_arg, default="auto", help="processes: a number or auto (default: the cores this process may use)")
     _add_executor_options(p)
     _add_config_options(p, "filter, completion, robust", "robust.elevation_sigma_deg=1.0")

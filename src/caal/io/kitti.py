@@ -43,29 +43,44 @@ def require_matrix(rows: dict, key: str, shape: tuple[int, int], path) -> np.nda
     return values.reshape(shape)
 
 
-def read_kitti_boxes(path: str | Path) -> list[Box3D]:
-    """KITTI object label rows as boxes in the camera frame (h w l, x y z of the bottom centre, rotation_y).
-
-    ``DontCare`` rows are skipped. The boxes' axes are length, height, width (camera y is down).
-    """
-    boxes = []
+def read_kitti_rows(path: str | Path) -> list[dict]:
+    """A KITTI ``label_2`` file's rows: ``type``, ``truncated``, ``occluded``, ``alpha``, ``bbox`` (4,) px,
+    ``dimensions`` (h, w, l) m, ``location`` (x, y, z of the bottom centre, camera frame) m, ``rotation_y``,
+    ``score`` (1.0 without the 16th column). CaalError naming the file and line for a row that is not one."""
+    rows = []
     try:
         lines = Path(path).read_text(encoding="utf-8").splitlines()
     except OSError as exc:
         raise CaalError(f"cannot read labels: {exc}", path) from exc
     for number, line in enumerate(lines, start=1):
         parts = line.split()
-        if not parts or parts[0] == "DontCare":
+        if not parts:
             continue
         if len(parts) < 15:
             raise CaalError(f"line {number}: expected at least 15 KITTI fields", path)
         try:
-            h, w, l, x, y, z, ry = (float(v) for v in parts[8:15])
+            values = [float(v) for v in parts[1:16]]
         except ValueError as exc:
             raise CaalError(f"line {number}: fields are not numbers", path) from exc
+        rows.append({"type": parts[0], "truncated": values[0], "occluded": int(values[1]), "alpha": values[2], "bbox": np.array(values[3:7]),
+                     "dimensions": np.array(values[7:10]), "location": np.array(values[10:13]), "rotation_y": values[13],
+                     "score": values[14] if len(values) > 14 else 1.0})
+    return rows
+
+
+def read_kitti_boxes(path: str | Path) -> list[Box3D]:
+    """KITTI object label rows as boxes in the camera frame (h w l, x y z of the bottom centre, rotation_y).
+
+    ``DontCare`` rows are skipped. The boxes' axes are length, height, width (camera y is down).
+    """
+    boxes = []
+    for row in read_kitti_rows(path):
+        if row["type"] == "DontCare":
+            continue
+        (h, w, l), (x, y, z), ry = row["dimensions"], row["location"], row["rotation_y"]
         c, s = np.cos(ry), np.sin(ry)
         rotation = np.array([[c, 0.0, s], [0.0, 1.0, 0.0], [-s, 0.0, c]])
-        boxes.append(Box3D(np.array([x, y - h / 2, z]), np.array([l, h, w]), rotation, parts[0]))
+        boxes.append(Box3D(np.array([x, y - h / 2, z]), np.array([l, h, w]), rotation, row["type"]))
     return boxes
 
 

@@ -22,7 +22,7 @@ import numpy as np
 
 from caal.config import LabelingConfig, apply_overrides
 from caal.errors import CaalError
-from caal.io.atomic import write_bytes_atomic, write_text_atomic
+from caal.io.atomic import write_bytes_atomic, write_files_atomic, write_text_atomic
 from caal.io.labels import classes_json_text, read_confidence_file, read_label_file, sidecar, write_confidence_file, write_label_file
 from caal.io.manifest import Manifest, file_signature, fingerprint, remove_stale_temporaries, settings_fingerprint
 from caal.io.masks import read_frame_masks
@@ -164,6 +164,8 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
                 write_confidence_file(conf_path, labels.confidence)
             else:
                 conf_path.unlink(missing_ok=True)  # a method without confidence: an earlier run's must not stay beside these labels
+            if context.get("boxes") is not None:
+                _write_boxes(Path(out_dir), frame, masks, labels, class_map, context["boxes"])
             statistics = sidecar(labels, masks)
             write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(statistics) + "\n")  # no indent: the C encoder
             if context.get("record_in_worker", True):  # only once the outputs are in place
@@ -173,6 +175,31 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
         except CaalError as exc:
             failed[frame_id] = str(exc)
     return done, failed, stats, source.skipped[skipped_before:]
+
+
+def _output_name(frame_id: str, suffix: str) -> str:
+    """A frame's output file: ``<frame_id><suffix>``, or ``folder/<frame_id>.ext`` for a suffix ``folder/.ext``."""
+    folder, _, ext = suffix.rpartition("/")
+    return f"{folder}/{frame_id}{ext}" if folder else f"{frame_id}{suffix}"
+
+
+def _write_boxes(out_dir: Path, frame: LabelingFrame, masks, labels, class_map: ClassMap, options: dict) -> None:
+    """A frame's 3D boxes: ``boxes/<frame_id>.txt`` (KITTI) and ``.json`` (radar frame), written together."""
+    from caal.boxes.fit import frame_boxes
+    from caal.io.box_files import box_files
+
+    names = class_map.names_by_id()
+    instance, class_id = labels.instance_id.astype(np.int64), labels.class_id
+    class_names = {}
+    for key in np.unique(instance[instance > 0]):
+        classes, counts = np.unique(class_id[instance == key], return_counts=True)
+        class_names[int(key)] = names.get(int(classes[np.argmax(counts)]), "other")
+    camera, height_width = frame.rig.camera, masks.size
+    image_size = (int(height_width[1]), int(height_width[0]))
+    boxes = frame_boxes(frame.scan.xyz_radar_m, instance, class_names, masks, image_size, camera.camera_matrix, camera.dist_coeffs,
+                        frame.rig.T_cam_radar, options.get("priors"), covariance=frame.rig.covariance)
+    text, json_text = box_files(boxes, frame.rig.T_cam_radar, camera.camera_matrix, camera.dist_coeffs, image_size)
+    write_files_atomic(out_dir / "boxes", {f"{frame.frame_id}.txt": text, f"{frame.frame_id}.json": json_text})
 
 
 def label_dataset(
@@ -189,6 +216,7 @@ def label_dataset(
     executor: str = "local",
     ray_address: str | None = None,
     write_report: bool = True,
+    boxes: dict | None = None,
 ) -> BatchReport:
     """Label every frame of ``source`` (a :class:`caal.sources.base.Source`) from ``masks_dir``.
 
@@ -198,6 +226,8 @@ def label_dataset(
     :mod:`caal.io.manifest`). ``executor`` "ray" runs the frames as Ray tasks (:mod:`caal.ray_executor`; a
     local Ray of ``workers`` CPUs, or the cluster at ``ray_address``); the outputs are the same. ``write_report``
     False: no report.md / report.png (a caller that writes its own over what it makes of these labels).
+    ``boxes`` (``{"priors": {class: SizePrior} or None}``): also a 3D box per labeled instance
+    (:mod:`caal.boxes.fit`), ``boxes/<frame_id>.txt`` (KITTI) and ``.json`` (radar frame; :mod:`caal.io.box_files`).
     """
     masks_dir, out_dir = Path(masks_dir), Path(out_dir)
     if not masks_dir.is_dir():
@@ -207,13 +237,16 @@ def label_dataset(
     frame_ids = _frame_ids(source)
     out_dir.mkdir(parents=True, exist_ok=True)
     remove_stale_temporaries(out_dir)
+    if (out_dir / "boxes").is_dir():
+        remove_stale_temporaries(out_dir / "boxes")
     manifest = Manifest(out_dir, force)
-    fingerprints = frame_fingerprints(source, frame_ids, masks_dir, settings_fingerprint(method, config, class_map))
+    fingerprints = frame_fingerprints(source, frame_ids, masks_dir, settings_fingerprint(method, config, class_map, *([boxes] if boxes is not None else [])))
     suffixes = (".label", ".json") + ((".conf",) if LABELING_METHODS.get(method).writes_confidence else ())
-    todo = [f for f in frame_ids if not manifest.is_done(f, fingerprints[f], [out_dir / f"{f}{suffix}" for suffix in suffixes])]
+    suffixes += ("boxes/.txt", "boxes/.json") if boxes is not None else ()
+    todo = [f for f in frame_ids if not manifest.is_done(f, fingerprints[f], [out_dir / _output_name(f, suffix) for suffix in suffixes])]
     report = BatchReport(resumed=len(frame_ids) - len(todo), total=len(frame_ids))
     context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map,
-               "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}}
+               "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}, "boxes": boxes}
     # Ray's workers may be on other hosts, whose appends to one file on a network file system can be lost:
     # the batch's process keeps the manifest there
     context["record_in_worker"] = executor != "ray"
@@ -262,7 +295,9 @@ def write_labeling_report(source, masks_dir: Path, out_dir: Path, stats: Labelin
             _, instance_id = read_label_file(out_dir / f"{frame_id}.label", frame.num_points)
             conf_path = out_dir / f"{frame_id}.conf"
             confidence = read_confidence_file(conf_path, frame.num_points) if conf_path.exists() else None
-            panel = overlay_bgr(frame, masks, WrittenLabels.of(instance_id, masks, confidence))
+            boxes_path = out_dir / "boxes" / f"{frame_id}.json"
+            boxes = json.loads(boxes_path.read_text(encoding="utf-8"))["boxes"] if boxes_path.exists() else None
+            panel = overlay_bgr(frame, masks, WrittenLabels.of(instance_id, masks, confidence), boxes_3d=boxes)
             if panel is not None:
                 panels.append(panel)
     if panels:

@@ -149,9 +149,14 @@ def palette_bgr(count: int) -> np.ndarray:
     return cv2.cvtColor(hsv, cv2.COLOR_HSV2BGR)[0]
 
 
-def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX) -> np.ndarray | None:
+#: a box's twelve edges, as pairs of corner indices (:func:`caal.boxes.fit.box_corners`' order)
+_BOX_EDGES = ((0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7))
+
+
+def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX, boxes_3d: list[dict] | None = None) -> np.ndarray | None:
     """(h, width_px, 3) uint8: the frame's image (or a dark canvas), its masks tinted by instance, the radar
-    points in the image coloured by instance (grey: unlabeled; a ring: confidence < 0.5). None when the image's
+    points in the image coloured by instance (grey: unlabeled; a ring: confidence < 0.5) and, given ``boxes_3d``
+    (``boxes/<frame_id>.json``'s entries), the 3D boxes' edges in their instance's colour. None when the image's
     size is known from nothing (no masks, no image, a camera model without a size)."""
     from caal.labeling.association import project_to_image
 
@@ -192,10 +197,28 @@ def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX) -> np.ndar
             cv2.circle(canvas, centre, 2, (170, 170, 170), -1)
         if labels.confidence is not None and labels.confidence[i] < 0.5:
             cv2.circle(canvas, centre, 6, (0, 230, 255), 1, cv2.LINE_AA)
+    for box in boxes_3d or []:
+        _draw_box(canvas, box, frame.rig, scale, colours, masks)
     labelled = int((valid & (index >= 0)).sum())
     cv2.putText(canvas, f"{frame.frame_id}: {int(valid.sum())} in view, {labelled} labeled, {len(masks)} masks", (6, 18),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
     return canvas
+
+
+def _draw_box(canvas: np.ndarray, box: dict, rig, scale: float, colours: np.ndarray, masks) -> None:
+    """A 3D box's edges (those in front of the camera) on a panel ``scale`` times the image's size."""
+    from caal.boxes.fit import box_corners
+    from caal.geometry import transform_points
+
+    corners = box_corners(np.asarray(box["centre_m"], dtype=float), np.asarray(box["size_m"], dtype=float), float(box["yaw_rad"]))
+    corners_cam = transform_points(rig.T_cam_radar, corners)
+    depth = corners_cam[:, 2]
+    pixels = rig.camera.project(corners_cam) * scale
+    found = np.flatnonzero(np.asarray(masks.ids) == box.get("instance_id")) if len(masks) else []
+    colour = tuple(int(c) for c in colours[found[0]]) if len(found) else (255, 255, 255)
+    for a, b in _BOX_EDGES:
+        if depth[a] > 0.1 and depth[b] > 0.1:
+            cv2.line(canvas, tuple(int(v) for v in np.round(pixels[a])), tuple(int(v) for v in np.round(pixels[b])), colour, 1, cv2.LINE_AA)
 
 
 def overlay_grid_png(panels: list[np.ndarray], columns: int = 3) -> bytes:

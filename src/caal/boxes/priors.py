@@ -1,0 +1,80 @@
+"""Class size priors for 3D boxes: length, width, height (m) and their 1-sigma, per caal class.
+
+Pedestrian and cyclist are the anchor sizes radar and lidar detectors use on KITTI and View-of-Delft
+(PointPillars' configurations: 0.8 x 0.6 x 1.73 and 1.76 x 0.6 x 1.73); the car is the mean and spread of the
+cars in the tuning frames (Astyx ``astyx/``, 82 cars: 4.19 x 1.79 x 1.56, sigma 0.49 x 0.11 x 0.21; the KITTI
+anchor 3.9 x 1.6 is tight around older cars, and aiMotive's highway cars are near 4.9 x 2.0); truck, bus and
+motorcycle are near nuScenes' class means. The sigmas are the spread of a class's real sizes, not of the
+estimate. A YAML or JSON file overrides or adds classes (``caal label --box-sizes FILE``)::
+
+    car: {size: [4.5, 1.8, 1.5], sigma: [0.4, 0.15, 0.15]}
+    pedestrian: [0.8, 0.6, 1.75]          # a size alone keeps the class's sigma (or 20 % of the size)
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from caal.errors import CaalError
+from caal.labeling.classes import OTHER, canonical_class
+
+
+@dataclass(frozen=True)
+class SizePrior:
+    """A class's box size: ``size_m`` (3,) length, width, height and its 1-sigma ``sigma_m`` (3,)."""
+
+    size_m: tuple[float, float, float]
+    sigma_m: tuple[float, float, float]
+
+
+DEFAULT_SIZE_PRIORS: dict[str, SizePrior] = {
+    "car": SizePrior((4.2, 1.8, 1.56), (0.5, 0.12, 0.2)),
+    "pedestrian": SizePrior((0.8, 0.6, 1.73), (0.2, 0.15, 0.15)),
+    "cyclist": SizePrior((1.76, 0.6, 1.73), (0.25, 0.15, 0.15)),
+    "truck": SizePrior((7.0, 2.5, 3.0), (2.0, 0.3, 0.5)),
+    "bus": SizePrior((11.0, 2.9, 3.4), (1.5, 0.2, 0.3)),
+    "motorcycle": SizePrior((2.1, 0.8, 1.5), (0.3, 0.2, 0.2)),
+    OTHER: SizePrior((1.0, 1.0, 1.0), (0.7, 0.7, 0.7)),
+}
+
+
+def size_prior(label: str, priors: dict[str, SizePrior] | None = None) -> SizePrior:
+    """The prior of a segmenter label or class name (its default class's, ``other`` when unknown)."""
+    priors = DEFAULT_SIZE_PRIORS if priors is None else priors
+    name = canonical_class(label)
+    return priors.get(label, priors.get(name, priors[OTHER] if OTHER in priors else DEFAULT_SIZE_PRIORS[OTHER]))
+
+
+def _triple(value, what: str, path) -> tuple[float, float, float]:
+    try:
+        array = np.asarray(value, dtype=float).reshape(-1)
+    except (TypeError, ValueError):
+        array = np.zeros(0)
+    if array.shape != (3,) or not np.all(np.isfinite(array)) or np.any(array <= 0):
+        raise CaalError(f"{what} must be three positive numbers (length, width, height in m), got {value!r}", path)
+    return tuple(float(v) for v in array)
+
+
+def read_size_priors(path: str | Path) -> dict[str, SizePrior]:
+    """The default priors with a YAML or JSON file's classes over them (module docstring)."""
+    from caal.io.yamlio import read_yaml_mapping
+
+    path = Path(path)
+    data = read_yaml_mapping(path)  # YAML reads JSON too
+    priors = dict(DEFAULT_SIZE_PRIORS)
+    for name, value in data.items():
+        name = str(name).lower()
+        if isinstance(value, dict):
+            if "size" not in value:
+                raise CaalError(f"{name}: needs size: [length, width, height]", path)
+            size = _triple(value["size"], f"{name} size", path)
+            sigma = _triple(value["sigma"], f"{name} sigma", path) if "sigma" in value else None
+        else:
+            size, sigma = _triple(value, f"{name} size", path), None
+        if sigma is None:
+            sigma = priors[name].sigma_m if name in priors else tuple(0.2 * v for v in size)
+        priors[name] = SizePrior(size, sigma)
+    return priors

@@ -1,0 +1,210 @@
+"""3D boxes from labeled instances: the fit against known boxes, KITTI lines, overlaps, ``caal label --fit-boxes``."""
+
+import json
+
+import numpy as np
+import pytest
+
+from caal.boxes.ap import box_iou
+from caal.boxes.fit import FittedBox, baseline_box, box_corners, fit_boxes
+from caal.boxes.priors import DEFAULT_SIZE_PRIORS, SizePrior, read_size_priors
+from caal.errors import CaalError
+from caal.geometry import make_transform, project_points, transform_points
+from caal.io.box_files import box_files
+from caal.io.kitti import read_kitti_rows
+from caal.io.kitti import read_kitti_boxes
+
+#: a level camera 1.2 m above and 0.5 m behind the radar, looking along the radar's x axis
+R_CAM_RADAR = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
+T_CAM_RADAR = make_transform(R_CAM_RADAR, R_CAM_RADAR @ np.array([0.5, 0.0, -1.2]))
+K = np.array([[1200.0, 0.0, 960.0], [0.0, 1200.0, 540.0], [0.0, 0.0, 1.0]])
+DIST = np.zeros(5)
+IMAGE = (1920, 1080)
+
+
+def _seen(centre, size, yaw, rng, count=12):
+    """Radar points on the faces of a box the radar sees (range noise 0.1 m) and the box's mask bounding box."""
+    corners = box_corners(np.asarray(centre), np.asarray(size), yaw)
+    c, s = np.cos(yaw), np.sin(yaw)
+    points = []
+    for axis, normal in ((0, np.array([c, s, 0.0])), (1, np.array([-s, c, 0.0]))):
+        sign = -1.0 if normal @ np.asarray(centre) > 0 else 1.0  # the face towards the radar
+        face_centre = np.asarray(centre) + sign * normal * size[axis] / 2
+        along = np.array([-s, c, 0.0]) if axis == 0 else np.array([c, s, 0.0])
+        other = size[1] if axis == 0 else size[0]
+        for _ in range(count // 2):
+            points.append(face_centre + along * rng.uniform(-0.45, 0.45) * other + np.array([0, 0, rng.uniform(-0.4, 0.4) * size[2]]))
+    points = np.array(points)
+    ranges = np.linalg.norm(points, axis=1)
+    points *= ((ranges + rng.normal(0, 0.1, len(points))) / ranges)[:, None]
+    pixels = project_points(corners, K, DIST, T_CAM_RADAR)
+    return points, np.array([*np.floor(pixels.min(axis=0)), *np.ceil(pixels.max(axis=0))])
+
+
+def _camera_box(box):
+    """(1, 7) the box as KITTI's camera-frame array (x y z bottom centre, h w l, rotation_y)."""
+    bottom = transform_points(T_CAM_RADAR, (np.asarray(box.centre_m) - [0, 0, box.size_m[2] / 2])[None])[0]
+    heading = R_CAM_RADAR @ np.array([np.cos(box.yaw_rad), np.sin(box.yaw_rad), 0.0])
+    return np.array([[*bottom, box.size_m[2], box.size_m[1], box.size_m[0], np.arctan2(-heading[2], heading[0])]])
+
+
+def test_box_iou_of_hand_computed_overlaps():
+    a = np.array([[0.0, 1.0, 10.0, 1.5, 1.8, 4.0, 0.3]])
+    shifted = a.copy()
+    shifted[0, 0] += 2 * np.cos(0.3)  # half a length along the heading (cos ry, -sin ry) in x, z
+    shifted[0, 2] -= 2 * np.sin(0.3)
+    assert box_iou(a, a)[0, 0] == pytest.approx(1.0, abs=1e-5)
+    assert box_iou(a, shifted)[0, 0] == pytest.approx(1 / 3, abs=1e-4)
+    lifted = a.copy()
+    lifted[0, 1] -= 0.75  # half the height up: BEV the same, 3D a third
+    assert box_iou(a, lifted)[0, 0] == pytest.approx(1.0, abs=1e-5) and box_iou(a, lifted, "3d")[0, 0] == pytest.approx(1 / 3, abs=1e-4)
+    turned = a.copy()
+    turned[0, 6] += np.pi / 2  # a 4 x 1.8 box across itself: 1.8 x 1.8 in common
+    assert box_iou(a, turned)[0, 0] == pytest.approx(1.8**2 / (2 * 4 * 1.8 - 1.8**2), abs=1e-4)
+    assert box_iou(a, a + [[50, 0, 0, 0, 0, 0, 0]])[0, 0] == 0.0
+
+
+@pytest.mark.parametrize("yaw", [0.05, np.pi / 2 - 0.1, 0.6])
+def test_a_fitted_box_lies_on_the_true_one(yaw):
+    # a car 20 m ahead at three headings: from a dozen noisy points on its near faces and its mask, the box's
+    # centre is within 0.4 m, its BEV IoU with the truth over 0.6, and better than the prior box at the centroid
+    rng = np.random.default_rng(7)
+    centre, size = np.array([20.0, -2.0, 0.0]), np.array([4.2, 1.8, 1.5])
+    points, bbox = _seen(centre, size, yaw, rng)
+    prior = DEFAULT_SIZE_PRIORS["car"]
+    box = fit_boxes([{"points": points, "bbox_px": bbox, "prior": prior, "class_name": "car", "instance_id": 3, "score": 0.9}], IMAGE, K, DIST, T_CAM_RADAR)[0]
+    truth = FittedBox(centre, size, yaw, "car", 3, 1.0)
+    iou = box_iou(_camera_box(truth), _camera_box(box))[0, 0]
+    base = box_iou(_camera_box(truth), _camera_box(baseline_box(points, prior, "car", 3)))[0, 0]
+    assert np.linalg.norm(box.centre_m[:2] - centre[:2]) < 0.4 and iou > 0.6 and iou > base + 0.2
+    assert box.instance_id == 3 and box.class_name == "car" and 0 < box.score < 0.9 and not box.truncated
+    assert all(np.all(np.isfinite(v)) and np.all(np.asarray(v) > 0) for v in box.sigma.values())
+
+
+def test_a_track_heading_decides_an_ambiguous_yaw():
+    # a pedestrian-sized square box: the frustum cannot tell its heading, the track's can
+    rng = np.random.default_rng(2)
+    centre, size = np.array([12.0, 1.0, 0.0]), np.array([0.8, 0.6, 1.7])
+    points, bbox = _seen(centre, size, 1.2, rng)
+    box = fit_boxes([{"points": points, "bbox_px": bbox, "prior": DEFAULT_SIZE_PRIORS["pedestrian"], "heading_rad": 1.2}], IMAGE, K, DIST, T_CAM_RADAR)[0]
+    assert abs(box.yaw_rad - 1.2) < np.radians(5) and box.heading_from == "track"
+
+
+def test_kitti_lines_read_back_as_the_boxes_they_describe():
+    box = FittedBox(np.array([15.0, 3.0, 0.2]), np.array([4.0, 1.7, 1.5]), 0.4, "car", 1, 0.8, truncated=True)
+    text, json_text = box_files([box], T_CAM_RADAR, K, DIST, IMAGE)
+    path_rows = text.split()
+    assert path_rows[0] == "Car" and float(path_rows[1]) == 1.0 and float(path_rows[-1]) == pytest.approx(0.8)
+    import tempfile
+    from pathlib import Path
+
+    with tempfile.TemporaryDirectory() as tmp:
+        path = Path(tmp) / "000001.txt"
+        path.write_text(text)
+        read = read_kitti_boxes(path)[0]  # caal's own KITTI reader: the box in the camera frame
+        row = read_kitti_rows(path)[0]
+    T_radar_cam = np.linalg.inv(T_CAM_RADAR)
+    assert np.allclose(transform_points(T_radar_cam, read.center_m[None])[0], box.centre_m, atol=1e-3)
+    assert np.allclose(read.size_m, [4.0, 1.5, 1.7], atol=1e-3)  # length, height, width along the camera-frame axes
+    heading = T_radar_cam[:3, :3] @ read.rotation[:, 0]
+    assert np.arctan2(heading[1], heading[0]) == pytest.approx(0.4, abs=1e-3)
+    left, top, right, bottom = row["bbox"]
+    pixels = project_points(box.corners_m(), K, DIST, T_CAM_RADAR)
+    assert left == pytest.approx(pixels[:, 0].min(), abs=0.01) and bottom == pytest.approx(pixels[:, 1].max(), abs=0.01)
+    entry = json.loads(json_text)["boxes"][0]
+    assert entry["centre_m"] == [15.0, 3.0, 0.2] and entry["class"] == "car" and entry["truncated"] is True
+
+
+def test_size_priors_from_a_file(tmp_path):
+    path = tmp_path / "sizes.yaml"
+    path.write_text("car: {size: [4.5, 1.8, 1.5], sigma: [0.3, 0.1, 0.1]}\nvan: [5.0, 2.0, 2.0]\n")
+    priors = read_size_priors(path)
+    assert priors["car"] == SizePrior((4.5, 1.8, 1.5), (0.3, 0.1, 0.1)) and priors["pedestrian"] == DEFAULT_SIZE_PRIORS["pedestrian"]
+    assert priors["van"].size_m == (5.0, 2.0, 2.0) and priors["van"].sigma_m == pytest.approx((1.0, 0.4, 0.4))
+    path.write_text("car: [4.5, -1, 1.5]\n")
+    with pytest.raises(CaalError, match="three positive numbers"):
+        read_size_priors(path)
+
+
+@pytest.fixture(scope="module")
+def box_dataset(tmp_path_factory):
+    from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
+
+    root = tmp_path_factory.mktemp("boxes")
+    simulate_labeling_dataset(root / "sim", seed=11, spec=LabelingSceneSpec(num_frames=8), progress=False)
+    return root / "sim"
+
+
+def test_label_fit_boxes_writes_kitti_and_radar_boxes_near_the_truth(box_dataset, tmp_path, capsys):
+    from caal.cli import main
+
+    out = tmp_path / "labels"
+    args = ["label", str(box_dataset), "--format", "vod", "--masks", str(box_dataset / "masks"), "--out", str(out), "--quiet", "--workers", "1"]
+    assert main(args + ["--fit-boxes"]) == 0
+    ious = []
+    for truth_path in sorted((box_dataset / "label_2").glob("*.txt")):
+        truth = read_kitti_rows(truth_path)
+        boxes = read_kitti_rows(out / "boxes" / truth_path.name)
+        radar = json.loads((out / "boxes" / f"{truth_path.stem}.json").read_text())["boxes"]
+        assert len(radar) == len(boxes)
+        if not truth or not boxes:
+            continue
+        array = lambda rows: np.array([[*r["location"], *r["dimensions"], r["rotation_y"]] for r in rows])  # noqa: E731
+        ious += list(box_iou(array(truth), array(boxes)).max(axis=1))
+    ious = np.array(ious)
+    assert len(ious) > 20 and np.mean(ious >= 0.5) > 0.3  # the truth boxes a fitted box overlaps by half or more
+    capsys.readouterr()
+    assert main(args + ["--fit-boxes"]) == 0 and "resumed: 8 of 8" in capsys.readouterr().out
+    bad = tmp_path / "sizes.yaml"
+    bad.write_text("car: [1, 2]\n")
+    assert main(args[:-5] + ["--out", str(tmp_path / "other"), "--fit-boxes", "--box-sizes", str(bad)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "sizes.yaml" in err[0] and "three positive numbers" in err[0]
+
+
+def _frame(rows):
+    """FrameBoxes of (type, x, z, score, bbox height px) rows: 1.5 m tall, 1.8 x 4 m boxes along camera x, y = 1.6."""
+    from caal.boxes.ap import FrameBoxes
+
+    return FrameBoxes(np.array([[x, 1.6, z, 1.5, 1.8, 4.0, 0.0] for _, x, z, _, _ in rows]).reshape(-1, 7), [r[0] for r in rows],
+                      np.array([[100, 300, 200, 300 + h] for *_, h in rows], dtype=float).reshape(-1, 4), np.zeros(len(rows)), np.zeros(len(rows)),
+                      np.array([r[3] for r in rows], dtype=float))
+
+
+def test_average_precision_of_hand_counted_cases():
+    from caal.boxes.ap import CORRIDOR, Filter, average_precision
+
+    # 80 cars, each found (scores 0.99 ... 0.595): 41 score thresholds (the first found, then every second: one per
+    # 1/40 of recall), every sampled precision 1
+    truth = [_frame([("Car", 10.0 * k, 20.0, 1.0, 80) for k in range(80)])]
+    hits = [("Car", 10.0 * k + 0.05, 20.0, 0.99 - 0.005 * k, 80) for k in range(80)]
+    assert average_precision(truth, [_frame(hits)], "car", 0.5)[0] == pytest.approx(100.0)
+    # a false car scored above them all: at the k-th threshold 2k found (1 at the first) and 1 false, precision
+    # 2k / (2k + 1), the best from there on 80 / 81 at all 11 sampled recalls
+    assert average_precision(truth, [_frame([*hits, ("Car", 5.0, 60.0, 1.0, 80)])], "car", 0.5)[0] == pytest.approx(100 * 80 / 81)
+    # scored below them all it is never counted
+    assert average_precision(truth, [_frame([*hits, ("Car", 5.0, 60.0, 0.1, 80)])], "car", 0.5)[0] == pytest.approx(100.0)
+    # 40 cars found: 40 thresholds, the 41st sampled precision is 0: 10 / 11 (the devkit's own arithmetic)
+    assert average_precision([_frame([("Car", 10.0 * k, 20.0, 1.0, 80) for k in range(40)])], [_frame(hits[:40])], "car", 0.5)[0] == pytest.approx(100 * 10 / 11)
+    # two cars, one found: a single score threshold, precision 1 sampled at recall 0 only: 1 / 11
+    two = [_frame([("Car", 0.0, 20.0, 1.0, 80), ("Car", 10.0, 20.0, 1.0, 80), ("Van", 20.0, 20.0, 1.0, 80), ("Car", 30.0, 20.0, 1.0, 30)])]
+    one = [_frame([("Car", 0.05, 20.0, 0.9, 80), ("Car", 20.0, 20.0, 0.95, 80), ("Car", 30.0, 20.0, 0.97, 30)])]
+    ap, counted = average_precision(two, one, "car", 0.5)
+    assert counted == 2 and ap == pytest.approx(100 / 11)
+    # the corridor: a car 30 m ahead or 5 m aside does not count
+    assert average_precision([_frame([("Car", 5.0, 10.0, 1.0, 80), ("Car", 0.0, 30.0, 1.0, 80)])], [_frame([])], "car", 0.5, "bev", Filter(corridor=CORRIDOR))[1] == 0
+    # shifted by half a length: IoU 1/3, below 0.5
+    assert average_precision(truth, [_frame([("Car", 10.0 * k + 2.0, 20.0, 1.0, 80) for k in range(80)])], "car", 0.5)[0] == 0.0
+
+
+def test_evaluate_prints_the_boxes_ap(box_dataset, tmp_path, capsys):
+    from caal.cli import main
+
+    out = tmp_path / "labels"
+    assert main(["label", str(box_dataset), "--format", "vod", "--masks", str(box_dataset / "masks"), "--out", str(out), "--quiet", "--fit-boxes"]) == 0
+    capsys.readouterr()
+    assert main(["evaluate", str(box_dataset), "--format", "vod", "--pred", str(out), "--masks", str(box_dataset / "masks")]) == 0
+    text = capsys.readouterr().out
+    row = next(line for line in text.splitlines() if line.startswith("| entire | Car |"))
+    counted, bev, d3 = (float(v) for v in row.split("|")[3:6])
+    assert counted > 10 and bev > 20 and d3 > 20
