@@ -21,6 +21,8 @@ astyx_more, View-of-Delft, aiMotive); ``sim-tune`` (seed 200) and ``astyx`` are 
 from __future__ import annotations
 
 import argparse
+import contextlib
+import io
 import json
 import subprocess
 import sys
@@ -151,16 +153,96 @@ def run_set(name: str, frames: int, tmp: Path, devkit: str | None, devkit_python
     print()
 
 
+def run_drives(seeds: list[int], seconds: float, tmp: Path, devkit: str | None, devkit_python: str | None) -> None:
+    """Simulated drives as bags, labeled with ``--fit-boxes`` per frame and along the tracks (``--tracks --fit-boxes``):
+    AP against the drives' true boxes (those in front of the camera whose centre projects into the image) and how
+    much one object's box length varies over its frames."""
+    from caal.cli import main as caal
+    from caal.io.boxes import Box3D
+    from caal.io.extrinsics import read_rig_calibration
+
+    folders = {kind: tmp / f"drive_{kind}" for kind in ("truth", "per_frame", "tracks")}
+    for folder in folders.values():
+        folder.mkdir()
+    ids, lengths = [], {"per_frame": {}, "tracks": {}}
+    for seed in seeds:
+        bag, sim = tmp / f"drive{seed}.mcap", tmp / f"drive{seed}"
+        with contextlib.redirect_stdout(io.StringIO()):
+            caal(["simulate", "drive", "--bag", str(bag), "--out", str(sim), "--seconds", str(seconds), "--seed", str(seed), "--quiet"])
+            for kind, flags in (("per_frame", []), ("tracks", ["--tracks"])):
+                caal(["label", str(bag), "--masks", str(sim / "masks"), "--calibration", str(sim / "calibration"), "--out", str(tmp / f"{kind}{seed}"),
+                      "--quiet", "--fit-boxes", *flags])
+        rig = read_rig_calibration(sim / "calibration")
+        camera = rig.camera
+        image_size = camera.size
+        for truth_path in sorted((sim / "truth" / "boxes").glob("*.json")):
+            stamp = truth_path.stem
+            frame_id = f"{seed}_{stamp}"
+            objects = json.loads(truth_path.read_text())
+            boxes = [Box3D(np.array(o["center_m"]), np.array(o["size_m"]), np.array(o["rotation"]), o["class"]) for o in objects]
+            centres_cam = np.array([rig.T_cam_radar[:3, :3] @ b.center_m + rig.T_cam_radar[:3, 3] for b in boxes]).reshape(-1, 3)
+            keep = []
+            for b, c in zip(boxes, centres_cam):
+                if c[2] > 1.0:
+                    u, v = camera.project(c[None])[0]
+                    keep.append(0 <= u < image_size[0] and 0 <= v < image_size[1])
+                else:
+                    keep.append(False)
+            lines = [kitti_box_line(level_box(b, k + 1), rig.T_cam_radar, camera.camera_matrix, camera.dist_coeffs, image_size)
+                     for k, (b, kept) in enumerate(zip(boxes, keep)) if kept]
+            (folders["truth"] / f"{frame_id}.txt").write_text("".join(line + "\n" for line in lines))
+            for kind in ("per_frame", "tracks"):
+                written = tmp / f"{kind}{seed}" / "boxes" / f"{stamp}.txt"
+                (folders[kind] / f"{frame_id}.txt").write_text(written.read_text() if written.exists() else "")
+                box_json = tmp / f"{kind}{seed}" / "boxes" / f"{stamp}.json"
+                if box_json.exists():
+                    truth_tracks = _instances(sim / "truth" / f"{stamp}.label")
+                    instance = _instances(tmp / f"{kind}{seed}" / f"{stamp}.label")
+                    for box in json.loads(box_json.read_text())["boxes"]:
+                        # the true object of the box: the truth's track id most of its instance's points carry
+                        owners = truth_tracks[instance == box["instance_id"]]
+                        owners = owners[owners > 0]
+                        if len(owners):
+                            lengths[kind].setdefault((seed, int(np.bincount(owners).argmax())), []).append(box["size_m"][0])
+            ids.append(frame_id)
+    read = {kind: [FrameBoxes.from_rows(read_kitti_rows(folder / f"{f}.txt")) for f in ids] for kind, folder in folders.items()}
+    print(f"## drives: {len(seeds)} simulated drives (seeds {seeds[0]}-{seeds[-1]}, {seconds:g} s, 13 Hz), {len(ids)} scans, "
+          f"{sum(len(f.types) for f in read['truth'])} true boxes in view")
+    print()
+    print("| area | class | counted true boxes | metric | per frame | along the tracks | tracks - per frame |")
+    print("|---|---|---|---|---|---|---|")
+    for area, flt in (("entire_area", Filter()), ("roi", Filter(corridor=CORRIDOR))):
+        for cls, threshold in EVALUATED:
+            for metric, kind in (("BEV AP", "bev"), ("3D AP", "3d")):
+                per, counted = average_precision(read["truth"], read["per_frame"], cls, threshold, kind, flt)
+                along, _ = average_precision(read["truth"], read["tracks"], cls, threshold, kind, flt)
+                print(f"| {'entire' if area == 'entire_area' else 'corridor'} | {cls} | {counted} | {metric} | {per:.1f} | {along:.1f} | {along - per:+.1f} |")
+    print()
+    for kind, title in (("per_frame", "per frame"), ("tracks", "along the tracks")):
+        spread = [np.std(v) for v in lengths[kind].values() if len(v) >= 5]
+        print(f"one object's box length over its frames ({title}): std median {np.median(spread):.2f} m over {len(spread)} objects seen in 5+ frames")
+    print()
+
+
+def _instances(path: Path) -> np.ndarray:
+    """(N,) a .label file's instance field (in the simulated drive's truth: the true track id per point)."""
+    return (np.fromfile(path, dtype="<u4") >> 16).astype(np.int64)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sets", default="sim,astyx_more,vod,aimotive", help=f"comma-separated from {', '.join([*SIM, *REAL])}")
     parser.add_argument("--frames", type=int, default=200, help="frames of a simulated set")
+    parser.add_argument("--drives", type=int, default=0, help="also this many simulated drives (seeds 400, 401, ...): boxes per frame and along the tracks")
+    parser.add_argument("--seconds", type=float, default=20.0, help="length of a simulated drive")
     parser.add_argument("--devkit", help="a checkout of github.com/tudelft-iv/view-of-delft-dataset: its evaluation scores the same files")
     parser.add_argument("--devkit-python", help="a Python with the devkit's dependencies (numba); default: this one")
     args = parser.parse_args()
     with tempfile.TemporaryDirectory() as tmp:
-        for name in args.sets.split(","):
+        for name in filter(None, args.sets.split(",")):
             run_set(name.strip(), args.frames, Path(tmp), args.devkit, args.devkit_python)
+        if args.drives:
+            run_drives(list(range(400, 400 + args.drives)), args.seconds, Path(tmp), args.devkit, args.devkit_python)
 
 
 if __name__ == "__main__":

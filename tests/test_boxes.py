@@ -208,3 +208,34 @@ def test_evaluate_prints_the_boxes_ap(box_dataset, tmp_path, capsys):
     row = next(line for line in text.splitlines() if line.startswith("| entire | Car |"))
     counted, bev, d3 = (float(v) for v in row.split("|")[3:6])
     assert counted > 10 and bev > 20 and d3 > 20
+
+
+def test_boxes_along_a_track_share_one_size_and_take_its_heading():
+    # a car driving along the radar's x axis at 6 m/s past a parked radar, 8 frames: per frame a dozen noisy
+    # points and its mask; along its track every box has the track's one size and heads along the track
+    from caal.io.masks import encode_masks_json, masks_from_entries
+    from caal.model import CameraModel, RigCalibration
+    from caal.temporal.boxes import track_boxes
+    from caal.temporal.refine import FrameLabels
+
+    rng = np.random.default_rng(4)
+    size, yaw = np.array([4.4, 1.8, 1.5]), 0.0
+    rig = RigCalibration(CameraModel(K, DIST, *IMAGE), T_CAM_RADAR)
+    frames, masks, truth = [], [], []
+    for k in range(8):
+        centre = np.array([14.0 + 0.6 * k, -3.0, 0.0])
+        points, bbox = _seen(centre, size, yaw, rng)
+        mask = np.zeros(IMAGE[::-1], np.uint8)
+        u0, v0, u1, v1 = np.clip(bbox.astype(int), 0, [IMAGE[0] - 1, IMAGE[1] - 1, IMAGE[0] - 1, IMAGE[1] - 1])
+        mask[v0 : v1 + 1, u0 : u1 + 1] = 1
+        masks.append(masks_from_entries(encode_masks_json([mask], [1], ["car"], [0.9]), IMAGE))
+        n = len(points)
+        frames.append(FrameLabels(points, None, np.ones(n, np.int64), np.ones(n, np.int64), None, np.full(n, 7), np.eye(4)))
+        truth.append(centre)
+    velocities = [{7: np.array([6.0, 0.0])} for _ in range(8)]
+    boxes = track_boxes(frames, masks, [rig] * 8, [IMAGE] * 8, np.arange(8) * 0.1, velocities, {1: "car"})
+    assert all(len(b) == 1 and b[0].track_id == 7 and b[0].heading_from == "track" for b in boxes)
+    sizes = np.array([b[0].size_m for b in boxes])
+    assert np.ptp(sizes, axis=0).max() < 0.1  # one size (held within its sigma)
+    assert all(abs(b[0].yaw_rad) < np.radians(3) for b in boxes)
+    assert np.median([np.linalg.norm(b[0].centre_m[:2] - c[:2]) for b, c in zip(boxes, truth)]) < 0.4

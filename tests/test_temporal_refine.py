@@ -301,3 +301,26 @@ def test_tracks_take_the_bags_odometry_when_it_has_one(tmp_path, capsys, odometr
         assert rows[0]["yaw_rate_rad_s"] is None and np.max(np.abs(rates - (truth[1:, 20] + truth[:-1, 20]) / 2)) < 0.01
     else:
         assert "no odometry in the bag" in printed and {r["source"] for r in rows} == {"radar"} and "T_odom_radar" not in rows[0]
+
+
+def test_label_temporal_fit_boxes_gives_each_track_one_size(drive_bag, tmp_path, capsys):
+    from caal.cli import main
+    from caal.io.labels import read_label_file
+
+    out = tmp_path / "labels"
+    assert main(["label", str(drive_bag / "d.mcap"), "--masks", str(drive_bag / "d" / "masks"), "--calibration", str(drive_bag / "d" / "calibration"),
+                 "--out", str(out), "--temporal", "--fit-boxes", "--quiet", "--workers", "1"]) == 0
+    assert "3D boxes along the tracks" in capsys.readouterr().out
+    sizes = {}
+    for path in sorted((out / "boxes").glob("*.json")):
+        _, instance = read_label_file(out / f"{path.stem}.label")
+        tracks = np.fromfile(out / f"{path.stem}.track", dtype="<u4")
+        for box in json.loads(path.read_text())["boxes"]:
+            # the box's track is its instance's track in the refined labels
+            assert box["track_id"] == int(np.bincount(tracks[instance == box["instance_id"]]).argmax())
+            sizes.setdefault(box["track_id"], []).append(box["size_m"])
+        assert (out / "boxes" / f"{path.stem}.txt").exists()
+    several = [np.array(v) for v in sizes.values() if len(v) >= 3]
+    assert several and all(np.ptp(v, axis=0).max() < 0.25 for v in several)
+    assert any(json.loads(p.read_text())["boxes"] and any(b["heading_from"] == "track" for b in json.loads(p.read_text())["boxes"])
+               for p in (out / "boxes").glob("*.json"))

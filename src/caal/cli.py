@@ -776,8 +776,6 @@ def cmd_label(args) -> int:
     if args.fit_boxes:
         from caal.boxes.priors import read_size_priors
 
-        if args.temporal:
-            raise CaalError("--fit-boxes with --temporal is not built yet: boxes come from the per-frame labels (run without --temporal)")
         boxes = {"priors": read_size_priors(args.box_sizes) if args.box_sizes else None}
     elif args.box_sizes:
         raise CaalError("--box-sizes is for --fit-boxes")
@@ -795,7 +793,8 @@ def cmd_label(args) -> int:
         start = time.perf_counter()
         try:
             report = label_dataset(source, args.masks, frames_out, config, args.workers, not args.quiet, method.name, class_map, args.force,
-                                   args.preset or method.default_preset, args.executor, args.ray_address, write_report=not args.temporal, boxes=boxes)
+                                   args.preset or method.default_preset, args.executor, args.ray_address, write_report=not args.temporal,
+                                   boxes=None if over_time else boxes)  # over time the boxes are fitted along the tracks
         finally:
             _print_skipped(source)
         if report.failed and not report.done and not report.resumed:
@@ -810,7 +809,8 @@ def cmd_label(args) -> int:
             start = time.perf_counter()
             refine = RefineConfig() if args.temporal else None
             tracking = track_labels(source, args.out, progress=not args.quiet, refine=refine, frames_dir=frames_out if args.temporal else None,
-                                    accumulate=args.accumulate or 1, workers=args.workers, executor=args.executor, ray_address=args.ray_address)
+                                    accumulate=args.accumulate or 1, workers=args.workers, executor=args.executor, ray_address=args.ray_address,
+                                    boxes=boxes, masks_dir=args.masks)
             if args.temporal:
                 _refined_report(source, args, report, class_map, method.name, time.perf_counter() - start)
             tracking_s = time.perf_counter() - start
@@ -827,6 +827,8 @@ def cmd_label(args) -> int:
               f"-> {args.out}/*.track, tracks.jsonl, ego_motion.jsonl{coasted}; {tracking.poses}")
         if args.accumulate:
             print(f"accumulated {args.accumulate} scans per labeled scan -> {args.out}/accumulated/*.bin, *.label")
+        if boxes is not None:
+            print(f"fitted {tracking.boxes} 3D boxes along the tracks (one size per track, heading from its motion) -> {args.out}/boxes/*.txt, *.json")
         if tracking.refined is not None:
             r = tracking.refined
             print(f"refined with the tracks: {r['filled']} missed instances filled, {r['merged']} split ones joined, {r['dropped']} one- or two-frame "

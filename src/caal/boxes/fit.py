@@ -1,8 +1,9 @@
 """A 3D box per labeled instance, in the radar frame (x forward, y left, z up).
 
 Radar alone gives too few points for a box, and a camera alone no depth; together they do. A box's seven
-parameters (centre x y z, yaw about z, length, width, height) are the robust least-squares fit (soft-L1,
-Levenberg-Marquardt with reweighting, all instances of a frame at once: :func:`fit_boxes`) of:
+parameters (centre x y z, yaw about z, length, width, height) are the least-squares fit (soft-L1 on the
+measurements, squares on the priors; Levenberg-Marquardt with reweighting, all instances of a frame at once:
+:func:`fit_boxes`) of:
 
 - **the radar points**: a radar sees an object's near faces, so each point's range is where its ray enters the
   box (``_ENTRY_SIGMA_M``), and a point the box misses lies outside it by at most noise (``_OUTSIDE_SIGMA_M``);
@@ -154,6 +155,11 @@ class _Batch:
         m = np.arange(self.count)
         return np.concatenate([self.owner, np.repeat(m, 4), np.repeat(m, 3), m, m])
 
+    def measured_rows(self) -> np.ndarray:
+        """(R,) bool: the residuals of measurements (points, frustum edges), robust to outliers; the priors' are not
+        (a prior is not an outlier: the soft-L1 loss would let a wide mask overrule a held size)."""
+        return np.concatenate([np.ones(len(self.owner) + 4 * self.count, dtype=bool), np.zeros(5 * self.count, dtype=bool)])
+
     def residuals(self, X: np.ndarray) -> np.ndarray:
         """(R,) every instance's residuals (module docstring) at parameters ``X`` (M, 7): points, frustum
         edges, size, heading, in front of the camera."""
@@ -196,10 +202,11 @@ _ITERATIONS = 12
 _DONE_STEP = 1e-3
 
 
-def _robust(r: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Soft-L1: each residual's cost 2 (sqrt(1 + r^2) - 1) and its IRLS weight 1 / sqrt(1 + r^2)."""
+def _robust(r: np.ndarray, measured: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each residual's cost and its IRLS weight: soft-L1 (2 (sqrt(1 + r^2) - 1), 1 / sqrt(1 + r^2)) where
+    ``measured``, squares (r^2, 1) elsewhere."""
     root = np.sqrt(1.0 + r * r)
-    return 2.0 * (root - 1.0), 1.0 / root
+    return np.where(measured, 2.0 * (root - 1.0), r * r), np.where(measured, 1.0 / root, 1.0)
 
 
 def _solve(batch: _Batch, X0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -210,7 +217,8 @@ def _solve(batch: _Batch, X0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
     M = batch.count
     X, damping = X0.copy(), np.full(M, 1e-3)
     r = batch.residuals(X)
-    rho, weight = _robust(r)
+    measured = batch.measured_rows()
+    rho, weight = _robust(r, measured)
     cost = np.bincount(owner, rho, minlength=M)
     lower = np.full(7, -np.inf)
     lower[4:] = _MIN_SIDE_M
@@ -232,7 +240,7 @@ def _solve(batch: _Batch, X0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
         step = -np.linalg.solve(A + (damping[:, None] * (diagonal + 1e-9))[:, :, None] * eye, g[:, :, None])[..., 0]
         candidate = np.maximum(X + step, lower)
         r_new = batch.residuals(candidate)
-        rho_new, weight_new = _robust(r_new)
+        rho_new, weight_new = _robust(r_new, measured)
         cost_new = np.bincount(owner, rho_new, minlength=M)
         better = cost_new < cost
         X[better] = candidate[better]

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import json
 from collections.abc import Iterator
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -54,6 +54,11 @@ class TrackingReport:
     poses: str = "ego motion from the radar"
     #: tracks the tracker made (``tracks``: those listed, which label points after refinement)
     tracked: int = 0
+    #: boxes written along the tracks (``boxes`` given), and how many of their tracks' boxes share one size
+    boxes: int = 0
+    #: the frame ids in order, and what the boxes are made from (internal)
+    order: list = field(default_factory=list)
+    kept: tuple | None = None
 
 
 def _class_names(labels_dir: Path) -> dict[int, str]:
@@ -177,13 +182,16 @@ def _in_order(frame_ids: list[str], motions: Iterator) -> Iterator[tuple[str, Sc
 
 def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = None, progress: bool = True,
                  refine: RefineConfig | None = None, frames_dir: str | Path | None = None, accumulate: int = 1,
-                 workers: int = 1, executor: str = "local", ray_address: str | None = None) -> TrackingReport:
+                 workers: int = 1, executor: str = "local", ray_address: str | None = None, boxes: dict | None = None,
+                 masks_dir: str | Path | None = None) -> TrackingReport:
     """Track the labeled instances of ``source`` (a recording or bag, scans with stamps and Doppler) whose
     per-frame labels ``caal label`` wrote into ``frames_dir`` (default ``labels_dir``); write the module's outputs
     into ``labels_dir``. ``refine``: refine the labels with the tracks (then ``frames_dir`` must differ).
     ``accumulate`` > 1: also each scan with the ``accumulate - 1`` before it (:mod:`caal.temporal.accumulate`),
-    ``accumulated/<frame_id>.bin`` and ``.label``. The ego motion is computed over runs of the drive in ``workers``
-    processes (:func:`iter_scan_motions`) while tracking goes through the drive in order; refinement follows."""
+    ``accumulated/<frame_id>.bin`` and ``.label``. ``boxes`` (``{"priors": ...}``, with the masks in ``masks_dir``):
+    also the 3D boxes along the tracks (:mod:`caal.temporal.boxes`), ``boxes/<frame_id>.txt`` and ``.json``. The
+    ego motion is computed over runs of the drive in ``workers`` processes (:func:`iter_scan_motions`) while
+    tracking goes through the drive in order; refinement follows."""
     labels_dir = Path(labels_dir)
     frames_dir = labels_dir if frames_dir is None else Path(frames_dir)
     if refine is not None and frames_dir == labels_dir:
@@ -193,12 +201,18 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
     odometry_poses, pose_note = _odometry_poses(source, frame_ids)
     motions = iter_scan_motions(source, frame_ids, workers, executor, ray_address, register=odometry_poses is None, with_scans=True)
     try:
-        return _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate)
+        report = _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate, boxes)
     finally:
         motions.close()  # a failed pass stops the ego-motion workers
+    if boxes is not None:
+        stamps_s, frames, all_tracks, fills, skip = report.kept
+        report.boxes = _write_track_boxes(source, labels_dir, Path(masks_dir), report.order, stamps_s, frames, all_tracks, fills, skip, names,
+                                          boxes.get("priors"))
+    report.kept = None
+    return report
 
 
-def _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate) -> TrackingReport:
+def _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate, boxes=None) -> TrackingReport:
     """:func:`track_labels`' pass through the drive (the ego motion comes from ``motions`` as it is computed)."""
     reckoning, tracker = DeadReckoning(), Tracker(config)
     poses, stamps, ego_rows, unlabeled, order, kept, columns = [], [], [], [], [], [], []
@@ -233,7 +247,7 @@ def _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir
         tracks = point_tracks(ids, inverse, tracker.step(scan.stamp_ns / 1e9, detections))
         if refine is None and label_path.exists():
             write_bytes_atomic(labels_dir / f"{frame_id}.track", tracks.astype("<u4").tobytes())
-        if refine is None and accumulate <= 1:
+        if refine is None and accumulate <= 1 and boxes is None:
             continue
         conf_path = frames_dir / f"{frame_id}.conf"
         kept.append(FrameLabels(scan.xyz_radar_m.astype(np.float32), None if radial is None else radial.astype(np.float32), class_id.astype(np.int64),
@@ -281,7 +295,55 @@ def _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir
                                  "last_frame": frames[-1]["frame_id"], "frames": frames}))
     write_text_atomic(labels_dir / "tracks.jsonl", "".join(line + "\n" for line in lines))
     write_text_atomic(labels_dir / "ego_motion.jsonl", "".join(json.dumps(row) + "\n" for row in ego_rows))
-    return TrackingReport(len(order), len(lines), unlabeled, counts, pose_note, len(all_tracks))
+    report = TrackingReport(len(order), len(lines), unlabeled, counts, pose_note, len(all_tracks))
+    if boxes is not None:
+        # the labels as written (refined or per frame), with the scans' points and poses
+        frames = [FrameLabels(k.xyz_radar_m, None, r.class_id, r.instance_id, None, r.track_id, k.T_world_radar) for k, r in zip(kept, refined)] \
+            if refine is not None else kept
+        report.order, report.kept = order, (np.array(stamps) / 1e9, frames, all_tracks, fills, set(unlabeled))
+    return report
+
+
+def _track_velocities(count: int, tracks, fills: dict) -> list[dict]:
+    """Per frame ``{track id: (2,) velocity over the ground, world}``: the tracks' filter states and fills."""
+    velocities = [{} for _ in range(count)]
+    for track in tracks:
+        for index, _, x in track.history:
+            velocities[index][track.track_id] = x[2:]
+    for track_id, track_fills in fills.items():
+        for fill in track_fills:
+            velocities[fill.frame_index][track_id] = fill.velocity_mps
+    return velocities
+
+
+def _write_track_boxes(source, labels_dir: Path, masks_dir: Path, order, stamps_s, frames, tracks, fills, skip: set, names, priors) -> int:
+    """``boxes/<frame_id>.txt`` and ``.json`` of every labeled scan, fitted along the tracks (:mod:`caal.temporal.boxes`);
+    returns how many boxes."""
+    from caal.io.atomic import write_files_atomic
+    from caal.io.box_files import box_files
+    from caal.io.masks import read_frame_masks
+    from caal.temporal.boxes import track_boxes
+
+    rig = source.rig()
+    masks, sizes = [], []
+    for frame_id in order:
+        frame_masks = None
+        if frame_id not in skip:
+            try:
+                frame_masks = read_frame_masks(masks_dir, source.image_id_of(frame_id))
+            except CaalError:
+                frame_masks = None  # labeled without masks (an empty frame): no boxes
+        masks.append(frame_masks)
+        sizes.append(None if frame_masks is None else (int(frame_masks.size[1]), int(frame_masks.size[0])))
+    boxes = track_boxes(frames, masks, [rig] * len(order), sizes, stamps_s, _track_velocities(len(order), tracks, fills), names, priors)
+    camera, written = rig.camera, 0
+    for frame_id, frame_boxes, size in zip(order, boxes, sizes):
+        if frame_id in skip or size is None:
+            continue
+        text, json_text = box_files(frame_boxes, rig.T_cam_radar, camera.camera_matrix, camera.dist_coeffs, size)
+        write_files_atomic(labels_dir / "boxes", {f"{frame_id}.txt": text, f"{frame_id}.json": json_text})
+        written += len(frame_boxes)
+    return written
 
 
 def _write_refined(frames_dir: Path, labels_dir: Path, frame_id: str, result) -> None:
@@ -316,13 +378,7 @@ def _scan_columns(scan, radial) -> np.ndarray:
 
 def _write_accumulated(folder: Path, order, stamps, poses, columns, labels, tracks, fills: dict, skip: set, count: int) -> None:
     """``folder/<frame_id>.bin`` (M x 7 float32, View-of-Delft's radar_5_scans columns) and ``.label`` per labeled scan."""
-    velocities = [{} for _ in order]
-    for track in tracks:
-        for index, _, x in track.history:
-            velocities[index][track.track_id] = x[2:]
-    for track_id, track_fills in fills.items():
-        for fill in track_fills:
-            velocities[fill.frame_index][track_id] = fill.velocity_mps
+    velocities = _track_velocities(len(order), tracks, fills)
     scans = [AccumulationScan(stamp, c, lab.class_id, lab.instance_id, lab.track_id, pose, v)
              for stamp, c, lab, pose, v in zip(stamps, columns, labels, poses, velocities)]
     folder.mkdir(exist_ok=True)
