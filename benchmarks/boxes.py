@@ -74,6 +74,19 @@ def frames_of(name: str, frames: int, tmp: Path):
             yield frame, masks_from_entries(box_masks(frame), frame.image_size)
 
 
+def _devkit_ap(devkit: str | None, devkit_python: str | None, folders: dict, kinds: tuple, ids: list[str]) -> dict:
+    """{kind: the devkit's numbers} for the boxes in ``folders[kind]`` against ``folders["truth"]`` ({} without a devkit)."""
+    official = {}
+    for kind in kinds if devkit else ():
+        out = subprocess.run([devkit_python or sys.executable, str(Path(__file__).with_name("vod_devkit_eval.py")), devkit, str(folders["truth"]),
+                              str(folders[kind]), *ids], capture_output=True, text=True)
+        if out.returncode:
+            print(f"devkit failed on {kind}: {out.stderr.strip().splitlines()[-1:]}")
+        else:
+            official[kind] = json.loads(out.stdout.strip().splitlines()[-1])
+    return official
+
+
 def run_set(name: str, frames: int, tmp: Path, devkit: str | None, devkit_python: str | None) -> None:
     method, class_map = LABELING_METHODS.get("robust")(), ClassMap()
     config, names = method.config(None, None, None), class_map.names_by_id()
@@ -116,15 +129,7 @@ def run_set(name: str, frames: int, tmp: Path, devkit: str | None, devkit_python
         print(f"## {name}: no frames (data missing), skipped\n")
         return
     read = {kind: [FrameBoxes.from_rows(read_kitti_rows(folder / f"{f}.txt")) for f in ids] for kind, folder in folders.items()}
-    official = {}
-    if devkit:
-        for kind in ("fit", "baseline"):
-            out = subprocess.run([devkit_python or sys.executable, str(Path(__file__).with_name("vod_devkit_eval.py")), devkit, str(folders["truth"]),
-                                  str(folders[kind]), *ids], capture_output=True, text=True)
-            if out.returncode:
-                print(f"devkit failed on {kind}: {out.stderr.strip().splitlines()[-1:]}")
-            else:
-                official[kind] = json.loads(out.stdout.strip().splitlines()[-1])
+    official = _devkit_ap(devkit, devkit_python, folders, ("fit", "baseline"), ids)
     print(f"## {name}: {len(ids)} frames, {sum(len(f.types) for f in read['truth'])} true boxes; fit {1000 * seconds / len(ids):.1f} ms per frame")
     print()
     print("| area | class | counted true boxes | metric | caal | baseline | caal - baseline | devkit: caal | devkit: baseline | caal's AP = devkit's |")
@@ -209,14 +214,18 @@ def run_drives(seeds: list[int], seconds: float, tmp: Path, devkit: str | None, 
     print(f"## drives: {len(seeds)} simulated drives (seeds {seeds[0]}-{seeds[-1]}, {seconds:g} s, 13 Hz), {len(ids)} scans, "
           f"{sum(len(f.types) for f in read['truth'])} true boxes in view")
     print()
-    print("| area | class | counted true boxes | metric | per frame | along the tracks | tracks - per frame |")
-    print("|---|---|---|---|---|---|---|")
+    official = _devkit_ap(devkit, devkit_python, folders, ("per_frame", "tracks"), ids)
+    print("| area | class | counted true boxes | metric | per frame | along the tracks | tracks - per frame | caal's AP = devkit's |")
+    print("|---|---|---|---|---|---|---|---|")
     for area, flt in (("entire_area", Filter()), ("roi", Filter(corridor=CORRIDOR))):
         for cls, threshold in EVALUATED:
             for metric, kind in (("BEV AP", "bev"), ("3D AP", "3d")):
                 per, counted = average_precision(read["truth"], read["per_frame"], cls, threshold, kind, flt)
                 along, _ = average_precision(read["truth"], read["tracks"], cls, threshold, kind, flt)
-                print(f"| {'entire' if area == 'entire_area' else 'corridor'} | {cls} | {counted} | {metric} | {per:.1f} | {along:.1f} | {along - per:+.1f} |")
+                dev = {k: official[k][area][f"{cls}_{kind}_all"] for k in official}
+                same = "—" if not dev else "yes" if abs(dev["per_frame"] - per) < 1e-6 and abs(dev["tracks"] - along) < 1e-6 else \
+                    f"NO (devkit {dev['per_frame']:.2f}, {dev['tracks']:.2f})"
+                print(f"| {'entire' if area == 'entire_area' else 'corridor'} | {cls} | {counted} | {metric} | {per:.1f} | {along:.1f} | {along - per:+.1f} | {same} |")
     print()
     for kind, title in (("per_frame", "per frame"), ("tracks", "along the tracks")):
         spread = [np.std(v) for v in lengths[kind].values() if len(v) >= 5]

@@ -13,7 +13,11 @@ velocities (turned into the body frame) must agree along the car's axis, and the
 the 4.9 m between them is the yaw rate (Kellner et al., two Doppler radars), against which the yaw rate from
 registering the front radar's consecutive scans is compared.
 
-    python benchmarks/ego_motion.py [--drives 20] [--first-seed 100] [--seconds 6] [--aimotive DIR]
+With ``--bags N``: N of the drives also as bags whose ego motion is an IMU (``caal simulate drive --ego-topics imu``:
+a gyro at 100 Hz with 0.3 deg/s noise per sample and a 0.05 deg/s bias) or nothing (``--no-odometry``), labeled with
+``caal label --tracks``: the yaw rate in ``ego_motion.jsonl`` (the IMU's, or the registration's) against the truth.
+
+    python benchmarks/ego_motion.py [--drives 20] [--first-seed 100] [--seconds 6] [--aimotive DIR] [--bags 0]
 """
 
 from __future__ import annotations
@@ -37,7 +41,11 @@ def main() -> None:
     parser.add_argument("--first-seed", type=int, default=100)
     parser.add_argument("--seconds", type=float, default=6.0)
     parser.add_argument("--aimotive", type=Path, default=Path(__file__).resolve().parents[1].parent / "shared" / "data" / "aimotive_seq")
+    parser.add_argument("--bags", type=int, default=0, help="also this many drives as bags: the yaw rate from an IMU against registration")
     args = parser.parse_args()
+    if args.bags:
+        bags(args.first_seed, args.bags, args.seconds)
+        print()
     if args.aimotive.is_dir():
         aimotive(args.aimotive)
         print()
@@ -84,6 +92,33 @@ def main() -> None:
     yaw_z = np.array(yaw_z)
     print(f"yaw-rate error within its own 1.96 sigma: {100 * np.mean(np.abs(yaw_z) < 1.96):.1f} % of scan pairs (rms error / sigma {np.sqrt(np.mean(yaw_z**2)):.2f})")
     print(f"velocity error inside its 99 % covariance ellipse: {100 * np.mean(inside):.1f} % of scans; time {1000 * seconds / scans:.1f} ms per scan")
+
+
+def bags(first_seed: int, count: int, seconds: float) -> None:
+    """The yaw rate ``caal label --tracks`` uses, from an IMU topic or from registration, on the same drives."""
+    import contextlib
+    import io
+    import tempfile
+
+    from caal.cli import main as caal
+
+    errors = {"imu": [], "none": []}
+    with tempfile.TemporaryDirectory() as tmp:
+        for seed in range(first_seed, first_seed + count):
+            for ego, flags in (("imu", ["--ego-topics", "imu"]), ("none", ["--no-odometry"])):
+                bag, sim, out = Path(tmp) / f"{seed}{ego}.mcap", Path(tmp) / f"{seed}{ego}", Path(tmp) / f"{seed}{ego}_labels"
+                with contextlib.redirect_stdout(io.StringIO()):
+                    caal(["simulate", "drive", "--bag", str(bag), "--out", str(sim), "--seconds", str(seconds), "--seed", str(seed), "--quiet", *flags])
+                    caal(["label", str(bag), "--masks", str(sim / "masks"), "--calibration", str(sim / "calibration"), "--out", str(out), "--tracks", "--quiet"])
+                truth = np.loadtxt(sim / "truth" / "ego.csv", delimiter=",", skiprows=1)
+                rows = [json.loads(line) for line in (out / "ego_motion.jsonl").read_text().splitlines()]
+                rates = np.array([np.nan if r["yaw_rate_rad_s"] is None else r["yaw_rate_rad_s"] for r in rows[1:]])
+                error = np.degrees(np.abs(rates - (truth[1:, 20] + truth[:-1, 20]) / 2))
+                errors[ego] += list(error[np.isfinite(error)])
+    print(f"yaw rate as caal label --tracks uses it, {count} drive bags (seeds {first_seed}-{first_seed + count - 1}), |error| deg/s:")
+    for ego, title in (("imu", "from the IMU topic (--ego-topics imu)"), ("none", "from registering the radar's scans (no ego topic)")):
+        e = np.array(errors[ego])
+        print(f"  {title}: median {np.median(e):.2f}, 95th percentile {np.percentile(e, 95):.2f} over {len(e)} scan pairs")
 
 
 def aimotive(root: Path) -> None:

@@ -239,3 +239,26 @@ def test_boxes_along_a_track_share_one_size_and_take_its_heading():
     assert np.ptp(sizes, axis=0).max() < 0.1  # one size (held within its sigma)
     assert all(abs(b[0].yaw_rad) < np.radians(3) for b in boxes)
     assert np.median([np.linalg.norm(b[0].centre_m[:2] - c[:2]) for b, c in zip(boxes, truth)]) < 0.4
+
+
+def test_the_review_recording_holds_the_boxes_as_written(box_dataset, tmp_path):
+    pytest.importorskip("rerun", reason="the view extra (rerun-sdk) is not installed")
+    from rerun.chunk import RrdReader
+
+    from caal.cli import main
+
+    labels, out = tmp_path / "labels", tmp_path / "review.rrd"
+    assert main(["label", str(box_dataset), "--format", "vod", "--masks", str(box_dataset / "masks"), "--out", str(labels), "--quiet", "--fit-boxes"]) == 0
+    assert main(["view", str(box_dataset), "--format", "vod", "--labels", str(labels), "--masks", str(box_dataset / "masks"), "--out", str(out)]) == 0
+    centres = {}
+    for chunk in RrdReader(str(out)).store().stream():
+        if str(chunk.entity_path) == "/world/radar/boxes":
+            batch = chunk.to_record_batch()
+            column = next((n for n in batch.schema.names if n.endswith("Boxes3D:centers")), None)
+            if column is not None:
+                for frame, value in zip(batch.column("frame").to_pylist(), batch.column(column).to_pylist()):
+                    centres[frame] = value
+    frame_ids = sorted(p.stem for p in (labels / "boxes").glob("*.json"))
+    written = [[b["centre_m"] for b in json.loads((labels / "boxes" / f"{f}.json").read_text())["boxes"]] for f in frame_ids]
+    assert centres and all(np.allclose(centres[k], written[k], atol=1e-4) for k in centres)
+    assert len(centres) == sum(bool(w) for w in written)

@@ -280,27 +280,52 @@ def test_odometry_poses_interpolate_and_chain_static_transforms():
     assert radar_poses(odometry, edges, "radar", [5_000_000_000])[0] is None  # outside its span
 
 
-@pytest.mark.parametrize("odometry", [True, False])
-def test_tracks_take_the_bags_odometry_when_it_has_one(tmp_path, capsys, odometry):
+@pytest.mark.parametrize("ego", ["odom", "tf", "imu", "none"])
+def test_tracks_take_the_bags_odometry_tf_or_imu_when_it_has_one(tmp_path, capsys, ego):
+    # the ego's motion as the bag carries it: nav_msgs/Odometry or /tf (the poses), an upside-down IMU (the turn;
+    # the velocity from the Doppler), or nothing (both from the radar)
     from caal.cli import main
 
     bag, sim = tmp_path / "d.bag", tmp_path / "d"
-    assert main(["simulate", "drive", "--bag", str(bag), "--out", str(sim), "--seconds", "1.5", "--seed", "9", "--quiet"]
-                + ([] if odometry else ["--no-odometry"])) == 0
+    flags = ["--no-odometry"] if ego == "none" else ["--ego-topics", ego]
+    assert main(["simulate", "drive", "--bag", str(bag), "--out", str(sim), "--seconds", "3", "--seed", "9", "--quiet", *flags]) == 0
     assert main(["label", str(bag), "--masks", str(sim / "masks"), "--calibration", str(sim / "calibration"), "--out", str(tmp_path / "l"),
                  "--tracks", "--quiet", "--workers", "1"]) == 0
     printed = capsys.readouterr().out
     rows = [json.loads(line) for line in (tmp_path / "l" / "ego_motion.jsonl").read_text().splitlines()]
     truth = np.loadtxt(sim / "truth" / "ego.csv", delimiter=",", skiprows=1)
-    if odometry:
+    true_rates = (truth[1:, 20] + truth[:-1, 20]) / 2
+    rates = np.array([r["yaw_rate_rad_s"] for r in rows[1:]], dtype=float)
+    assert rows[0]["yaw_rate_rad_s"] is None
+    if ego in ("odom", "tf"):
         assert "poses from the odometry (odom -> base_link -> radar)" in printed and {r["source"] for r in rows} == {"odometry"}
         poses = np.array([r["T_odom_radar"] for r in rows])
         assert np.max(np.abs(poses[:, :3, 3] - truth[:, [4, 8, 12]])) < 0.01  # the truth's world is the odometry's frame
         assert np.max(np.abs(poses[:, :3, :3] - truth[:, 1:17].reshape(-1, 4, 4)[:, :3, :3])) < 1e-3
-        rates = np.array([r["yaw_rate_rad_s"] for r in rows[1:]])  # the odometry's, between scans
-        assert rows[0]["yaw_rate_rad_s"] is None and np.max(np.abs(rates - (truth[1:, 20] + truth[:-1, 20]) / 2)) < 0.01
+        assert np.max(np.abs(rates - true_rates)) < 0.01  # the odometry's, between scans
+    elif ego == "imu":
+        # the IMU's z points down: read in the radar's axes its rate is the truth's, off by its bias and noise
+        assert "yaw rate from the IMU (imu)" in printed and {r["source"] for r in rows} == {"radar+imu"} and "T_odom_radar" not in rows[0]
+        assert np.ptp(true_rates) > np.radians(2) and np.median(np.abs(rates - true_rates)) < np.radians(0.3)
+        sigma = np.array([r["yaw_rate_sigma_rad_s"] for r in rows[1:]], dtype=float)
+        assert np.all(sigma >= np.radians(0.1) - 1e-5)
     else:
         assert "no odometry in the bag" in printed and {r["source"] for r in rows} == {"radar"} and "T_odom_radar" not in rows[0]
+        assert np.median(np.abs(rates - true_rates)) < np.radians(1.5)  # registration: coarser than a gyro
+
+
+def test_imu_yaw_rates_average_the_samples_between_scans_in_the_radars_axes():
+    # hand-computed: an IMU turned 90 deg about x (its y is the radar's z) sampling 1, 2, 3, 4 rad/s about its y
+    from caal.temporal.odometry import imu_yaw_rates
+
+    T_radar_imu = np.eye(4)
+    T_radar_imu[:3, :3] = [[1, 0, 0], [0, 0, -1], [0, 1, 0]]  # imu y -> radar z
+    stamps = np.array([10, 20, 30, 40]) * 1_000_000
+    rates = np.column_stack([np.zeros(4), [1.0, 2.0, 3.0, 4.0], np.zeros(4)])
+    yaw, sigma, note = imu_yaw_rates((stamps, rates, "imu"), [("radar", "imu", T_radar_imu)], "radar", [5_000_000, 25_000_000, 45_000_000])
+    assert np.isnan(yaw[0]) and yaw[1] == pytest.approx(1.5) and yaw[2] == pytest.approx(3.5) and "imu" in note
+    assert sigma[1] == pytest.approx(max(0.5 / np.sqrt(2), np.radians(0.1)))
+    assert imu_yaw_rates((stamps, rates, "imu"), [], "radar", [5_000_000])[0] is None  # no transform joins them
 
 
 def test_label_temporal_fit_boxes_gives_each_track_one_size(drive_bag, tmp_path, capsys):

@@ -384,8 +384,10 @@ def _simulate(args) -> int:
 
         if args.bag is None or args.out is None:
             raise CaalError("simulate drive needs --bag PATH and --out FOLDER (the masks, the truth over time and the calibration)")
+        if args.no_odometry and args.ego_topics != "odom":
+            raise CaalError("--no-odometry leaves every ego-motion topic out: give it or --ego-topics, not both")
         written = simulate_drive_bag(args.bag, args.out, args.seed, DriveSpec(duration_s=args.seconds), args.radar_preset, progress=not args.quiet,
-                                     odometry=not args.no_odometry)
+                                     odometry=not args.no_odometry, ego_topics=args.ego_topics)
         print(f"wrote {', '.join(map(str, written))} ({args.seconds:g} s drive at 13 Hz, seed {args.seed}) in {time.perf_counter() - start:.1f} s; "
               f"per-point track ids in {Path(args.out) / 'truth'}, the ego's motion in {Path(args.out) / 'truth' / 'ego.csv'}")
         return 0
@@ -1281,7 +1283,10 @@ def build_parser() -> argparse.ArgumentParser:
             k.add_argument("--frames", type=int, default=200, help="frames to simulate (default 200)")
         else:
             k.add_argument("--seconds", type=ranged(0.2, 600, " s"), default=10.0, help="length of the drive (default 10 s, scans at 13 Hz)")
-            k.add_argument("--no-odometry", action="store_true", help="leave the ego's odometry (/odom) and /tf_static out of the bag")
+            k.add_argument("--no-odometry", action="store_true", help="leave the ego's motion (odometry, /tf, IMU) and /tf_static out of the bag")
+            k.add_argument("--ego-topics", choices=("odom", "tf", "imu"), default="odom",
+                           help="how the bag carries the ego's motion: odom (nav_msgs/Odometry on /odom, 50 Hz; the default), tf (base_link in "
+                                "odom on /tf, 50 Hz), imu (sensor_msgs/Imu on /imu, 100 Hz, a noisy gyro with a bias: the turn only); with /tf_static")
         k.add_argument("--force", action="store_true", help="replace a previous caal simulate output in --out (a bag is never replaced)")
         k.add_argument("--quiet", action="store_true", help="no progress bars")
         k.set_defaults(func=cmd_simulate)

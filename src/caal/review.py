@@ -15,6 +15,7 @@ labels are read back from the files ``caal label`` wrote, so the review shows wh
 from __future__ import annotations
 
 import html
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Iterator
@@ -46,6 +47,7 @@ class ReviewFrame:
     removed : (N,) bool, in the image inside a mask but unlabeled
     added : (N,) bool, labeled but not inside its own instance's mask
     written : the labels as :func:`~caal.labeling.report.overlay_bgr` draws them
+    boxes : the 3D boxes written beside the labels (``boxes/<frame_id>.json`` entries; empty without)
     """
 
     frame: LabelingFrame
@@ -58,6 +60,7 @@ class ReviewFrame:
     removed: np.ndarray
     added: np.ndarray
     written: WrittenLabels
+    boxes: list = field(default_factory=list)
 
 
 def review_frame(frame: LabelingFrame, masks: InstanceMasks, labels_dir: Path) -> ReviewFrame:
@@ -83,7 +86,12 @@ def review_frame(frame: LabelingFrame, masks: InstanceMasks, labels_dir: Path) -
         in_own[inside[mine]] = member[np.flatnonzero(mine), index[inside[mine]]]
     removed = valid & in_any & (instance_id == 0)
     added = (instance_id > 0) & ~in_own if len(masks) else np.zeros(frame.num_points, dtype=bool)  # no masks: nothing to tell
-    return ReviewFrame(frame, masks, class_id, instance_id, confidence, pixels, valid, removed, added, written)
+    boxes_path = labels_dir / "boxes" / f"{frame.frame_id}.json"
+    try:
+        boxes = json.loads(boxes_path.read_text(encoding="utf-8"))["boxes"] if boxes_path.exists() else []
+    except (OSError, ValueError, KeyError, TypeError) as exc:
+        raise CaalError(f"cannot read the boxes: {exc}", boxes_path) from exc
+    return ReviewFrame(frame, masks, class_id, instance_id, confidence, pixels, valid, removed, added, written, boxes)
 
 
 #: frames read (and their images fetched from a stream source) together
@@ -210,6 +218,14 @@ def _log_frames(rr, recording, frames: Iterator, names_by_id: dict[int, str], ou
         recording.log("world/radar/by_instance", rr.Points3D(xyz, colors=colours, radii=0.12), rr.AnyValues(**extras))
         recording.log("world/radar/removed", rr.Points3D(xyz[item.removed], colors=(255, 140, 0), radii=0.2))
         recording.log("world/radar/added", rr.Points3D(xyz[item.added], colors=(0, 230, 255), radii=0.2))
+        if item.boxes:
+            recording.log("world/radar/boxes", rr.Boxes3D(
+                centers=[b["centre_m"] for b in item.boxes], half_sizes=[[v / 2 for v in b["size_m"]] for b in item.boxes],
+                rotation_axis_angles=[rr.RotationAxisAngle(axis=[0.0, 0.0, 1.0], radians=b["yaw_rad"]) for b in item.boxes],
+                labels=[f"{b['class']}" + (f" track {b['track_id']}" if b.get("track_id") else "") for b in item.boxes],
+                colors=[tuple(int(c) for c in palette[b["instance_id"] % len(palette)]) for b in item.boxes]))
+        else:
+            recording.log("world/radar/boxes", rr.Clear(recursive=False))
         seen = item.valid
         recording.log("world/camera/image/radar", rr.Points2D(item.pixels[seen], class_ids=item.class_id[seen].astype(np.int64), radii=3.0),
                       rr.AnyValues(**{name: value[seen] for name, value in extras.items()}))
@@ -251,7 +267,7 @@ def write_html(frames: Iterator, out_dir: Path, title: str, panel_width_px: int 
             failed[item[0]] = str(item[1])
             continue
         frame_id = item.frame.frame_id
-        picture = overlay_bgr(item.frame, item.masks, item.written, panel_width_px)
+        picture = overlay_bgr(item.frame, item.masks, item.written, panel_width_px, boxes_3d=item.boxes)
         if picture is not None:
             ok, encoded = cv2.imencode(".jpg", picture, [cv2.IMWRITE_JPEG_QUALITY, 90])
             write_bytes_atomic(out_dir / "frames" / f"{frame_id}.jpg", encoded.tobytes())

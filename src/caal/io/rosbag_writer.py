@@ -202,8 +202,21 @@ class BagWriter:
         message = types["nav_msgs/msg/Odometry"](header=self._header(stamp_ns, frame_id), child_frame_id=child_frame_id, pose=pose, twist=twist)
         self._write(topic, "nav_msgs/msg/Odometry", message, stamp_ns)
 
+    def imu(self, topic: str, stamp_ns: int, angular_velocity_rad_s, linear_acceleration_mps2, frame_id: str = "imu") -> None:
+        """A ``sensor_msgs/Imu``: angular velocity and linear acceleration in ``frame_id`` (no orientation: its
+        covariance's first element -1, as the message's convention says)."""
+        types = self._types()
+        Vector3 = types["geometry_msgs/msg/Vector3"]
+        w, a = ([float(c) for c in v] for v in (angular_velocity_rad_s, linear_acceleration_mps2))
+        covariance = np.zeros(9)
+        message = types["sensor_msgs/msg/Imu"](
+            header=self._header(stamp_ns, frame_id), orientation=types["geometry_msgs/msg/Quaternion"](x=0.0, y=0.0, z=0.0, w=1.0),
+            orientation_covariance=np.array([-1.0, *np.zeros(8)]), angular_velocity=Vector3(x=w[0], y=w[1], z=w[2]),
+            angular_velocity_covariance=covariance, linear_acceleration=Vector3(x=a[0], y=a[1], z=a[2]), linear_acceleration_covariance=covariance)
+        self._write(topic, "sensor_msgs/msg/Imu", message, stamp_ns)
+
     def static_transform(self, stamp_ns: int, parent: str, child: str, T_parent_child: np.ndarray, topic: str = "/tf_static") -> None:
-        """A ``tf2_msgs/TFMessage`` with one transform (``child`` in ``parent``)."""
+        """A ``tf2_msgs/TFMessage`` with one transform (``child`` in ``parent``; on ``/tf`` too, one pose of a moving frame)."""
         types = self._types()
         Vector3, quaternion = self._pose_parts(T_parent_child)
         t = T_parent_child[:3, 3]

@@ -191,18 +191,25 @@ def _write_labeled_scans(writer, staging: Path, scans, count: int, camera, T_cal
 
 #: the drive bag's odometry: topic, rate, frames (the ego's rear axle on the road is base_link)
 ODOMETRY_TOPIC, ODOMETRY_RATE_HZ = "/odom", 50.0
+#: the drive bag's IMU (``ego_topics`` "imu"): topic, rate, white noise per sample and bias of its yaw rate (rad/s); it is
+#: mounted upside down on base_link (turned 180 deg about x: its z points down), as some are
+IMU_TOPIC, IMU_RATE_HZ = "/imu", 100.0
+IMU_NOISE_RAD_S, IMU_BIAS_RAD_S = np.radians(0.3), np.radians(0.05)
+T_BASE_IMU = np.array([[1.0, 0.0, 0.0, 1.2], [0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -1.0, 0.5], [0.0, 0.0, 0.0, 1.0]])
 
 
 def simulate_drive_bag(bag: str | Path, out_dir: str | Path | None, seed: int, spec=None, preset: str = "ars548",
-                       progress: bool = True, jpeg_quality: int = 90, odometry: bool = True) -> list[Path]:
+                       progress: bool = True, jpeg_quality: int = 90, odometry: bool = True, ego_topics: str = "odom") -> list[Path]:
     """Write a drive with time (:mod:`caal.sim.drive`) as a bag, and ``out_dir`` as for a labeling bag (masks,
     per-point truth with the **track** id as instance, calibration, the frames as a recording folder), plus the
     truth over time: ``truth/ego.csv`` (per scan: stamp, the radar's pose in the world (16 values, row-major),
     its velocity in radar axes, the yaw rate), ``truth/boxes/<radar_stamp_ns>.json`` (every object: track id,
     class, centre, size, rotation in the radar frame, velocity) and ``truth/mask_tracks/<image_stamp_ns>.json``
-    ({mask id: track id, 0 = a false instance}). With ``odometry`` the bag also has the ego's odometry
-    (``/odom``, nav_msgs/Odometry of ``base_link`` in ``odom`` at 50 Hz, exact) and ``/tf_static`` (the radar
-    on base_link)."""
+    ({mask id: track id, 0 = a false instance}). With ``odometry`` the bag also has the ego's motion, as
+    ``ego_topics`` says: "odom" (``/odom``, nav_msgs/Odometry of ``base_link`` in ``odom`` at 50 Hz, exact), "tf"
+    (the same poses on ``/tf``) or "imu" (``/imu``, sensor_msgs/Imu at 100 Hz: the yaw rate with white noise
+    ``IMU_NOISE_RAD_S`` and bias ``IMU_BIAS_RAD_S``, mounted as ``T_BASE_IMU``), and ``/tf_static`` (the radar,
+    and the IMU, on base_link)."""
     from caal.sim.drive import DriveSpec, simulate_drive
 
     if out_dir is None:
@@ -216,10 +223,23 @@ def simulate_drive_bag(bag: str | Path, out_dir: str | Path | None, seed: int, s
         if odometry:
             from caal.sim.drive import T_EGO_RADAR
 
+            if ego_topics not in ("odom", "tf", "imu"):
+                raise ValueError(f"ego_topics must be odom, tf or imu, got {ego_topics!r}")
             writer.static_transform(START_NS, "base_link", "radar", T_EGO_RADAR)
-            for t_s in np.arange(0.0, spec.duration_s + 1e-9, 1.0 / ODOMETRY_RATE_HZ):
+            if ego_topics == "imu":
+                writer.static_transform(START_NS, "base_link", "imu", T_BASE_IMU)
+                rng = np.random.default_rng([seed, 7])
+                for t_s in np.arange(0.0, spec.duration_s + 1e-9, 1.0 / IMU_RATE_HZ):
+                    yaw_rate = np.interp(t_s, drive.ego.times_s, drive.ego.yaw_rate_rad_s) + IMU_BIAS_RAD_S + rng.normal(0.0, IMU_NOISE_RAD_S)
+                    turn = T_BASE_IMU[:3, :3].T @ np.array([0.0, 0.0, yaw_rate])  # the angular velocity in the IMU's axes
+                    writer.imu(IMU_TOPIC, START_NS + int(round(t_s * 1e9)), turn, T_BASE_IMU[:3, :3].T @ np.array([0.0, 0.0, 9.81]))
+            for t_s in np.arange(0.0, spec.duration_s + 1e-9, 1.0 / ODOMETRY_RATE_HZ) if ego_topics != "imu" else []:
+                stamp, pose = START_NS + int(round(t_s * 1e9)), drive.ego.T_world_ego(t_s)
+                if ego_topics == "tf":
+                    writer.static_transform(stamp, "odom", "base_link", pose, topic="/tf")
+                    continue
                 speed, yaw_rate = np.interp(t_s, drive.ego.times_s, drive.ego.speed_mps), np.interp(t_s, drive.ego.times_s, drive.ego.yaw_rate_rad_s)
-                writer.odometry(ODOMETRY_TOPIC, START_NS + int(round(t_s * 1e9)), drive.ego.T_world_ego(t_s), [speed, 0.0, 0.0], yaw_rate)
+                writer.odometry(ODOMETRY_TOPIC, stamp, pose, [speed, 0.0, 0.0], yaw_rate)
         for sub in ("boxes", "mask_tracks"):
             (staging / "truth" / sub).mkdir()
         rows = ["stamp_ns," + ",".join(f"T{r}{c}" for r in range(4) for c in range(4)) + ",vx_mps,vy_mps,vz_mps,yaw_rate_rad_s"]

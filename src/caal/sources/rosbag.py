@@ -418,14 +418,15 @@ class BagSource(StreamSource):
     # --- the ego's motion ---------------------------------------------------------------------------
     def odometry(self):
         """The bag's first ``nav_msgs/Odometry`` topic as :class:`caal.temporal.odometry.Odometry` (messages that
-        cannot be decoded left out), or None without one."""
+        cannot be decoded left out); without one, the moving frame on ``/tf`` (:meth:`_tf_odometry`); None
+        without either."""
         from scipy.spatial.transform import Rotation
 
         from caal.temporal.odometry import Odometry
 
         topics = sorted(t for t, m in self.topics().items() if m == "nav_msgs/msg/Odometry")
         if not topics:
-            return None
+            return self._tf_odometry()
         stamps, values, frames = [], [], None
         for _, msg, error, _ in self._messages(topics[0]):
             if error is not None:
@@ -443,6 +444,48 @@ class BagSource(StreamSource):
         poses = np.tile(np.eye(4), (len(values), 1, 1))
         poses[:, :3, :3], poses[:, :3, 3] = Rotation.from_quat(values[:, 3:]).as_matrix(), values[:, :3]
         return Odometry(np.array(stamps, dtype=np.int64), poses, *frames)
+
+    def _tf_odometry(self):
+        """The transform on ``/tf`` (tf2_msgs/TFMessage) that comes most often (a moving frame in its parent, e.g.
+        ``base_link`` in ``odom``) as :class:`caal.temporal.odometry.Odometry`, or None (no ``/tf``, or none seen twice)."""
+        from caal.temporal.odometry import Odometry, transform_from
+
+        if self.topics().get("/tf") != "tf2_msgs/msg/TFMessage":
+            return None
+        series: dict[tuple[str, str], dict[int, np.ndarray]] = {}
+        for _, msg, error, _ in self._messages("/tf"):
+            if error is not None:
+                continue
+            for t in msg.transforms:
+                stamp = int(t.header.stamp.sec) * 1_000_000_000 + int(t.header.stamp.nanosec)
+                edge = (str(t.header.frame_id).lstrip("/"), str(t.child_frame_id).lstrip("/"))
+                series.setdefault(edge, {})[stamp] = transform_from(t.transform.translation, t.transform.rotation)
+        if not series:
+            return None
+        edge, poses = max(series.items(), key=lambda item: len(item[1]))
+        if len(poses) < 2:
+            return None
+        stamps = sorted(poses)
+        return Odometry(np.array(stamps, dtype=np.int64), np.array([poses[s] for s in stamps]), *edge)
+
+    def imu(self):
+        """The bag's first ``sensor_msgs/Imu`` topic: ``(stamps_ns (K,), angular velocity (K, 3) rad/s in its frame,
+        frame_id)`` in time order, or None without one (or with fewer than two messages)."""
+        topics = sorted(t for t, m in self.topics().items() if m == "sensor_msgs/msg/Imu")
+        if not topics:
+            return None
+        stamps, rates, frame = [], [], None
+        for _, msg, error, _ in self._messages(topics[0]):
+            if error is not None:
+                continue
+            stamps.append(int(msg.header.stamp.sec) * 1_000_000_000 + int(msg.header.stamp.nanosec))
+            w = msg.angular_velocity
+            rates.append((w.x, w.y, w.z))
+            frame = frame or str(msg.header.frame_id).lstrip("/")
+        if len(stamps) < 2:
+            return None
+        order = np.argsort(stamps, kind="stable")
+        return np.array(stamps, dtype=np.int64)[order], np.array(rates, dtype=float)[order], frame
 
     def static_transforms(self) -> list[tuple[str, str, np.ndarray]]:
         """``(parent, child, T_parent_child)`` of every transform on ``/tf_static`` (tf2_msgs/TFMessage)."""

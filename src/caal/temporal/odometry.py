@@ -93,3 +93,40 @@ def radar_poses(odometry: Odometry | None, edges, radar_frame: str | None, stamp
     if not odometry.covers(stamps_ns):
         return None, "the odometry does not span the radar's scans: ego motion from the radar"
     return odometry.poses_at(stamps_ns) @ T_base_radar, f"poses from the odometry ({odometry.frame_id} -> {odometry.child_frame_id} -> {radar_frame})"
+
+
+#: what a gyro's yaw rate may be off by beyond its noise (bias), rad/s: the floor of a scan's IMU yaw-rate sigma
+_IMU_BIAS_RAD_S = np.radians(0.1)
+
+
+def imu_yaw_rates(imu, edges, radar_frame: str | None, stamps_ns) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """The radar's yaw rate between consecutive scans from an IMU: ``imu`` (stamps (M,), angular velocity (M, 3)
+    rad/s in the IMU's frame, its frame id; a reader's :meth:`imu`), the static ``edges`` that join the IMU's
+    frame to the radar's, the scans' ``stamps_ns`` (K,). Returns (K,) yaw rates about the radar's z axis (the mean
+    of the samples since the scan before; NaN for the first scan), their (K,) sigma (the samples' scatter over
+    their count, at least ``_IMU_BIAS_RAD_S``) and a line saying where they came from — or None, None and why not."""
+    if imu is None:
+        return None, None, "no IMU in the bag"
+    stamps_imu, rates, imu_frame = imu
+    if not radar_frame or not imu_frame:
+        return None, None, "the IMU's or the radar's messages name no frame_id: the IMU's axes in the radar's are unknown"
+    T_radar_imu = static_chain(edges, radar_frame, imu_frame)
+    if T_radar_imu is None:
+        return None, None, f"no static transform (/tf_static) joins the IMU's frame {imu_frame} to the radar's {radar_frame}"
+    yaw = (np.asarray(rates, dtype=float) @ T_radar_imu[:3, :3].T)[:, 2]  # the angular velocity in radar axes, its z
+    stamps = np.asarray(stamps_ns, dtype=np.int64)
+    if stamps_imu[0] > stamps[0] + _EDGE_NS or stamps_imu[-1] < stamps[-1] - _EDGE_NS:
+        return None, None, "the IMU does not span the radar's scans"
+    out, sigma = np.full(len(stamps), np.nan), np.full(len(stamps), np.nan)
+    # the samples in (t_{k-1}, t_k] of each scan k >= 1, from cumulative sums
+    right = np.searchsorted(stamps_imu, stamps, side="right")
+    total, squares = np.concatenate([[0.0], np.cumsum(yaw)]), np.concatenate([[0.0], np.cumsum(yaw**2)])
+    a, b = right[:-1], right[1:]
+    count = np.maximum(b - a, 1)
+    mean = (total[b] - total[a]) / count
+    scatter = np.sqrt(np.maximum((squares[b] - squares[a]) / count - mean**2, 0.0) / count)
+    between = (stamps[:-1] + stamps[1:]) / 2  # no sample between two scans: the rate at their midpoint
+    empty = b == a
+    mean[empty], scatter[empty] = np.interp(between[empty], stamps_imu, yaw), 0.0
+    out[1:], sigma[1:] = mean, np.maximum(scatter, _IMU_BIAS_RAD_S)
+    return out, sigma, f"yaw rate from the IMU ({imu_frame})"

@@ -75,18 +75,34 @@ def _rounded(values) -> list:
     return [None if not np.isfinite(v) else round(float(v), 4) for v in values]
 
 
-def _ego_row(frame_id: str, stamp_ns: int, motion, odometry_pose: np.ndarray | None = None, odometry_yaw_rate: float | None = None) -> dict:
+def _ego_row(frame_id: str, stamp_ns: int, motion, odometry_pose: np.ndarray | None = None, odometry_yaw_rate: float | None = None,
+            imu: bool = False) -> dict:
     velocity = motion.velocity
     row = {"frame_id": frame_id, "stamp_ns": int(stamp_ns),
            "velocity_mps": None if velocity is None else _rounded(velocity.velocity_radar_mps),
            "velocity_sigma_mps": None if velocity is None else _rounded(np.sqrt(np.diag(velocity.covariance_mps2))),
            "yaw_rate_rad_s": None if motion.yaw_rate_rad_s is None else round(motion.yaw_rate_rad_s, 5),
            "yaw_rate_sigma_rad_s": None if motion.yaw_rate_sigma_rad_s is None else round(motion.yaw_rate_sigma_rad_s, 5),
-           "static_share": None if velocity is None else round(velocity.static_share, 3), "source": "radar"}
+           "static_share": None if velocity is None else round(velocity.static_share, 3), "source": "radar+imu" if imu else "radar"}
     if odometry_pose is not None:  # the pose tracking used: the odometry's, the radar in its frame; its yaw rate (no sigma)
         row |= {"source": "odometry", "T_odom_radar": [_rounded(r) for r in odometry_pose],
                 "yaw_rate_rad_s": None if odometry_yaw_rate is None else round(odometry_yaw_rate, 5), "yaw_rate_sigma_rad_s": None}
     return row
+
+
+def _imu_rates(source, frame_ids: list[str]) -> tuple[np.ndarray | None, np.ndarray | None, str]:
+    """Per scan the yaw rate since the scan before, and its sigma, from the source's IMU (a bag's), or None and why not."""
+    if not hasattr(source, "imu") or not frame_ids:
+        return None, None, "no IMU"
+    from caal.temporal.odometry import imu_yaw_rates
+
+    try:
+        stamps = [int(f) for f in frame_ids]
+    except ValueError:
+        return None, None, "no IMU"
+    imu = source.imu()
+    edges = source.static_transforms() if imu is not None else []
+    return imu_yaw_rates(imu, edges, source.sensor_frames().get("radar"), stamps)
 
 
 def _odometry_poses(source, frame_ids: list[str]) -> tuple[np.ndarray | None, str]:
@@ -199,9 +215,17 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
     names = _class_names(frames_dir)
     frame_ids = source.frame_ids()
     odometry_poses, pose_note = _odometry_poses(source, frame_ids)
-    motions = iter_scan_motions(source, frame_ids, workers, executor, ray_address, register=odometry_poses is None, with_scans=True)
+    imu = (None, None)
+    if odometry_poses is None:
+        rates, sigmas, imu_note = _imu_rates(source, frame_ids)
+        if rates is not None:  # the velocity from the radar's Doppler, the turn from the IMU: nothing to register
+            imu, pose_note = (rates, sigmas), pose_note.replace("ego motion from the radar", f"velocity from the radar's Doppler, {imu_note}")
+        elif not imu_note.startswith("no IMU"):
+            pose_note = f"{pose_note} (the bag's IMU not used: {imu_note})"
+    motions = iter_scan_motions(source, frame_ids, workers, executor, ray_address, register=odometry_poses is None and imu[0] is None,
+                                with_scans=True)
     try:
-        report = _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate, boxes)
+        report = _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate, boxes, imu)
     finally:
         motions.close()  # a failed pass stops the ego-motion workers
     if boxes is not None:
@@ -212,7 +236,8 @@ def track_labels(source, labels_dir: str | Path, config: TrackerConfig | None = 
     return report
 
 
-def _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate, boxes=None) -> TrackingReport:
+def _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir, names, config, progress, refine, accumulate, boxes=None,
+           imu=(None, None)) -> TrackingReport:
     """:func:`track_labels`' pass through the drive (the ego motion comes from ``motions`` as it is computed)."""
     reckoning, tracker = DeadReckoning(), Tracker(config)
     poses, stamps, ego_rows, unlabeled, order, kept, columns = [], [], [], [], [], [], []
@@ -220,6 +245,8 @@ def _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir
     # the scans come with their ego motion (read and checked where it was computed)
     for frame_id, motion, scan in progress_bar(_in_order(frame_ids, motions), total=len(frame_ids), desc="tracks", unit="scan", enabled=progress):
         yaw_rate = None
+        if imu[0] is not None and stamps:  # the IMU's yaw rate since the scan before, with its sigma
+            motion = ScanMotion(motion.velocity, float(imu[0][len(order)]), float(imu[1][len(order)]))
         if odometry_poses is not None:
             pose = odometry_poses[len(order)]
             if stamps:  # the odometry's own yaw rate between the scans
@@ -231,7 +258,7 @@ def _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir
         poses.append(pose)
         stamps.append(scan.stamp_ns)
         order.append(frame_id)
-        ego_rows.append(_ego_row(frame_id, scan.stamp_ns, motion, pose if odometry_poses is not None else None, yaw_rate))
+        ego_rows.append(_ego_row(frame_id, scan.stamp_ns, motion, pose if odometry_poses is not None else None, yaw_rate, imu[0] is not None))
         label_path = frames_dir / f"{frame_id}.label"
         if label_path.exists():
             class_id, instance = read_label_file(label_path, scan.num_points)
