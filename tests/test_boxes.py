@@ -262,3 +262,19 @@ def test_the_review_recording_holds_the_boxes_as_written(box_dataset, tmp_path):
     written = [[b["centre_m"] for b in json.loads((labels / "boxes" / f"{f}.json").read_text())["boxes"]] for f in frame_ids]
     assert centres and all(np.allclose(centres[k], written[k], atol=1e-4) for k in centres)
     assert len(centres) == sum(bool(w) for w in written)
+
+
+def test_a_pedestrians_returns_from_all_through_its_body_centre_its_box():
+    # a pedestrian 15 m ahead: its returns spread through the body (not on a face); with the class's depth 0.5
+    # the box is centred on them, with depth 0 (a car's skin) it would sit a quarter of its depth too far
+    from dataclasses import replace
+
+    rng = np.random.default_rng(5)
+    centre, size = np.array([15.0, 1.0, -0.3]), np.array([0.6, 0.5, 1.7])
+    points = centre + rng.uniform(-0.5, 0.5, (10, 3)) * size
+    _, bbox = _seen(centre, size, 0.0, rng)
+    prior = DEFAULT_SIZE_PRIORS["pedestrian"]
+    fit = lambda p: fit_boxes([{"points": points, "bbox_px": bbox, "prior": p}], IMAGE, K, DIST, T_CAM_RADAR)[0]  # noqa: E731
+    body, skin = fit(prior), fit(replace(prior, depth=0.0))
+    assert prior.depth == 0.5 and DEFAULT_SIZE_PRIORS["car"].depth == 0.0
+    assert np.linalg.norm(body.centre_m[:2] - centre[:2]) < 0.12 < np.linalg.norm(skin.centre_m[:2] - centre[:2])

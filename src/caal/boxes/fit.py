@@ -5,8 +5,10 @@ parameters (centre x y z, yaw about z, length, width, height) are the least-squa
 measurements, squares on the priors; Levenberg-Marquardt with reweighting, all instances of a frame at once:
 :func:`fit_boxes`) of:
 
-- **the radar points**: a radar sees an object's near faces, so each point's range is where its ray enters the
-  box (``_ENTRY_SIGMA_M``), and a point the box misses lies outside it by at most noise (``_OUTSIDE_SIGMA_M``);
+- **the radar points**: a radar sees a car's near faces, so each point's range is where its ray enters the box
+  (``_ENTRY_SIGMA_M``) — for a pedestrian or a cyclist, whose returns come from the whole body, that far into the
+  box along the ray (:attr:`caal.boxes.priors.SizePrior.depth`: half of it) — and a point the box misses lies
+  outside it by at most noise (``_OUTSIDE_SIGMA_M``);
 - **the mask's frustum**: the box's projection spans the mask's columns and rows (its bounding box, in
   undistorted normalised image coordinates; ``_EDGE_SIGMA_PX`` plus what the calibration's covariance moves a
   pixel by); an edge where the mask touches the image border is left out (the object is cut there);
@@ -15,7 +17,7 @@ measurements, squares on the priors; Levenberg-Marquardt with reweighting, all i
   towards lying along or across the radar's x axis (most objects on a road do), which the frustum and the
   points overrule where they see otherwise.
 
-The fit starts from the points' median pushed back along the ray by half the prior's depth, at yaws along and
+The fit starts from the points' median pushed back along the ray by the rest of the prior's depth, at yaws along and
 across the x axis and along the ray, and keeps the best. The score is the mask's score times how much the
 instance has to fit on (``1 - exp(-points / 2)``); the sigmas are the fit's (Gauss-Newton, residuals scaled to
 unit variance), inflated by the residuals' spread when it exceeds one.
@@ -136,6 +138,7 @@ class _Batch:
     size_sigma: np.ndarray  # (M, 3)
     heading: np.ndarray  # (M,) NaN: none
     T_cam_radar: np.ndarray
+    depth: np.ndarray | None = None  # (M,) where along the box's depth the returns lie (SizePrior.depth); None: 0
 
     @property
     def count(self) -> int:
@@ -148,7 +151,7 @@ class _Batch:
         return _Batch(np.tile(self.points, (copies, 1)), (self.owner[None] + M * np.arange(copies)[:, None]).ravel(), np.tile(self.ranges, copies),
                       np.tile(self.directions, (copies, 1)), np.tile(self.bounds, (copies, 1)), np.tile(self.used, (copies, 1)),
                       np.tile(self.edge_sigma, (copies, 1)), np.tile(self.size, (copies, 1)), np.tile(self.size_sigma, (copies, 1)),
-                      np.tile(self.heading, copies), self.T_cam_radar)
+                      np.tile(self.heading, copies), self.T_cam_radar, None if self.depth is None else np.tile(self.depth, copies))
 
     def row_owner(self) -> np.ndarray:
         """(R,) the instance each residual belongs to (the layout of :meth:`residuals`)."""
@@ -178,7 +181,10 @@ class _Batch:
             far = np.nanmin(np.maximum(t1, t2), axis=1)
         hit = (near <= far) & (far > 0)
         outside = np.linalg.norm(np.maximum(np.abs(local) - half, 0.0), axis=1)
-        point_terms = np.where(hit, (self.ranges - np.where(hit, np.maximum(near, 0.0), 0.0)) / _ENTRY_SIGMA_M, outside / _OUTSIDE_SIGMA_M)
+        entry = np.maximum(near, 0.0)
+        if self.depth is not None:  # returns from within the object: that far into the box along the ray
+            entry = entry + self.depth[self.owner] * np.maximum(far - entry, 0.0)
+        point_terms = np.where(hit, (self.ranges - np.where(hit, entry, 0.0)) / _ENTRY_SIGMA_M, outside / _OUTSIDE_SIGMA_M)
         # the boxes' corners in the camera, projected (normalised coordinates)
         local_corners = _SIGNS[None] * (size[:, None, :] / 2)  # (M, 8, 3)
         corners = np.stack([c[:, None] * local_corners[..., 0] - s[:, None] * local_corners[..., 1],
@@ -279,17 +285,18 @@ def fit_boxes(instances: list[dict], image_size: tuple[int, int], camera_matrix:
                    np.array([frustums[m].bounds for m, _ in order]), np.array([frustums[m].used for m, _ in order]),
                    np.array([frustums[m].sigma for m, _ in order]), np.array([p.size_m for p in priors], dtype=float),
                    np.array([p.sigma_m for p in priors], dtype=float), np.array([np.nan if headings[m] is None else headings[m] for m, _ in order]),
-                   np.asarray(T_cam_radar, dtype=float))
+                   np.asarray(T_cam_radar, dtype=float), np.array([p.depth for p in priors], dtype=float))
     X0 = np.zeros((len(order), 7))
     for k, ((m, yaw), p) in enumerate(zip(order, pts)):
         median = np.median(p, axis=0)
         ray_yaw = float(np.arctan2(median[1], median[0]))
         yaw = ray_yaw if yaw is None else yaw
         size = np.asarray(priors[k].size_m, dtype=float)
-        # the points are the near faces: the centre lies about half the box's depth along the ray behind them
+        # the points lie on the near faces (or, SizePrior.depth, that far into the object): the centre lies the
+        # rest of half the box's depth along the ray behind them
         depth = abs(np.cos(yaw - ray_yaw)) * size[0] + abs(np.sin(yaw - ray_yaw)) * size[1]
         direction = median / max(np.linalg.norm(median), 1e-6)
-        X0[k] = [*(median + direction * depth / 2), yaw, *size]
+        X0[k] = [*(median + direction * depth * (0.5 - priors[k].depth)), yaw, *size]
     X, cost, covariance = _solve(batch, X0)
     boxes = []
     for m, instance in enumerate(instances):

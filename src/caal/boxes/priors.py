@@ -5,7 +5,9 @@ Pedestrian and cyclist are the anchor sizes radar and lidar detectors use on KIT
 cars in the tuning frames (Astyx ``astyx/``, 82 cars: 4.19 x 1.79 x 1.56, sigma 0.49 x 0.11 x 0.21; the KITTI
 anchor 3.9 x 1.6 is tight around older cars, and aiMotive's highway cars are near 4.9 x 2.0); truck, bus and
 motorcycle are near nuScenes' class means. The sigmas are the spread of a class's real sizes, not of the
-estimate. A YAML or JSON file overrides or adds classes (``caal label --box-sizes FILE``)::
+estimate. ``depth`` is 0.5 for pedestrians, cyclists and motorcycles (a body and limbs, a bike's frame and
+rider: returns from all through them; set after seeing the real frames' pedestrians sit 0.3 m too far with 0),
+0 for the others (a vehicle's skin: its near faces). A YAML or JSON file overrides or adds classes (``caal label --box-sizes FILE``)::
 
     car: {size: [4.5, 1.8, 1.5], sigma: [0.4, 0.15, 0.15]}
     pedestrian: [0.8, 0.6, 1.75]          # a size alone keeps the class's sigma (or 20 % of the size)
@@ -24,19 +26,22 @@ from caal.labeling.classes import OTHER, canonical_class
 
 @dataclass(frozen=True)
 class SizePrior:
-    """A class's box size: ``size_m`` (3,) length, width, height and its 1-sigma ``sigma_m`` (3,)."""
+    """A class's box size: ``size_m`` (3,) length, width, height and its 1-sigma ``sigma_m`` (3,); ``depth``: where
+    along the box's depth a radar's returns lie, 0 at the face it sees (a car's metal skin) to 0.5 in the middle
+    (a pedestrian's or a cyclist's body and limbs)."""
 
     size_m: tuple[float, float, float]
     sigma_m: tuple[float, float, float]
+    depth: float = 0.0
 
 
 DEFAULT_SIZE_PRIORS: dict[str, SizePrior] = {
     "car": SizePrior((4.2, 1.8, 1.56), (0.5, 0.12, 0.2)),
-    "pedestrian": SizePrior((0.8, 0.6, 1.73), (0.2, 0.15, 0.15)),
-    "cyclist": SizePrior((1.76, 0.6, 1.73), (0.25, 0.15, 0.15)),
+    "pedestrian": SizePrior((0.8, 0.6, 1.73), (0.2, 0.15, 0.15), 0.5),
+    "cyclist": SizePrior((1.76, 0.6, 1.73), (0.25, 0.15, 0.15), 0.5),
     "truck": SizePrior((7.0, 2.5, 3.0), (2.0, 0.3, 0.5)),
     "bus": SizePrior((11.0, 2.9, 3.4), (1.5, 0.2, 0.3)),
-    "motorcycle": SizePrior((2.1, 0.8, 1.5), (0.3, 0.2, 0.2)),
+    "motorcycle": SizePrior((2.1, 0.8, 1.5), (0.3, 0.2, 0.2), 0.5),
     OTHER: SizePrior((1.0, 1.0, 1.0), (0.7, 0.7, 0.7)),
 }
 
@@ -76,5 +81,5 @@ def read_size_priors(path: str | Path) -> dict[str, SizePrior]:
             size, sigma = _triple(value, f"{name} size", path), None
         if sigma is None:
             sigma = priors[name].sigma_m if name in priors else tuple(0.2 * v for v in size)
-        priors[name] = SizePrior(size, sigma)
+        priors[name] = SizePrior(size, sigma, priors[name].depth if name in priors else 0.0)
     return priors

@@ -84,7 +84,7 @@ def track_boxes(frames: list, masks: list, rigs: list, image_sizes: list, stamps
     for items in instances:
         for item in items:
             if item["track_id"] in sizes:
-                item["prior"] = SizePrior(sizes[item["track_id"]], (_HELD_SIZE_SIGMA_M,) * 3)
+                item["prior"] = SizePrior(sizes[item["track_id"]], (_HELD_SIZE_SIGMA_M,) * 3, item["prior"].depth)
     boxes = fit_all()
     _smooth_centres(boxes, frames, stamps_s)
     return boxes
