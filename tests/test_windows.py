@@ -204,3 +204,31 @@ def test_still_span_drops_the_ends_where_the_board_arrives_or_leaves():
 
     corners, _, per_image = fuse_board(_detections([0, 5, 10, 15, 20], rng)[first:last])
     assert corner_disagreement_px(per_image, corners) > limit
+
+
+def test_edge_scans_join_the_window_while_the_reflector_stays_put():
+    # hand-made: a window's 6 scans have the reflector at 8 m (1 mm noise); before them two scans with it still
+    # there and, earlier, one 5 cm off (the board still arriving) and one back on the spot (the board passing by);
+    # after them one still, then one off. The two before and the one after join; nothing beyond a moved one does
+    from caal.calibration.observations import PoseFrames, PoseObservation, keep_still_edge_scans
+    from caal.config import CalibrationConfig
+    from caal.model import RadarScan
+
+    rng = np.random.default_rng(1)
+
+    def scan(stamp_ms, offset_m=0.0):
+        reflector = np.array([8.0 + offset_m, 0.5, 0.2]) + rng.normal(0, 0.001, 3)
+        cluster = reflector + np.array([[0, 0, 0], [0.05, 0.02, 0.0], [-0.04, 0.03, 0.01], [0.02, -0.05, 0.0]])
+        clutter = np.array([[5.0, -3.0, 0.0], [12.0, 4.0, 0.5]])
+        points = np.vstack([cluster, clutter])
+        strength = np.array([25.0, 15.0, 15.0, 15.0, 5.0, 5.0])
+        return RadarScan.from_cartesian(str(stamp_ms), stamp_ms * 1_000_000, points, velocity_mps=np.zeros(len(points)), strength=strength,
+                                        strength_kind="rcs_dbsm")
+
+    core = [scan(t) for t in range(300, 900, 100)]
+    edges = [scan(60, 0.0), scan(140, 0.05), scan(220), scan(260), scan(940), scan(980, 0.05)]
+    obs = PoseObservation(PoseFrames("p", scans=core, found=True, edge_scans=edges, edges_ns=(0, 1_000_000_000)))
+    timings = {"radar": 0.0}
+    keep_still_edge_scans(obs, CalibrationConfig(), timings)
+    kept = [s.stamp_ns // 1_000_000 for s in obs.pose.scans]
+    assert kept == [220, 260, 300, 400, 500, 600, 700, 800, 940] and obs.edge_scans_kept == 3

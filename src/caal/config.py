@@ -130,6 +130,9 @@ class WindowConfig:
     edge_images: int = 1
     #: ... when its images come faster than one per this many seconds (a throttled camera's are all kept)
     settle_s: float = 0.15
+    #: a throttled camera's found window also takes the scans between its images and the nearest images outside
+    #: it in which the reflector stays where the window's scans have it (the hold reaches beyond the images)
+    edge_scans: bool = True
     #: a found window's images whose boards differ by more than this from the others' are not still (the
     #: window's ends are dropped until the rest agree; a window that never agrees is skipped), px
     corner_stability_px: float = 1.5

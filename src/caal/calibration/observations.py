@@ -15,7 +15,7 @@ import numpy as np
 
 from caal.calibration import FeatureNotFound
 from caal.calibration.camera_features import BoardSearch, ChessboardDetection
-from caal.calibration.ml import FusedPose, board_pose, fuse_corners, fuse_radar
+from caal.calibration.ml import MAD_TO_SIGMA, FusedPose, board_pose, fuse_corners, fuse_radar
 from caal.calibration.radar_features import ReflectorDetection, extract_reflector, filter_points
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
@@ -34,6 +34,10 @@ class PoseFrames:
     start_ns, end_ns : the window
     found : True when the window was found from the data (not given in poses.csv)
     problem : why the pose cannot be used (set while collecting frames), None when it can
+    edge_scans : a found window of a throttled camera: the scans between its images' span and the nearest
+        images outside it (the board came to rest, or began to move, somewhere in between); the fused methods
+        add those next to the span in which the reflector stays put (:func:`keep_still_edge_scans`)
+    edges_ns : the stamps of those nearest images outside (None: at the stream's ends)
     """
 
     pose_id: str
@@ -43,6 +47,8 @@ class PoseFrames:
     end_ns: int | None = None
     found: bool = False
     problem: str | None = None
+    edge_scans: list[RadarScan] = field(default_factory=list)
+    edges_ns: tuple | None = None
 
     @property
     def image_stamps_ns(self) -> list[int]:
@@ -98,6 +104,8 @@ class PoseObservation:
     unreadable: list = field(default_factory=list)
     #: images at the ends of a found window dropped because the board moved in them
     images_moving: int = 0
+    #: scans beyond the still images' span kept because the reflector stayed put in them
+    edge_scans_kept: int = 0
 
     @property
     def usable(self) -> bool:
@@ -219,7 +227,14 @@ def _keep_still_span(obs: PoseObservation, detected: list[CameraImage], session:
         return
     low, high = detected[first].stamp_ns, detected[last - 1].stamp_ns
     pose = obs.pose
-    obs.pose = replace(pose, images=[i for i in pose.images if low <= i.stamp_ns <= high], scans=[s for s in pose.scans if low <= s.stamp_ns <= high])
+    edges = pose.edges_ns
+    if edges is not None:  # the images dropped are now the nearest outside the span
+        edges = (detected[first - 1].stamp_ns if first > 0 else edges[0], detected[last].stamp_ns if last < len(detected) else edges[1])
+    outside = [s for s in pose.scans + pose.edge_scans if not low <= s.stamp_ns <= high]
+    obs.pose = replace(pose, images=[i for i in pose.images if low <= i.stamp_ns <= high], scans=[s for s in pose.scans if low <= s.stamp_ns <= high],
+                       edges_ns=edges, edge_scans=[] if edges is None else sorted(
+                           (s for s in outside if (edges[0] is None or s.stamp_ns > edges[0]) and (edges[1] is None or s.stamp_ns < edges[1])),
+                           key=lambda s: s.stamp_ns))
     obs.images_moving = len(detected) - (last - first)
     obs.board_detections = obs.board_detections[first:last]
     obs.boards_found = last - first
@@ -267,7 +282,53 @@ def extract_all_frames(
         return obs
     if pose.found and len(detected) > 2:
         _keep_still_span(obs, detected, session, config, timings)
+    keep_still_edge_scans(obs, config, timings)
     return add_radar(obs, session, config, timings)
+
+
+#: an edge scan's reflector counts as still when it lies within this many robust sigmas of the span's
+#: scans' reflectors (their median), and within _EDGE_STILL_MIN_M to _EDGE_STILL_MAX_M
+_EDGE_STILL_SIGMAS = 3.0
+_EDGE_STILL_MIN_M, _EDGE_STILL_MAX_M = 0.004, 0.02
+
+
+def keep_still_edge_scans(obs: PoseObservation, config: CalibrationConfig, timings: dict) -> None:
+    """Add to ``obs.pose.scans`` its edge scans (:class:`PoseFrames`) in which the reflector is where the span's
+    scans have it: from the span outwards on each side, up to the first that has it elsewhere (the board was
+    moving there, and before it too). A throttled camera's still span ends up to a frame period short of the
+    hold: without these, a 3 Hz recording's pose keeps about half of its scans."""
+    pose = obs.pose
+    if not pose.edge_scans or not pose.scans:
+        return
+    start = time.perf_counter()
+
+    def reflector(scan):
+        try:
+            return extract_reflector(scan.calibration_columns(), config.radar).point_radar_m
+        except FeatureNotFound:
+            return None
+
+    core = [p for p in (reflector(scan) for scan in pose.scans) if p is not None]
+    if len(core) < 3:
+        timings["radar"] += time.perf_counter() - start
+        return
+    core = np.array(core)
+    median = np.median(core, axis=0)
+    spread = MAD_TO_SIGMA * np.median(np.linalg.norm(core - median, axis=1))
+    limit = float(np.clip(_EDGE_STILL_SIGMAS * spread, _EDGE_STILL_MIN_M, _EDGE_STILL_MAX_M))
+    low, high = pose.scans[0].stamp_ns, pose.scans[-1].stamp_ns
+    kept = []
+    for side in (sorted((s for s in pose.edge_scans if s.stamp_ns < low), key=lambda s: -s.stamp_ns),
+                 sorted((s for s in pose.edge_scans if s.stamp_ns > high), key=lambda s: s.stamp_ns)):
+        for scan in side:
+            point = reflector(scan)
+            if point is None or np.linalg.norm(point - median) > limit:
+                break
+            kept.append(scan)
+    timings["radar"] += time.perf_counter() - start
+    if kept:
+        obs.pose = replace(pose, scans=sorted(pose.scans + kept, key=lambda s: s.stamp_ns))
+        obs.edge_scans_kept = len(kept)
 
 
 def with_other_radar(obs: PoseObservation, scans: list[RadarScan], session: CalibrationSession, config: CalibrationConfig, timings: dict) -> PoseObservation:

@@ -55,10 +55,20 @@ def plan_poses(windows: list[PoseWindow | FoundWindow], image_stamps: np.ndarray
             if window.snapshot:
                 low, high = window.window.start_ns - max_dt_ns, window.window.end_ns + max_dt_ns
             else:
-                kept = trim_edges(window.image_stamps_ns, settling_edges(window.image_stamps_ns, config.windows))
+                edge = settling_edges(window.image_stamps_ns, config.windows)
+                kept = trim_edges(window.image_stamps_ns, edge)
                 low, high = kept[0], kept[-1]
             pose = PoseFrames(window.window.pose_id, start_ns=window.window.start_ns, end_ns=window.window.end_ns, found=True)
             scans = _in_range(scan_stamps, low, high)
+            if not window.snapshot and edge == 0 and config.windows.edge_scans:
+                # a throttled camera: the hold reaches beyond the images, up to the nearest ones outside the window
+                before, after = image_stamps[image_stamps < low], image_stamps[image_stamps > high]
+                pose.edges_ns = (int(before[-1]) if len(before) else None, int(after[0]) if len(after) else None)
+                outer_low = pose.edges_ns[0] + 1 if pose.edges_ns[0] is not None else low - int(config.windows.settle_s * 1e9)
+                outer_high = pose.edges_ns[1] - 1 if pose.edges_ns[1] is not None else high + int(config.windows.settle_s * 1e9)
+                edge_scans = [s for s in _in_range(scan_stamps, outer_low, outer_high) if not low <= s <= high]
+                plans.append((pose, chosen, spread(scans, config.windows.scans_per_window) + edge_scans))
+                continue
             if not scans:
                 pose.problem = "no radar scan inside the still window"
         else:
@@ -134,6 +144,10 @@ def collect_session(source: Source, config: CalibrationConfig, timings: dict, pr
         # frames a bag could not decode are missing here (the source reported them)
         pose.images = [images[s] for s in image_list if s in images]
         pose.scans = [scans[s] for s in scan_list if s in scans]
+        if pose.edges_ns is not None:  # the scans beyond the images' span: candidates (keep_still_edge_scans)
+            low, high = min(pose.image_stamps_ns, default=0), max(pose.image_stamps_ns, default=0)
+            pose.edge_scans = [s for s in pose.scans if not low <= s.stamp_ns <= high]
+            pose.scans = [s for s in pose.scans if low <= s.stamp_ns <= high]
         if pose.problem is None and not pose.images:
             pose.problem = "no readable image inside the pose window"
         elif pose.problem is None and not pose.scans:
