@@ -278,3 +278,25 @@ def test_a_pedestrians_returns_from_all_through_its_body_centre_its_box():
     body, skin = fit(prior), fit(replace(prior, depth=0.0))
     assert prior.depth == 0.5 and DEFAULT_SIZE_PRIORS["car"].depth == 0.0
     assert np.linalg.norm(body.centre_m[:2] - centre[:2]) < 0.12 < np.linalg.norm(skin.centre_m[:2] - centre[:2])
+
+
+def test_a_point_at_the_radar_itself_does_not_spoil_the_fit():
+    # a driver's padding point (0, 0, 0) in a car's instance: left out, the box as without it; an instance of
+    # such points only gets no box from frame_boxes
+    from caal.boxes.fit import frame_boxes
+    from caal.io.masks import encode_masks_json, masks_from_entries
+
+    rng = np.random.default_rng(9)
+    centre, size = np.array([20.0, -2.0, 0.0]), np.array([4.2, 1.8, 1.5])
+    points, bbox = _seen(centre, size, 0.1, rng)
+    prior = DEFAULT_SIZE_PRIORS["car"]
+    clean = fit_boxes([{"points": points, "bbox_px": bbox, "prior": prior}], IMAGE, K, DIST, T_CAM_RADAR)[0]
+    padded = fit_boxes([{"points": np.vstack([points, np.zeros((1, 3))]), "bbox_px": bbox, "prior": prior}], IMAGE, K, DIST, T_CAM_RADAR)[0]
+    assert np.allclose(clean.centre_m, padded.centre_m) and np.all(np.isfinite(padded.sigma["centre_m"]))
+    mask = np.zeros(IMAGE[::-1], np.uint8)
+    mask[500:540, 900:940] = 1
+    masks = masks_from_entries(encode_masks_json([mask, mask], [1, 2], ["car", "car"], [0.9, 0.9]), IMAGE)
+    xyz = np.vstack([points, np.zeros((2, 3))])
+    instance = np.concatenate([np.ones(len(points), np.int64), [2, 2]])
+    boxes = frame_boxes(xyz, instance, {1: "car", 2: "car"}, masks, IMAGE, K, DIST, T_CAM_RADAR)
+    assert [b.instance_id for b in boxes] == [1]

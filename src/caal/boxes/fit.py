@@ -48,6 +48,8 @@ _ROAD_SIGMA = 0.35
 _TRACK_HEADING_SIGMA_RAD = np.radians(8.0)
 #: the smallest box side the fit may reach, m
 _MIN_SIDE_M = 0.2
+#: points nearer the radar than this are left out of a fit (no ray to enter a box along), m
+_MIN_RANGE_M = 0.1
 
 
 @dataclass
@@ -185,6 +187,7 @@ class _Batch:
         if self.depth is not None:  # returns from within the object: that far into the box along the ray
             entry = entry + self.depth[self.owner] * np.maximum(far - entry, 0.0)
         point_terms = np.where(hit, (self.ranges - np.where(hit, entry, 0.0)) / _ENTRY_SIGMA_M, outside / _OUTSIDE_SIGMA_M)
+        point_terms = np.where(np.isfinite(point_terms), point_terms, 0.0)  # a degenerate ray (on the box's surface plane) tells nothing
         # the boxes' corners in the camera, projected (normalised coordinates)
         local_corners = _SIGNS[None] * (size[:, None, :] / 2)  # (M, 8, 3)
         corners = np.stack([c[:, None] * local_corners[..., 0] - s[:, None] * local_corners[..., 1],
@@ -257,9 +260,18 @@ def _solve(batch: _Batch, X0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.nd
         if np.all((np.abs(step).max(axis=1) < _DONE_STEP) | (damping >= 1e7)):
             break
     rows_per = np.bincount(owner, minlength=M)
-    spread = np.maximum(1.0, 2.0 * cost / np.maximum(rows_per - 7, 1))
-    covariance = np.linalg.pinv(A) * spread[:, None, None]
+    spread = np.maximum(1.0, cost / np.maximum(rows_per - 7, 1))  # the cost is a sum of squares (about) already
+    try:
+        covariance = np.linalg.pinv(A) * spread[:, None, None]
+    except np.linalg.LinAlgError:
+        covariance = np.full((M, 7, 7), np.inf)
     return X, cost, covariance
+
+
+def usable_points(xyz_radar_m: np.ndarray) -> np.ndarray:
+    """(N,) bool: the points (N, 3) a fit can use (finite, at least ``_MIN_RANGE_M`` from the radar)."""
+    points = np.asarray(xyz_radar_m, dtype=float).reshape(-1, 3)
+    return np.all(np.isfinite(points), axis=1) & (np.linalg.norm(np.nan_to_num(points), axis=1) >= _MIN_RANGE_M)
 
 
 def fit_boxes(instances: list[dict], image_size: tuple[int, int], camera_matrix: np.ndarray, dist_coeffs: np.ndarray,
@@ -272,6 +284,19 @@ def fit_boxes(instances: list[dict], image_size: tuple[int, int], camera_matrix:
     camera (K (3, 3), distortion) at ``T_cam_radar`` (4, 4)."""
     if not instances:
         return []
+    # points at the radar itself (a driver's padding) have no ray to enter a box along: left out of the fit; an
+    # instance with no other point gets the baseline's box at the origin, score 0 (frame_boxes skips such instances)
+    cleaned, usable = [], []
+    for item in instances:
+        points = np.asarray(item["points"], dtype=float).reshape(-1, 3)
+        keep = usable_points(points)
+        usable.append(bool(keep.any()))
+        cleaned.append(item | {"points": points[keep]} if keep.any() and not keep.all() else item)
+    if not all(usable):
+        fitted = iter(fit_boxes([i for i, u in zip(cleaned, usable) if u], image_size, camera_matrix, dist_coeffs, T_cam_radar, pixel_sigma_px))
+        return [next(fitted) if u else baseline_box(np.zeros((1, 3)), i["prior"], i.get("class_name", ""), int(i.get("instance_id", 0)), 0.0)
+                for i, u in zip(cleaned, usable)]
+    instances = cleaned
     frustums = [mask_frustum(i["bbox_px"], image_size, camera_matrix, dist_coeffs, i.get("pixel_sigma_px", pixel_sigma_px)) for i in instances]
     headings = [i.get("heading_rad") for i in instances]
     starts = [[h] if h is not None else [0.0, np.pi / 2, None] for h in headings]  # None: along the ray
@@ -357,6 +382,8 @@ def frame_boxes(xyz_radar_m: np.ndarray, instance_id: np.ndarray, class_names: d
         j = int(found[0])
         name = class_names.get(key, "other")
         points = xyz_radar_m[instance_id == key]
+        if not usable_points(points).any():
+            continue  # only points at the radar itself: nothing to fit
         # the calibration moves a pixel by its rotation's sigma, and by its translation's over the range
         range_m = max(float(np.median(np.linalg.norm(points, axis=1))), 1.0)
         pixel_sigma = focal * np.sqrt(rotation_var + translation_var / range_m**2)
