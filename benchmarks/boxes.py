@@ -40,7 +40,7 @@ from caal.io.box_files import kitti_box_line
 from caal.io.kitti import read_kitti_rows
 from caal.io.masks import masks_from_entries, read_frame_masks
 from caal.labeling.batch import boxes_truth
-from caal.labeling.classes import ClassMap
+from caal.labeling.classes import ClassMap, instance_class_names
 from caal.labeling.methods import LABELING_METHODS
 from caal.segmentation.box_masks import box_masks
 from caal.sources import open_source
@@ -104,10 +104,7 @@ def run_set(name: str, frames: int, tmp: Path, devkit: str | None, devkit_python
         (folders["truth"] / f"{frame_id}.txt").write_text("".join(line + "\n" for line in truth_lines(frame, image_size)))
         labels = method.label(frame, masks, config, class_map)
         instance = labels.instance_id.astype(np.int64)
-        classes = {}
-        for key in np.unique(instance[instance > 0]):
-            values, counts = np.unique(labels.class_id[instance == key], return_counts=True)
-            classes[int(key)] = names.get(int(values[np.argmax(counts)]), "other")
+        classes = instance_class_names(labels.class_id, instance, names)
         owner = boxes_truth(frame, 0.25)  # the true box each point lies in (k + 1)
         for kind in ("fit", "baseline"):
             start = time.perf_counter()

@@ -300,3 +300,13 @@ def test_a_point_at_the_radar_itself_does_not_spoil_the_fit():
     instance = np.concatenate([np.ones(len(points), np.int64), [2, 2]])
     boxes = frame_boxes(xyz, instance, {1: "car", 2: "car"}, masks, IMAGE, K, DIST, T_CAM_RADAR)
     assert [b.instance_id for b in boxes] == [1]
+
+
+def test_an_instance_takes_the_class_most_of_its_points_carry():
+    # hand-counted: instance 5 has two truck points to one car; instance 7 one car and one pedestrian (a tie:
+    # the lower class id); unlabeled points and an unknown class id
+    from caal.labeling.classes import instance_class_names
+
+    classes, instances = np.array([1, 2, 2, 1, 3, 3, 0, 9]), np.array([5, 5, 5, 7, 7, 0, 0, 8])
+    assert instance_class_names(classes, instances, {1: "car", 2: "truck", 3: "pedestrian"}) == {5: "truck", 7: "car", 8: "other"}
+    assert instance_class_names(classes, np.zeros(8, int), {1: "car"}) == {}

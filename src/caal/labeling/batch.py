@@ -26,7 +26,7 @@ from caal.io.atomic import write_bytes_atomic, write_files_atomic, write_text_at
 from caal.io.labels import classes_json_text, read_confidence_file, read_label_file, sidecar, write_confidence_file, write_label_file
 from caal.io.manifest import Manifest, file_signature, fingerprint, remove_stale_temporaries, settings_fingerprint
 from caal.io.masks import read_frame_masks
-from caal.labeling.classes import ClassMap
+from caal.labeling.classes import ClassMap, instance_class_names
 from caal.labeling.methods import LABELING_METHODS
 from caal.labeling.report import ClassNames, LabelingStatistics, WrittenLabels, attach_images, overlay_bgr, overlay_grid_png, report_markdown, spread
 from caal.metrics import LabelingScores, PanopticScores, correct_points, reliability
@@ -188,12 +188,8 @@ def _write_boxes(out_dir: Path, frame: LabelingFrame, masks, labels, class_map: 
     from caal.boxes.fit import frame_boxes
     from caal.io.box_files import box_files
 
-    names = class_map.names_by_id()
-    instance, class_id = labels.instance_id.astype(np.int64), labels.class_id
-    class_names = {}
-    for key in np.unique(instance[instance > 0]):
-        classes, counts = np.unique(class_id[instance == key], return_counts=True)
-        class_names[int(key)] = names.get(int(classes[np.argmax(counts)]), "other")
+    instance = labels.instance_id.astype(np.int64)
+    class_names = instance_class_names(labels.class_id, instance, class_map.names_by_id())
     camera, height_width = frame.rig.camera, masks.size
     image_size = (int(height_width[1]), int(height_width[0]))
     boxes = frame_boxes(frame.scan.xyz_radar_m, instance, class_names, masks, image_size, camera.camera_matrix, camera.dist_coeffs,

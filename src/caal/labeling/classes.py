@@ -104,3 +104,16 @@ def read_class_map(path: str | Path) -> ClassMap:
         return ClassMap(list(classes), {str(k): str(v) for k, v in aliases.items()})
     except CaalError as exc:
         raise CaalError(exc.reason, path) from exc
+
+
+def instance_class_names(class_id: np.ndarray, instance_id: np.ndarray, names_by_id: dict[int, str]) -> dict[int, str]:
+    """``{instance id: class name}`` of a frame's labels (N,) and (N,): the class most of the instance's points
+    carry (the lowest class id among ties), ``other`` for an id ``names_by_id`` lacks; instance 0 left out."""
+    instance, classes = np.asarray(instance_id, dtype=np.int64), np.asarray(class_id, dtype=np.int64)
+    labeled = instance > 0
+    if not labeled.any():
+        return {}
+    pairs, counts = np.unique(np.column_stack([instance[labeled], classes[labeled]]), axis=0, return_counts=True)
+    pairs = pairs[np.lexsort((pairs[:, 1], -counts, pairs[:, 0]))]  # per instance: most points first, then lowest class
+    first = np.concatenate([[True], pairs[1:, 0] != pairs[:-1, 0]])
+    return {int(key): names_by_id.get(int(value), OTHER) for key, value in pairs[first]}

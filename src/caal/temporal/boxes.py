@@ -14,6 +14,7 @@ import numpy as np
 
 from caal.boxes.fit import FittedBox, fit_boxes
 from caal.boxes.priors import SizePrior, size_prior
+from caal.labeling.classes import instance_class_names
 
 #: a track faster than this over the ground gives its boxes their heading, m/s
 MOVING_MPS = 1.0
@@ -27,6 +28,7 @@ def _instances(frame, masks, names: dict[int, str], priors) -> list[dict]:
     """A frame's labeled instances that have a mask, with their points, track (majority of their points) and class."""
     ids, bounding = np.asarray(masks.ids), masks.bounding_boxes()
     instance = np.asarray(frame.instance_id, dtype=np.int64)
+    class_of = instance_class_names(frame.class_id, instance, names)
     out = []
     for key in np.unique(instance[instance > 0]):
         key = int(key)
@@ -34,8 +36,7 @@ def _instances(frame, masks, names: dict[int, str], priors) -> list[dict]:
         if not len(found) or bounding[found[0], 0] < 0:
             continue  # refinement's fills have no mask: no frustum to fit
         select = instance == key
-        classes, counts = np.unique(np.asarray(frame.class_id)[select], return_counts=True)
-        name = names.get(int(classes[np.argmax(counts)]), "other")
+        name = class_of[key]
         tracks = np.asarray(frame.track_id)[select]
         track = int(np.bincount(tracks[tracks > 0]).argmax()) if np.any(tracks > 0) else 0
         out.append({"points": frame.xyz_radar_m[select], "bbox_px": bounding[found[0]], "prior": size_prior(name, priors), "class_name": name,

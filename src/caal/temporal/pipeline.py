@@ -35,6 +35,7 @@ from caal.errors import CaalError
 from caal.ego_motion import compensate
 from caal.io.atomic import write_bytes_atomic, write_text_atomic
 from caal.io.labels import pack_labels, read_confidence_file, read_label_file, write_confidence_file, write_label_file
+from caal.labeling.classes import instance_class_names
 from caal.progress import progress as progress_bar
 from caal.temporal.accumulate import AccumulationScan, accumulate as accumulate_scans
 from caal.temporal.ego_motion import FULL_SEARCH_EVERY, DeadReckoning, EgoMotion, ScanMotion
@@ -265,10 +266,7 @@ def _track(frame_ids, motions, odometry_poses, pose_note, labels_dir, frames_dir
         else:
             unlabeled.append(frame_id)
             class_id = instance = np.zeros(scan.num_points, dtype=np.uint16)
-        class_of = {}
-        for key in np.unique(instance[instance > 0]):
-            classes, counts = np.unique(class_id[instance == key], return_counts=True)
-            class_of[int(key)] = names.get(int(classes[np.argmax(counts)]), "other")
+        class_of = instance_class_names(class_id, instance, names)
         radial = None if motion.velocity is None else compensate(scan.xyz_radar_m, scan.velocity_mps, motion.velocity.velocity_radar_mps)
         detections, ids, inverse = frame_detections(scan.xyz_radar_m, instance, class_of, pose, radial_mps=radial)
         tracks = point_tracks(ids, inverse, tracker.step(scan.stamp_ns / 1e9, detections))
