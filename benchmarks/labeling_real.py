@@ -16,7 +16,7 @@ import sys
 import tempfile
 from pathlib import Path
 
-from caal.cli import ablation_table
+from caal.cli.ablate import ablation_table
 from caal.sources import open_source
 from caal.labeling.association import project_to_image
 from caal.labeling.batch import ablate, boxes_truth

@@ -294,7 +294,7 @@ def test_a_bug_keeps_its_traceback(monkeypatch, capsys):
         raise ZeroDivisionError("a bug")
 
     parser = caal.cli.build_parser()
-    monkeypatch.setattr(caal.cli, "build_parser", lambda: parser)
+    monkeypatch.setattr(caal.cli, "build_parser", lambda command=None: parser)
     parser._subparsers._group_actions[0].choices["target"].set_defaults(func=broken)
     assert main(["target", "--out", "x.pdf"]) == 1
     err = capsys.readouterr().err

@@ -138,9 +138,9 @@ def test_clutter_beside_the_masks_does_not_pull_the_rotation():
 def test_a_radar_without_doppler_is_refused_in_one_line(drives, capsys, monkeypatch):
     """Without Doppler there is no telling moving objects from walls behind them: the check refuses (exit 2)
     rather than judge by strong returns."""
-    import caal.cli as cli
+    import caal.cli.check as cli
 
-    opened = cli._labeling_source
+    opened = cli.labeling_source
 
     def without_doppler(args):
         source = opened(args)
@@ -155,7 +155,7 @@ def test_a_radar_without_doppler_is_refused_in_one_line(drives, capsys, monkeypa
         source.read_frames = read_frames
         return source
 
-    monkeypatch.setattr(cli, "_labeling_source", without_doppler)
+    monkeypatch.setattr(cli, "labeling_source", without_doppler)
     data = drives / "correct"
     assert main(["check", str(data), "--masks", str(data / "masks"), "--quiet"]) == 2
     err = capsys.readouterr().err.strip().splitlines()

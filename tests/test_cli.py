@@ -173,3 +173,37 @@ def test_calibrate_method_flag(small_session, tmp_path, capsys):
     data = yaml.safe_load((tmp_path / "m" / "extrinsics.yaml").read_text())
     assert data["method"] == "ml" and len(data["sigma_translation_m"]) == 3
     assert "1-sigma: rotation" in capsys.readouterr().out
+
+
+def _modules_after(code: str) -> set[str]:
+    """The modules a fresh interpreter has imported after running ``code`` (caal's CLI called in it)."""
+    script = f"import sys\nfrom caal.cli import main\ntry:\n    {code}\nexcept SystemExit:\n    pass\nprint(' '.join(sys.modules))"
+    proc = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, check=True)
+    return set(proc.stdout.split())
+
+
+def test_help_imports_no_numerical_library():
+    """`caal --help` lists every command without building them: no numpy, OpenCV, scipy or command module."""
+    loaded = _modules_after("main(['--help'])")
+    assert not loaded & {"numpy", "cv2", "scipy", "sklearn", "matplotlib", "caal.cli.label", "caal.cli.calibrate"}, sorted(loaded)
+
+
+def test_a_command_builds_only_its_own_parser():
+    """`caal target --help` imports the target command, not the labeling or calibration pipelines."""
+    loaded = _modules_after("main(['target', '--help'])")
+    assert "caal.cli.target" in loaded
+    assert not loaded & {"caal.cli.label", "caal.cli.calibrate", "caal.labeling.batch", "caal.calibration.pipeline", "sklearn"}, sorted(loaded)
+
+
+def test_every_command_has_a_module_with_its_arguments(capsys):
+    """The full parser (no command named) builds every command; each one's --help works and names its own flags."""
+    from caal.cli import COMMANDS, build_parser
+
+    parser = build_parser()
+    choices = parser._subparsers._group_actions[0].choices
+    assert list(choices) == [name for name, _, _ in COMMANDS]
+    for name in choices:
+        with pytest.raises(SystemExit) as exit_info:
+            main([name, "--help"])
+        assert exit_info.value.code == 0
+        assert f"usage: caal {name}" in capsys.readouterr().out

@@ -14,7 +14,9 @@ import pytest
 import yaml
 from scipy.spatial.transform import Rotation
 
-from caal.cli import ablation_table, main, percent
+from caal.cli import main
+from caal.cli.ablate import ablation_table
+from caal.cli.common import percent
 from caal.errors import CaalError
 from caal.geometry import invert_transform, make_transform, rigid_transform_problem
 from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
@@ -222,7 +224,7 @@ def test_interrupting_says_whether_a_rerun_resumes(monkeypatch, capsys):
         raise KeyboardInterrupt
 
     parser = caal.cli.build_parser()
-    monkeypatch.setattr(caal.cli, "build_parser", lambda: parser)
+    monkeypatch.setattr(caal.cli, "build_parser", lambda command=None: parser)
     for command in ("label", "calibrate"):
         parser._subparsers._group_actions[0].choices[command].set_defaults(func=interrupted)
     assert main(["label", "d", "--masks", "m", "--out", "o"]) == 130

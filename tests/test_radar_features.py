@@ -70,3 +70,42 @@ def test_simulated_frames_mostly_pick_the_reflector(small_session: Path):
         nearest = np.argmin(np.linalg.norm(xyz - detection.point_radar_m, axis=1))
         hits += sources[Path(path).stem][nearest] == SOURCE_REFLECTOR
     assert hits / total >= 0.75
+
+
+def test_dbscan_hand_case_core_border_and_noise():
+    """Points on a line, worked out by hand: core points (>= min_samples within eps, itself included), their
+    clusters, border points, noise, and a border point two clusters reach (it joins the one scikit-learn finds first)."""
+    from caal.clustering import dbscan_labels
+
+    x = np.array([0.0, 1.0, 2.0, 3.5, 10.0, 11.0, 12.0, 13.0, 14.0])
+    # neighbours within 1 (itself included): 0:{0,1} 1:{0,1,2} 2:{1,2} 3:{3} 4:{4,5} 5:{4,5,6} 6:{5,6,7} 7:{6,7,8} 8:{7,8}
+    # cores (>= 3): 1, 5, 6, 7; clusters: {1} + borders 0, 2 -> 0; {5, 6, 7} + borders 4, 8 -> 1; 3 noise
+    labels = dbscan_labels(x[:, None], 1.0, 3)
+    assert labels.tolist() == [0, 0, 0, -1, 1, 1, 1, 1, 1]
+    # a border point reached by two clusters goes to the one with the lower-index core: point 2 between cores 1 and 3
+    y = np.array([0.0, 0.9, 1.9, 2.0, 2.9, 3.8, 0.05, 3.85])
+    # within 1: 0:{0,1,6} 1:{0,1,2,3,6} 2:{1,2,3,4} 3:{1,2,3,4} 4:{2,3,4,5,7} ... cores everywhere: one cluster
+    assert set(dbscan_labels(y[:, None], 1.0, 3).tolist()) == {0}
+    # min_samples 4: cores 0.6 ({0, 0.3, 0.6, 1.5}) and 2.4 ({1.5, 2.4, 2.7, 3.0}), 1.8 apart; 1.5 (3 neighbours) is a
+    # border of both and joins the cluster of the lower-index core, listed last here so that order is by core, not by border
+    z = np.array([2.4, 2.7, 3.0, 0.0, 0.3, 0.6, 1.5])
+    assert dbscan_labels(z[:, None], 1.0, 4).tolist() == [0, 0, 0, 1, 1, 1, 0]
+    assert dbscan_labels(np.zeros((0, 3)), 1.0, 3).tolist() == []
+
+
+def test_dbscan_labels_equal_scikit_learns_on_random_clouds():
+    """The same labels as scikit-learn's DBSCAN (the reference implementation) on 500 random clouds, coincident
+    points included (coordinates rounded to a grid; eps off the grid: a distance of exactly eps rounds differently in
+    the two neighbour searches)."""
+    sklearn_cluster = pytest.importorskip("sklearn.cluster", reason="scikit-learn (the test extra) is the reference")
+    from caal.clustering import dbscan_labels
+
+    rng = np.random.default_rng(7)
+    for trial in range(500):
+        n, dims = int(rng.integers(1, 60)), int(rng.integers(1, 4))
+        points = rng.uniform(0, rng.uniform(0.5, 5), (n, dims))
+        if trial % 3 == 0:
+            points = np.round(points, 1)
+        eps, min_samples = float(rng.uniform(0.1, 1)), int(rng.integers(1, 6))
+        expected = sklearn_cluster.DBSCAN(eps=eps, min_samples=min_samples).fit_predict(points)
+        assert np.array_equal(dbscan_labels(points, eps, min_samples), expected), (trial, eps, min_samples)

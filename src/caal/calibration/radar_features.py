@@ -5,9 +5,9 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from sklearn.cluster import DBSCAN
 
 from caal.calibration import FeatureNotFound
+from caal.clustering import dbscan_labels
 from caal.config import RadarFeatureConfig
 from caal.geometry import spherical_to_cartesian
 
@@ -59,7 +59,7 @@ def extract_reflector(frame: np.ndarray, config: RadarFeatureConfig | None = Non
             f"({config.range_min_m}-{config.range_max_m} m, |v| < {config.velocity_max_mps} m/s, RCS > {config.rcs_min_dbsm} dBsm)"
         )
     points_m = spherical_to_cartesian(kept[:, 0], kept[:, 1], kept[:, 2])
-    labels = DBSCAN(eps=config.dbscan_eps_m, min_samples=config.dbscan_min_points).fit_predict(points_m)
+    labels = dbscan_labels(points_m, config.dbscan_eps_m, config.dbscan_min_points)
     cluster_ids = np.unique(labels[labels >= 0])
     if len(cluster_ids) == 0:
         raise FeatureNotFound(
