@@ -1,4 +1,6 @@
-"""Report images and the printable target."""
+"""Report images drawn with matplotlib (a labeled frame, reliability diagrams) and the printable target (PDF).
+
+The calibration's report.png is drawn with OpenCV alone: :mod:`caal.calibration.report`."""
 
 from __future__ import annotations
 
@@ -12,7 +14,6 @@ import matplotlib.pyplot as plt  # noqa: E402
 import numpy as np  # noqa: E402
 from matplotlib.patches import Rectangle  # noqa: E402
 
-from caal.geometry import project_points  # noqa: E402
 from caal.io.atomic import write_bytes_atomic  # noqa: E402
 from caal.io.target import TargetSpec  # noqa: E402
 
@@ -34,145 +35,6 @@ def _figure_bytes(fig, fmt: str = "png", dpi: int = 110, metadata: dict | None =
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return data.tobytes()
-
-
-#: the report's pose cells, px (width, height), and cells per row
-_CELL_PX = (240, 170)
-_CELLS_PER_ROW = 6
-
-
-def _pose_cell(obs, result, loo: dict) -> np.ndarray:
-    """One pose of the report: the image around its board (enlarged), the corners, the detected centre and
-    the reflector projected with the estimate; or why the pose was skipped. (H, W, 3) uint8 RGB."""
-    import cv2
-
-    width, height = _CELL_PX
-    cell = np.full((height, width, 3), 40, np.uint8)
-    title = f"{obs.pose.pose_id}"
-    if obs.usable and obs.residual_px is not None:
-        title += f"  {np.linalg.norm(obs.residual_px):.1f} px"
-        if obs.pose.pose_id in loo:
-            title += f" (held out {loo[obs.pose.pose_id]:.1f})"
-    if obs.board_crop is not None:
-        u0, v0, crop = obs.board_crop
-        zoom = min((width - 8) / crop.shape[1], (height - 26) / crop.shape[0])
-        shown = cv2.resize(crop, None, fx=zoom, fy=zoom, interpolation=cv2.INTER_CUBIC if zoom > 1 else cv2.INTER_AREA)
-        top, left = 22 + (height - 26 - shown.shape[0]) // 2, (width - shown.shape[1]) // 2
-        cell[top : top + shown.shape[0], left : left + shown.shape[1]] = cv2.cvtColor(shown, cv2.COLOR_GRAY2RGB)
-
-        def at(pixels):
-            return ((np.atleast_2d(pixels) - [u0, v0] + 0.5) * zoom - 0.5 + [left, top]).round().astype(int)
-
-        for u, v in at(obs.chessboard.corners_px):
-            cv2.circle(cell, (int(u), int(v)), 2, (60, 220, 60), -1, cv2.LINE_AA)
-        (u, v), = at(obs.chessboard.center_px)
-        cv2.drawMarker(cell, (int(u), int(v)), (60, 220, 60), cv2.MARKER_CROSS, 16, 2, cv2.LINE_AA)
-        if obs.radar_point_m is not None and np.all(np.isfinite(obs.radar_point_m)):
-            camera = result.camera
-            projected = project_points(obs.radar_point_m, camera.camera_matrix, camera.dist_coeffs, result.T_cam_radar)[0]
-            (u, v), = at(projected)
-            if 0 <= u < width and 0 <= v < height:
-                cv2.drawMarker(cell, (int(u), int(v)), (255, 60, 60), cv2.MARKER_TILTED_CROSS, 14, 2, cv2.LINE_AA)
-    if not obs.usable:
-        title += "  skipped"
-        reason = (obs.reason or "").split(";")[0]
-        for k, start in enumerate(range(0, min(len(reason), 3 * 38), 38)):
-            cv2.putText(cell, reason[start : start + 38], (4, height - 40 + 13 * k), cv2.FONT_HERSHEY_SIMPLEX, 0.36, (255, 140, 140), 1, cv2.LINE_AA)
-    cv2.putText(cell, title, (4, 15), cv2.FONT_HERSHEY_SIMPLEX, 0.45, (255, 255, 255) if obs.usable else (255, 140, 140), 1, cv2.LINE_AA)
-    return cell
-
-
-def calibration_report_png(result) -> bytes:
-    """PNG bytes: per pose its residual and held-out residual, where the poses were in the image and where
-    to add some, and every pose's board enlarged with its corners (green), detected centre (green +) and
-    the reflector projected with the estimate (red x), or why it was skipped.
-
-    ``result`` is a :class:`caal.calibration.result.CalibrationResult`.
-    """
-    observations = result.observations
-    used = result.used
-    camera = result.camera
-    loo = result.extra.get("leave_one_out_px", {})
-    rows = max(1, int(np.ceil(len(observations) / _CELLS_PER_ROW)))
-    mosaic = np.full((rows * _CELL_PX[1], _CELLS_PER_ROW * _CELL_PX[0], 3), 25, np.uint8)
-    for k, obs in enumerate(observations):
-        r, c = divmod(k, _CELLS_PER_ROW)
-        mosaic[r * _CELL_PX[1] : (r + 1) * _CELL_PX[1], c * _CELL_PX[0] : (c + 1) * _CELL_PX[0]] = _pose_cell(obs, result, loo)
-        mosaic[r * _CELL_PX[1] : (r + 1) * _CELL_PX[1], c * _CELL_PX[0]] = 0  # grid lines
-        mosaic[r * _CELL_PX[1], c * _CELL_PX[0] : (c + 1) * _CELL_PX[0]] = 0
-    mosaic_height = 16 * mosaic.shape[0] / mosaic.shape[1]
-    fig = plt.figure(figsize=(16, 5.2 + mosaic_height))
-    grid = fig.add_gridspec(2, 2, height_ratios=[5.2, mosaic_height], width_ratios=[1.5, 1])
-    ax_bar, ax_map, ax_cells = fig.add_subplot(grid[0, 0]), fig.add_subplot(grid[0, 1]), fig.add_subplot(grid[1, :])
-
-    ids = [o.pose.pose_id for o in observations]
-    heights = [float(np.linalg.norm(o.residual_px)) if o.residual_px is not None and o.usable else 0.0 for o in observations]
-    ax_bar.bar(range(len(ids)), heights, color=["tab:blue" if o.usable else "lightgrey" for o in observations], label="residual")
-    held = [(i, loo[o.pose.pose_id]) for i, o in enumerate(observations) if o.pose.pose_id in loo]
-    if held:
-        ax_bar.plot(*zip(*held), "v", color="tab:purple", ms=6, label="held out (leave-one-out)")
-    for i, o in enumerate(observations):
-        if not o.usable:
-            ax_bar.text(i, 0, "skipped", rotation=90, ha="center", va="bottom", fontsize=7, color="dimgray")
-    ax_bar.axhline(result.mre_px, color="tab:orange", lw=1, label=f"MRE {result.mre_px:.2f} px")
-    ax_bar.axhline(result.rmse_px, color="tab:red", lw=1, ls="--", label=f"RMSE {result.rmse_px:.2f} px")
-    ax_bar.set_xticks(range(len(ids)), ids, rotation=90, fontsize=7)
-    ax_bar.set_ylabel("reprojection residual [px]")
-    title = f"{len(used)} of {len(observations)} poses used ({result.config.method})"
-    if result.covariance is not None:
-        sigma = np.sqrt(np.diag(result.covariance))
-        rot = np.degrees(sigma[:3])
-        title += f"\n1-sigma rot x/y/z {rot[0]:.3f}/{rot[1]:.3f}/{rot[2]:.3f} deg, t {100 * sigma[3]:.1f}/{100 * sigma[4]:.1f}/{100 * sigma[5]:.1f} cm"
-    if "time_offset_s" in result.extra:
-        title += f"; time offset {1000 * result.extra['time_offset_s']:+.1f} +- {1000 * result.extra['sigma_time_offset_s']:.1f} ms"
-    intrinsics = result.extra.get("intrinsics")
-    if intrinsics:
-        given, estimated = intrinsics["given"], intrinsics["estimated"]
-        focal = 100 * (estimated["fx"] / given["fx"] - 1) if "fx" in given else 0.0
-        title += f"\nintrinsics {'refined (fx ' + format(focal, '+.2f') + ' %)' if intrinsics['refined'] else 'held as camera.yaml gives them'}"
-        if intrinsics.get("check", {}).get("consistent") is False:
-            title += "; camera.yaml disagrees with the session (see the log)"
-    ax_bar.set_title(title, fontsize=10)
-    ax_bar.legend(loc="upper right", fontsize=8)
-
-    # where the boards were in the image, and where more poses would help most
-    ax_map.add_patch(Rectangle((0, 0), camera.width_px, camera.height_px, fill=False, color="0.3"))
-    centres = np.array([o.chessboard.center_px for o in observations if o.chessboard is not None]).reshape(-1, 2)
-    good = [o.chessboard.center_px for o in observations if o.chessboard is not None and o.usable]
-    bad = [o.chessboard.center_px for o in observations if o.chessboard is not None and not o.usable]
-    if good:
-        ax_map.plot(*np.array(good).T, "o", color="tab:blue", label="pose used")
-    if bad:
-        ax_map.plot(*np.array(bad).T, "x", color="tab:red", label="pose skipped")
-    for o in observations:
-        if o.chessboard is not None:
-            ax_map.annotate(o.pose.pose_id, o.chessboard.center_px, fontsize=6, xytext=(3, 3), textcoords="offset points")
-    advice = result.extra.get("observability", {})
-    where = advice.get("add_poses", "")
-    if len(centres) and where in ("further left and right", "higher and lower"):
-        axis = 0 if where == "further left and right" else 1
-        low, high = centres[:, axis].min(), centres[:, axis].max()
-        middle = centres[:, 1 - axis].mean()
-        limit = camera.width_px if axis == 0 else camera.height_px
-        for edge, end in ((low, max(low - 0.15 * limit, 0)), (high, min(high + 0.15 * limit, limit))):
-            start_xy, end_xy = [(edge, middle), (end, middle)] if axis == 0 else [(middle, edge), (middle, end)]
-            ax_map.annotate("", xy=end_xy, xytext=start_xy, arrowprops={"arrowstyle": "->", "color": "tab:green", "lw": 2.5})
-    ax_map.set_xlim(-20, camera.width_px + 20)
-    ax_map.set_ylim(camera.height_px + 20, -20)
-    ax_map.set_aspect("equal")
-    ax_map.set_title("board centres in the image" + (f": add poses {where}" if where else ""), fontsize=10)
-    if advice.get("advice"):
-        ax_map.set_xlabel(advice["advice"], fontsize=7, wrap=True)
-    ax_map.tick_params(labelsize=7)
-    if good or bad:
-        ax_map.legend(loc="lower right", fontsize=7)
-
-    ax_cells.imshow(mosaic, interpolation="nearest")
-    ax_cells.set_axis_off()
-    ax_cells.set_title("every pose: corners and detected centre (green), the reflector projected with the estimate (red x); "
-                       "residual, and held out when the pose is left out of the fit", fontsize=9)
-    fig.tight_layout()
-    return _figure_bytes(fig)
 
 
 def labeling_report_png(frame, masks, labels, truth_instance=None) -> bytes:

@@ -30,7 +30,7 @@ def calibration_files(result) -> dict[str, str | bytes]:
     """{file name: content} of a rig calibration: extrinsics.yaml, camera.yaml, calib_kitti.txt, report.png.
 
     ``result`` is a :class:`caal.calibration.result.CalibrationResult`."""
-    from caal.viz import calibration_report_png
+    from caal.calibration.report import calibration_report_png
 
     camera = result.camera
     return {
