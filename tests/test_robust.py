@@ -234,3 +234,50 @@ def test_a_bad_conf_file_fails_its_frame_before_it_is_scored(tmp_path, capsys):
     conf.unlink()
     assert main(evaluate) == 0
     assert "1 of 6 scored frames have no .conf file" in capsys.readouterr().out
+
+
+def test_instance_components_link_only_within_an_instance_by_hand():
+    """Points on a line 1 m apart, eps 1.5 m: instance 0 holds points 0, 1, 3, 4 (2 is not its candidate, so 0-1 and
+    3-4 are two clusters of it), instance 1 holds 1, 2, 3 (one cluster: 1-2-3); a point of both instances is in one
+    cluster of each. Worked out by hand; the sparse-graph branch (many edges) gives the same clusters."""
+    from caal.labeling import robust
+
+    points = np.column_stack([np.arange(5.0), np.zeros(5), np.zeros(5)])
+    candidate = np.zeros((5, 2), bool)
+    candidate[[0, 1, 3, 4], 0] = True
+    candidate[[1, 2, 3], 1] = True
+    for threshold in (robust._SPARSE_COMPONENTS_EDGES, 0):
+        old, robust._SPARSE_COMPONENTS_EDGES = robust._SPARSE_COMPONENTS_EDGES, threshold
+        try:
+            point, instance, cluster = robust._instance_components(points, candidate, 1.5)
+        finally:
+            robust._SPARSE_COMPONENTS_EDGES = old
+        groups = {}
+        for p, j, c in zip(point.tolist(), instance.tolist(), cluster.tolist()):
+            groups.setdefault(c, set()).add((p, j))
+        assert sorted(map(sorted, groups.values())) == [[(0, 0), (1, 0)], [(1, 1), (2, 1), (3, 1)], [(3, 0), (4, 0)]]
+        # each cluster is numbered by its smallest (point, instance) pair's index, in np.nonzero order
+        assert all(c == min(k for k, (p, j) in enumerate(zip(point.tolist(), instance.tolist())) if (p, j) in members)
+                   for c, members in groups.items())
+
+
+def test_min_label_components_equals_scipys_on_random_graphs():
+    """Both branches (min-label propagation; SciPy's connected components above the edge threshold) label every
+    node with the smallest node of its component, checked against SciPy's components on 200 random graphs."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from caal.labeling import robust
+
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        count, edges = int(rng.integers(1, 400)), int(rng.integers(0, 800))
+        a, b = rng.integers(0, count, edges), rng.integers(0, count, edges)
+        _, component = connected_components(coo_matrix((np.ones(edges), (a, b)), shape=(count, count)), directed=False)
+        expected = np.array([np.flatnonzero(component == component[k]).min() for k in range(count)])
+        for threshold in (10**9, 0):
+            old, robust._SPARSE_COMPONENTS_EDGES = robust._SPARSE_COMPONENTS_EDGES, threshold
+            try:
+                assert np.array_equal(robust._min_label_components(a, b, count), expected)
+            finally:
+                robust._SPARSE_COMPONENTS_EDGES = old

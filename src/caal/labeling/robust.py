@@ -33,6 +33,8 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy.sparse import coo_matrix
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from caal.config import LabelingConfig
@@ -131,7 +133,9 @@ def pixel_sigma(rig, settings) -> np.ndarray:
 def _instance_components(points: np.ndarray, candidate: np.ndarray, eps_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each instance's candidates (``candidate`` (N, M) bool) split into 3D clusters: points (N, 3) linked within
     ``eps_m`` (single linkage), among the candidates of the same instance only. One neighbour search and one
-    connected-components pass for all instances.
+    connected-components pass for all instances: the search runs over the (point, instance) pairs placed in 4D,
+    the instance's number times a distance beyond any link as the fourth coordinate, so that only the pairs of one
+    instance can be linked (its cost grows with the pairs, not with points x instances).
 
     Returns (point, instance, cluster) per candidate pair, in point order; cluster numbers are global (no
     cluster spans two instances).
@@ -139,25 +143,36 @@ def _instance_components(points: np.ndarray, candidate: np.ndarray, eps_m: float
     point, instance = np.nonzero(candidate)
     if len(point) == 0:
         return point, instance, point
-    node = np.full(candidate.shape, -1, dtype=np.int64)
-    node[point, instance] = np.arange(len(point))
     union = np.unique(point)
-    if np.linalg.norm(np.ptp(points[union], axis=0)) <= eps_m:
+    extent = float(np.linalg.norm(np.ptp(points[union], axis=0)))
+    if extent <= eps_m:
         return point, instance, instance  # all within reach of each other: one cluster per instance
-    pairs = union[cKDTree(points[union]).query_pairs(eps_m, output_type="ndarray")]
-    if len(pairs) == 0:
+    apart = 2.0 * (extent + eps_m)  # farther than any two points of the frame: no link across instances
+    nodes = np.column_stack([points[point], instance * apart])
+    links = cKDTree(nodes).query_pairs(eps_m, output_type="ndarray")
+    if len(links) == 0:
         return point, instance, np.arange(len(point))
-    linked, shared = np.nonzero(candidate[pairs[:, 0]] & candidate[pairs[:, 1]])  # pairs linked within one instance
-    return point, instance, _min_label_components(node[pairs[linked, 0], shared], node[pairs[linked, 1], shared], len(point))
+    return point, instance, _min_label_components(links[:, 0], links[:, 1], len(point))
+
+
+#: above this many edges a sparse graph's connected components beat min-label propagation (each of whose rounds
+#: costs a pass over the edges, and dense frames take a dozen rounds)
+_SPARSE_COMPONENTS_EDGES = 20_000
 
 
 def _min_label_components(a: np.ndarray, b: np.ndarray, count: int) -> np.ndarray:
-    """(count,) a component label per node of the undirected graph with edges ``a[e] - b[e]`` (the smallest node
-    of each component; min-label propagation with pointer jumping, some times faster than building a sparse
-    graph for the few thousand edges of a frame)."""
+    """(count,) a component label per node of the undirected graph with edges ``a[e] - b[e]``: the smallest node
+    of each component. Min-label propagation with pointer jumping for the few thousand edges of a typical frame
+    (some times faster than building a sparse graph), SciPy's connected components above
+    :data:`_SPARSE_COMPONENTS_EDGES`."""
     labels = np.arange(count)
     if len(a) == 0:
         return labels
+    if len(a) > _SPARSE_COMPONENTS_EDGES:
+        graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(count, count))
+        _, component = connected_components(graph, directed=False)
+        _, smallest = np.unique(component, return_index=True)  # each component's first node is its smallest
+        return smallest[component]
     while True:
         low = np.minimum(labels[a], labels[b])
         new = labels.copy()
