@@ -87,6 +87,9 @@ class TimeOffsetConfig:
     #: images further apart than this (board not found in between) split the camera's track, s
     max_image_gap_s: float = 0.15
     min_moves: int = 2
+    #: at most this many moves are tracked, spread over the recording (each costs a board search per image; 12
+    #: give a sub-millisecond sigma on simulated recordings, benchmarks/time_offset.py)
+    max_moves: int = 12
     min_scans: int = 20
     #: whitened residuals beyond this are outliers (another object won the gate)
     outlier_sigmas: float = 4.0
@@ -330,6 +333,7 @@ RULES: dict[str, tuple[str, float]] = {
     "time_offset.gate_m": ("gt", 0.0),
     "time_offset.max_image_gap_s": ("gt", 0.0),
     "time_offset.min_moves": ("ge", 1),
+    "time_offset.max_moves": ("ge", 2),
     "time_offset.min_scans": ("ge", 5),
     "time_offset.outlier_sigmas": ("gt", 0.0),
     "time_offset.moving_speed_mps": ("ge", 0.0),
@@ -422,6 +426,9 @@ def validate(config, source: str = "config", prefix: str = "") -> None:
             raise CaalError(f"setting {key} must be {_RULE_TEXT[kind].format(bound=bound)}, got {shown}", source)
     if prefix == "" and isinstance(config, LabelingConfig) and config.robust.min_sigma_px > config.robust.max_sigma_px:
         raise CaalError(f"setting robust.min_sigma_px ({config.robust.min_sigma_px}) must not exceed robust.max_sigma_px ({config.robust.max_sigma_px})", source)
+    if prefix == "" and isinstance(config, CalibrationConfig) and config.time_offset.min_moves > config.time_offset.max_moves:
+        raise CaalError(f"setting time_offset.min_moves ({config.time_offset.min_moves}) must not exceed time_offset.max_moves "
+                        f"({config.time_offset.max_moves})", source)
     if prefix == "" and isinstance(config, CalibrationConfig) and config.radar.range_min_m >= config.radar.range_max_m:
         raise CaalError(f"setting radar.range_min_m ({config.radar.range_min_m}) must be below radar.range_max_m ({config.radar.range_max_m})", source)
 

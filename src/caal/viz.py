@@ -1,6 +1,7 @@
-"""Report images drawn with matplotlib (a labeled frame, reliability diagrams) and the printable target (PDF).
+"""Reliability diagrams drawn with matplotlib, and the printable target (PDF).
 
-The calibration's report.png is drawn with OpenCV alone: :mod:`caal.calibration.report`."""
+The calibration's report.png (:mod:`caal.calibration.report`) and the labeled frames (:mod:`caal.labeling.report`)
+are drawn with OpenCV alone."""
 
 from __future__ import annotations
 
@@ -35,57 +36,6 @@ def _figure_bytes(fig, fmt: str = "png", dpi: int = 110, metadata: dict | None =
     if not ok:
         raise RuntimeError("PNG encoding failed")
     return data.tobytes()
-
-
-def labeling_report_png(frame, masks, labels, truth_instance=None) -> bytes:
-    """PNG bytes: the frame's masks with its radar points projected, coloured by assigned instance.
-
-    ``frame`` is a :class:`caal.model.LabelingFrame`, ``masks`` its :class:`InstanceMasks`,
-    ``labels`` the :class:`caal.labeling.pipeline.FrameLabels` (the paper's stages are marked, or, for a method
-    with confidence, the points below 0.5); with ``truth_instance`` (N,) points whose object/background status
-    is wrong are ringed in red.
-    """
-    from caal.labeling.association import project_to_image
-
-    height, width = masks.size
-    canvas = np.full((height, width, 3), 0.12)
-    palette = plt.get_cmap("tab10")
-    for j in range(len(masks)):
-        canvas[masks.decode(j) > 0] = np.array(palette(j % 10)[:3]) * 0.45 + 0.1
-    pixels, _, valid = project_to_image(frame.scan.xyz_radar_m, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
-    fig, ax = plt.subplots(figsize=(12, 12 * height / width + 0.6))
-    ax.imshow(canvas)
-    index = labels.instance_index
-    background = valid & (index < 0)
-    ax.scatter(pixels[background, 0], pixels[background, 1], s=6, c="lightgrey", label="unlabeled")
-    for j in range(len(masks)):
-        mine = valid & (index == j)
-        if mine.any():
-            ax.scatter(pixels[mine, 0], pixels[mine, 1], s=16, color=palette(j % 10), edgecolors="white", linewidths=0.4)
-        if len(masks):
-            ys, xs = np.nonzero(masks.decode(j))
-            if len(xs):
-                ax.text(xs.min(), ys.min() - 4, f"{masks.labels[j]} #{masks.ids[j]} {masks.scores[j]:.2f}", color="white", fontsize=7)
-    if labels.confidence is None:  # the paper's stages
-        removed = valid & labels.removed
-        ax.scatter(pixels[removed, 0], pixels[removed, 1], s=22, marker="x", c="orange", label="removed by OTPF")
-        completed = valid & (labels.stage == 2)
-        ax.scatter(pixels[completed, 0], pixels[completed, 1], s=40, marker="+", c="cyan", label="added by ITPC")
-    else:
-        unsure = valid & (labels.confidence < 0.5)
-        ax.scatter(pixels[unsure, 0], pixels[unsure, 1], s=90, facecolors="none", edgecolors="yellow", linewidths=0.6, linestyle=":",
-                   label="confidence < 0.5")
-    if truth_instance is not None:
-        wrong = valid & ((index >= 0) != (truth_instance > 0))
-        ax.scatter(pixels[wrong, 0], pixels[wrong, 1], s=60, facecolors="none", edgecolors="red", linewidths=0.8, label="object/background wrong")
-    ax.set_xlim(0, width)
-    ax.set_ylim(height, 0)
-    ax.set_axis_off()
-    ax.legend(loc="lower right", fontsize=8)
-    sure = "" if labels.confidence is None else f", {int((valid & (labels.confidence >= 0.9)).sum())} with confidence >= 0.9"
-    ax.set_title(f"frame {frame.frame_id}: {int(valid.sum())} radar points in view, {int((index >= 0).sum())} labeled{sure}")
-    fig.tight_layout()
-    return _figure_bytes(fig)
 
 
 def reliability_png(curves: dict) -> bytes:

@@ -138,6 +138,8 @@ def estimate_time_offset(source, session, result, config) -> tuple[TimeOffset | 
     moves = [(a.end_ns, b.start_ns) for a, b in zip(poses, poses[1:]) if b.start_ns > a.end_ns]
     if len(moves) < settings.min_moves:
         return None, f"the recording has {len(moves)} moves between still windows (at least {settings.min_moves} needed)"
+    if len(moves) > settings.max_moves:
+        moves = [moves[k] for k in np.unique(np.linspace(0, len(moves) - 1, settings.max_moves).round().astype(int))]
     # scans from a little before each move to a little after it (the still ends pin the bias); images
     # further out by the search range, so that the track covers every scan at any offset tried
     hold_ns, search_ns = int(round(settings.hold_margin_s * 1e9)), int(round(settings.max_offset_s * 1e9))

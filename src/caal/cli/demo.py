@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import cv2
 import numpy as np
 
 from caal.errors import CaalError
@@ -12,6 +13,7 @@ from caal.cli.args import DEFAULT_LABELING_METHOD, count_arg, ranged, seed_arg
 from caal.cli.common import percent
 from caal.cli.calibrate import print_calibration
 from caal.cli.simulate import session_spec
+from caal.sim.rig import CameraSpec
 
 
 def add_arguments(p) -> None:
@@ -37,6 +39,12 @@ def run(args) -> int:
         return _demo(out, args)
 
 
+#: the demo's camera: 10 Hz and 1280x720 (70 deg across, so that the A4 board's squares are as large as the paper's 1080p
+#: camera makes them): a third of the images and under half the pixels of the paper's 30 Hz 1920x1080, for a demo of
+#: ~30 s and ~40 MB (the 30 Hz 1080p recording took ~80 s and 221 MB)
+DEMO_CAMERA = CameraSpec(width_px=1280, height_px=720, horizontal_fov_rad=float(np.radians(70.0)), frame_rate_hz=10.0)
+
+
 def _demo(out: Path, args) -> int:
     from caal.calibration.outputs import write_calibration_outputs
     from caal.calibration.pipeline import calibrate_session
@@ -45,9 +53,12 @@ def _demo(out: Path, args) -> int:
     from caal.sim.recording import RecordingSpec
 
     bag, result_dir = out / "recording.mcap", out / "calibration"
-    spec = RecordingSpec(session_spec(args), hold_s=args.hold_s, move_s=args.move_s)
+    session = session_spec(args)
+    session.camera = DEMO_CAMERA
+    spec = RecordingSpec(session, hold_s=args.hold_s, move_s=args.move_s)
+    camera = f"{DEMO_CAMERA.frame_rate_hz:g} Hz {DEMO_CAMERA.width_px}x{DEMO_CAMERA.height_px} camera ({np.degrees(DEMO_CAMERA.horizontal_fov_rad):.0f} deg)"
     print(f"[1/4] simulating a continuous recording (seed {args.seed}): {args.poses} poses, the target held {args.hold_s} s at each "
-          f"and carried between them; 30 Hz camera, 15 Hz radar -> {bag} (ROS 2 mcap)")
+          f"and carried between them; {camera}, 15 Hz radar -> {bag} (ROS 2 mcap)")
     simulate_calibration_bag(bag, None, args.seed, spec, "ars548", progress=not args.quiet, jpeg_quality=80)
     print(f"[2/4] calibrating from the bag (no poses.csv: the still windows are found from the images) -> {result_dir}")
     result = calibrate_session(bag, progress=not args.quiet)
@@ -77,7 +88,7 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     from caal.sim.labeling_scene import LabelingSceneSpec
     from caal.sources import open_source
     from caal.sources.base import SourceOptions
-    from caal.viz import labeling_report_png
+    from caal.labeling.report import overlay_bgr
 
     drive, sim, labels_dir = out / "drive.bag", out / "drive", out / "labels"
     spec = LabelingSceneSpec(num_frames=args.frames, calibration_error=T_estimated @ invert_transform(T_true))
@@ -97,8 +108,8 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     _, frame = next(iter(source.read_frames([frame_id])))
     masks = read_frame_masks(sim / "masks", frame.image_id)
     _, truth = read_label_file(sim / "truth" / f"{frame_id}.label", frame.num_points)
-    picture = labeling_report_png(frame, masks, method.label(frame, masks, config, ClassMap()), truth.astype(int))
-    write_bytes_atomic(labels_dir / "report.png", picture)
+    panel = overlay_bgr(frame, masks, method.label(frame, masks, config, ClassMap()), 1280, truth_instance=truth.astype(int))
+    write_bytes_atomic(labels_dir / "report.png", cv2.imencode(".png", panel)[1].tobytes())
     print(f"wrote {len(report.done)} .label and .conf files, classes.json, {labels_dir / 'report.md'} and {labels_dir / 'report.png'} (one frame against the truth)")
     # the drive has its own rig: checking it against the calibration rig's extrinsic would "find" a drift
     print(f"next: caal check {drive} --masks {sim / 'masks'} --calibration {sim / 'calibration'}   (does the drive's extrinsic still fit?)")

@@ -153,10 +153,12 @@ def palette_bgr(count: int) -> np.ndarray:
 _BOX_EDGES = ((0, 1), (2, 3), (4, 5), (6, 7), (0, 2), (1, 3), (4, 6), (5, 7), (0, 4), (1, 5), (2, 6), (3, 7))
 
 
-def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX, boxes_3d: list[dict] | None = None) -> np.ndarray | None:
+def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX, boxes_3d: list[dict] | None = None,
+                truth_instance: np.ndarray | None = None) -> np.ndarray | None:
     """(h, width_px, 3) uint8: the frame's image (or a dark canvas), its masks tinted by instance, the radar
-    points in the image coloured by instance (grey: unlabeled; a ring: confidence < 0.5) and, given ``boxes_3d``
-    (``boxes/<frame_id>.json``'s entries), the 3D boxes' edges in their instance's colour. None when the image's
+    points in the image coloured by instance (grey: unlabeled; a yellow ring: confidence < 0.5) and, given ``boxes_3d``
+    (``boxes/<frame_id>.json``'s entries), the 3D boxes' edges in their instance's colour; given ``truth_instance``
+    (N,) (0: background), a red ring round each point whose object/background status is wrong. None when the image's
     size is known from nothing (no masks, no image, a camera model without a size)."""
     from caal.labeling.association import project_to_image
 
@@ -197,10 +199,13 @@ def overlay_bgr(frame, masks, labels, width_px: int = PANEL_WIDTH_PX, boxes_3d: 
             cv2.circle(canvas, centre, 2, (170, 170, 170), -1)
         if labels.confidence is not None and labels.confidence[i] < 0.5:
             cv2.circle(canvas, centre, 6, (0, 230, 255), 1, cv2.LINE_AA)
+        if truth_instance is not None and (index[i] >= 0) != (truth_instance[i] > 0):
+            cv2.circle(canvas, centre, 8, (40, 40, 255), 2, cv2.LINE_AA)
     for box in boxes_3d or []:
         _draw_box(canvas, box, frame.rig, scale, colours, masks)
     labelled = int((valid & (index >= 0)).sum())
-    cv2.putText(canvas, f"{frame.frame_id}: {int(valid.sum())} in view, {labelled} labeled, {len(masks)} masks", (6, 18),
+    wrong = "" if truth_instance is None else f", {int((valid & ((index >= 0) != (truth_instance > 0))).sum())} object/background wrong (red rings)"
+    cv2.putText(canvas, f"{frame.frame_id}: {int(valid.sum())} in view, {labelled} labeled, {len(masks)} masks{wrong}", (6, 18),
                 cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1, cv2.LINE_AA)
     return canvas
 
