@@ -173,3 +173,19 @@ def test_ablate_scores_panoptic_quality_as_evaluate_does(sim_dataset, tmp_path):
                            progress=False, out_dir=tmp_path / "ablation")
     assert report.resumed == len(report.done) > 0
     assert again["default"]["panoptic"]["PQ"] == pytest.approx(results["default"]["panoptic"]["PQ"])
+
+
+def test_caals_processes_keep_freed_memory_on_glibc():
+    """glibc's mallopt takes the settings (a wrong parameter number or value makes it return 0); elsewhere
+    nothing is changed and it says so."""
+    import platform
+    import subprocess
+    import sys
+
+    from caal.memory import keep_freed_memory
+
+    # in a child process: the setting is process-wide, and the test's own process is a caller's
+    script = "from caal.memory import keep_freed_memory; print(keep_freed_memory())"
+    said = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.strip()
+    assert said == str(sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc")
+    assert callable(keep_freed_memory)

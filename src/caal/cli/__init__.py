@@ -17,6 +17,7 @@ from caal import __version__
 from caal.cli.args import Parser
 from caal.cli.common import EXIT_BUG, EXIT_INPUT, EXIT_INTERRUPTED, EXIT_PIPE
 from caal.errors import CaalError
+from caal.memory import keep_freed_memory
 
 #: (command, one-line help, description or None), in the order ``caal --help`` lists them; each has a module ``caal.cli.<command>``
 COMMANDS = (
@@ -67,6 +68,8 @@ def _command_in(argv: list[str]) -> str:
 
 def main(argv: list[str] | None = None) -> int:
     """Run one command; user errors become one line and an exit code, a bug keeps its traceback."""
+    if argv is None:  # the command line of caal's own process (the console script, python -m caal)
+        keep_freed_memory()
     argv = sys.argv[1:] if argv is None else list(argv)
     args = build_parser(_command_in(argv)).parse_args(argv)
     try:

@@ -29,6 +29,7 @@ from caal.io.masks import read_frame_masks
 from caal.labeling.classes import ClassMap, instance_class_names
 from caal.labeling.methods import LABELING_METHODS
 from caal.labeling.report import ClassNames, LabelingStatistics, WrittenLabels, attach_images, overlay_bgr, overlay_grid_png, report_markdown, spread
+from caal.memory import keep_freed_memory
 from caal.metrics import LabelingScores, PanopticScores, correct_points, reliability
 from caal.model import LabelingFrame
 from caal.progress import progress as progress_bar
@@ -87,10 +88,11 @@ _CONTEXT: dict = {}
 
 def _set_context(context: dict) -> None:
     """A worker's start: die with the batch's process (a ``kill -9`` of it must not leave workers writing into
-    the output while a rerun starts), then keep the batch's context."""
+    the output while a rerun starts), keep freed memory (:mod:`caal.memory`), then keep the batch's context."""
     if sys.platform.startswith("linux"):
         with contextlib.suppress(OSError, AttributeError):
             ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGKILL)
+    keep_freed_memory()
     _CONTEXT.clear()
     _CONTEXT.update(context)
 
