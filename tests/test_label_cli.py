@@ -182,10 +182,7 @@ def test_caals_processes_keep_freed_memory_on_glibc():
     import subprocess
     import sys
 
-    from caal.memory import keep_freed_memory
-
     # in a child process: the setting is process-wide, and the test's own process is a caller's
     script = "from caal.memory import keep_freed_memory; print(keep_freed_memory())"
     said = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True).stdout.strip()
     assert said == str(sys.platform.startswith("linux") and platform.libc_ver()[0] == "glibc")
-    assert callable(keep_freed_memory)
