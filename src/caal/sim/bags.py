@@ -121,8 +121,9 @@ def _mask_picture(entries: list[dict], size: tuple[int, int]) -> np.ndarray:
     image[: height // 2] = (200, 180, 160)
     if entries:
         masks = masks_from_entries(entries, size)
-        for j in range(len(masks)):
-            image[masks.decode(j) > 0] = 60 + 15 * (j % 6)
+        for j, (u0, v0, u1, v1) in enumerate(masks.bounding_boxes()):
+            if u0 >= 0:  # only the mask's box is touched (a full-image boolean index per mask cost ~40 ms a frame)
+                image[v0 : v1 + 1, u0 : u1 + 1][masks.decode(j)[v0 : v1 + 1, u0 : u1 + 1] > 0] = 60 + 15 * (j % 6)
     return image
 
 
