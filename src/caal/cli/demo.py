@@ -84,11 +84,11 @@ def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:
     from caal.labeling.batch import ablate, label_dataset
     from caal.labeling.classes import ClassMap
     from caal.labeling.methods import LABELING_METHODS
+    from caal.labeling.report import overlay_bgr
     from caal.sim.bags import IMAGE_TOPIC, RADAR_TOPIC, simulate_labeling_bag
     from caal.sim.labeling_scene import LabelingSceneSpec
     from caal.sources import open_source
     from caal.sources.base import SourceOptions
-    from caal.labeling.report import overlay_bgr
 
     drive, sim, labels_dir = out / "drive.bag", out / "drive", out / "labels"
     spec = LabelingSceneSpec(num_frames=args.frames, calibration_error=T_estimated @ invert_transform(T_true))
