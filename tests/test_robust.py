@@ -246,38 +246,78 @@ def test_instance_components_link_only_within_an_instance_by_hand():
     candidate = np.zeros((5, 2), bool)
     candidate[[0, 1, 3, 4], 0] = True
     candidate[[1, 2, 3], 1] = True
-    for threshold in (robust._SPARSE_COMPONENTS_EDGES, 0):
-        old, robust._SPARSE_COMPONENTS_EDGES = robust._SPARSE_COMPONENTS_EDGES, threshold
-        try:
-            point, instance, cluster = robust._instance_components(points, candidate, 1.5)
-        finally:
-            robust._SPARSE_COMPONENTS_EDGES = old
-        groups = {}
-        for p, j, c in zip(point.tolist(), instance.tolist(), cluster.tolist()):
-            groups.setdefault(c, set()).add((p, j))
-        assert sorted(map(sorted, groups.values())) == [[(0, 0), (1, 0)], [(1, 1), (2, 1), (3, 1)], [(3, 0), (4, 0)]]
-        # each cluster is numbered by its smallest (point, instance) pair's index, in np.nonzero order
-        assert all(c == min(k for k, (p, j) in enumerate(zip(point.tolist(), instance.tolist())) if (p, j) in members)
-                   for c, members in groups.items())
+    point, instance, cluster = robust._instance_components(points, candidate, 1.5)
+    groups = {}
+    for p, j, c in zip(point.tolist(), instance.tolist(), cluster.tolist()):
+        groups.setdefault(c, set()).add((p, j))
+    assert sorted(map(sorted, groups.values())) == [[(0, 0), (1, 0)], [(1, 1), (2, 1), (3, 1)], [(3, 0), (4, 0)]]
+    # each cluster is numbered by its smallest (point, instance) pair's index, in np.nonzero order
+    assert all(c == min(k for k, (p, j) in enumerate(zip(point.tolist(), instance.tolist())) if (p, j) in members)
+               for c, members in groups.items())
 
 
-def test_min_label_components_equals_scipys_on_random_graphs():
-    """Both branches (min-label propagation; SciPy's connected components above the edge threshold) label every
-    node with the smallest node of its component, checked against SciPy's components on 200 random graphs."""
+def test_linked_components_equal_scipys_on_random_clouds():
+    """The grid kernel's clusters equal single linkage from SciPy (k-d tree pairs within eps, connected components),
+    each point labelled with its cluster's smallest index, on 300 random clouds of 1-3000 points in 1-5 groups
+    (points of different groups never linked; every third cloud on integer coordinates, so distances tie with eps)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
 
-    from caal.labeling import robust
+    from caal.labeling.robust_kernels import linked_components
 
     rng = np.random.default_rng(3)
-    for _ in range(200):
-        count, edges = int(rng.integers(1, 400)), int(rng.integers(0, 800))
-        a, b = rng.integers(0, count, edges), rng.integers(0, count, edges)
-        _, component = connected_components(coo_matrix((np.ones(edges), (a, b)), shape=(count, count)), directed=False)
-        expected = np.array([np.flatnonzero(component == component[k]).min() for k in range(count)])
-        for threshold in (10**9, 0):
-            old, robust._SPARSE_COMPONENTS_EDGES = robust._SPARSE_COMPONENTS_EDGES, threshold
-            try:
-                assert np.array_equal(robust._min_label_components(a, b, count), expected)
-            finally:
-                robust._SPARSE_COMPONENTS_EDGES = old
+    for trial in range(300):
+        count, eps = int(rng.integers(1, 3000)), float(rng.choice([1.0, 2.0]) if trial % 3 == 0 else rng.uniform(0.1, 3.0))
+        xyz = rng.uniform(-30, 30, (count, 3)) * rng.uniform(0.01, 1.0)
+        xyz = np.round(xyz) if trial % 3 == 0 else xyz
+        group = rng.integers(0, int(rng.integers(1, 6)), count)
+        links = cKDTree(np.column_stack([xyz, group * 1e4])).query_pairs(eps, output_type="ndarray")
+        graph = coo_matrix((np.ones(len(links)), (links[:, 0], links[:, 1])), shape=(count, count))
+        _, component = connected_components(graph, directed=False)
+        _, smallest = np.unique(component, return_index=True)
+        assert np.array_equal(linked_components(xyz, group, eps), smallest[component]), trial
+
+
+def test_grid_neighbour_kernels_equal_scipys_k_d_tree():
+    """``pairs_within`` gives the pairs SciPy's k-d tree finds closer than the radius, and ``nearest_distance`` its
+    nearest-neighbour distances capped at the bound (bit for bit), on 300 random query and point sets of different
+    spreads (queries outside the points' grid included; every fourth set on integer coordinates: ties)."""
+    from scipy.spatial import cKDTree
+
+    from caal.labeling.robust_kernels import nearest_distance, pairs_within
+
+    rng = np.random.default_rng(5)
+    for trial in range(300):
+        radius = float(rng.uniform(0.1, 6.0))
+        query = rng.uniform(-40, 40, (int(rng.integers(1, 2000)), 3)) * rng.uniform(0.05, 1.0)
+        points = rng.uniform(-30, 30, (int(rng.integers(1, 800)), 3)) * rng.uniform(0.05, 1.0)
+        if trial % 4 == 0:
+            query, points = np.round(query), np.round(points)
+        found = cKDTree(query).sparse_distance_matrix(cKDTree(points), radius, output_type="ndarray")
+        found = found[found["v"] < radius]
+        q, k = pairs_within(query, points, radius)
+        assert sorted(zip(q.tolist(), k.tolist())) == sorted(zip(found["i"].tolist(), found["j"].tolist())), trial
+        gap, _ = cKDTree(points).query(query, distance_upper_bound=radius)
+        assert np.array_equal(nearest_distance(query, points, radius), np.minimum(gap, radius)), trial
+
+
+def test_warm_up_loads_every_kernel_of_both_methods_in_a_fresh_process():
+    """A batch labels :func:`caal.labeling.warm.tiny_frame` before forking its workers so that they inherit the
+    compiled kernels: in a fresh process, the warm-up of the robust and the paper method leaves every top-level
+    kernel of the labeling path loaded (a kernel the tiny frame stops reaching would be loaded by each worker)."""
+    import subprocess
+    import sys
+
+    code = (
+        "from caal.labeling.warm import warm_up\n"
+        "from caal.labeling.methods import LABELING_METHODS\n"
+        "from caal.labeling.classes import ClassMap\n"
+        "from caal.jit import KERNELS\n"
+        "for name in ('robust', 'paper'):\n"
+        "    method = LABELING_METHODS.get(name)()\n"
+        "    warm_up(method, method.config(), ClassMap())\n"
+        "print(' '.join(k.__name__ for k in KERNELS if k.signatures))\n"
+    )
+    loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
+    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup", "_soft_membership", "_cell_keys", "_link", "_pairs", "_nearest"} <= loaded

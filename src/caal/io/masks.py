@@ -14,21 +14,21 @@ import numpy as np
 
 from caal.errors import CaalError
 from caal.io.atomic import read_json
+from caal.io.rle_kernels import RLE_BAD_CHAR, RLE_OK, RLE_TOO_LARGE, RLE_TRUNCATED, column_table, decode_rle_strings, lookup_in_boxes_kernel, run_bounding_boxes, runs_to_ends
 
 
-def _segmented_cumsum(values: np.ndarray, first: np.ndarray, segment: np.ndarray) -> np.ndarray:
-    """Running sums of ``values`` restarting at each segment: ``first`` (S,) the index where segment s starts,
-    ``segment`` (len(values),) the segment of each value (values sorted by segment)."""
-    total = np.cumsum(values)
-    return total - (total[first] - values[first])[segment]
+_RLE_ERRORS = {RLE_BAD_CHAR: "character outside the RLE alphabet", RLE_TRUNCATED: "truncated RLE string", RLE_TOO_LARGE: "RLE count too large"}
+
+
+def _decode_strings(strings: list[str | bytes]) -> tuple[np.ndarray, np.ndarray, int, int]:
+    encoded = [s.encode("ascii") if isinstance(s, str) else bytes(s) for s in strings]
+    chars = np.array([len(b) for b in encoded], dtype=np.int64)
+    return decode_rle_strings(np.frombuffer(b"".join(encoded), dtype=np.uint8), chars)
 
 
 def rle_strings_to_counts(strings: list[str | bytes]) -> tuple[np.ndarray, np.ndarray]:
-    """Decode many of COCO's compressed RLE strings at once (vectorised pycocotools ``rleFrString``).
-
-    Each count is a little-endian base-32 number written as chars 48 + 5-bit groups, 0x20 = "more
-    groups follow", 0x10 in the last group = negative; counts after the second are deltas to the count
-    two places back.
+    """Decode many of COCO's compressed RLE strings at once (pycocotools ``rleFrString``, compiled:
+    :func:`caal.io.rle_kernels.decode_rle_strings`).
 
     Returns
     -------
@@ -37,54 +37,15 @@ def rle_strings_to_counts(strings: list[str | bytes]) -> tuple[np.ndarray, np.nd
 
     ValueError for a character outside the alphabet, a truncated string or a count too large.
     """
-    encoded = [s.encode("ascii") if isinstance(s, str) else bytes(s) for s in strings]
-    chars = np.array([len(b) for b in encoded], dtype=np.int64)
-    data = np.frombuffer(b"".join(encoded), dtype=np.uint8).astype(np.int64) - 48
-    if data.size == 0:
-        return np.zeros(0, np.int64), np.zeros(len(encoded), np.int64)
-    if np.any((data < 0) | (data > 63)):
-        raise ValueError("character outside the RLE alphabet")
-    more = (data & 0x20) != 0
-    last_char = np.cumsum(chars)[chars > 0] - 1
-    if more[last_char].any():
-        raise ValueError("truncated RLE string")
-    ends = np.flatnonzero(~more)  # a count's last char; no count spans two strings (each ends on one)
-    starts = np.concatenate([[0], ends[:-1] + 1])
-    # each char's place within its count: its index less its count's first char's
-    first_char = np.zeros(data.size, dtype=np.int64)
-    first_char[starts] = starts
-    shift = 5 * (np.arange(data.size) - np.maximum.accumulate(first_char))
-    if shift.max() > 55:
-        raise ValueError("RLE count too large")
-    values = np.add.reduceat((data & 0x1F) << shift, starts)
-    values -= ((data[ends] & 0x10) != 0) * np.left_shift(1, shift[ends] + 5)  # 0x10 in the last group: negative
-    sizes = np.diff(np.searchsorted(ends, np.concatenate([[0], np.cumsum(chars)])))
-    # counts[m] += counts[m - 2] for m > 2: per string, running sums over its odd places and over its even places
-    # from 2; one running sum over the whole array, reset at each string by taking the string before's total
-    # off its first count (place 0, in neither sum)
-    firsts = (np.cumsum(sizes) - sizes)[sizes > 0]
-    first_value = np.zeros(len(values), dtype=np.int64)
-    first_value[firsts] = firsts
-    place = np.arange(len(values)) - np.maximum.accumulate(first_value)
-    odd = (place & 1) == 1
-    out = values
-    for chosen in (odd, ~odd & (place >= 2)):
-        summed = np.where(chosen, values, 0)
-        if len(firsts) > 1:
-            summed[firsts[1:]] -= np.add.reduceat(summed, firsts)[:-1]
-        out = np.where(chosen, np.cumsum(summed), out)
-    return out, sizes
+    counts, sizes, error, _ = _decode_strings(strings)
+    if error != RLE_OK:
+        raise ValueError(_RLE_ERRORS[error])
+    return counts, sizes
 
 
 def rle_string_to_counts(counts: str | bytes) -> np.ndarray:
     """Decode one of COCO's compressed RLE strings into its run lengths (:func:`rle_strings_to_counts`)."""
     return rle_strings_to_counts([counts])[0]
-
-
-#: lookups of more pixels than this sort them first (measured: 3.6 ms -> 1.2 ms for 50,000 pixels in 20 masks)
-_SORT_QUERIES_ABOVE = 4096
-#: columns holding at most this many run ends are searched by stepping over them, not by bisection
-_SCAN_RUNS_UP_TO = 12
 
 
 @dataclass
@@ -130,14 +91,8 @@ class InstanceMasks:
         the flat array) lie before the column's first pixel: ``table`` and each instance's start in it
         ((M,); computed once). The ends inside column u are then ``flat[table[c]:table[c + 1]]``."""
         if self._columns is None:
-            boxes = self.bounding_boxes()
-            widths = np.where(boxes[:, 0] >= 0, boxes[:, 2] - boxes[:, 0] + 2, 0)
-            start = np.cumsum(widths) - widths
-            mask = np.repeat(np.arange(len(widths)), widths)
-            column = boxes[mask, 0] + np.arange(int(widths.sum())) - start[mask]
             flat, _ = self._flat_run_ends()
-            height, width = self.size
-            self._columns = (np.searchsorted(flat, mask * (height * width) + column * height, side="left"), start)
+            self._columns = column_table(flat, self.bounding_boxes(), *self.size)
         return self._columns
 
     def lookup_pairs(self, mask_index: np.ndarray, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
@@ -174,26 +129,9 @@ class InstanceMasks:
         flat, offsets = self._flat_run_ends()
         table, start = self._column_table()
         height, width = self.size
-        # column-major (Fortran) pixel index, as COCO RLE counts, in instance j's part of the flat array;
-        # runs alternate 0, 1, 0, ...: the pixel is set when it falls in an odd run of its instance
-        keys = mask_index * (height * width) + u_px * height + v_px
-        column = start[mask_index] + u_px - self.bounding_boxes()[mask_index, 0]
-        position, limit = table[column], table[column + 1]
-        if len(keys) and int((limit - position).max()) <= _SCAN_RUNS_UP_TO:
-            active = np.arange(len(keys))
-            while len(active):  # count the column's ends at or before the pixel (end <= key): a few at most
-                at = position[active]
-                more = at < limit[active]
-                more[more] = flat[at[more]] <= keys[active[more]]
-                active = active[more]
-                position[active] += 1
-        elif len(keys) > _SORT_QUERIES_ABOVE:
-            # a binary search per key is several times faster over sorted keys (each starts where the last ended)
-            order = np.argsort(keys)
-            position[order] = np.searchsorted(flat, keys[order], side="right")
-        else:
-            position = np.searchsorted(flat, keys, side="right")
-        return ((position - offsets[mask_index]) & 1) == 1
+        # column-major (Fortran) pixel index, as COCO RLE counts; runs alternate 0, 1, 0, ...: the pixel is set
+        # when it falls in an odd run of its instance (a binary search over the ends in the pixel's column)
+        return lookup_in_boxes_kernel(flat, offsets, table, start, self.bounding_boxes(), height, width, mask_index, u_px, v_px)
 
     def lookup(self, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
         """Membership (N, M) bool of integer pixels (column ``u_px``, row ``v_px``), all inside the image."""
@@ -228,24 +166,7 @@ class InstanceMasks:
                     boxes[j] = columns[0], rows[0], columns[-1], rows[-1]
         elif len(self.ids):
             flat, offsets = self._flat_run_ends()
-            # foreground runs are each instance's odd ones: from the previous end (instance j's own start is j*H*W,
-            # the end before it) to its end - 1, as pixel indices within the instance
-            place = np.arange(len(flat)) - np.repeat(offsets[:-1], np.diff(offsets))
-            mask = np.repeat(np.arange(len(self.ids)), np.diff(offsets))
-            odd = np.flatnonzero((place & 1) == 1)
-            base = mask[odd] * (height * width)
-            first, last = np.concatenate([[0], flat[:-1]])[odd] - base, flat[odd] - 1 - base
-            keep = last >= first
-            first, last, owner = first[keep], last[keep], mask[odd][keep]
-            if len(owner):
-                same_column = first // height == last // height  # a run across a column boundary covers the rows from 0 to H-1
-                top, bottom = np.where(same_column, first % height, 0), np.where(same_column, last % height, height - 1)
-                group = np.flatnonzero(np.concatenate([[True], owner[1:] != owner[:-1]]))
-                present = owner[group]
-                boxes[present, 0] = first[group] // height
-                boxes[present, 2] = last[np.append(group[1:], len(owner)) - 1] // height
-                boxes[present, 1] = np.minimum.reduceat(top, group)
-                boxes[present, 3] = np.maximum.reduceat(bottom, group)
+            boxes = run_bounding_boxes(flat, offsets, height, width)
         self._boxes = boxes
         return boxes
 
@@ -317,16 +238,12 @@ def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path:
         return InstanceMasks(ids, labels, scores, size or (0, 0), [], None, path)
     strings = [k for k, counts in enumerate(runs_of) if not isinstance(counts, list)]
     try:
-        decoded, sizes = rle_strings_to_counts([runs_of[k] for k in strings])
-    except (ValueError, UnicodeEncodeError):
-        decoded = None
-    if decoded is None:  # name the instance at fault
-        for k in strings:
-            try:
-                rle_string_to_counts(runs_of[k])
-            except (ValueError, UnicodeEncodeError) as exc:
-                raise CaalError(f"instance {k}: invalid RLE counts ({exc})", path) from exc
-        raise CaalError("invalid RLE counts", path)  # together but not one by one: not expected
+        decoded, sizes, error, at = _decode_strings([runs_of[k] for k in strings])
+    except UnicodeEncodeError as exc:
+        at = next(k for k in strings if isinstance(runs_of[k], str) and not runs_of[k].isascii())
+        raise CaalError(f"instance {at}: invalid RLE counts ({exc})", path) from exc
+    if error != RLE_OK:  # name the instance at fault
+        raise CaalError(f"instance {strings[at]}: invalid RLE counts ({_RLE_ERRORS[error]})", path)
     if len(strings) == len(runs_of):  # every instance a string (what pycocotools writes): already in order
         runs, lengths = decoded, sizes
     else:
@@ -341,20 +258,11 @@ def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path:
                     raise CaalError(f"instance {k}: invalid RLE counts ({exc})", path) from exc
         lengths = np.array([len(r) for r in runs_of], dtype=np.int64)
         runs = np.concatenate(runs_of)
-    pixels = size[0] * size[1]
-    owner = np.repeat(np.arange(len(runs_of)), lengths)
-    offsets = np.concatenate([[0], np.cumsum(lengths)])
-    nonempty = lengths > 0
-    totals = np.zeros(len(runs_of), dtype=np.int64)
-    totals[nonempty] = np.add.reduceat(runs, offsets[:-1][nonempty])
-    negative = np.bincount(owner[runs < 0], minlength=len(runs_of)) > 0
-    bad = np.flatnonzero(negative | (totals != pixels))
-    if len(bad):
-        k = int(bad[0])
-        raise CaalError(f"instance {k}: invalid RLE: runs sum to {int(totals[k])}, not H*W = {pixels}", path)
-    ends = _segmented_cumsum(runs, offsets[:-1][nonempty], np.repeat(np.arange(int(nonempty.sum())), lengths[nonempty])) if len(runs) else runs
-    masks = InstanceMasks(ids, labels, scores, size, [ends[a:b] for a, b in zip(offsets[:-1], offsets[1:])], None, path)
-    masks._flat = (ends + owner * pixels, offsets)
+    ends, flat, offsets, bad, total = runs_to_ends(runs, lengths, size[0] * size[1])
+    if bad >= 0:
+        raise CaalError(f"instance {bad}: invalid RLE: runs sum to {total}, not H*W = {size[0] * size[1]}", path)
+    masks = InstanceMasks(ids, labels, scores, size, [ends[a:b] for a, b in zip(offsets[:-1].tolist(), offsets[1:].tolist())], None, path)
+    masks._flat = (flat, offsets)
     return masks
 
 

@@ -29,6 +29,7 @@ from caal.io.masks import read_frame_masks
 from caal.labeling.classes import ClassMap, instance_class_names
 from caal.labeling.methods import LABELING_METHODS
 from caal.labeling.report import ClassNames, LabelingStatistics, WrittenLabels, attach_images, overlay_bgr, overlay_grid_png, report_markdown, spread
+from caal.labeling.warm import warm_up
 from caal.memory import keep_freed_memory
 from caal.metrics import LabelingScores, PanopticScores, correct_points, reliability
 from caal.model import LabelingFrame
@@ -250,6 +251,8 @@ def label_dataset(
     context["record_in_worker"] = executor != "ray"
     if executor == "local" and len(todo) < _FEWEST_FRAMES_FOR_WORKERS:
         workers = 1  # a few frames: starting processes costs more than they save
+    if executor == "local" and workers > 1:  # load the compiled kernels once; the forked workers inherit them
+        warm_up(LABELING_METHODS.get(method)(), config, class_map)
     start = time.perf_counter()
     stats = LabelingStatistics()
     with progress_bar(total=len(todo), desc="label", unit="frame", enabled=progress) as bar:

@@ -33,9 +33,6 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from caal.config import LabelingConfig
 from caal.geometry import transform_points
@@ -43,6 +40,7 @@ from caal.io.masks import InstanceMasks
 from caal.labeling.association import project_to_image
 from caal.labeling.classes import ClassMap, canonical_class
 from caal.labeling.groups import group_median
+from caal.labeling.robust_kernels import linked_components, nearest_distance, pairs_within, soft_membership_kernel
 from caal.labeling.pipeline import STAGE_COARSE, STAGE_COMPLETED, STAGE_NONE, FrameLabels, check_mask_size
 from caal.model import LabelingFrame
 
@@ -66,6 +64,9 @@ _RING = np.stack([np.cos(np.arange(8) * np.pi / 4), np.sin(np.arange(8) * np.pi 
 #: 1.5-2.5 (2D normal: 1 - exp(-r^2 / 2)), normalised to the 95.6 % they cover together
 _RADII = (0.0, 1.0, 2.0)
 _MASS = np.diff(1.0 - np.exp(-np.array([0.0, 0.5, 1.5, 2.5]) ** 2 / 2)) / (1.0 - np.exp(-2.5**2 / 2))
+#: the 17 samples (in sigma: the pixel, then the 1- and 2-sigma rings) and the mass each stands for
+_SAMPLE_OFFSETS = np.vstack([np.zeros((1, 2)), _RING, 2.0 * _RING])
+_SAMPLE_WEIGHTS = np.concatenate([[_MASS[0]], np.full(len(_RING), _MASS[1] / len(_RING)), np.full(len(_RING), _MASS[2] / len(_RING))])
 
 
 def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray, sigma_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -79,39 +80,29 @@ def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray,
     """
     width, height = size
     count = len(pixels)
-    prob = np.zeros((count, len(masks)))
     if len(masks) == 0 or not valid.any():
-        return prob
-    boxes = masks.bounding_boxes()
-    sigma_px = np.broadcast_to(np.asarray(sigma_px, dtype=float).reshape(count, -1), (count, 2))
-    # only (point, mask) pairs whose samples can reach the mask's bounding box need looking up; the samples lie
-    # within 2 sigma of the pixel, and rounding moves them by at most half a pixel
+        return np.zeros((count, len(masks)))
+    sigma_px = np.ascontiguousarray(np.broadcast_to(np.asarray(sigma_px, dtype=float).reshape(count, -1), (count, 2)))
+    if masks.id_map is not None:
+        return _soft_membership_id_map(masks, pixels, valid, sigma_px, size)
+    flat, run_offsets = masks._flat_run_ends()
+    table, start = masks._column_table()
+    return soft_membership_kernel(np.ascontiguousarray(pixels, dtype=np.int64), np.flatnonzero(valid), sigma_px, int(width), int(height),
+                                  _SAMPLE_OFFSETS, _SAMPLE_WEIGHTS, masks.bounding_boxes(), flat, run_offsets, table, start)
+
+
+def _soft_membership_id_map(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray, sigma_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
+    """:func:`soft_membership` of masks given as an instance-id image (every sample read from it)."""
+    width, height = size
     index = np.flatnonzero(valid)
-    reach = 2.0 * sigma_px[index] + 1.0
-    u_px, v_px = pixels[index, 0, None], pixels[index, 1, None]
-    k, j = np.nonzero((boxes[None, :, 0] >= 0) & (u_px >= boxes[None, :, 0] - reach[:, :1]) & (u_px <= boxes[None, :, 2] + reach[:, :1])
-                      & (v_px >= boxes[None, :, 1] - reach[:, 1:]) & (v_px <= boxes[None, :, 3] + reach[:, 1:]))
-    if len(k) == 0:
-        return prob
-    held = np.zeros(len(index), dtype=bool)
-    held[k] = True
-    near = np.flatnonzero(held)  # the points some mask may hold, and their samples: (S, K, 2)
-    offsets = np.vstack([np.zeros((1, 2)), _RING, 2.0 * _RING])
-    weights = np.concatenate([[_MASS[0]], np.full(len(_RING), _MASS[1] / len(_RING)), np.full(len(_RING), _MASS[2] / len(_RING))])
-    # the same rounding as project_to_image: pixel (0, 0) is the centre of the top-left pixel
-    samples = np.floor(pixels[index[near]][None, :, :] + offsets[:, None, :] * sigma_px[index[near]][None, :, :] + 0.5).astype(np.int64)
-    samples[0] = pixels[index[near]]
+    samples = np.floor(pixels[index][None, :, :] + _SAMPLE_OFFSETS[:, None, :] * sigma_px[index][None, :, :] + 0.5).astype(np.int64)
+    samples[0] = pixels[index]
     inside = (samples[..., 0] >= 0) & (samples[..., 0] < width) & (samples[..., 1] >= 0) & (samples[..., 1] < height)
-    seen = np.einsum("s,sk->k", weights, inside.astype(float))  # (K,) > 0: the centre sample of a valid point is inside
-    # every sample of every (point, mask) pair: inside the image and the mask's box, then one lookup for all
-    pair = (np.cumsum(held) - 1)[k]
-    u, v = samples[:, pair, 0], samples[:, pair, 1]  # (S, P)
-    box = boxes[j]
-    test = inside[:, pair] & (u >= box[:, 0]) & (u <= box[:, 2]) & (v >= box[:, 1]) & (v <= box[:, 3])
-    sample, which = np.nonzero(test)
-    hit = masks.lookup_in_boxes(j[which], u[sample, which], v[sample, which])
-    mass = np.bincount(which[hit], weights=weights[sample[hit]], minlength=len(pair))
-    prob[index[k], j] = mass / seen[pair]
+    seen = np.einsum("s,sk->k", _SAMPLE_WEIGHTS, inside.astype(float))  # (V,) > 0: the centre sample of a valid point is inside
+    values = masks.id_map[np.where(inside, samples[..., 1], 0), np.where(inside, samples[..., 0], 0)]  # (S, V)
+    prob = np.zeros((len(pixels), len(masks)))
+    for j, instance_id in enumerate(masks.ids):
+        prob[index, j] = np.einsum("s,sk->k", _SAMPLE_WEIGHTS, (inside & (values == instance_id)).astype(float)) / seen
     return prob
 
 
@@ -132,56 +123,14 @@ def pixel_sigma(rig, settings) -> np.ndarray:
 
 def _instance_components(points: np.ndarray, candidate: np.ndarray, eps_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Each instance's candidates (``candidate`` (N, M) bool) split into 3D clusters: points (N, 3) linked within
-    ``eps_m`` (single linkage), among the candidates of the same instance only. One neighbour search and one
-    connected-components pass for all instances: the search runs over the (point, instance) pairs placed in 4D,
-    the instance's number times a distance beyond any link as the fourth coordinate, so that only the pairs of one
-    instance can be linked (its cost grows with the pairs, not with points x instances).
+    ``eps_m`` (single linkage), among the candidates of the same instance only (one grid search over the
+    (point, instance) pairs, :func:`caal.labeling.robust_kernels.linked_components`).
 
-    Returns (point, instance, cluster) per candidate pair, in point order; cluster numbers are global (no
-    cluster spans two instances).
+    Returns (point, instance, cluster) per candidate pair, in point order; a cluster is numbered by its first
+    pair's index (no cluster spans two instances).
     """
     point, instance = np.nonzero(candidate)
-    if len(point) == 0:
-        return point, instance, point
-    union = np.unique(point)
-    extent = float(np.linalg.norm(np.ptp(points[union], axis=0)))
-    if extent <= eps_m:
-        return point, instance, instance  # all within reach of each other: one cluster per instance
-    apart = 2.0 * (extent + eps_m)  # farther than any two points of the frame: no link across instances
-    nodes = np.column_stack([points[point], instance * apart])
-    links = cKDTree(nodes).query_pairs(eps_m, output_type="ndarray")
-    if len(links) == 0:
-        return point, instance, np.arange(len(point))
-    return point, instance, _min_label_components(links[:, 0], links[:, 1], len(point))
-
-
-#: above this many edges a sparse graph's connected components beat min-label propagation (each of whose rounds
-#: costs a pass over the edges, and dense frames take a dozen rounds)
-_SPARSE_COMPONENTS_EDGES = 20_000
-
-
-def _min_label_components(a: np.ndarray, b: np.ndarray, count: int) -> np.ndarray:
-    """(count,) a component label per node of the undirected graph with edges ``a[e] - b[e]``: the smallest node
-    of each component. Min-label propagation with pointer jumping for the few thousand edges of a typical frame
-    (some times faster than building a sparse graph), SciPy's connected components above
-    :data:`_SPARSE_COMPONENTS_EDGES`."""
-    labels = np.arange(count)
-    if len(a) == 0:
-        return labels
-    if len(a) > _SPARSE_COMPONENTS_EDGES:
-        graph = coo_matrix((np.ones(len(a), dtype=np.int8), (a, b)), shape=(count, count))
-        _, component = connected_components(graph, directed=False)
-        _, smallest = np.unique(component, return_index=True)  # each component's first node is its smallest
-        return smallest[component]
-    while True:
-        low = np.minimum(labels[a], labels[b])
-        new = labels.copy()
-        np.minimum.at(new, a, low)
-        np.minimum.at(new, b, low)
-        new = new[new]
-        if np.array_equal(new, labels):
-            return labels
-        labels = new
+    return point, instance, linked_components(np.ascontiguousarray(points[point]), instance, float(eps_m))
 
 
 def _farthest_depths(rows: np.ndarray, classes: list[str], focal_y_px: float, factor: float) -> np.ndarray:
@@ -200,6 +149,8 @@ def _farthest_depths(rows: np.ndarray, classes: list[str], focal_y_px: float, fa
 def _attach_to_core(points_cam: np.ndarray, prob: np.ndarray, point: np.ndarray, instance: np.ndarray, settings) -> tuple[np.ndarray, np.ndarray]:
     """``robust.core_membership`` (off by default): an instance's members off its mask (membership below the
     core's) stay only within ``attach_radius_m`` of a member on it (the cluster may have run into clutter)."""
+    from scipy.spatial import cKDTree
+
     keep = np.ones(len(point), dtype=bool)
     for j in np.unique(instance):
         mine = np.flatnonzero(instance == j)
@@ -302,9 +253,8 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         if settings.grow_radius_m > 0 and len(point):
             # an object's returns off a partial mask: points near its cluster in 3D, not below the mask, join weakly
             reach = np.flatnonzero(valid)
-            near_pairs = cKDTree(points_cam[reach]).sparse_distance_matrix(cKDTree(points_cam[point]), settings.grow_radius_m, output_type="ndarray")
-            near_pairs = near_pairs[near_pairs["v"] < settings.grow_radius_m]
-            grown, to = reach[near_pairs["i"]], instance[near_pairs["j"]]
+            near, member = pairs_within(points_cam[reach], points_cam[point], float(settings.grow_radius_m))
+            grown, to = reach[near], instance[member]
             keep = claim[grown, to] == 0
             if settings.below_mask_sigmas > 0:
                 keep &= pixels[grown, 1] <= rows[to, 1] + settings.below_mask_sigmas * sigma_px[grown, 1]
@@ -335,8 +285,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         asked = ~labelled & valid  # the confidence of a point outside the image does not use its features
         if labelled.any() and asked.any():
             # an unlabeled point near a labeled object may be a missed part of it
-            gap, _ = cKDTree(points_cam[labelled]).query(points_cam[asked], distance_upper_bound=5.0)
-            features[asked, 3] = np.minimum(gap, 5.0) / 5.0
+            features[asked, 3] = nearest_distance(points_cam[asked], points_cam[labelled], 5.0) / 5.0
         features[~labelled, 4] = (prob[~labelled] >= settings.min_membership).any(axis=1)
     else:
         features[:, 3] = 1.0

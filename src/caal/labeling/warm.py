@@ -1,0 +1,32 @@
+"""A tiny frame labeled once before a batch forks its workers, so that every worker inherits the compiled
+kernels (:mod:`caal.jit`) instead of loading them itself (numba's first call in a process costs ~0.5 s)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from caal.io.masks import InstanceMasks, encode_masks_json, masks_from_entries
+from caal.model import CameraModel, LabelingFrame, RadarScan, RigCalibration
+
+#: (width, height) of the tiny image; its camera looks along the radar's z axis (T_cam_radar = identity)
+_SIZE = (32, 24)
+
+
+def tiny_frame() -> tuple[LabelingFrame, InstanceMasks]:
+    """A 32 x 24 image with one 8 x 8 mask and seven points: on the mask near each other, one just off its edge
+    (a 3D neighbour), one far behind it (background), one outside the image."""
+    width, height = _SIZE
+    camera = CameraModel(np.array([[40.0, 0.0, 16.0], [0.0, 40.0, 12.0], [0.0, 0.0, 1.0]]), np.zeros(5), width, height, "warm")
+    xyz = np.array([[0.0, 0.0, 5.0], [0.1, 0.0, 5.0], [0.0, 0.1, 5.1], [0.55, 0.0, 5.0], [0.1, 0.1, 5.2], [0.0, 0.0, 40.0], [3.0, 0.0, 5.0]])
+    scan = RadarScan.from_cartesian("warm", None, xyz, velocity_mps=np.zeros(len(xyz)), strength=np.ones(len(xyz)), strength_kind="rcs_dbsm")
+    mask = np.zeros((height, width), dtype=np.uint8)
+    mask[8:16, 12:20] = 1
+    masks = masks_from_entries(encode_masks_json([mask], [1], ["car"], [0.9]), _SIZE)
+    frame = LabelingFrame("warm", scan, RigCalibration(camera, np.eye(4)), "warm", _SIZE)
+    return frame, masks
+
+
+def warm_up(method, config, class_map) -> None:
+    """Label :func:`tiny_frame` with ``method`` (a :class:`caal.labeling.methods.LabelingMethod`)."""
+    frame, masks = tiny_frame()
+    method.label(frame, masks, config, class_map)
