@@ -104,3 +104,20 @@ def test_camera_models_project_and_undistort_are_inverse(model, dist):
     np.testing.assert_allclose(camera.undistort(pixels), points[:, :2] / points[:, 2:], atol=1e-6)
     if model != "equidistant":  # the generic projection agrees with the camera model's
         np.testing.assert_allclose(g.project_points(points, camera.camera_matrix, camera.dist_coeffs), pixels, atol=1e-9)
+
+
+def test_camera_points_project_as_opencv_bit_for_bit():
+    """``project_camera_points`` equals ``cv2.projectPoints`` exactly (not just closely: labels round pixels) for
+    plumb_bob with 4 and 5 coefficients, none, and rational_polynomial, over 100,000 points in front of the camera
+    and off to the side, with a skewed camera matrix (OpenCV ignores the skew, and so must it)."""
+    import cv2
+
+    from caal.geometry import project_camera_points
+
+    rng = np.random.default_rng(11)
+    points = np.column_stack([rng.uniform(-30, 30, 100_000), rng.uniform(-5, 5, 100_000), rng.uniform(0.5, 90, 100_000)])
+    camera_matrix = np.array([[1260.5, 0.7, 960.3], [0.0, 1258.1, 540.7], [0.0, 0.0, 1.0]])
+    for dist in (np.zeros(5), np.array([-0.31, 0.12, 0.0012, -0.0021]), np.array([-0.31, 0.12, 0.0012, -0.0021, 0.013]),
+                 np.array([-0.3, 0.1, 0.001, -0.002, 0.01, 0.02, -0.01, 0.003])):
+        expected, _ = cv2.projectPoints(points.reshape(-1, 1, 3), np.zeros(3), np.zeros(3), camera_matrix, dist)
+        assert np.array_equal(project_camera_points(points, camera_matrix, dist), expected.reshape(-1, 2))

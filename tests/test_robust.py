@@ -282,7 +282,8 @@ def test_linked_components_equal_scipys_on_random_clouds():
 def test_grid_neighbour_kernels_equal_scipys_k_d_tree():
     """``pairs_within`` gives the pairs SciPy's k-d tree finds closer than the radius, and ``nearest_distance`` its
     nearest-neighbour distances capped at the bound (bit for bit), on 300 random query and point sets of different
-    spreads (queries outside the points' grid included; every fourth set on integer coordinates: ties)."""
+    spreads and sizes (a third dense enough for the two-level search; queries outside the points' grid included;
+    every fourth set on integer coordinates: ties)."""
     from scipy.spatial import cKDTree
 
     from caal.labeling.robust_kernels import nearest_distance, pairs_within
@@ -291,7 +292,7 @@ def test_grid_neighbour_kernels_equal_scipys_k_d_tree():
     for trial in range(300):
         radius = float(rng.uniform(0.1, 6.0))
         query = rng.uniform(-40, 40, (int(rng.integers(1, 2000)), 3)) * rng.uniform(0.05, 1.0)
-        points = rng.uniform(-30, 30, (int(rng.integers(1, 800)), 3)) * rng.uniform(0.05, 1.0)
+        points = rng.uniform(-30, 30, (int(rng.integers(2000, 6000) if trial % 3 == 1 else rng.integers(1, 800)), 3)) * rng.uniform(0.05, 1.0)
         if trial % 4 == 0:
             query, points = np.round(query), np.round(points)
         found = cKDTree(query).sparse_distance_matrix(cKDTree(points), radius, output_type="ndarray")

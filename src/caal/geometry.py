@@ -136,6 +136,29 @@ def project_points(
     return pixels.reshape(-1, 2)
 
 
+def project_camera_points(points_cam_m: np.ndarray, camera_matrix: np.ndarray, dist_coeffs: np.ndarray) -> np.ndarray:
+    """Camera-frame points (N, 3) -> pixels (N, 2) through the pinhole + plumb_bob / rational_polynomial model
+    (``dist_coeffs`` k1 k2 p1 p2 [k3 [k4 k5 k6]]): OpenCV's ``projectPoints`` formula term by term, so the pixels
+    are the same bit for bit (checked in tests/test_geometry.py), without the Jacobians OpenCV always computes
+    (10 times faster). Like OpenCV, a point at z = 0 is divided by 1 and the matrix's skew is not used."""
+    points = np.asarray(points_cam_m, dtype=np.float64).reshape(-1, 3)
+    k = np.zeros(8)
+    k[: len(dist_coeffs)] = dist_coeffs
+    depth = points[:, 2]
+    with np.errstate(divide="ignore"):
+        inverse = np.where(depth != 0, 1.0 / depth, 1.0)
+    x, y = points[:, 0] * inverse, points[:, 1] * inverse
+    r2 = x * x + y * y
+    r4 = r2 * r2
+    r6 = r4 * r2
+    a1, a2, a3 = 2 * x * y, r2 + 2 * x * x, r2 + 2 * y * y
+    cdist = 1 + k[0] * r2 + k[1] * r4 + k[4] * r6
+    icdist2 = 1.0 / (1 + k[5] * r2 + k[6] * r4 + k[7] * r6)
+    xd = x * cdist * icdist2 + k[2] * a1 + k[3] * a2  # grouped as OpenCV groups them: (x * cdist) * icdist2
+    yd = y * cdist * icdist2 + k[2] * a3 + k[3] * a1
+    return np.column_stack([xd * camera_matrix[0, 0] + camera_matrix[0, 2], yd * camera_matrix[1, 1] + camera_matrix[1, 2]])
+
+
 def undistort_pixels(pixels: np.ndarray, camera_matrix: np.ndarray, dist_coeffs: np.ndarray) -> np.ndarray:
     """Distorted pixels (N, 2) -> normalised undistorted image coordinates (N, 2) (z = 1 plane)."""
     pixels = np.asarray(pixels, dtype=np.float64).reshape(-1, 1, 2)

@@ -25,7 +25,7 @@ import cv2
 import numpy as np
 
 from caal.errors import CaalError
-from caal.geometry import cartesian_to_spherical, spherical_to_cartesian, undistort_pixels
+from caal.geometry import cartesian_to_spherical, project_camera_points, spherical_to_cartesian, undistort_pixels
 
 #: what a scan's ``strength`` column is
 STRENGTH_KINDS = ("rcs_dbsm", "power_db", "intensity")
@@ -363,8 +363,8 @@ class CameraModel:
         zero = np.zeros(3)
         if self.is_fisheye:
             pixels, _ = cv2.fisheye.projectPoints(points, zero, zero, self.camera_matrix, self.dist_coeffs)
-        else:
-            pixels, _ = cv2.projectPoints(points, zero, zero, self.camera_matrix, self.dist_coeffs)
+        else:  # OpenCV's projection without its Jacobians: the same pixels, bit for bit
+            return project_camera_points(points, self.camera_matrix, self.dist_coeffs)
         return pixels.reshape(-1, 2)
 
     def undistort(self, pixels: np.ndarray) -> np.ndarray:

@@ -82,7 +82,7 @@ class InstanceMasks:
         if self._flat is None:
             pixels = self.size[0] * self.size[1]
             sizes = np.array([len(e) for e in self.run_ends], dtype=np.int64)
-            shifted = [ends + j * pixels for j, ends in enumerate(self.run_ends)]
+            shifted = [np.asarray(ends, dtype=np.int64) + j * pixels for j, ends in enumerate(self.run_ends)]
             self._flat = (np.concatenate(shifted) if shifted else np.zeros(0, np.int64), np.concatenate([[0], np.cumsum(sizes)]))
         return self._flat
 
@@ -119,9 +119,9 @@ class InstanceMasks:
 
     def lookup_in_boxes(self, mask_index: np.ndarray, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
         """:meth:`lookup_pairs` for pixels known to lie inside their instance's bounding box."""
-        u_px = np.asarray(u_px, dtype=np.int64)
-        v_px = np.asarray(v_px, dtype=np.int64)
-        mask_index = np.asarray(mask_index, dtype=np.int64)
+        u_px = np.ascontiguousarray(u_px, dtype=np.int64)  # one layout: one compiled kernel
+        v_px = np.ascontiguousarray(v_px, dtype=np.int64)
+        mask_index = np.ascontiguousarray(mask_index, dtype=np.int64)
         if self.id_map is not None:
             return self.id_map[v_px, u_px] == self.ids[mask_index]
         if len(mask_index) == 0:

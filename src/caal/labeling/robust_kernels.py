@@ -77,58 +77,78 @@ _MAX_CELLS = 1 << 15
 
 
 @kernel
-def _cell_keys(xyz, group, low, cell, sizes, keys, inside) -> None:
+def _cell_keys(xyz, group, low, cell, sizes, reach, keys, inside) -> None:
     """Each point's cell key in the grid of corner ``low`` (3,), cell width ``cell`` and ``sizes`` (3,) cells per
-    axis: ``((group * sizes[0] + x) * sizes[1] + y) * sizes[2] + z`` with x, y, z = floor((p - low) / cell) + 1;
-    ``inside`` says whether every axis's cell lies in 0 .. size - 1 (within one cell of the grid's points)."""
+    axis: ``((group * sizes[0] + x) * sizes[1] + y) * sizes[2] + z`` with x, y, z = floor((p - low) / cell) +
+    reach; ``inside`` says whether every axis's cell lies in 0 .. size - 1 (within reach of the grid's points)."""
     for k in range(xyz.shape[0]):
         key = group[k]
         within = True
         for axis in range(3):
-            at = np.floor((xyz[k, axis] - low[axis]) / cell) + 1.0
+            at = np.floor((xyz[k, axis] - low[axis]) / cell) + reach
             within = within and at >= 0.0 and at <= sizes[axis] - 1
             key = key * sizes[axis] + np.int64(at) if within else 0
         keys[k], inside[k] = key, within
 
 
+@kernel
+def _bounds(xyz, low, high) -> None:
+    """The smallest and largest coordinate of points (K >= 1, 3) per axis, into ``low`` and ``high`` (3,)."""
+    for axis in range(3):
+        low[axis] = high[axis] = xyz[0, axis]
+    for k in range(1, xyz.shape[0]):
+        for axis in range(3):
+            low[axis] = min(low[axis], xyz[k, axis])
+            high[axis] = max(high[axis], xyz[k, axis])
+
+
 class _Grid:
-    """A uniform grid of cells at least ``reach_m`` wide over points (K, 3, K >= 1), one per ``group`` (K,):
-    ``order`` the points sorted by cell, ``keys`` their cells' keys in that order, ``shift`` (9,) the key offsets
-    of the 9 columns of cells (dx, dy in -1..1) around a cell (its dz -1..1 neighbours are consecutive keys).
+    """A uniform grid over points (K, 3, K >= 1), one per ``group`` (K,), of cells ``cell_m`` wide (wider where
+    the points span more than :data:`_MAX_CELLS` of them): ``order`` the points sorted by cell, ``keys`` their
+    cells' keys in that order, and ``shift`` the
+    key offsets of the columns of cells (dx, dy in -reach..reach) around a cell, whose dz -reach..reach
+    neighbours are consecutive keys.
 
-    The points lie in cells 1 .. size - 2 of each axis: a neighbouring cell past an axis's end lands in the
-    empty padding, never in another row or group."""
+    The points lie in cells reach .. size - reach - 1 of each axis: a neighbouring cell past an axis's end
+    lands in the empty padding, never in another row or group."""
 
-    def __init__(self, xyz: np.ndarray, group: np.ndarray, reach_m: float):
-        self.low = xyz.min(axis=0)
-        span = xyz.max(axis=0) - self.low
-        self.cell = max(reach_m, float(span.max()) / (_MAX_CELLS - 3))
-        self.sizes = (span / self.cell).astype(np.int64) + 3
+    def __init__(self, xyz: np.ndarray, group: np.ndarray, cell_m: float, reach: int = 1):
+        self.low, high = np.empty(3), np.empty(3)
+        _bounds(xyz, self.low, high)
+        span = high - self.low
+        self.reach = reach
+        self.cell = max(cell_m, float(span.max()) / (_MAX_CELLS - 1 - 2 * reach))
+        self.sizes = (span / self.cell).astype(np.int64) + 1 + 2 * reach
         keys, self.order = self.keys_of(xyz, group)
         self.keys = keys[self.order]
-        self.shift = np.array([dx * self.sizes[1] * self.sizes[2] + dy * self.sizes[2] for dx in (-1, 0, 1) for dy in (-1, 0, 1)], dtype=np.int64)
+        steps = range(-reach, reach + 1)
+        self.shift = np.array([dx * self.sizes[1] * self.sizes[2] + dy * self.sizes[2] for dx in steps for dy in steps], dtype=np.int64)
+
+    def cells(self) -> int:
+        """How many cells hold points."""
+        return 1 + int(np.count_nonzero(np.diff(self.keys)))
 
     def keys_of(self, xyz: np.ndarray, group: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """The cells' keys of points (Q, 3) (of group 0 when ``group`` is None) and the order that sorts those
-        within one cell of the grid (the others, which have no neighbours in it, left out)."""
+        within ``reach`` cells of the grid (the others, which have no neighbours in it, left out)."""
         keys = np.empty(len(xyz), dtype=np.int64)
         inside = np.empty(len(xyz), dtype=bool)
         group = np.zeros(len(xyz), dtype=np.int64) if group is None else group
-        _cell_keys(xyz, group, self.low, self.cell, self.sizes, keys, inside)
+        _cell_keys(xyz, group, self.low, self.cell, self.sizes, self.reach, keys, inside)
         order = np.flatnonzero(inside)
-        return keys, order[np.argsort(keys[order], kind="stable")]
+        return keys, order[np.argsort(keys[order])]  # the order within a cell does not change any result
 
 
 @kernel
-def _advance(key, keys, shift, low, high) -> None:
-    """Move each column's range [low[d], high[d]) of sorted ``keys`` to the cells ``key + shift[d] - 1 .. + 1``.
-    Over keys given in increasing order the ranges only move forward (two pointers each, no search)."""
+def _advance(key, keys, shift, reach, low, high) -> None:
+    """Move each column's range [low[d], high[d]) of sorted ``keys`` to the cells ``key + shift[d] - reach ..
+    + reach``. Over keys given in increasing order the ranges only move forward (two pointers each, no search)."""
     count = keys.size
-    for d in range(9):
+    for d in range(shift.size):
         base = key + shift[d]
-        while low[d] < count and keys[low[d]] < base - 1:
+        while low[d] < count and keys[low[d]] < base - reach:
             low[d] += 1
-        while high[d] < count and keys[high[d]] <= base + 1:
+        while high[d] < count and keys[high[d]] <= base + reach:
             high[d] += 1
 
 
@@ -141,26 +161,75 @@ def _find(parent, x):
 
 
 @kernel
-def _link(xyz, order, keys, shift, eps_m, parent, low, high) -> None:
-    """Union-find over the points ``xyz`` within ``eps_m`` of each other (squared distance <= eps^2, the later
-    root under the smaller), visiting the neighbouring cells of each point in cell order; then every node's
-    parent is its root, its component's smallest node."""
+def _union(parent, a, b) -> bool:
+    """Join the components of nodes a and b (the larger root under the smaller); whether they were apart."""
+    a, b = _find(parent, a), _find(parent, b)
+    if a < b:
+        parent[b] = a
+    elif b < a:
+        parent[a] = b
+    return a != b
+
+
+@kernel
+def _link(xyz, order, keys, shift, reach, eps_m, whole_cells, parent, low, high) -> None:
+    """Union-find over the points ``xyz`` within ``eps_m`` of each other (squared distance <= eps^2), cell by cell
+    in key order, each cell pair once; then every node's parent is its root, its component's smallest node.
+
+    With ``whole_cells`` every cell is narrower than eps / sqrt(3), so its points are linked with each other
+    without a test, and a neighbouring cell already joined to it is skipped: dense clouds cost per cell pair."""
     limit = eps_m * eps_m
-    for p in range(order.size):
-        i = order[p]
-        _advance(keys[p], keys, shift, low, high)
-        for d in range(9):
-            for q in range(max(low[d], p + 1), high[d]):  # each pair once: from the earlier in cell order
-                k = order[q]
-                ex, ey, ez = xyz[i, 0] - xyz[k, 0], xyz[i, 1] - xyz[k, 1], xyz[i, 2] - xyz[k, 2]
-                if ex * ex + ey * ey + ez * ez <= limit:
-                    a, b = _find(parent, i), _find(parent, k)
-                    if a < b:
-                        parent[b] = a
-                    elif b < a:
-                        parent[a] = b
+    a0 = 0
+    while a0 < order.size:
+        a1 = a0 + 1
+        while a1 < order.size and keys[a1] == keys[a0]:
+            a1 += 1
+        if whole_cells:
+            for p in range(a0 + 1, a1):
+                _union(parent, order[a0], order[p])
+        else:
+            for p in range(a0, a1):
+                for q in range(p + 1, a1):
+                    i, k = order[p], order[q]
+                    ex, ey, ez = xyz[i, 0] - xyz[k, 0], xyz[i, 1] - xyz[k, 1], xyz[i, 2] - xyz[k, 2]
+                    if ex * ex + ey * ey + ez * ez <= limit:
+                        _union(parent, i, k)
+        _advance(keys[a0], keys, shift, reach, low, high)
+        for d in range(shift.size):
+            b0 = max(low[d], a1)  # the cells after this one: each cell pair once
+            while b0 < high[d]:
+                b1 = b0 + 1
+                while b1 < high[d] and keys[b1] == keys[b0]:
+                    b1 += 1
+                if whole_cells and _find(parent, order[a0]) == _find(parent, order[b0]):
+                    b0 = b1
+                    continue
+                joined = False
+                for p in range(a0, a1):
+                    i = order[p]
+                    for q in range(b0, b1):
+                        k = order[q]
+                        ex, ey, ez = xyz[i, 0] - xyz[k, 0], xyz[i, 1] - xyz[k, 1], xyz[i, 2] - xyz[k, 2]
+                        if ex * ex + ey * ey + ez * ez <= limit:
+                            _union(parent, i, k)
+                            joined = whole_cells  # both cells are one component now: no more tests needed
+                            if joined:
+                                break
+                    if joined:
+                        break
+                b0 = b1
+        a0 = a1
     for node in range(parent.size):  # parents are smaller nodes: in order, a node's parent is final before it
         parent[node] = parent[parent[node]]
+
+
+#: cells of single linkage are this much narrower than eps / sqrt(3): any two points of one cell are within eps
+#: despite rounding
+_CELL_MARGIN = 1.0 - 1e-9
+#: points per eps-wide cell from which single linkage links whole cells (measured on the candidates of 20 masks in
+#: ``benchmarks/labeling_speed.synthetic_frame``: 1.4 per cell at 10^3 radar points, 5.7 at 10^4 (either way the
+#: same time), 37 at 10^5 (5 times faster))
+_DENSE_POINTS_PER_CELL = 8
 
 
 def linked_components(xyz: np.ndarray, group: np.ndarray, eps_m: float) -> np.ndarray:
@@ -168,8 +237,14 @@ def linked_components(xyz: np.ndarray, group: np.ndarray, eps_m: float) -> np.nd
     within ``eps_m`` of each other (squared distance <= eps^2) linked, single linkage."""
     parent = np.arange(len(xyz))
     if len(xyz):
-        grid = _Grid(xyz, group, eps_m)
-        _link(xyz, grid.order, grid.keys, grid.shift, float(eps_m), parent, np.zeros(9, np.int64), np.zeros(9, np.int64))
+        grid, whole = _Grid(xyz, group, eps_m, reach=1), False
+        if len(xyz) >= _DENSE_POINTS_PER_CELL * grid.cells():  # dense: cells of whole components pay
+            cell = eps_m / np.sqrt(3.0) * _CELL_MARGIN
+            fine = _Grid(xyz, group, cell, reach=2)
+            if fine.cell == cell:  # not widened for a huge span
+                grid, whole = fine, True
+        zeros = np.zeros(len(grid.shift), np.int64)
+        _link(xyz, grid.order, grid.keys, grid.shift, grid.reach, float(eps_m), whole, parent, zeros, zeros.copy())
     return parent
 
 
@@ -179,8 +254,8 @@ def _pairs(query_xyz, query_order, query_keys, xyz, order, keys, shift, radius_m
     returns how many there are (more than their size: call again with more room)."""
     count = 0
     for q in query_order:
-        _advance(query_keys[q], keys, shift, low, high)
-        for d in range(9):
+        _advance(query_keys[q], keys, shift, 1, low, high)
+        for d in range(shift.size):
             for p in range(low[d], high[d]):
                 k = order[p]
                 ex, ey, ez = query_xyz[q, 0] - xyz[k, 0], query_xyz[q, 1] - xyz[k, 1], query_xyz[q, 2] - xyz[k, 2]
@@ -202,31 +277,56 @@ def pairs_within(query_xyz: np.ndarray, xyz: np.ndarray, radius_m: float) -> tup
     while True:
         found = np.empty((2, room), dtype=np.int64)
         count = _pairs(query_xyz, query_order, query_keys, xyz, grid.order, grid.keys, grid.shift, float(radius_m), found[0], found[1],
-                       np.zeros(9, np.int64), np.zeros(9, np.int64))
+                       np.zeros(len(grid.shift), np.int64), np.zeros(len(grid.shift), np.int64))
         if count <= room:
             return found[0, :count], found[1, :count]
         room = count
 
 
 @kernel
-def _nearest(query_xyz, query_order, query_keys, xyz, order, keys, shift, gap, low, high) -> None:
-    """``gap[q]`` = min(gap[q], the distance from query q to its nearest point in the neighbouring cells)."""
+def _nearest(query_xyz, query_order, query_keys, xyz, order, keys, shift, resolved_m, gap, done) -> None:
+    """For each query, the distance to its nearest point in the cells around it: written to ``gap[q]`` (at most
+    its value there) and ``done[q]`` set where that distance is at most ``resolved_m``, a cell's width, beyond
+    which a nearer point may lie outside those cells."""
+    low = np.zeros(shift.size, dtype=np.int64)
+    high = np.zeros(shift.size, dtype=np.int64)
     for q in query_order:
-        _advance(query_keys[q], keys, shift, low, high)
+        _advance(query_keys[q], keys, shift, 1, low, high)
         best = np.inf
-        for d in range(9):
+        for d in range(shift.size):
             for p in range(low[d], high[d]):
                 k = order[p]
                 ex, ey, ez = query_xyz[q, 0] - xyz[k, 0], query_xyz[q, 1] - xyz[k, 1], query_xyz[q, 2] - xyz[k, 2]
                 best = min(best, ex * ex + ey * ey + ez * ez)
-        gap[q] = min(np.sqrt(best), gap[q])
+        best = np.sqrt(best)
+        if best <= resolved_m:
+            gap[q] = min(best, gap[q])
+            done[q] = True
+
+
+#: from this many points, nearest neighbours are first looked for in cells of a quarter of the cap (dense clouds:
+#: few points per cell), then the queries left in cells of the cap
+_FINE_NEAREST_POINTS = 2000
+#: from this many points, SciPy's k-d tree (its distances are the same, bit for bit): queries farther than the
+#: cap from every point cost a scan of the 27 cells around them in a grid (measured at 39,000 points, 41,000
+#: queries: 150-195 ms in the grid, 113-118 ms in the tree; 3.4 against 4.5 ms at 4,000)
+_TREE_NEAREST_POINTS = 20_000
 
 
 def nearest_distance(query_xyz: np.ndarray, xyz: np.ndarray, cap_m: float) -> np.ndarray:
     """(Q,) each query point's distance to its nearest point of ``xyz`` (K, 3), at most ``cap_m``."""
+    if len(xyz) >= _TREE_NEAREST_POINTS:
+        from scipy.spatial import cKDTree
+
+        gap, _ = cKDTree(xyz).query(query_xyz, distance_upper_bound=cap_m)
+        return np.minimum(gap, float(cap_m))
     gap = np.full(len(query_xyz), float(cap_m))
+    done = np.zeros(len(query_xyz), dtype=bool)
     if len(xyz) and len(query_xyz):
-        grid = _Grid(xyz, np.zeros(len(xyz), dtype=np.int64), cap_m)
-        query_keys, query_order = grid.keys_of(query_xyz)
-        _nearest(query_xyz, query_order, query_keys, xyz, grid.order, grid.keys, grid.shift, gap, np.zeros(9, np.int64), np.zeros(9, np.int64))
+        cells = (cap_m / 4, cap_m) if len(xyz) >= _FINE_NEAREST_POINTS else (cap_m,)
+        for cell in cells:
+            grid = _Grid(xyz, np.zeros(len(xyz), dtype=np.int64), cell)
+            query_keys, query_order = grid.keys_of(query_xyz)
+            query_order = query_order[~done[query_order]]
+            _nearest(query_xyz, query_order, query_keys, xyz, grid.order, grid.keys, grid.shift, grid.cell if cell < cap_m else np.inf, gap, done)
     return gap
