@@ -321,4 +321,16 @@ def test_warm_up_loads_every_kernel_of_both_methods_in_a_fresh_process():
         "print(' '.join(k.__name__ for k in KERNELS if k.signatures))\n"
     )
     loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
-    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup", "_soft_membership", "_cell_keys", "_link", "_pairs", "_nearest"} <= loaded
+    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_pairs", "_nearest", "_second_largest"} <= loaded
+
+
+def test_second_largest_equals_numpys_partition():
+    """The kernel's second largest per row equals ``np.partition``'s on random rows with repeated values (ties
+    count twice), zeros and negatives, for 2 to 40 columns."""
+    from caal.labeling.robust_kernels import second_largest
+
+    rng = np.random.default_rng(8)
+    for columns in (2, 3, 7, 40):
+        values = np.round(rng.normal(0, 1, (500, columns)), 1) * (rng.random((500, columns)) < 0.6)
+        rows = np.flatnonzero(rng.random(500) < 0.7)
+        assert np.array_equal(second_largest(values, rows), np.partition(values[rows], -2, axis=1)[:, -2])

@@ -14,7 +14,7 @@ import numpy as np
 
 from caal.errors import CaalError
 from caal.io.atomic import read_json
-from caal.io.rle_kernels import RLE_BAD_CHAR, RLE_OK, RLE_TOO_LARGE, RLE_TRUNCATED, column_table, decode_rle_strings, lookup_in_boxes_kernel, run_bounding_boxes, runs_to_ends
+from caal.io.rle_kernels import RLE_BAD_CHAR, RLE_OK, RLE_TOO_LARGE, RLE_TRUNCATED, column_table, decode_rle_strings, lookup_all_kernel, lookup_in_boxes_kernel, run_bounding_boxes, runs_to_ends
 
 
 _RLE_ERRORS = {RLE_BAD_CHAR: "character outside the RLE alphabet", RLE_TRUNCATED: "truncated RLE string", RLE_TOO_LARGE: "RLE count too large"}
@@ -140,13 +140,9 @@ class InstanceMasks:
         if self.id_map is not None:
             values = self.id_map[v_px, u_px]
             return values[:, None] == self.ids[None, :]
-        member = np.zeros((len(u_px), len(self.ids)), dtype=bool)
-        boxes = self.bounding_boxes()
-        # only pixels inside an instance's bounding box can be in it
-        point, mask = np.nonzero((u_px[:, None] >= boxes[None, :, 0]) & (u_px[:, None] <= boxes[None, :, 2])
-                                 & (v_px[:, None] >= boxes[None, :, 1]) & (v_px[:, None] <= boxes[None, :, 3]))
-        member[point, mask] = self.lookup_in_boxes(mask, u_px[point], v_px[point])
-        return member
+        flat, offsets = self._flat_run_ends()
+        table, start = self._column_table()
+        return lookup_all_kernel(flat, offsets, table, start, self.bounding_boxes(), *self.size, np.ascontiguousarray(u_px), np.ascontiguousarray(v_px))
 
     def lookup_one(self, j: int, u_px: np.ndarray, v_px: np.ndarray) -> np.ndarray:
         """Membership (N,) bool of integer pixels in instance ``j`` alone (all inside the image)."""

@@ -185,3 +185,24 @@ def column_table(flat: np.ndarray, boxes: np.ndarray, height: int, width: int) -
     table = np.empty(int(widths.sum()), dtype=np.int64)
     _columns(flat, boxes, int(height), int(width), start, table)
     return table, start
+
+
+@kernel
+def _lookup_all(flat, offsets, table, start, boxes, height, width, u_px, v_px, out):
+    pixels = height * width
+    for i in range(u_px.size):
+        u, v = u_px[i], v_px[i]
+        for j in range(boxes.shape[0]):
+            if u < boxes[j, 0] or u > boxes[j, 2] or v < boxes[j, 1] or v > boxes[j, 3]:
+                continue
+            column = start[j] + u - boxes[j, 0]
+            position = _count_ends_up_to(flat, table[column], table[column + 1], j * pixels + u * height + v)
+            out[i, j] = ((position - offsets[j]) & 1) == 1
+
+
+def lookup_all_kernel(flat, offsets, table, start, boxes, height, width, u_px, v_px) -> np.ndarray:
+    """(N, M) bool: whether pixel i (column ``u_px[i]``, row ``v_px[i]``) is set in instance j, for every pixel
+    and instance (pixels outside an instance's bounding box are not; an empty instance's box is all -1)."""
+    out = np.zeros((len(u_px), len(boxes)), dtype=bool)
+    _lookup_all(flat, offsets, table, start, boxes, int(height), int(width), u_px, v_px, out)
+    return out

@@ -40,7 +40,7 @@ from caal.io.masks import InstanceMasks
 from caal.labeling.association import project_to_image
 from caal.labeling.classes import ClassMap, canonical_class
 from caal.labeling.groups import group_median
-from caal.labeling.robust_kernels import linked_components, nearest_distance, pairs_within, soft_membership_kernel
+from caal.labeling.robust_kernels import linked_components, nearest_distance, pairs_within, second_largest, soft_membership_kernel
 from caal.labeling.pipeline import STAGE_COARSE, STAGE_COMPLETED, STAGE_NONE, FrameLabels, check_mask_size
 from caal.model import LabelingFrame
 
@@ -279,7 +279,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         sizes = np.bincount(final[labelled], minlength=len(masks))
         features[labelled, 2] = np.log1p(sizes[final[labelled]])
         features[labelled, 3] = distance[rank, best][labelled]
-        second = np.partition(claim[labelled], -2, axis=1)[:, -2] if len(masks) > 1 else np.zeros(int(labelled.sum()))
+        second = second_largest(claim, np.flatnonzero(labelled)) if len(masks) > 1 else np.zeros(int(labelled.sum()))
         features[labelled, 4] = second / claim[rank, best][labelled]
         features[~labelled, 3] = 1.0
         asked = ~labelled & valid  # the confidence of a point outside the image does not use its features

@@ -330,3 +330,23 @@ def nearest_distance(query_xyz: np.ndarray, xyz: np.ndarray, cap_m: float) -> np
             query_order = query_order[~done[query_order]]
             _nearest(query_xyz, query_order, query_keys, xyz, grid.order, grid.keys, grid.shift, grid.cell if cell < cap_m else np.inf, gap, done)
     return gap
+
+
+@kernel
+def _second_largest(values, rows, out) -> None:
+    for r in range(rows.size):
+        first = second = -np.inf
+        for v in values[rows[r]]:
+            if v > first:
+                first, second = v, first
+            elif v > second:
+                second = v
+        out[r] = second
+
+
+def second_largest(values: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """(R,) the second largest of each of the rows ``rows`` (R,) of ``values`` (N, M >= 2), counting repeats (as
+    ``np.partition(values[rows], -2, axis=1)[:, -2]`` gives it)."""
+    out = np.empty(len(rows))
+    _second_largest(values, np.ascontiguousarray(rows, dtype=np.int64), out)
+    return out

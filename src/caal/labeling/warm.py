@@ -13,15 +13,17 @@ _SIZE = (32, 24)
 
 
 def tiny_frame() -> tuple[LabelingFrame, InstanceMasks]:
-    """A 32 x 24 image with one 8 x 8 mask and seven points: on the mask near each other, one just off its edge
-    (a 3D neighbour), one far behind it (background), one outside the image."""
+    """A 32 x 24 image with an 8 x 8 car mask (and a small person mask far from it) and seven points: on the car's
+    mask near each other, one just off its edge (a 3D neighbour), one far behind it (background), one outside the
+    image."""
     width, height = _SIZE
     camera = CameraModel(np.array([[40.0, 0.0, 16.0], [0.0, 40.0, 12.0], [0.0, 0.0, 1.0]]), np.zeros(5), width, height, "warm")
     xyz = np.array([[0.0, 0.0, 5.0], [0.1, 0.0, 5.0], [0.0, 0.1, 5.1], [0.55, 0.0, 5.0], [0.1, 0.1, 5.2], [0.0, 0.0, 40.0], [3.0, 0.0, 5.0]])
     scan = RadarScan.from_cartesian("warm", None, xyz, velocity_mps=np.zeros(len(xyz)), strength=np.ones(len(xyz)), strength_kind="rcs_dbsm")
-    mask = np.zeros((height, width), dtype=np.uint8)
-    mask[8:16, 12:20] = 1
-    masks = masks_from_entries(encode_masks_json([mask], [1], ["car"], [0.9]), _SIZE)
+    car, person = np.zeros((height, width), dtype=np.uint8), np.zeros((height, width), dtype=np.uint8)
+    car[8:16, 12:20] = 1
+    person[2:6, 2:6] = 1
+    masks = masks_from_entries(encode_masks_json([car, person], [1, 2], ["car", "pedestrian"], [0.9, 0.8]), _SIZE)
     frame = LabelingFrame("warm", scan, RigCalibration(camera, np.eye(4)), "warm", _SIZE)
     return frame, masks
 
