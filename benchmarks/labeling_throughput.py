@@ -11,7 +11,7 @@ same run:
 
 ``--profile`` adds a cProfile of one in-process, one-worker run of each method (top functions by own time).
 
-    python benchmarks/labeling_throughput.py [--frames 2000] [--workers auto] [--profile]
+    python benchmarks/labeling_throughput.py [--frames 2000] [--workers auto] [--profile] [--compare-src OTHER/src]
 """
 
 from __future__ import annotations
@@ -76,12 +76,13 @@ def read_limit(data: Path, masks: Path) -> float:
     return time.perf_counter() - start
 
 
-def run_label(data: Path, masks: Path, out: Path, extra: list[str]) -> float:
-    """Wall seconds of one ``caal label`` process (fresh output folder)."""
+def run_label(data: Path, masks: Path, out: Path, extra: list[str], caal_src: str | None = None) -> float:
+    """Wall seconds of one ``caal label`` process (fresh output folder); ``caal_src``: another caal's ``src``."""
     shutil.rmtree(out, ignore_errors=True)
     command = [sys.executable, "-m", "caal", "label", str(data), "--format", "vod", "--masks", str(masks), "--out", str(out), "--quiet", *extra]
+    env = dict(os.environ, PYTHONPATH=caal_src) if caal_src else None
     start = time.perf_counter()
-    done = subprocess.run(command, capture_output=True, text=True)
+    done = subprocess.run(command, capture_output=True, text=True, env=env)
     elapsed = time.perf_counter() - start
     if done.returncode != 0:
         raise SystemExit(f"caal label failed ({done.returncode}): {done.stderr.strip()[-2000:]}")
@@ -132,6 +133,7 @@ def main() -> int:
     parser.add_argument("--workers", default=None, help="--workers for caal label (default: caal's own default)")
     parser.add_argument("--profile", action="store_true", help="also profile one-worker runs in this process")
     parser.add_argument("--keep", metavar="DIR", help="build the data set here and keep it (reused when present)")
+    parser.add_argument("--compare-src", metavar="SRC", help="also time another caal (its src folder, e.g. a git worktree of an earlier commit), run by run")
     args = parser.parse_args()
     root = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="caal_throughput_"))
     try:
@@ -145,7 +147,10 @@ def main() -> int:
         read_s = min(read_limit(data, masks) for _ in range(3))  # warm: the label runs read the files from the page cache too
         rows = [("read limit: points + calib + masks JSON, 1 process", read_s)]
         for title, flags in (("caal label (defaults: robust)", []), ("caal label --method paper", ["--method", "paper"])):
-            rows.append((f"{title}{' --workers ' + args.workers if args.workers else ''}", run_label(data, masks, root / "out", flags + extra)))
+            title += f"{' --workers ' + args.workers if args.workers else ''}"
+            if args.compare_src:  # the other caal first, then this one: interleaved, in the same run
+                rows.append((f"{title}, {args.compare_src}", run_label(data, masks, root / "out", flags + extra, args.compare_src)))
+            rows.append((title, run_label(data, masks, root / "out", flags + extra)))
         print(f"{frames} frames, {os.cpu_count()} cores; whole process, every output a default run writes")
         print("| run | seconds | frames/s | x read limit |")
         print("|---|---|---|---|")
