@@ -35,6 +35,28 @@ def test_soft_membership_by_hand():
     assert prob[3] == 0 and prob[4] == 0
 
 
+def test_soft_membership_reads_an_id_map_as_it_reads_run_lengths():
+    """Masks given as an instance-id image give the same membership as the same masks in COCO RLE, bit for bit:
+    three masks (one running off the image's edge, one empty), 2000 random pixels with per-point sigmas, some
+    invalid. (The id-map path samples the image, the RLE path searches run ends: two ways to one answer.)"""
+    from caal.io.masks import InstanceMasks
+
+    rng = np.random.default_rng(4)
+    width, height = 120, 80
+    id_map = np.zeros((height, width), np.int64)
+    id_map[10:40, 0:30] = 3
+    id_map[50:70, 60:110] = 5
+    ids = [3, 5, 9]
+    rle = masks_from_entries(encode_masks_json([(id_map == i).astype(np.uint8) for i in ids], ids, ["car", "car", "car"], [0.9, 0.8, 0.7]))
+    image = InstanceMasks(np.array(ids), ["car"] * 3, np.array([0.9, 0.8, 0.7]), (height, width), [], id_map)
+    pixels = np.column_stack([rng.integers(0, width, 2000), rng.integers(0, height, 2000)])
+    valid = rng.random(2000) < 0.9
+    sigma = rng.uniform(0.5, 9.0, (2000, 2))
+    expected = soft_membership(rle, pixels, valid, sigma, (width, height))
+    assert expected[:, 0].max() == 1.0 and 0 < expected[:, 1].mean() < 1 and not expected[:, 2].any()  # not a vacuous case
+    assert np.array_equal(soft_membership(image, pixels, valid, sigma, (width, height)), expected)
+
+
 def frame_of(points_radar, focal_px=1000.0, size=(2000, 1000)):
     camera = CameraModel(np.array([[focal_px, 0, size[0] / 2], [0, focal_px, size[1] / 2], [0, 0, 1]]), np.zeros(5), *size)
     T = np.eye(4)
@@ -334,3 +356,26 @@ def test_second_largest_equals_numpys_partition():
         values = np.round(rng.normal(0, 1, (500, columns)), 1) * (rng.random((500, columns)) < 0.6)
         rows = np.flatnonzero(rng.random(500) < 0.7)
         assert np.array_equal(second_largest(values, rows), np.partition(values[rows], -2, axis=1)[:, -2])
+
+
+def test_kernels_work_where_numba_cannot_cache_them(tmp_path):
+    """A read-only installation and home leave numba no cache folder (it then refuses ``cache=True`` at import):
+    caal compiles its kernels without a cache and labels, with one warning naming NUMBA_CACHE_DIR. Simulated with
+    numba's own switch for its cache locators, set to one that never finds a folder."""
+    import os
+    import subprocess
+    import sys
+
+    (tmp_path / "nowhere.py").write_text("class NoLocator:\n    @classmethod\n    def from_function(cls, py_func, path):\n        return None\n")
+    code = ("import warnings\nwarnings.simplefilter('always')\n"
+            "from caal.labeling.warm import tiny_frame, warm_up\n"
+            "from caal.labeling.methods import LABELING_METHODS\n"
+            "from caal.labeling.classes import ClassMap\n"
+            "method = LABELING_METHODS.get('robust')()\n"
+            "frame, masks = tiny_frame()\n"
+            "print(int((method.label(frame, masks, method.config(), ClassMap()).instance_id > 0).sum()))\n")
+    env = dict(os.environ, NUMBA_CACHE_LOCATOR_CLASSES="nowhere.NoLocator", PYTHONPATH=os.pathsep.join([str(tmp_path), *sys.path]))
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert int(done.stdout.split()[-1]) >= 3  # the car's points are labeled
+    assert done.stderr.count("NUMBA_CACHE_DIR") == 1

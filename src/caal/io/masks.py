@@ -21,6 +21,7 @@ _RLE_ERRORS = {RLE_BAD_CHAR: "character outside the RLE alphabet", RLE_TRUNCATED
 
 
 def _decode_strings(strings: list[str | bytes]) -> tuple[np.ndarray, np.ndarray, int, int]:
+    """:func:`caal.io.rle_kernels.decode_rle_strings` of str or bytes strings (UnicodeEncodeError for non-ASCII)."""
     encoded = [s.encode("ascii") if isinstance(s, str) else bytes(s) for s in strings]
     chars = np.array([len(b) for b in encoded], dtype=np.int64)
     return decode_rle_strings(np.frombuffer(b"".join(encoded), dtype=np.uint8), chars)

@@ -40,8 +40,8 @@ from caal.io.masks import InstanceMasks
 from caal.labeling.association import project_to_image
 from caal.labeling.classes import ClassMap, canonical_class
 from caal.labeling.groups import group_median
-from caal.labeling.robust_kernels import linked_components, nearest_distance, pairs_within, second_largest, soft_membership_kernel
 from caal.labeling.pipeline import STAGE_COARSE, STAGE_COMPLETED, STAGE_NONE, FrameLabels, check_mask_size
+from caal.labeling.robust_kernels import linked_components, nearest_distance, pairs_within, second_largest, soft_membership_kernel
 from caal.model import LabelingFrame
 
 #: class -> largest horizontal extent (m) of its returns about the object's centre, and its height (m)
