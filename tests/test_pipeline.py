@@ -61,3 +61,22 @@ def test_ros_line_publishes_radar_pose_in_camera_frame():
     assert f"--qz {q[2]:.8f} --qw {q[3]:.8f}" in line
     assert line.endswith("--frame-id camera_optical_frame --child-frame-id radar")  # the OpenCV axes are the optical frame's
     assert ros_static_transform_command(T_cam_radar, "front_cam_optical", "front_radar").endswith("--frame-id front_cam_optical --child-frame-id front_radar")
+
+
+def test_centroids_within_equals_the_distance_table():
+    """ITPC's neighbour pairs without the (pool, clusters) table: the same pairs in ``np.nonzero``'s order and the
+    same distances, bit for bit, as the numpy table they replaced, on random pools (radius ties included)."""
+    from caal.labeling.refinement import centroids_within
+
+    rng = np.random.default_rng(2)
+    for trial in range(50):
+        xyz = rng.uniform(-10, 10, (int(rng.integers(1, 400)), 3))
+        xyz = np.round(xyz) if trial % 5 == 0 else xyz
+        pool = np.flatnonzero(rng.random(len(xyz)) < 0.6)
+        centroids = rng.uniform(-10, 10, (int(rng.integers(1, 9)), 3))
+        centroids = np.round(centroids) if trial % 5 == 0 else centroids
+        offset = xyz[pool, None, :] - centroids[None, :, :]
+        table = np.sqrt(np.add.reduce(offset * offset, axis=2))
+        point, cluster = np.nonzero(table <= 3.0)
+        got = centroids_within(xyz, pool, centroids, 3.0)
+        assert np.array_equal(got[0], point) and np.array_equal(got[1], cluster) and got[2].tobytes() == table[point, cluster].tobytes()

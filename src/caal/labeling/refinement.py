@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 
 from caal.config import OutlierFilterConfig, PointCompletionConfig
+from caal.jit import kernel
 from caal.labeling.groups import group_mean, group_median, group_sizes, group_std
 
 
@@ -84,15 +85,13 @@ def complete_points(
     sigma_v = np.maximum(group_std(velocity_mps[inside], group, count, mean_v), config.sigma_velocity_min_mps)
     mean_rcs = group_mean(rcs_dbsm[inside], group, count)
     sigma_rcs = np.maximum(group_std(rcs_dbsm[inside], group, count, mean_rcs), config.sigma_rcs_min_dbsm)
-    offset = xyz_radar_m[pool, None, :] - centroids[None, :, :]
-    d_pos = np.sqrt(np.add.reduce(offset * offset, axis=2))  # (|U|, M), as np.linalg.norm computes it
     # Eq. 27: only neighbours within r_search; the affinity is computed for those pairs alone
-    point, cluster = np.nonzero(d_pos <= config.search_radius_m)
+    point, cluster, distance = centroids_within(np.ascontiguousarray(xyz_radar_m, dtype=np.float64), pool, centroids, float(config.search_radius_m))
     d_v = velocity_mps[pool[point]] - mean_v[cluster]
     d_rcs = rcs_dbsm[pool[point]] - mean_rcs[cluster]
-    affinity = np.zeros(d_pos.shape)
+    affinity = np.zeros((len(pool), count))
     affinity[point, cluster] = (  # Eq. 28
-        np.exp(-(d_pos[point, cluster] ** 2) / (2 * config.sigma_position_m**2))
+        np.exp(-(distance**2) / (2 * config.sigma_position_m**2))
         * np.exp(-(d_v**2) / (2 * sigma_v[cluster] ** 2))
         * np.exp(-(d_rcs**2) / (2 * sigma_rcs[cluster] ** 2))
     )
@@ -100,3 +99,31 @@ def complete_points(
     accepted = affinity[np.arange(len(pool)), best] >= config.tau_affinity  # Eq. 30
     out[pool[accepted]] = clusters[best[accepted]]
     return out
+
+
+@kernel
+def _centroids_within(xyz, pool, centroids, radius_m, point, cluster, distance) -> int:
+    count = 0
+    for p in range(pool.size):
+        for c in range(centroids.shape[0]):
+            ex, ey, ez = xyz[pool[p], 0] - centroids[c, 0], xyz[pool[p], 1] - centroids[c, 1], xyz[pool[p], 2] - centroids[c, 2]
+            d = np.sqrt(ex * ex + ey * ey + ez * ez)  # summed in np.linalg.norm's order
+            if d <= radius_m:
+                if count < point.size:
+                    point[count], cluster[count], distance[count] = p, c, d
+                count += 1
+    return count
+
+
+def centroids_within(xyz_m: np.ndarray, pool: np.ndarray, centroids: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The pairs (k, c) of a pool point ``xyz_m[pool[k]]`` and a centroid (C, 3) at most ``radius_m`` apart, in
+    the order ``np.nonzero`` gives them over the (len(pool), C) distance table, and their distances (what
+    ``np.sqrt(((xyz - c) ** 2).sum(-1))`` gives, bit for bit), without the table."""
+    room = 4 * len(pool) + 16
+    while True:
+        found = np.empty((2, room), dtype=np.int64)
+        distance = np.empty(room)
+        count = _centroids_within(xyz_m, pool, np.ascontiguousarray(centroids), radius_m, found[0], found[1], distance)
+        if count <= room:
+            return found[0, :count], found[1, :count], distance[:count]
+        room = count
