@@ -80,3 +80,20 @@ def test_centroids_within_equals_the_distance_table():
         point, cluster = np.nonzero(table <= 3.0)
         got = centroids_within(xyz, pool, centroids, 3.0)
         assert np.array_equal(got[0], point) and np.array_equal(got[1], cluster) and got[2].tobytes() == table[point, cluster].tobytes()
+
+
+def test_coarse_association_takes_the_first_highest_score_mask_as_argmax_does():
+    """Eqs. 20-21 against their numpy formulation (highest score among the masks holding the point, the first of
+    equal scores, -1 for none or an invalid point) on random memberships with tied scores."""
+    from caal.labeling.association import coarse_association
+
+    rng = np.random.default_rng(6)
+    for masks in (1, 2, 5, 12):
+        membership = rng.random((400, masks)) < 0.3
+        scores = rng.choice([0.2, 0.5, 0.5, 0.9], masks)
+        valid = rng.random(400) < 0.8
+        candidate = np.where(membership & valid[:, None], scores[None, :], -np.inf)
+        best = np.argmax(candidate, axis=1)
+        expected = np.where(np.isfinite(candidate[np.arange(400), best]), best, -1)
+        assert np.array_equal(coarse_association(membership, scores, valid), expected)
+    assert np.array_equal(coarse_association(np.zeros((3, 0), bool), np.zeros(0), np.ones(3, bool)), [-1, -1, -1])

@@ -343,7 +343,7 @@ def test_warm_up_loads_every_kernel_of_both_methods_in_a_fresh_process():
         "print(' '.join(k.__name__ for k in KERNELS if k.signatures))\n"
     )
     loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
-    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_pairs", "_nearest", "_second_largest", "_centroids_within"} <= loaded
+    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_pairs", "_nearest", "_second_largest", "_centroids_within", "_highest_score"} <= loaded
 
 
 def test_second_largest_equals_numpys_partition():

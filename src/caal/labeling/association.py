@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from caal.geometry import transform_points
+from caal.jit import kernel
 from caal.model import CameraModel
 
 #: points nearer the camera plane than this are not projected, m
@@ -56,8 +57,17 @@ def coarse_association(membership: np.ndarray, scores: np.ndarray, valid: np.nda
     -------
     (N,) int index into the M instances, -1 when the candidate set is empty
     """
-    if membership.shape[1] == 0:
-        return np.full(len(valid), -1, dtype=np.int64)
-    candidate_scores = np.where(membership & valid[:, None], scores[None, :], -np.inf)
-    best = np.argmax(candidate_scores, axis=1)
-    return np.where(np.isfinite(candidate_scores[np.arange(len(best)), best]), best, -1)
+    best = np.full(len(valid), -1, dtype=np.int64)
+    if membership.shape[1]:
+        _highest_score(np.ascontiguousarray(membership), np.ascontiguousarray(scores, dtype=np.float64), np.ascontiguousarray(valid), best)
+    return best
+
+
+@kernel
+def _highest_score(membership, scores, valid, best) -> None:
+    """``best[i]`` = the first of the highest-score instances holding valid point i (left as is when none)."""
+    for i in range(membership.shape[0]):
+        if valid[i]:
+            for j in range(membership.shape[1]):
+                if membership[i, j] and (best[i] < 0 or scores[j] > scores[best[i]]):
+                    best[i] = j
