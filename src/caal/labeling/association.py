@@ -45,7 +45,7 @@ def project_to_image(
 
 
 def coarse_association(membership: np.ndarray, scores: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Eqs. 20-21: each valid point takes the highest-score instance whose mask contains it.
+    """Eqs. 20-21: each valid point takes the highest-score instance whose mask contains it (the first of equal scores).
 
     Parameters
     ----------
