@@ -105,9 +105,8 @@ def _bounds(xyz, low, high) -> None:
 class _Grid:
     """A uniform grid over points (K, 3, K >= 1), one per ``group`` (K,), of cells ``cell_m`` wide (wider where
     the points span more than :data:`_MAX_CELLS` of them): ``order`` the points sorted by cell, ``keys`` their
-    cells' keys in that order, and ``shift`` the
-    key offsets of the columns of cells (dx, dy in -reach..reach) around a cell, whose dz -reach..reach
-    neighbours are consecutive keys.
+    cells' keys in that order, and ``shift`` the key offsets of the columns of cells (dx, dy in -reach..reach)
+    around a cell, whose dz -reach..reach neighbours are consecutive keys.
 
     The points lie in cells reach .. size - reach - 1 of each axis: a neighbouring cell past an axis's end
     lands in the empty padding, never in another row or group."""
@@ -161,14 +160,13 @@ def _find(parent, x):
 
 
 @kernel
-def _union(parent, a, b) -> bool:
-    """Join the components of nodes a and b (the larger root under the smaller); whether they were apart."""
+def _union(parent, a, b) -> None:
+    """Join the components of nodes a and b (the larger root under the smaller)."""
     a, b = _find(parent, a), _find(parent, b)
     if a < b:
         parent[b] = a
     elif b < a:
         parent[a] = b
-    return a != b
 
 
 @kernel

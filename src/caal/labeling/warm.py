@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from caal.errors import CaalError
 from caal.io.masks import InstanceMasks, encode_masks_json, masks_from_entries
 from caal.model import CameraModel, LabelingFrame, RadarScan, RigCalibration
 
@@ -29,6 +30,10 @@ def tiny_frame() -> tuple[LabelingFrame, InstanceMasks]:
 
 
 def warm_up(method, config, class_map) -> None:
-    """Label :func:`tiny_frame` with ``method`` (a :class:`caal.labeling.methods.LabelingMethod`)."""
+    """Label :func:`tiny_frame` with ``method`` (a :class:`caal.labeling.methods.LabelingMethod`). A setting that
+    the tiny frame does not suit only leaves the kernels to the workers: the batch's own frames decide."""
     frame, masks = tiny_frame()
-    method.label(frame, masks, config, class_map)
+    try:
+        method.label(frame, masks, config, class_map)
+    except CaalError:
+        pass
