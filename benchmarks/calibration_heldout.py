@@ -183,8 +183,12 @@ def main() -> None:
         if len(pairs) > 1:
             d = np.array([[b["rotation_deg"] - f["rotation_deg"], b["translation_cm"] - f["translation_cm"]] for b, f in pairs])
             se = d.std(axis=0, ddof=1) / np.sqrt(len(d))
+            means = np.array([[[r["rotation_deg"], r["translation_cm"]] for r in pair] for pair in pairs]).mean(axis=0)  # (bag/folder, rot/trans)
             print(f"main, bag {rate} − its folder with the true poses.csv, same seed: {d[:, 0].mean():+.3f} ± {se[0]:.3f}° / {d[:, 1].mean():+.2f} ± {se[1]:.2f} cm "
-                  f"(mean ± s.e.); bag better on {int((d[:, 1] < 0).sum())} of {len(d)} seeds in translation")
+                  f"(mean ± s.e.); bag better on {int((d[:, 1] < 0).sum())} of {len(d)} seeds in translation; mean error bag {means[0, 0]:.3f}° / "
+                  f"{means[0, 1]:.2f} cm, folder {means[1, 0]:.3f}° / {means[1, 1]:.2f} cm: bag / folder {means[0, 0] / means[1, 0]:.2f} / {means[0, 1] / means[1, 1]:.2f}")
+            print(f"  per seed from {args.first_seed}, bag | folder, rot ° / trans cm: " + ", ".join(
+                f"{b['rotation_deg']:.3f}/{b['translation_cm']:.2f} | {f['rotation_deg']:.3f}/{f['translation_cm']:.2f}" for b, f in pairs))
 
 
 if __name__ == "__main__":

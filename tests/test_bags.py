@@ -448,9 +448,16 @@ def test_a_throttled_camera_uses_every_hold(tmp_path):
         dropped = {i.stamp_ns for i in planned.images} - {i.stamp_ns for i in obs.pose.images}
         assert len(dropped) == obs.images_moving
         trimmed += obs.images_moving
-        # only images outside the true hold were dropped, and the scans follow the images kept
+        # only images outside the true hold were dropped, and the scans follow the images kept: inside their span,
+        # or up to halfway to the nearest images outside it (the edge scans)
         assert all(not true["start_ns"] <= s <= true["end_ns"] for s in dropped)
-        assert all(obs.pose.images[0].stamp_ns <= s.stamp_ns <= obs.pose.images[-1].stamp_ns for s in obs.pose.scans)
+        first, last = obs.pose.images[0].stamp_ns, obs.pose.images[-1].stamp_ns
+        beyond = [s.stamp_ns for s in obs.pose.scans if not first <= s.stamp_ns <= last]
+        assert len(beyond) == obs.edge_scans_kept
+        low, high = obs.pose.edges_ns  # None at the stream's ends: the planning's settle_s beyond the span
+        low, high = first - 0.15e9 if low is None else (low + first) / 2, last + 0.15e9 if high is None else (last + high) / 2
+        assert all(low <= s <= high for s in beyond)
+    assert sum(obs.edge_scans_kept for obs in result.observations) >= 1
     assert trimmed >= 1
     T_true = np.array(truth["T_cam_radar"])
     assert rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3]) < 0.5

@@ -206,12 +206,13 @@ def test_still_span_drops_the_ends_where_the_board_arrives_or_leaves():
     assert corner_disagreement_px(per_image, corners) > limit
 
 
-def test_edge_scans_join_the_window_while_the_reflector_stays_put():
-    # hand-made: a window's 6 scans have the reflector at 8 m (1 mm noise); before them two scans with it still
-    # there and, earlier, one 5 cm off (the board still arriving) and one back on the spot (the board passing by);
-    # after them one still, then one off. The two before and the one after join; nothing beyond a moved one does
+def test_edge_scans_join_the_window_halfway_to_the_next_images_while_the_reflector_stays_put():
+    # hand-made: a window's 6 scans (300-800 ms) have the reflector at 8 m (1 mm noise); the nearest images outside
+    # it are at 0 and 1000 ms, so by default its scans reach halfway: 150-900 ms. Before the span two scans with the
+    # reflector still there, earlier one 5 cm off (the board still arriving) and, beyond it, one back on the spot;
+    # after the span one still, then one off, then one on the spot again, and a still one beyond the halfway mark.
     from caal.calibration.observations import PoseFrames, PoseObservation, keep_still_edge_scans
-    from caal.config import CalibrationConfig
+    from caal.config import CalibrationConfig, load_calibration_config as load_config
     from caal.model import RadarScan
 
     rng = np.random.default_rng(1)
@@ -226,9 +227,21 @@ def test_edge_scans_join_the_window_while_the_reflector_stays_put():
                                         strength_kind="rcs_dbsm")
 
     core = [scan(t) for t in range(300, 900, 100)]
-    edges = [scan(60, 0.0), scan(140, 0.05), scan(220), scan(260), scan(940), scan(980, 0.05)]
-    obs = PoseObservation(PoseFrames("p", scans=core, found=True, edge_scans=edges, edges_ns=(0, 1_000_000_000)))
-    timings = {"radar": 0.0}
-    keep_still_edge_scans(obs, CalibrationConfig(), timings)
-    kept = [s.stamp_ns // 1_000_000 for s in obs.pose.scans]
-    assert kept == [220, 260, 300, 400, 500, 600, 700, 800, 940] and obs.edge_scans_kept == 3
+    edges = [scan(160), scan(180, 0.05), scan(220), scan(260), scan(840), scan(870, 0.05), scan(880), scan(940)]
+
+    def kept_with(config):
+        obs = PoseObservation(PoseFrames("p", scans=list(core), found=True, edge_scans=edges, edges_ns=(0, 1_000_000_000)))
+        keep_still_edge_scans(obs, config, {"radar": 0.0})
+        return [s.stamp_ns // 1_000_000 for s in obs.pose.scans if s.stamp_ns // 1_000_000 % 100], obs.edge_scans_kept
+
+    # nothing beyond a moved one, nothing past halfway
+    assert kept_with(CalibrationConfig()) == ([220, 260, 840], 3)
+    assert kept_with(load_config(None, ["windows.edge_scan_reach=0"])) == ([], 0)
+    assert kept_with(load_config(None, ["windows.edge_scan_reach=1"])) == ([220, 260, 840], 3)  # the moved ones still stop it
+    far = [scan(960)]  # the whole gap: a still scan just before the next image joins
+    obs = PoseObservation(PoseFrames("p", scans=list(core), found=True, edge_scans=far, edges_ns=(0, 1_000_000_000)))
+    keep_still_edge_scans(obs, load_config(None, ["windows.edge_scan_reach=1"]), {"radar": 0.0})
+    assert obs.edge_scans_kept == 1
+    obs = PoseObservation(PoseFrames("p", scans=list(core), found=True, edge_scans=far, edges_ns=(0, 1_000_000_000)))
+    keep_still_edge_scans(obs, CalibrationConfig(), {"radar": 0.0})
+    assert obs.edge_scans_kept == 0

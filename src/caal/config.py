@@ -134,8 +134,11 @@ class WindowConfig:
     #: ... when its images come faster than one per this many seconds (a throttled camera's are all kept)
     settle_s: float = 0.15
     #: a throttled camera's found window also takes the scans between its images and the nearest images outside
-    #: it in which the reflector stays where the window's scans have it (the hold reaches beyond the images)
+    #: it (the hold reaches beyond the images) ...
     edge_scans: bool = True
+    #: ... this fraction of the way towards those images (0.5: up to the midpoint, the likeliest moment the board
+    #: began or stopped moving), while the reflector stays where the window's scans have it
+    edge_scan_reach: float = 0.5
     #: a found window's images whose boards differ by more than this from the others' are not still (the
     #: window's ends are dropped until the rest agree; a window that never agrees is skipped), px
     corner_stability_px: float = 1.5
@@ -349,6 +352,7 @@ RULES: dict[str, tuple[str, float]] = {
     "windows.images_per_window": ("ge", 1),
     "windows.scans_per_window": ("ge", 0),
     "windows.edge_images": ("ge", 0),
+    "windows.edge_scan_reach": ("unit", 0.0),
     "windows.corner_stability_px": ("gt", 0.0),
     "windows.settle_s": ("ge", 0.0),
     "windows.region_px": ("ge", 8),

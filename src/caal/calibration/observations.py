@@ -36,7 +36,7 @@ class PoseFrames:
     problem : why the pose cannot be used (set while collecting frames), None when it can
     edge_scans : a found window of a throttled camera: the scans between its images' span and the nearest
         images outside it (the board came to rest, or began to move, somewhere in between); the fused methods
-        add those next to the span in which the reflector stays put (:func:`keep_still_edge_scans`)
+        add those up to halfway to those images in which the reflector stays put (:func:`keep_still_edge_scans`)
     edges_ns : the stamps of those nearest images outside (None: at the stream's ends)
     """
 
@@ -287,16 +287,29 @@ def extract_all_frames(
 
 
 #: an edge scan's reflector counts as still when it lies within this many robust sigmas of the span's
-#: scans' reflectors (their median), and within _EDGE_STILL_MIN_M to _EDGE_STILL_MAX_M
+#: scans' reflectors (their median), and at least _EDGE_STILL_MIN_M (a scan's own scatter is several cm at
+#: range: only a board moved by more than that is told from a still one)
 _EDGE_STILL_SIGMAS = 3.0
-_EDGE_STILL_MIN_M, _EDGE_STILL_MAX_M = 0.004, 0.02
+_EDGE_STILL_MIN_M = 0.004
+
+
+def edge_scan_reach(pose: PoseFrames, reach: float) -> tuple[float, float]:
+    """The stamps (ns) a found window's edge scans may lie between: ``reach`` of the way from its images' span to
+    the nearest image outside it on each side (:class:`PoseFrames` ``edges_ns``; no bound at a stream's end,
+    where planning bounded them)."""
+    stamps = pose.image_stamps_ns or [s.stamp_ns for s in pose.scans]
+    low, high = min(stamps), max(stamps)
+    before, after = pose.edges_ns if pose.edges_ns is not None else (None, None)
+    return (low - reach * (low - before) if before is not None else -np.inf,
+            high + reach * (after - high) if after is not None else np.inf)
 
 
 def keep_still_edge_scans(obs: PoseObservation, config: CalibrationConfig, timings: dict) -> None:
-    """Add to ``obs.pose.scans`` its edge scans (:class:`PoseFrames`) in which the reflector is where the span's
-    scans have it: from the span outwards on each side, up to the first that has it elsewhere (the board was
-    moving there, and before it too). A throttled camera's still span ends up to a frame period short of the
-    hold: without these, a 3 Hz recording's pose keeps about half of its scans."""
+    """Add to ``obs.pose.scans`` its edge scans (:class:`PoseFrames`) up to ``windows.edge_scan_reach`` of the way
+    to the nearest images outside the span (:func:`edge_scan_reach`), from the span outwards on each side up to
+    the first whose reflector is missing or elsewhere than the span's scans have it (the board was moving
+    there). A throttled camera's still span ends up to a frame period short of the hold: without these, a 3 Hz
+    recording's pose keeps about 15 % fewer scans than its hold has."""
     pose = obs.pose
     if not pose.edge_scans or not pose.scans:
         return
@@ -315,11 +328,12 @@ def keep_still_edge_scans(obs: PoseObservation, config: CalibrationConfig, timin
     core = np.array(core)
     median = np.median(core, axis=0)
     spread = MAD_TO_SIGMA * np.median(np.linalg.norm(core - median, axis=1))
-    limit = float(np.clip(_EDGE_STILL_SIGMAS * spread, _EDGE_STILL_MIN_M, _EDGE_STILL_MAX_M))
+    limit = max(_EDGE_STILL_SIGMAS * spread, _EDGE_STILL_MIN_M)
     low, high = pose.scans[0].stamp_ns, pose.scans[-1].stamp_ns
+    reach_low, reach_high = edge_scan_reach(pose, config.windows.edge_scan_reach)
     kept = []
-    for side in (sorted((s for s in pose.edge_scans if s.stamp_ns < low), key=lambda s: -s.stamp_ns),
-                 sorted((s for s in pose.edge_scans if s.stamp_ns > high), key=lambda s: s.stamp_ns)):
+    for side in (sorted((s for s in pose.edge_scans if reach_low <= s.stamp_ns < low), key=lambda s: -s.stamp_ns),
+                 sorted((s for s in pose.edge_scans if high < s.stamp_ns <= reach_high), key=lambda s: s.stamp_ns)):
         for scan in side:
             point = reflector(scan)
             if point is None or np.linalg.norm(point - median) > limit:
