@@ -461,3 +461,31 @@ def test_a_throttled_camera_uses_every_hold(tmp_path):
     assert trimmed >= 1
     T_true = np.array(truth["T_cam_radar"])
     assert rotation_angle_deg(T_true[:3, :3], result.T_cam_radar[:3, :3]) < 0.5
+
+
+@pytest.mark.parametrize("name", ["b.bag", "b.mcap"])
+def test_a_bag_is_opened_once_for_many_reads_and_nested_reads_get_their_own_reader(tmp_path, monkeypatch, name):
+    # opening a bag parses its message definitions and indexes (tens of ms): a source keeps its readers. Reads inside
+    # a read (the still-window search reads images while it streams them) get a reader of their own, and see what a
+    # fresh source sees
+    from caal.sources.rosbag import BagSource
+
+    _tiny_bag(tmp_path / name)
+    fresh = open_source(tmp_path / name, None, SourceOptions())
+    stamps = [int(s) for s in fresh.image_stamps()]
+    expected = {s: fresh_image.gray(1) for s, fresh_image in zip(stamps, fresh.images(stamps))}
+    scans = [scan.xyz_radar_m for scan in fresh.scans([int(s) for s in fresh.scan_stamps()])]
+
+    opened = []
+    original = BagSource._open
+    monkeypatch.setattr(BagSource, "_open", lambda self: opened.append(1) or original(self))
+    source = open_source(tmp_path / name, None, SourceOptions())
+    source.image_stamps(), source.scan_stamps()
+    for _ in range(5):
+        assert [np.array_equal(i.gray(1), expected[i.stamp_ns]) for i in source.images(stamps)] == [True] * 3
+    assert len(opened) == 1
+    for image in source.images():  # a read inside a read
+        inner = [scan.xyz_radar_m for scan in source.scans([int(s) for s in source.scan_stamps()])]
+        assert all(np.array_equal(a, b) for a, b in zip(inner, scans)) and len(inner) == 3
+        assert np.array_equal(image.gray(1), expected[image.stamp_ns])
+    assert len(opened) == 2

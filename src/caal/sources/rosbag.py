@@ -17,6 +17,10 @@ size. A message that cannot be decoded is skipped and listed in :attr:`BagSource
 
 from __future__ import annotations
 
+import contextlib
+import os
+import threading
+import weakref
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Iterable, Iterator
@@ -119,6 +123,23 @@ def _msg_file_types(typestore, paths: list[Path]) -> dict:
     return types
 
 
+#: open readers a bag source keeps between reads
+_IDLE_READERS = 4
+
+
+def _close_readers(readers: list) -> None:
+    while readers:
+        readers.pop().close()
+
+
+@dataclass
+class _Lease:
+    """A reader lent by :meth:`BagSource._reader`; ``reusable`` False: close it when done."""
+
+    reader: object
+    reusable: bool = True
+
+
 @SOURCES.register
 class BagSource(StreamSource):
     name = "bag"
@@ -151,6 +172,8 @@ class BagSource(StreamSource):
         state.pop("_typestore_cache", None)
         state.pop("_extra_types", None)
         state.pop("_reader_types", None)
+        state.pop("_idle", None)
+        state.pop("_idle_lock", None)
         return state
 
     # --- opening ------------------------------------------------------------------------------------
@@ -192,14 +215,38 @@ class BagSource(StreamSource):
         self._reader_types = reader.typestore
         return reader
 
+    @contextlib.contextmanager
+    def _reader(self):
+        """A :class:`_Lease` of an open reader of the bag, kept for the next use: opening one parses the bag's
+        message definitions and indexes anew (30-50 ms; a calibration reads a bag a hundred times). A reader in use
+        is never shared (a nested or concurrent read gets another); one whose reading failed, or that a forked
+        process inherited (its file offsets are the parent's), is not used again."""
+        if getattr(self, "_idle_lock", None) is None:
+            self._idle_lock = threading.Lock()
+        with self._idle_lock:
+            pid, idle = getattr(self, "_idle", (None, None))
+            if pid != os.getpid():
+                idle = []
+                weakref.finalize(self, _close_readers, idle)  # the source gone (or the process ending): closed, not left to the GC
+            self._idle = (os.getpid(), idle)
+            reader = idle.pop() if idle else None
+        lease = _Lease(reader if reader is not None else self._open())
+        try:
+            yield lease
+        except BaseException:
+            lease.reader.close()
+            raise
+        with self._idle_lock:
+            if lease.reusable and len(self._idle[1]) < _IDLE_READERS:
+                self._idle[1].append(lease.reader)
+                return
+        lease.reader.close()
+
     def topics(self) -> dict[str, str]:
         """``{topic: message type}`` of the bag."""
         if self._topics is None:
-            reader = self._open()
-            try:
-                self._topics = {c.topic: _full_name(c.msgtype) for c in reader.connections}
-            finally:
-                reader.close()
+            with self._reader() as lease:
+                self._topics = {c.topic: _full_name(c.msgtype) for c in lease.reader.connections}
         return self._topics
 
     def _listing(self) -> str:
@@ -236,8 +283,8 @@ class BagSource(StreamSource):
         (None: all). ``companions`` are the decoded messages of the ``companion`` topic logged since the previous
         message of ``topic`` or up to :data:`_COMPANION_LATE_NS` after this one (TI's per-point RadarScan of a cloud,
         published just before it; the recorder may log one a little late), or None without a companion."""
-        reader = self._open()
-        try:
+        with self._reader() as lease:
+            reader = lease.reader
             connections = [c for c in reader.connections if c.topic == topic]
             msgtype = connections[0].msgtype
             if msgtype not in reader.typestore.types:
@@ -262,7 +309,7 @@ class BagSource(StreamSource):
                         connection = None
                     except Exception as exc:  # a corrupt chunk: the rest of this range cannot be read
                         self.skipped.append(f"{topic}: the bag cannot be read past this point ({exc})")
-                        connection = None
+                        connection, lease.reusable = None, False
                     if pending is not None and (connection is None or connection.topic == topic or log_time > pending[0] + _COMPANION_LATE_NS):
                         yield self._decoded(reader, msgtype, *pending)
                         pending = None
@@ -278,8 +325,6 @@ class BagSource(StreamSource):
                         pending, buffered = (log_time, raw, buffered), []
                     else:
                         yield self._decoded(reader, msgtype, log_time, raw, None)
-        finally:
-            reader.close()
 
     @staticmethod
     def _decoded(reader, msgtype: str, log_time: int, raw, companions) -> tuple:
