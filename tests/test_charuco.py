@@ -1,5 +1,7 @@
 """ChArUco targets: printed, simulated, found when part of the board is hidden, and calibrated from."""
 
+import re
+
 import cv2
 import numpy as np
 import pytest
@@ -74,6 +76,9 @@ def test_caal_target_writes_a_charuco_board_and_its_yaml(tmp_path, capsys):
     assert pdf.read_bytes().startswith(b"%PDF") and target.is_charuco and target.board_size_m == (0.594, 0.42)
     cols, rows = target.inner_corners
     assert (cols + 1) * target.square_size_m <= 0.594 - 0.01 and 0 < target.marker_size_m < target.square_size_m
+    # the markers are embedded as drawn, 10 px per mm of the pattern, not resampled to the figure's dpi
+    widths = [int(w) for w in re.findall(rb"/Width (\d+)", pdf.read_bytes())]
+    assert widths == [round((cols + 1) * target.square_size_m * 10000)]
     assert main(["target", "--out", str(tmp_path / "x.pdf"), "--pattern", "charuco", "--marker-size-m", "0.05"]) == 2  # larger than a 30 mm square
     assert "--marker-size-m must be positive and smaller" in capsys.readouterr().err
     assert main(["target", "--out", str(tmp_path / "y.pdf"), "--pattern", "charuco", "--dictionary", "DICT_FOO"]) == 2

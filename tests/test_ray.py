@@ -16,17 +16,17 @@ def files(folder):
 def test_ray_labels_byte_for_byte_as_local(tmp_path):
     data = tmp_path / "data"
     simulate_labeling_dataset(data, seed=3, spec=LabelingSceneSpec(num_frames=40), progress=False)
-    for method in ("robust", "paper"):
-        local, remote = tmp_path / f"local_{method}", tmp_path / f"ray_{method}"
-        assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(local), "--method", method, "--workers", "1", "--quiet"]) == 0
-        try:
+    try:
+        for method in ("robust", "paper"):  # one local Ray for both (the second run finds it started)
+            local, remote = tmp_path / f"local_{method}", tmp_path / f"ray_{method}"
+            assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(local), "--method", method, "--workers", "1", "--quiet"]) == 0
             assert main(["label", str(data), "--masks", str(data / "masks"), "--out", str(remote), "--method", method, "--workers", "2",
                          "--executor", "ray", "--quiet"]) == 0
-        finally:
-            ray.shutdown()
-        written = files(local)
-        assert len([n for n in written if n.endswith(".label")]) == 40
-        assert files(remote) == written
+            written = files(local)
+            assert len([n for n in written if n.endswith(".label")]) == 40
+            assert files(remote) == written
+    finally:
+        ray.shutdown()
 
 
 def test_an_unreachable_cluster_is_one_line(tmp_path, capsys):

@@ -77,10 +77,11 @@ def target_pdf_bytes(target: TargetSpec) -> bytes:
     x0 = (page_w_m - (cols + 1) * sq) / 2
     y0 = (page_h_m - (rows + 1) * sq) / 2
     if target.is_charuco:
-        # OpenCV draws the markers; at 10 px per mm the image is sharp in print
+        # OpenCV draws the markers; at 10 px per mm the image is sharp in print. Interpolation "none": the PDF
+        # holds these pixels as drawn ("nearest" resampled them to the figure's dpi, 4 px per mm, in 1.6 GB)
         size = (int(round((cols + 1) * sq * 10000)), int(round((rows + 1) * sq * 10000)))
         pattern = target.charuco_board().generateImage(size, marginSize=0, borderBits=1)
-        ax.imshow(pattern, cmap="gray", vmin=0, vmax=255, extent=(x0, x0 + (cols + 1) * sq, y0 + (rows + 1) * sq, y0), interpolation="nearest")
+        ax.imshow(pattern, cmap="gray", vmin=0, vmax=255, extent=(x0, x0 + (cols + 1) * sq, y0 + (rows + 1) * sq, y0), interpolation="none")
         ax.set_xlim(0, page_w_m)
         ax.set_ylim(page_h_m, 0)
     else:
