@@ -152,7 +152,9 @@ def _tiny_bag(path: Path, fields=("x", "y", "z", "v", "r", "RCS", "azimuth", "el
                 writer.write_raw(RADAR_TOPIC, "sensor_msgs/msg/PointCloud2", b"\x00\x01\x00\x00garbage", 10**18 + k * 10**8)
             else:
                 writer.scan(RADAR_TOPIC, scan, "ars548", log_time_ns=10**18 + k * 10**8)
-            ok, jpeg = cv2.imencode(".jpg", rng.integers(0, 255, (240, 320, 3), dtype=np.uint8))  # noise: every image differs
+            # smooth noise: every image differs, and no board search drowns in a saddle at every pixel (3 s an image)
+            blobs = cv2.resize(rng.integers(0, 255, (24, 32, 3), dtype=np.uint8), (320, 240), interpolation=cv2.INTER_LINEAR)
+            ok, jpeg = cv2.imencode(".jpg", blobs)
             writer.image(IMAGE_TOPIC, 0 if zero_stamps else stamp + 2_000_000, jpeg=b"not a jpeg" if bad_image_at == k else jpeg.tobytes(), log_time_ns=10**18 + k * 10**8 + 1)
     return camera
 

@@ -71,10 +71,10 @@ def test_a_shared_camera_yaml_error_is_taken_out_of_the_difference():
 
 @pytest.fixture(scope="module")
 def one_rig_twice(tmp_path_factory):
-    """Two recordings of one rig (12 poses each), the earlier one calibrated with caal calibrate."""
+    """Two recordings of one rig (12 poses of one image each), the earlier one calibrated with caal calibrate."""
     root = tmp_path_factory.mktemp("rig")
     for name, seed in (("earlier", 11), ("later", 12)):
-        simulate_calibration_session(root / name, seed, SessionSpec(num_poses=12, rig_seed=5), progress=False)
+        simulate_calibration_session(root / name, seed, SessionSpec(num_poses=12, images_per_pose=1, rig_seed=5), progress=False)
     assert main(["calibrate", str(root / "earlier"), "--out", str(root / "calibration"), "--quiet"]) == 0
     return root
 

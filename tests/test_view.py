@@ -110,7 +110,8 @@ def test_the_calibration_recording_puts_boards_and_apexes_where_the_simulator_ha
     from caal.io.target import read_target
 
     session, calibration, out = tmp_path / "session", tmp_path / "calib", tmp_path / "calib.rrd"
-    assert main(["simulate", "calibration", "--out", str(session), "--seed", "2", "--quiet"]) == 0
+    # 10 poses of one image: what a board or an apex in the wrong place would show needs no more
+    assert main(["simulate", "calibration", "--out", str(session), "--seed", "2", "--poses", "10", "--images-per-pose", "1", "--quiet"]) == 0
     assert main(["calibrate", str(session), "--out", str(calibration), "--quiet"]) == 0
     assert main(["view", str(session), "--calibration", str(calibration), "--out", str(out)]) == 0
     logged = {}
@@ -141,7 +142,7 @@ def test_the_calibration_recording_puts_boards_and_apexes_where_the_simulator_ha
             apexes.append(np.linalg.norm(apex[0] - true_apex))
     # the reflector as detected (its strongest return, radar noise) lies near the true apex; a wrong or inverted
     # transform would put it metres away
-    assert boards >= 18 and len(apexes) >= 18 and np.median(apexes) < 0.1 and max(apexes) < 0.3
+    assert boards >= 8 and len(apexes) >= 8 and np.median(apexes) < 0.1 and max(apexes) < 0.3
 
 
 def test_a_bag_review_shows_each_frame_with_its_paired_image(tmp_path):

@@ -157,7 +157,11 @@ def test_passers_by_never_cover_the_board():
     from caal.sim.calibration_session import SessionSpec
     from caal.sim.recording import Recording, RecordingSpec
 
-    spec = RecordingSpec(SessionSpec(num_poses=2), hold_s=0.5, move_s=0.3)
+    from caal.sim.rig import CameraSpec
+
+    # a 960x540 camera: where the passers-by go needs no more pixels
+    spec = RecordingSpec(SessionSpec(num_poses=2, target=TargetSpec((7, 4), 0.06, (0.6, 0.42)), camera=CameraSpec(width_px=960, height_px=540)),
+                         hold_s=0.5, move_s=0.3)
     plain = [e for e in Recording(5, spec).events() if e.kind == "image"]
     walked = Recording(5, RecordingSpec(spec.session, hold_s=0.5, move_s=0.3, distractors=3))
     events = [e for e in walked.events() if e.kind == "image"]
