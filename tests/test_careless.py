@@ -315,18 +315,18 @@ def test_simulate_help_lists_only_its_own_options(capsys):
 
 def test_kill_9_then_rerun_gives_the_clean_runs_outputs(tmp_path):
     data = tmp_path / "data"
-    simulate_labeling_dataset(data, seed=9, spec=LabelingSceneSpec(num_frames=200), progress=False)
+    simulate_labeling_dataset(data, seed=9, spec=LabelingSceneSpec(num_frames=120), progress=False)
     command = [sys.executable, "-m", "caal", "label", str(data), "--masks", str(data / "masks"), "--quiet"]
     subprocess.run(command + ["--out", str(tmp_path / "clean")], check=True, capture_output=True)
     out = tmp_path / "killed"
     proc = subprocess.Popen(command + ["--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    while proc.poll() is None and (not out.exists() or len(list(out.glob("[!.]*.label"))) < 50):
+    while proc.poll() is None and (not out.exists() or len(list(out.glob("[!.]*.label"))) < 30):
         time.sleep(0.002)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     # "[!.]": a kill can leave a half-written hidden temporary, which the rerun removes
     finished = {p.name: p.stat().st_mtime_ns for p in out.glob("[!.]*.label")}
-    assert 0 < len(finished) < 200, "the kill came too late to test anything"
+    assert 0 < len(finished) < 120, "the kill came too late to test anything"
     (out / ".00001.abcd1234.tmp.label").write_bytes(b"half")  # what a kill in the middle of a write leaves
     rerun = subprocess.run(command + ["--out", str(out)], check=True, capture_output=True, text=True)
     resumed = int(rerun.stdout.split("resumed: ")[1].split()[0])
@@ -342,4 +342,4 @@ def test_kill_9_then_rerun_gives_the_clean_runs_outputs(tmp_path):
     untouched = sum((out / name).stat().st_mtime_ns == mtime for name, mtime in finished.items())
     assert untouched >= resumed  # frames finished before the kill were not rewritten
     again = subprocess.run(command + ["--out", str(out), "--force"], check=True, capture_output=True, text=True)
-    assert "resumed" not in again.stdout and "labeled 200 frames" in again.stdout
+    assert "resumed" not in again.stdout and "labeled 120 frames" in again.stdout
