@@ -156,7 +156,6 @@ def test_every_hold_of_a_realistic_recording_is_found(rate_hz, hold_s, move_s):
 def test_passers_by_never_cover_the_board():
     from caal.sim.calibration_session import SessionSpec
     from caal.sim.recording import Recording, RecordingSpec
-
     from caal.sim.rig import CameraSpec
 
     # a 960x540 camera: where the passers-by go needs no more pixels
