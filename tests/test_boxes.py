@@ -81,6 +81,34 @@ def test_a_fitted_box_lies_on_the_true_one(yaw):
     assert all(np.all(np.isfinite(v)) and np.all(np.asarray(v) > 0) for v in box.sigma.values())
 
 
+def test_a_van_in_the_car_class_gets_a_van_sized_box_and_a_car_keeps_a_car_sized_one():
+    # a 6 x 2.1 x 2.8 van 40 m ahead, seen from behind with two points: the car class's van size fits its tall
+    # mask, so the box is van-sized; with the car size alone it is too short and too low. A 4.2 m car at the
+    # same place keeps the car size (the van's weight asks for a clearly better fit)
+    from dataclasses import replace
+
+    rng = np.random.default_rng(4)
+    car = DEFAULT_SIZE_PRIORS["car"]
+    assert [m.size_m for m in car.modes()] == [car.size_m, (5.07, 1.9, 2.21)]
+    centre, yaw = np.array([40.0, 1.0, 0.2]), 0.02
+    for size, long in ((np.array([6.0, 2.1, 2.8]), True), (np.array([4.2, 1.8, 1.5]), False)):
+        points, bbox = _seen(centre, size, yaw, rng, count=4)
+        points = points[:2]
+        truth = FittedBox(centre, size, yaw, "car", 1, 1.0)
+        box, car_only = (fit_boxes([{"points": points, "bbox_px": bbox, "prior": p}], IMAGE, K, DIST, T_CAM_RADAR)[0] for p in (car, replace(car, alternatives=())))
+        ious = [box_iou(_camera_box(truth), _camera_box(b))[0, 0] for b in (box, car_only)]
+        if long:
+            assert box.size_m[0] > 4.8 and box.size_m[2] > 2.3 and car_only.size_m[2] < 2.0 and ious[0] > 0.6 and ious[0] > ious[1] + 0.15
+        else:
+            assert abs(box.size_m[0] - 4.2) < 0.4 and box.size_m[2] < 1.8 and ious[0] > 0.6 and np.allclose(box.size_m, car_only.size_m)
+    # a 1.85 m tall vehicle, between the two sizes: the default weights (vans are rare) keep it a car; even ones
+    # make it a van
+    points, bbox = _seen(np.array([30.0, 1.0, 0.2]), np.array([4.9, 1.9, 1.85]), yaw, rng, count=4)
+    even = replace(car, weight=0.5, alternatives=(replace(car.alternatives[0], weight=0.5),))
+    lengths = [fit_boxes([{"points": points[:2], "bbox_px": bbox, "prior": p}], IMAGE, K, DIST, T_CAM_RADAR)[0].size_m[0] for p in (car, even)]
+    assert lengths == pytest.approx([4.2, 5.07], abs=0.05)
+
+
 def test_a_track_heading_decides_an_ambiguous_yaw():
     # a pedestrian-sized square box: the frustum cannot tell its heading, the track's can
     rng = np.random.default_rng(2)
@@ -121,6 +149,14 @@ def test_size_priors_from_a_file(tmp_path):
     priors = read_size_priors(path)
     assert priors["car"] == SizePrior((4.5, 1.8, 1.5), (0.3, 0.1, 0.1)) and priors["pedestrian"] == DEFAULT_SIZE_PRIORS["pedestrian"]
     assert priors["van"].size_m == (5.0, 2.0, 2.0) and priors["van"].sigma_m == pytest.approx((1.0, 0.4, 0.4))
+    assert priors["car"].alternatives == () and DEFAULT_SIZE_PRIORS["car"].alternatives  # a file's class has the sizes it gives
+    path.write_text("car: {size: [4.5, 1.8, 1.5], weight: 0.7, alternatives: [{size: [5.5, 2.0, 2.4], weight: 0.3}, [7, 2.4, 3]]}\n")
+    car = read_size_priors(path)["car"]
+    assert [(m.size_m, m.weight) for m in car.modes()] == [((4.5, 1.8, 1.5), 0.7), ((5.5, 2.0, 2.4), 0.3), ((7.0, 2.4, 3.0), 1.0)]
+    assert car.sigma_m == DEFAULT_SIZE_PRIORS["car"].sigma_m and car.alternatives[0].sigma_m == pytest.approx((1.1, 0.4, 0.48))
+    path.write_text("car: {size: [4.5, 1.8, 1.5], weight: 1.5}\n")
+    with pytest.raises(CaalError, match="weight must be"):
+        read_size_priors(path)
     path.write_text("car: [4.5, -1, 1.5]\n")
     with pytest.raises(CaalError, match="three positive numbers"):
         read_size_priors(path)

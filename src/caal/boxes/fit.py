@@ -18,7 +18,9 @@ measurements, squares on the priors; Levenberg-Marquardt with reweighting, all i
   points overrule where they see otherwise.
 
 The fit starts from the points' median pushed back along the ray by the rest of the prior's depth, at yaws along and
-across the x axis and along the ray, and keeps the best. The score is the mask's score times how much the
+across the x axis and along the ray, once for each size the class comes in (a car class's vans:
+:meth:`caal.boxes.priors.SizePrior.modes`), and keeps the start whose cost plus ``-2 ln(weight)`` of its size is
+lowest. The score is the mask's score times how much the
 instance has to fit on (``1 - exp(-points / 2)``); the sigmas are the fit's (Gauss-Newton, residuals scaled to
 unit variance), inflated by the residuals' spread when it exceeds one.
 
@@ -300,19 +302,19 @@ def fit_boxes(instances: list[dict], image_size: tuple[int, int], camera_matrix:
     frustums = [mask_frustum(i["bbox_px"], image_size, camera_matrix, dist_coeffs, i.get("pixel_sigma_px", pixel_sigma_px)) for i in instances]
     headings = [i.get("heading_rad") for i in instances]
     starts = [[h] if h is not None else [0.0, np.pi / 2, None] for h in headings]  # None: along the ray
-    # every instance once per start yaw; the best of its starts is kept
-    order = [(m, yaw) for m, yaws in enumerate(starts) for yaw in yaws]
-    pts = [np.asarray(instances[m]["points"], dtype=float).reshape(-1, 3) for m, _ in order]
+    # every instance once per start yaw and size mode; the best of its starts is kept
+    order = [(m, yaw, mode) for m, yaws in enumerate(starts) for mode in instances[m]["prior"].modes() for yaw in yaws]
+    pts = [np.asarray(instances[m]["points"], dtype=float).reshape(-1, 3) for m, _, _ in order]
     points = np.concatenate(pts)
     ranges = np.maximum(np.linalg.norm(points, axis=1), 1e-6)
-    priors = [instances[m]["prior"] for m, _ in order]
+    priors = [mode for _, _, mode in order]
     batch = _Batch(points, np.repeat(np.arange(len(order)), [len(p) for p in pts]), ranges, points / ranges[:, None],
-                   np.array([frustums[m].bounds for m, _ in order]), np.array([frustums[m].used for m, _ in order]),
-                   np.array([frustums[m].sigma for m, _ in order]), np.array([p.size_m for p in priors], dtype=float),
-                   np.array([p.sigma_m for p in priors], dtype=float), np.array([np.nan if headings[m] is None else headings[m] for m, _ in order]),
+                   np.array([frustums[m].bounds for m, _, _ in order]), np.array([frustums[m].used for m, _, _ in order]),
+                   np.array([frustums[m].sigma for m, _, _ in order]), np.array([p.size_m for p in priors], dtype=float),
+                   np.array([p.sigma_m for p in priors], dtype=float), np.array([np.nan if headings[m] is None else headings[m] for m, _, _ in order]),
                    np.asarray(T_cam_radar, dtype=float), np.array([p.depth for p in priors], dtype=float))
     X0 = np.zeros((len(order), 7))
-    for k, ((m, yaw), p) in enumerate(zip(order, pts)):
+    for k, ((m, yaw, _), p) in enumerate(zip(order, pts)):
         median = np.median(p, axis=0)
         ray_yaw = float(np.arctan2(median[1], median[0]))
         yaw = ray_yaw if yaw is None else yaw
@@ -323,10 +325,11 @@ def fit_boxes(instances: list[dict], image_size: tuple[int, int], camera_matrix:
         direction = median / max(np.linalg.norm(median), 1e-6)
         X0[k] = [*(median + direction * depth * (0.5 - priors[k].depth)), yaw, *size]
     X, cost, covariance = _solve(batch, X0)
+    chosen = cost - 2.0 * np.log([p.weight for p in priors])  # a rarer size needs a better fit to be chosen
     boxes = []
     for m, instance in enumerate(instances):
-        candidates = [k for k, (owner, _) in enumerate(order) if owner == m]
-        k = min(candidates, key=lambda c: cost[c])
+        candidates = [k for k, (owner, _, _) in enumerate(order) if owner == m]
+        k = min(candidates, key=lambda c: chosen[c])
         sigma = np.sqrt(np.clip(np.diag(covariance[k]), 0.0, None))
         count = len(pts[k])
         boxes.append(FittedBox(X[k, :3].copy(), X[k, 4:7].copy(), float(wrap_angle(X[k, 3])), instance.get("class_name", ""),

@@ -7,15 +7,24 @@ anchor 3.9 x 1.6 is tight around older cars, and aiMotive's highway cars are nea
 motorcycle are near nuScenes' class means. The sigmas are the spread of a class's real sizes, not of the
 estimate. ``depth`` is 0.5 for pedestrians, cyclists and motorcycles (a body and limbs, a bike's frame and
 rider: returns from all through them; set after seeing the real frames' pedestrians sit 0.3 m too far with 0),
-0 for the others (a vehicle's skin: its near faces). A YAML or JSON file overrides or adds classes (``caal label --box-sizes FILE``)::
+0 for the others (a vehicle's skin: its near faces).
 
-    car: {size: [4.5, 1.8, 1.5], sigma: [0.4, 0.15, 0.15]}
+A class can come in more than one size: the car class also holds vans (KITTI's Van class mean, 5.07 x 1.90 x 2.21;
+aiMotive's and nuScenes' "car" count them as cars). Each size has a ``weight``, how common it is in the class (car
+0.908, van 0.092: KITTI's 28,742 cars and 2,914 vans); the fit tries every size and keeps the one whose cost plus
+``-2 ln(weight)`` is lowest, so a van's box needs a mask and points that a car's box fits clearly worse.
+
+A YAML or JSON file overrides or adds classes (``caal label --box-sizes FILE``); a class it names has only the
+sizes it gives::
+
+    car: {size: [4.5, 1.8, 1.5], sigma: [0.4, 0.15, 0.15], weight: 0.8,
+          alternatives: [{size: [5.5, 2.0, 2.4], weight: 0.2}]}
     pedestrian: [0.8, 0.6, 1.75]          # a size alone keeps the class's sigma (or 20 % of the size)
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -33,10 +42,22 @@ class SizePrior:
     size_m: tuple[float, float, float]
     sigma_m: tuple[float, float, float]
     depth: float = 0.0
+    #: how common this size is in its class (the fit adds -2 ln(weight) to the cost of fitting it)
+    weight: float = 1.0
+    #: other sizes the class comes in (a car class that holds vans): the fit tries each and keeps the best
+    alternatives: tuple["SizePrior", ...] = ()
 
+    def modes(self) -> tuple["SizePrior", ...]:
+        """This size and its alternatives (each without alternatives of its own)."""
+        return (replace(self, alternatives=()), *self.alternatives)
+
+
+#: a van in a "car" class: KITTI's Van class mean (5.07 x 1.90 x 2.21, as Frustum PointNets lists it,
+#: ``models/model_util.py``), with a spread wide enough for a long one
+VAN = SizePrior((5.07, 1.9, 2.21), (0.6, 0.15, 0.3), weight=0.092)
 
 DEFAULT_SIZE_PRIORS: dict[str, SizePrior] = {
-    "car": SizePrior((4.2, 1.8, 1.56), (0.5, 0.12, 0.2)),
+    "car": SizePrior((4.2, 1.8, 1.56), (0.5, 0.12, 0.2), weight=0.908, alternatives=(VAN,)),
     "pedestrian": SizePrior((0.8, 0.6, 1.73), (0.2, 0.15, 0.15), 0.5),
     "cyclist": SizePrior((1.76, 0.6, 1.73), (0.25, 0.15, 0.15), 0.5),
     "truck": SizePrior((7.0, 2.5, 3.0), (2.0, 0.3, 0.5)),
@@ -72,14 +93,30 @@ def read_size_priors(path: str | Path) -> dict[str, SizePrior]:
     priors = dict(DEFAULT_SIZE_PRIORS)
     for name, value in data.items():
         name = str(name).lower()
-        if isinstance(value, dict):
-            if "size" not in value:
-                raise CaalError(f"{name}: needs size: [length, width, height]", path)
-            size = _triple(value["size"], f"{name} size", path)
-            sigma = _triple(value["sigma"], f"{name} sigma", path) if "sigma" in value else None
-        else:
-            size, sigma = _triple(value, f"{name} size", path), None
-        if sigma is None:
-            sigma = priors[name].sigma_m if name in priors else tuple(0.2 * v for v in size)
-        priors[name] = SizePrior(size, sigma, priors[name].depth if name in priors else 0.0)
+        known = priors.get(name)
+        first = _size_entry(value, name, known.sigma_m if known else None, path)
+        extra = value.get("alternatives", []) if isinstance(value, dict) else []
+        if not isinstance(extra, list):
+            raise CaalError(f"{name}: alternatives must be a list of sizes", path)
+        depth = known.depth if known else 0.0
+        alternatives = tuple(replace(_size_entry(v, f"{name} alternative {k + 1}", None, path), depth=depth) for k, v in enumerate(extra))
+        priors[name] = replace(first, depth=depth, alternatives=alternatives)
     return priors
+
+
+def _size_entry(value, name: str, default_sigma, path) -> SizePrior:
+    """One size of a file's class: ``[l, w, h]`` or ``{size, sigma, weight}`` (sigma default: ``default_sigma``,
+    else 20 % of the size; weight default 1)."""
+    if isinstance(value, dict):
+        if "size" not in value:
+            raise CaalError(f"{name}: needs size: [length, width, height]", path)
+        size = _triple(value["size"], f"{name} size", path)
+        sigma = _triple(value["sigma"], f"{name} sigma", path) if "sigma" in value else None
+        weight = value.get("weight", 1.0)
+        if isinstance(weight, bool) or not isinstance(weight, (int, float)) or not 0 < weight <= 1:
+            raise CaalError(f"{name}: weight must be a number in (0, 1], got {weight!r}", path)
+    else:
+        size, sigma, weight = _triple(value, f"{name} size", path), None, 1.0
+    if sigma is None:
+        sigma = default_sigma if default_sigma is not None else tuple(0.2 * v for v in size)
+    return SizePrior(size, sigma, weight=float(weight))
