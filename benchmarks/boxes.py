@@ -12,6 +12,10 @@ and cyclists; boxes under 40 px tall ignored). Box errors: each fitted box again
 its instance's points (grown by 0.25 m): centre (bird's-eye, m), size (mean |relative error| of l w h, %), yaw
 (deg, modulo 180: the sign of a heading is not scored by AP).
 
+A data set's own vans (aiMotive's ``VAN``) are written as ``Van``, which the evaluation neither counts nor misses
+beside its cars (KITTI's rule); ``aimotive_vans`` scores the same frames with the vans as cars, as caal's classes
+(and a COCO segmenter's "car") hold them.
+
 Tuning and reporting apart: ``--sets`` default reports on the held-out ones (simulator seed 300, astyx_extra +
 astyx_more, View-of-Delft, aiMotive); ``sim-tune`` (seed 200) and ``astyx`` are the tuning sets.
 
@@ -28,6 +32,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -48,7 +53,10 @@ from caal.sources import open_source
 DATA = Path(__file__).resolve().parents[1].parent / "shared" / "data"
 #: name -> (folders under the data root, format); "sim-*" are simulated (seed)
 REAL = {"astyx": (["astyx"], "astyx"), "astyx_more": (["astyx_extra", "astyx_more"], "astyx"), "vod": (["vod/radar/training"], "vod"),
-        "aimotive": (["aimotive", "aimotive_seq"], "aimotive")}
+        "aimotive": (["aimotive", "aimotive_seq"], "aimotive"), "aimotive_vans": (["aimotive", "aimotive_seq"], "aimotive")}
+#: sets whose true vans are scored as cars (caal's classes, like a COCO segmenter's, hold vans in "car"); elsewhere a
+#: data set's van stays a Van, which KITTI's evaluation neither counts nor misses beside its cars
+VANS_AS_CARS = {"aimotive_vans"}
 SIM = {"sim": 300, "sim-tune": 200}
 BANDS = ((0, 20), (20, 40), (40, np.inf))
 
@@ -71,6 +79,8 @@ def frames_of(name: str, frames: int, tmp: Path):
         for frame_id, frame in source.read_frames(source.frame_ids()):
             if isinstance(frame, Exception) or not frame.boxes:
                 continue
+            if name in VANS_AS_CARS:
+                frame = replace(frame, boxes=[replace(b, label="car") if b.label.lower() == "van" else b for b in frame.boxes])
             yield frame, masks_from_entries(box_masks(frame), frame.image_size)
 
 
@@ -145,7 +155,7 @@ def run_set(name: str, frames: int, tmp: Path, devkit: str | None, devkit_python
     print()
     print("| class | range band | boxes | centre error m: caal | baseline | size error %: caal | baseline | yaw error deg: caal | baseline |")
     print("|---|---|---|---|---|---|---|---|---|")
-    for cls in ("car", "pedestrian", "cyclist", "truck"):
+    for cls in ("car", "van", "pedestrian", "cyclist", "truck"):
         for low, high in BANDS:
             rows = {k: np.array([e[1:4] for e in v if e[4] == cls and low <= e[0] < high]).reshape(-1, 3) for k, v in errors.items()}
             if not len(rows["fit"]):
@@ -237,7 +247,7 @@ def _instances(path: Path) -> np.ndarray:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sets", default="sim,astyx_more,vod,aimotive", help=f"comma-separated from {', '.join([*SIM, *REAL])}")
+    parser.add_argument("--sets", default="sim,astyx_more,vod,aimotive,aimotive_vans", help=f"comma-separated from {', '.join([*SIM, *REAL])}")
     parser.add_argument("--frames", type=int, default=200, help="frames of a simulated set")
     parser.add_argument("--drives", type=int, default=0, help="also this many simulated drives (seeds 400, 401, ...): boxes per frame and along the tracks")
     parser.add_argument("--seconds", type=float, default=20.0, help="length of a simulated drive")

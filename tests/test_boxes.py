@@ -10,7 +10,7 @@ from caal.boxes.fit import FittedBox, baseline_box, box_corners, fit_boxes
 from caal.boxes.priors import DEFAULT_SIZE_PRIORS, SizePrior, read_size_priors
 from caal.errors import CaalError
 from caal.geometry import make_transform, project_points, transform_points
-from caal.io.box_files import box_files
+from caal.io.box_files import box_files, kitti_box_line
 from caal.io.kitti import read_kitti_rows
 from caal.io.kitti import read_kitti_boxes
 
@@ -231,6 +231,37 @@ def test_average_precision_of_hand_counted_cases():
     assert average_precision([_frame([("Car", 5.0, 10.0, 1.0, 80), ("Car", 0.0, 30.0, 1.0, 80)])], [_frame([])], "car", 0.5, "bev", Filter(corridor=CORRIDOR))[1] == 0
     # shifted by half a length: IoU 1/3, below 0.5
     assert average_precision(truth, [_frame([("Car", 10.0 * k + 2.0, 20.0, 1.0, 80) for k in range(80)])], "car", 0.5)[0] == 0.0
+
+
+def test_a_data_sets_van_is_written_as_a_van_and_neither_counted_nor_missed_as_a_car():
+    # aiMotive labels VAN apart from CAR: its truth line says Van, so a car detection on it is neither a hit nor a
+    # false car, and a missed van costs the cars nothing
+    from caal.boxes.ap import FrameBoxes, average_precision
+    from caal.boxes.evaluate import level_box
+    from caal.io.boxes import Box3D
+
+    rotation = np.eye(3)
+    truth_boxes = [Box3D(np.array([15.0, 0.0, 0.5]), np.array([6.0, 2.1, 2.6]), rotation, "VAN"),
+                   Box3D(np.array([15.0, 5.0, 0.5]), np.array([4.2, 1.8, 1.5]), rotation, "CAR")]
+    levelled = [level_box(b, k + 1) for k, b in enumerate(truth_boxes)]
+    assert [b.class_name for b in levelled] == ["van", "car"]
+    lines = [kitti_box_line(b, T_CAM_RADAR, K, DIST, IMAGE) for b in levelled]
+    assert [line.split()[0] for line in lines] == ["Van", "Car"]
+    import tempfile
+    from pathlib import Path
+
+    def frame_of(text_lines):
+        with tempfile.TemporaryDirectory() as tmp:
+            path = Path(tmp) / "f.txt"
+            path.write_text("".join(line + "\n" for line in text_lines))
+            return FrameBoxes.from_rows(read_kitti_rows(path))
+
+    found_car = FittedBox(np.array([15.05, 5.0, 0.5]), np.array([4.2, 1.8, 1.5]), 0.0, "car", 1, 0.9)
+    on_van = FittedBox(np.array([15.05, 0.0, 0.5]), np.array([6.0, 2.1, 2.6]), 0.0, "car", 2, 0.95)
+    truth = [frame_of(lines)]
+    for detections in ([found_car], [found_car, on_van]):
+        ap, counted = average_precision(truth, [frame_of([kitti_box_line(b, T_CAM_RADAR, K, DIST, IMAGE) for b in detections])], "car", 0.5)
+        assert counted == 1 and ap == pytest.approx(100 / 11)  # one car, found: the devkit's 1 / 11 (a single threshold)
 
 
 def test_evaluate_prints_the_boxes_ap(box_dataset, tmp_path, capsys):

@@ -25,7 +25,9 @@ def level_box(box, instance_id: int = 0) -> FittedBox:
     length, width = [k for k in range(3) if k != vertical]
     yaw = float(np.arctan2(box.rotation[1, length], box.rotation[0, length]))
     size = np.array([box.size_m[length], box.size_m[width], box.size_m[vertical]], dtype=float)
-    return FittedBox(np.asarray(box.center_m, dtype=float), size, yaw, canonical_class(box.label), instance_id, 1.0)
+    # a data set's own van stays a van: KITTI's evaluation neither counts nor misses it beside its cars
+    name = "van" if str(box.label).lower() == "van" else canonical_class(box.label)
+    return FittedBox(np.asarray(box.center_m, dtype=float), size, yaw, name, instance_id, 1.0)
 
 
 def truth_lines(frame, image_size: tuple[int, int]) -> list[str]:
