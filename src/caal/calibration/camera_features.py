@@ -122,15 +122,17 @@ def saddle_candidates(gray: np.ndarray, max_candidates: int = 4) -> list[tuple[i
     ixx = cv2.Sobel(smooth, cv2.CV_32F, 2, 0, ksize=3)
     iyy = cv2.Sobel(smooth, cv2.CV_32F, 0, 2, ksize=3)
     ixy = cv2.Sobel(smooth, cv2.CV_32F, 1, 1, ksize=3)
-    saddle = cv2.max(cv2.subtract(cv2.multiply(ixy, ixy), cv2.multiply(ixx, iyy)), 0.0)  # OpenCV: no temporaries
+    # ixy^2 - ixx iyy, clipped at 0, in the Sobels' own buffers (a fresh 1080p float image costs its page faults)
+    saddle = cv2.max(cv2.subtract(cv2.multiply(ixy, ixy, dst=ixy), cv2.multiply(ixx, iyy, dst=ixx), dst=ixy), 0.0, dst=ixy)
     sample = saddle[::_SADDLE_SAMPLE_STRIDE, ::_SADDLE_SAMPLE_STRIDE].ravel()  # a quantile of a subsample is as good and 16x cheaper
     rank = int(_SADDLE_QUANTILE * (sample.size - 1))
     threshold = max(float(np.partition(sample, rank)[rank]), _SADDLE_MIN_STRENGTH)
-    local_max = cv2.compare(saddle, cv2.dilate(saddle, np.ones((3, 3), np.uint8)), cv2.CMP_GE)
+    local_max = cv2.compare(saddle, cv2.dilate(saddle, np.ones((3, 3), np.uint8), dst=iyy), cv2.CMP_GE)
     peaks = cv2.compare(saddle, threshold, cv2.CMP_GT) & local_max
     window = _SADDLE_DENSITY_WINDOW_PX
-    density = cv2.boxFilter(peaks, cv2.CV_32F, (window, window), normalize=False) / 255.0
-    peak_yx = np.argwhere(peaks)
+    density = cv2.boxFilter(peaks & 1, cv2.CV_32F, (window, window), normalize=False)  # saddles per window (exact in float32)
+    found = cv2.findNonZero(peaks)  # (K, 1, 2) x, y in row-major order, as np.argwhere's rows; None without any
+    peak_yx = np.zeros((0, 2), dtype=np.int64) if found is None else found.reshape(-1, 2)[:, ::-1].astype(np.int64)
     height, width = gray.shape
     boxes = []
     for _ in range(max_candidates):
