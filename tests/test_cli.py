@@ -195,6 +195,17 @@ def test_a_command_builds_only_its_own_parser():
     assert not loaded & {"caal.cli.label", "caal.cli.calibrate", "caal.labeling.batch", "caal.calibration.pipeline", "sklearn"}, sorted(loaded)
 
 
+def test_the_calibration_pipeline_imports_scipy_only_in_the_background():
+    """Importing the calibration pipeline loads no SciPy (the solvers import it where they run); ``calibrate()``
+    starts importing it in a background thread while the images decode."""
+    loaded = _modules_after("import caal.calibration.pipeline")
+    assert "caal.calibration.pipeline" in loaded and not loaded & {"scipy.optimize", "scipy.spatial", "scipy.sparse"}, sorted(loaded & {"scipy.optimize"})
+    # a module that cannot be imported is left alone, the others are imported
+    loaded = _modules_after("from caal.calibration.pipeline import SOLVER_MODULES; from caal.preload import preload; "
+                            "preload('caal_no_such_module', *SOLVER_MODULES).join(60)")
+    assert {"scipy.optimize", "scipy.spatial", "scipy.sparse.csgraph"} <= loaded
+
+
 def test_every_command_has_a_module_with_its_arguments(capsys):
     """The full parser (no command named) builds every command; each one's --help works and names its own flags."""
     from caal.cli import COMMANDS, build_parser

@@ -10,13 +10,15 @@ numbers clusters by their lowest-index core point; everything else is noise, -1.
 from __future__ import annotations
 
 import numpy as np
-from scipy.sparse import coo_matrix
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 
 def dbscan_labels(points: np.ndarray, eps: float, min_samples: int) -> np.ndarray:
     """(N,) int cluster labels of ``points`` (N, D): 0, 1, ... numbered by each cluster's lowest-index core point; -1 noise."""
+    # imported here: a command imports SciPy while its first images decode (caal.preload)
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+    from scipy.spatial import cKDTree
+
     points = np.asarray(points, dtype=float)
     count = len(points)
     labels = np.full(count, -1, dtype=np.int64)

@@ -26,8 +26,6 @@ from dataclasses import dataclass, field, replace
 
 import cv2
 import numpy as np
-from scipy.optimize import least_squares
-from scipy.spatial.transform import Rotation
 from threadpoolctl import threadpool_limits
 
 from caal.config import CalibrationConfig
@@ -285,6 +283,8 @@ class _Problem:
     def predicted_spherical(self, T6: np.ndarray, boards6: np.ndarray) -> np.ndarray:
         """(K, 3) range, azimuth, elevation at which the radar should see the apex of each board (K, 6)."""
         R_cam_radar = _rodrigues(T6[:3]) @ self.R0
+        from scipy.spatial.transform import Rotation
+
         apex_cam = Rotation.from_rotvec(boards6[:, :3]).apply([0.0, 0.0, self.offset]) + boards6[:, 3:]
         return cartesian_to_spherical((apex_cam - T6[3:6]) @ R_cam_radar)  # rows: R^T (apex - t)
 
@@ -418,6 +418,8 @@ def solve_ml(
     ``rng`` draws the RANSAC samples; without one a generator seeded with :data:`DEFAULT_SEED`, so that
     reruns on the same data give the same result.
     """
+    from scipy.optimize import least_squares  # here: a command imports scipy while its images decode (caal.preload)
+
     count = len(poses)
     if count < config.solver.min_poses:
         raise CaalError(f"only {count} usable poses; at least {config.solver.min_poses} are needed", source)
@@ -533,6 +535,8 @@ def observability(covariance: np.ndarray, apex_cam_m: np.ndarray) -> dict:
 
 def leave_one_out_px(poses: list[FusedPose], solution: MLSolution, camera, target) -> np.ndarray:
     """Held-out reprojection error (K,) px of each inlier pose: T refitted without it (board poses fixed)."""
+    from scipy.optimize import least_squares
+
     offset = target.reflector_offset_m
     index = np.flatnonzero(solution.inliers)
     apex = np.array([apex_in_camera(solution.T_cam_board[k], offset) for k in index])

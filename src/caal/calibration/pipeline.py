@@ -156,6 +156,10 @@ def collect_session(source: Source, config: CalibrationConfig, timings: dict, pr
     return CalibrationSession(source.path, camera, target, poses, misses)
 
 
+#: what the radar clustering and the solvers import (SciPy: ~0.5 s), loaded beside the board search
+SOLVER_MODULES = ("scipy.sparse.csgraph", "scipy.spatial", "scipy.optimize")
+
+
 def calibrate(source: Source, config: CalibrationConfig | None = None, progress: bool = True, rng: np.random.Generator | None = None) -> CalibrationResult:
     """Calibrate ``T_cam_radar`` from a source (session or recording folder, bag).
 
@@ -171,6 +175,9 @@ def calibrate(source: Source, config: CalibrationConfig | None = None, progress:
     CaalError
         On unreadable or malformed data, too few usable poses, or degenerate geometry.
     """
+    from caal.preload import preload
+
+    preload(*SOLVER_MODULES)  # imported while the images decode and the boards are searched
     config = config or CalibrationConfig()
     method = CALIBRATION_METHODS.get(config.method)()
     timings = {stage: 0.0 for stage in TIMING_STAGES}
