@@ -25,6 +25,30 @@ def test_projection_validity():
     np.testing.assert_allclose(depth, [5, -5, 5, 1])
 
 
+@pytest.mark.parametrize("model,count", [("plumb_bob", 5), ("rational_polynomial", 8), ("plumb_bob", 4)])
+def test_projection_gives_opencvs_pixels_and_the_validity_rules_over_random_cameras(model, count):
+    # the compiled projection against OpenCV's projectPoints (rounded to the nearest pixel) and the rules spelled
+    # out: in front (z > 1 mm), within ~72 deg of the axis (tan < 3), inside the image; pixel (0, 0) elsewhere
+    import cv2
+
+    rng = np.random.default_rng(count)
+    for _ in range(20):
+        K = np.array([[rng.uniform(500, 2000), 0, rng.uniform(300, 1000)], [0, rng.uniform(500, 2000), rng.uniform(200, 600)], [0, 0, 1]])
+        dist = rng.normal(0, 0.05, count)
+        points = rng.normal(0, 1, (3000, 3)) * [8, 5, 10] + [0, 0, 5]
+        points[:4] = [[0, 0, 0], [0, 0, 5e-4], [2.99, 0, 1], [3.01, 0, 1]]
+        width, height = 1920, 1080
+        pixels, depth, valid = project_to_image(points, np.eye(4), CameraModel(K, dist, width, height, "c", model), (width, height))
+        with np.errstate(invalid="ignore"):  # the points at z ~ 0 project to infinity (they are not shown)
+            projected = np.floor(cv2.projectPoints(points, np.zeros(3), np.zeros(3), K, dist)[0].reshape(-1, 2) + 0.5).astype(np.int64)
+        shown = (points[:, 2] > 1e-3) & (np.hypot(points[:, 0], points[:, 1]) / np.where(points[:, 2] > 1e-3, points[:, 2], 1) < 3)
+        inside = shown & (projected[:, 0] >= 0) & (projected[:, 0] < width) & (projected[:, 1] >= 0) & (projected[:, 1] < height)
+        np.testing.assert_array_equal(valid, inside)
+        np.testing.assert_array_equal(pixels[shown], projected[shown])
+        assert not pixels[~shown].any() and list(valid[:4]) == [False, False, valid[2], False]
+        np.testing.assert_array_equal(depth, points[:, 2])
+
+
 def test_depth_rcs_velocity_filters_hand_built():
     instance = np.array([0] * 6 + [1] * 5 + [-1])
     depth = np.array([10.0, 10.2, 9.9, 10.1, 10.0, 14.0] + [20.0] * 5 + [3.0])

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from caal.geometry import transform_points
@@ -31,6 +33,14 @@ def project_to_image(
     width, height = image_size
     points_cam = transform_points(T_cam_radar, xyz_radar_m)
     depth = points_cam[:, 2]
+    if not camera.is_fisheye:  # one compiled pass, the same pixels and flags as the steps below (tests/test_labeling.py)
+        rounded = np.zeros((len(depth), 2), dtype=np.int64)
+        valid = np.zeros(len(depth), dtype=bool)
+        k = np.zeros(8)
+        k[: len(camera.dist_coeffs)] = camera.dist_coeffs
+        K = np.asarray(camera.camera_matrix, dtype=np.float64)
+        _project_pinhole(np.ascontiguousarray(points_cam), k, K[0, 0], K[1, 1], K[0, 2], K[1, 2], int(width), int(height), rounded, valid)
+        return rounded, depth, valid
     valid = depth > _MIN_DEPTH_M
     pixels = np.zeros((len(depth), 2))
     if valid.any():
@@ -42,6 +52,30 @@ def project_to_image(
     rounded = np.floor(pixels + 0.5).astype(np.int64)  # pixel (0, 0) is the centre of the top-left pixel
     valid &= (rounded[:, 0] >= 0) & (rounded[:, 0] < width) & (rounded[:, 1] >= 0) & (rounded[:, 1] < height)
     return rounded, depth, valid
+
+
+@kernel
+def _project_pinhole(points_cam, k, fx, fy, cx, cy, width, height, rounded, valid) -> None:
+    """:func:`project_to_image` for a pinhole camera (``k``: k1 k2 p1 p2 k3 k4 k5 k6), into ``rounded`` (N, 2) and
+    ``valid`` (N,): :func:`caal.geometry.project_camera_points`' arithmetic in its order, so the same bits."""
+    for i in range(points_cam.shape[0]):
+        px, py, pz = points_cam[i, 0], points_cam[i, 1], points_cam[i, 2]
+        if not (pz > _MIN_DEPTH_M and math.hypot(px, py) / pz < _MAX_OFF_AXIS_TAN):
+            continue  # not projected: pixel (0, 0), not valid
+        inverse = 1.0 / pz
+        x, y = px * inverse, py * inverse
+        r2 = x * x + y * y
+        r4 = r2 * r2
+        r6 = r4 * r2
+        a1, a2, a3 = 2 * x * y, r2 + 2 * x * x, r2 + 2 * y * y
+        cdist = 1 + k[0] * r2 + k[1] * r4 + k[4] * r6
+        icdist2 = 1.0 / (1 + k[5] * r2 + k[6] * r4 + k[7] * r6)
+        xd = x * cdist * icdist2 + k[2] * a1 + k[3] * a2
+        yd = y * cdist * icdist2 + k[2] * a3 + k[3] * a1
+        u = np.int64(math.floor(xd * fx + cx + 0.5))
+        v = np.int64(math.floor(yd * fy + cy + 0.5))
+        rounded[i, 0], rounded[i, 1] = u, v
+        valid[i] = 0 <= u < width and 0 <= v < height
 
 
 def coarse_association(membership: np.ndarray, scores: np.ndarray, valid: np.ndarray) -> np.ndarray:
