@@ -13,6 +13,21 @@ def test_spherical_conventions_hand_computed():
     np.testing.assert_allclose(sph[0], [2.0, np.pi / 4, np.pi / 4], atol=1e-12)
 
 
+def test_a_cartesian_scan_gives_its_spherical_coordinates_and_refuses_nan():
+    from dataclasses import replace
+
+    from caal.errors import CaalError
+    from caal.model import RadarScan
+
+    scan = RadarScan.from_cartesian("f", None, [[3.0, 4.0, 0.0], [0.0, 0.0, 2.0], [1.0, -1.0, -np.sqrt(2.0)]])
+    np.testing.assert_allclose(scan.spherical, [[5, np.arctan2(4, 3), 0], [2, 0, np.pi / 2], [2, -np.pi / 4, -np.pi / 4]], atol=1e-12)
+    assert scan.spherical is scan.spherical  # derived once
+    moved = replace(scan, velocity_mps=np.ones(3))  # a copy with another column keeps the coordinates
+    np.testing.assert_array_equal(moved.spherical, scan.spherical)
+    with pytest.raises(CaalError, match="NaN or inf in point 1"):
+        RadarScan.from_cartesian("f", None, [[3.0, 4.0, 0.0], [np.nan, 0.0, 2.0]], source="scan.bin")
+
+
 def test_spherical_round_trip():
     rng = np.random.default_rng(0)
     points = rng.uniform(-20, 20, size=(100, 3))

@@ -61,7 +61,8 @@ class RadarScan:
     frame_id : id of the scan: a file stem, or the header stamp in integer ns for bags and recordings
     stamp_ns : time stamp in integer ns, or None (datasets without stamps)
     xyz_radar_m : (N, 3) Cartesian points
-    spherical : (N, 3) range_m, azimuth_rad = atan2(y, x), elevation_rad = asin(z / r)
+    spherical : (N, 3) range_m, azimuth_rad = atan2(y, x), elevation_rad = asin(z / r) (a scan read as Cartesian
+        points derives them when first asked: labeling never does)
     velocity_mps : (N,) radial (Doppler) velocity, positive away from the radar; None when the radar has none
     velocity_compensated_mps : (N,) ego-motion-compensated radial velocity, or None
     strength : (N,) return strength, or None
@@ -72,7 +73,7 @@ class RadarScan:
     frame_id: str
     stamp_ns: int | None
     xyz_radar_m: np.ndarray
-    spherical: np.ndarray
+    _spherical: np.ndarray | None  # None: derived from xyz_radar_m on first use (:attr:`spherical`)
     velocity_mps: np.ndarray | None = None
     velocity_compensated_mps: np.ndarray | None = None
     strength: np.ndarray | None = None
@@ -86,9 +87,9 @@ class RadarScan:
         self.strength = _column(self.strength, count, "strength", self.source)
         if self.strength is not None and self.strength_kind not in STRENGTH_KINDS:
             raise ValueError(f"strength_kind must be one of {STRENGTH_KINDS}, got {self.strength_kind!r}")
-        for name in ("xyz_radar_m", "spherical"):
+        for name in ("xyz_radar_m", "_spherical"):  # finite points have finite spherical coordinates
             values = getattr(self, name)
-            if not np.all(np.isfinite(values)):
+            if values is not None and not np.all(np.isfinite(values)):
                 row = int(np.argwhere(~np.isfinite(values))[0, 0])
                 raise CaalError(f"NaN or inf in point {row}", self.source)
         for name in ("velocity_mps", "velocity_compensated_mps", "strength"):
@@ -100,7 +101,7 @@ class RadarScan:
     def from_cartesian(cls, frame_id: str, stamp_ns: int | None, xyz_radar_m, **columns) -> "RadarScan":
         """A scan from Cartesian points (N, 3); ``columns`` are the optional attributes."""
         xyz = np.asarray(xyz_radar_m, dtype=np.float64).reshape(-1, 3)
-        return cls(frame_id, stamp_ns, xyz, cartesian_to_spherical(xyz), **columns)
+        return cls(frame_id, stamp_ns, xyz, None, **columns)
 
     @classmethod
     def from_spherical(cls, frame_id: str, stamp_ns: int | None, spherical, **columns) -> "RadarScan":
@@ -115,6 +116,13 @@ class RadarScan:
             raise CaalError(f"{which} values reach {largest:.4g}, more than {'2 pi' if which == 'azimuth' else 'pi/2'} radians can be: "
                             f"they look like degrees, and the {which} must be in radians (multiply by pi/180)", columns.get("source"))
         return cls(frame_id, stamp_ns, spherical_to_cartesian(*spherical.T).reshape(-1, 3), spherical, **columns)
+
+    @property
+    def spherical(self) -> np.ndarray:
+        """(N, 3) range_m, azimuth_rad, elevation_rad (derived from the Cartesian points when the scan was read as those)."""
+        if self._spherical is None:
+            self._spherical = cartesian_to_spherical(self.xyz_radar_m)
+        return self._spherical
 
     @property
     def num_points(self) -> int:
