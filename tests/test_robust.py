@@ -379,3 +379,13 @@ def test_kernels_work_where_numba_cannot_cache_them(tmp_path):
     assert done.returncode == 0, done.stderr[-2000:]
     assert int(done.stdout.split()[-1]) >= 3  # the car's points are labeled
     assert done.stderr.count("NUMBA_CACHE_DIR") == 1
+
+
+def test_the_farthest_plausible_depth_of_a_mask_hand_computed():
+    # a car's 100-row mask with f_y 1000 px: its 1.5 m typical height spans 100 rows at 15 m; factor 2 allows 30 m.
+    # A mask without rows, a class without a typical height, or factor 0: no bound
+    from caal.labeling.robust import _farthest_depths
+
+    rows = np.array([[100, 199], [-1, -1], [0, 49], [10, 59]])
+    np.testing.assert_allclose(_farthest_depths(rows, ["car", "car", "other", "pedestrian"], 1000.0, 2.0), [30.0, np.inf, np.inf, 2 * 1000 * 1.7 / 50])
+    assert np.isinf(_farthest_depths(rows, ["car"] * 4, 1000.0, 0.0)).all()

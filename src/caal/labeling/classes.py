@@ -11,6 +11,7 @@ The ids are the same for every run and batch. A mask label is looked up case-ins
 from __future__ import annotations
 
 from dataclasses import dataclass, field
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
@@ -41,6 +42,7 @@ def normalise(label: str) -> str:
     return " ".join(str(label).lower().replace("_", " ").replace("-", " ").split())
 
 
+@lru_cache(maxsize=4096)  # a few dozen labels, asked for every mask of every frame
 def canonical_class(label: str) -> str:
     """The default class a segmenter label names (``other`` when none): what its physical size is looked up by,
     whatever class map the labels are written with."""

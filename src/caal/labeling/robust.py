@@ -137,13 +137,12 @@ def _farthest_depths(rows: np.ndarray, classes: list[str], focal_y_px: float, fa
     """(M,) the farthest depth (m) at which each instance's mask (first and last row: ``rows`` (M, 2)) is plausible: ``factor`` times the depth at
     which the class's typical height spans the mask's rows. Occlusion and truncation only shorten a mask (the
     bound grows), so it errs towards allowing; inf for classes of no typical height or when ``factor`` is 0."""
-    farthest = np.full(len(rows), np.inf)
     if factor <= 0:
-        return farthest
-    for j, name in enumerate(classes):
-        if name in CLASS_HEIGHT_M and rows[j, 0] >= 0:
-            farthest[j] = factor * focal_y_px * CLASS_HEIGHT_M[name] / (rows[j, 1] - rows[j, 0] + 1)
-    return farthest
+        return np.full(len(rows), np.inf)
+    height = np.array([CLASS_HEIGHT_M.get(name, np.nan) for name in classes], dtype=float).reshape(-1)
+    known = np.isfinite(height) & (rows[:, 0] >= 0)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.where(known, factor * focal_y_px * height / (rows[:, 1] - rows[:, 0] + 1), np.inf)
 
 
 def _attach_to_core(points_cam: np.ndarray, prob: np.ndarray, point: np.ndarray, instance: np.ndarray, settings) -> tuple[np.ndarray, np.ndarray]:
