@@ -3,14 +3,14 @@
 Pedestrian and cyclist are the anchor sizes radar and lidar detectors use on KITTI and View-of-Delft
 (PointPillars' configurations: 0.8 x 0.6 x 1.73 and 1.76 x 0.6 x 1.73); the car is the mean and spread of the
 cars in the tuning frames (Astyx ``astyx/``, 82 cars: 4.19 x 1.79 x 1.56, sigma 0.49 x 0.11 x 0.21; the KITTI
-anchor 3.9 x 1.6 is tight around older cars, and aiMotive's highway cars are near 4.9 x 2.0); truck, bus and
+anchor 3.9 x 1.6 is tight around older cars, and aiMotive's highway cars are near 4.7 x 2.0); truck, bus and
 motorcycle are near nuScenes' class means. The sigmas are the spread of a class's real sizes, not of the
 estimate. ``depth`` is 0.5 for pedestrians, cyclists and motorcycles (a body and limbs, a bike's frame and
 rider: returns from all through them; set after seeing the real frames' pedestrians sit 0.3 m too far with 0),
 0 for the others (a vehicle's skin: its near faces).
 
 A class can come in more than one size: the car class also holds vans (KITTI's Van class mean, 5.07 x 1.90 x 2.21;
-aiMotive's and nuScenes' "car" count them as cars). Each size has a ``weight``, how common it is in the class (car
+a COCO segmenter's "car" and nuScenes' count them as cars). Each size has a ``weight``, how common it is in the class (car
 0.908, van 0.092: KITTI's 28,742 cars and 2,914 vans); the fit tries every size and keeps the one whose cost plus
 ``-2 ln(weight)`` is lowest, so a van's box needs a mask and points that a car's box fits clearly worse.
 
