@@ -7,13 +7,15 @@ from pathlib import Path
 
 import numpy as np
 
-from caal.boxes.ap import CORRIDOR, Filter, FrameBoxes, average_precision
+from caal.boxes.ap import CORRIDOR, SIMILAR, Filter, FrameBoxes, average_precision
 from caal.boxes.fit import FittedBox
 from caal.errors import CaalError
 from caal.io.box_files import kitti_box_line
 from caal.io.kitti import read_kitti_rows
 from caal.labeling.classes import canonical_class
 
+#: type names the evaluation sets beside a scored class (ignored there, not missed): kept as a data set names them
+NEIGHBOURS = frozenset(name for names in SIMILAR.values() for name in names)
 #: the classes the View-of-Delft evaluation scores and their IoU thresholds (3D and bird's-eye view)
 EVALUATED = (("Car", 0.5), ("Pedestrian", 0.25), ("Cyclist", 0.25))
 
@@ -25,8 +27,9 @@ def level_box(box, instance_id: int = 0) -> FittedBox:
     length, width = [k for k in range(3) if k != vertical]
     yaw = float(np.arctan2(box.rotation[1, length], box.rotation[0, length]))
     size = np.array([box.size_m[length], box.size_m[width], box.size_m[vertical]], dtype=float)
-    # a data set's own van stays a van: KITTI's evaluation neither counts nor misses it beside its cars
-    name = "van" if str(box.label).lower() == "van" else canonical_class(box.label)
+    # a label the evaluation neither counts nor misses beside a class (a data set's own Van, Person_sitting) is kept
+    own = str(box.label).lower()
+    name = own if own in NEIGHBOURS else canonical_class(box.label)
     return FittedBox(np.asarray(box.center_m, dtype=float), size, yaw, name, instance_id, 1.0)
 
 

@@ -17,7 +17,7 @@ import numpy as np
 from caal.geometry import project_points, transform_points, wrap_angle
 
 #: caal class -> the type name View-of-Delft's evaluation counts (Car, Pedestrian, Cyclist) or lists
-KITTI_TYPES = {"car": "Car", "van": "Van", "pedestrian": "Pedestrian", "cyclist": "Cyclist", "truck": "truck", "bus": "vehicle_other",
+KITTI_TYPES = {"car": "Car", "van": "Van", "person_sitting": "Person_sitting", "pedestrian": "Pedestrian", "cyclist": "Cyclist", "truck": "truck", "bus": "vehicle_other",
                "motorcycle": "motor", "other": "vehicle_other"}
 
 
