@@ -42,12 +42,20 @@ def make_transform(rotation: np.ndarray, translation_m: np.ndarray) -> np.ndarra
 ORTHONORMAL_TOLERANCE = 1e-3
 
 
+#: (bytes, tolerance) of transforms found rigid: a batch's frames mostly share one extrinsic, checked once
+_RIGID: set[tuple[bytes, float]] = set()
+_RIGID_KEPT = 64
+
+
 def rigid_transform_problem(T_b_a: np.ndarray, tolerance: float = ORTHONORMAL_TOLERANCE) -> str | None:
     """Why the (4, 4) ``T_b_a`` is not a rigid transform (not finite, rotation not orthonormal or a reflection,
     bottom row not [0, 0, 0, 1]), in words; None when it is one."""
     T_b_a = np.asarray(T_b_a, dtype=float)
     if T_b_a.shape != (4, 4):
         return f"it is {T_b_a.shape}, not 4 x 4"
+    known = (T_b_a.tobytes(), tolerance)
+    if known in _RIGID:
+        return None
     if not np.isfinite(T_b_a).all():
         return "it holds NaN or infinite values"
     if np.abs(T_b_a[3] - [0, 0, 0, 1]).max() > 1e-9:
@@ -60,6 +68,9 @@ def rigid_transform_problem(T_b_a: np.ndarray, tolerance: float = ORTHONORMAL_TO
                 f"its singular values {np.array2string(scales, precision=4)} should all be 1)")
     if np.linalg.det(rotation) < 0:
         return "its rotation block is a reflection (determinant -1): an axis is flipped"
+    if len(_RIGID) >= _RIGID_KEPT:
+        _RIGID.clear()
+    _RIGID.add(known)
     return None
 
 

@@ -89,12 +89,12 @@ class RadarScan:
             raise ValueError(f"strength_kind must be one of {STRENGTH_KINDS}, got {self.strength_kind!r}")
         for name in ("xyz_radar_m", "_spherical"):  # finite points have finite spherical coordinates
             values = getattr(self, name)
-            if values is not None and not np.all(np.isfinite(values)):
+            if values is not None and not np.isfinite(values).all():
                 row = int(np.argwhere(~np.isfinite(values))[0, 0])
                 raise CaalError(f"NaN or inf in point {row}", self.source)
         for name in ("velocity_mps", "velocity_compensated_mps", "strength"):
             values = getattr(self, name)
-            if values is not None and not np.all(np.isfinite(values)):
+            if values is not None and not np.isfinite(values).all():
                 raise CaalError(f"NaN or inf in the {name} of point {int(np.argmax(~np.isfinite(values)))}", self.source)
 
     @classmethod

@@ -1,4 +1,4 @@
-"""Atomic file writes: write to a temporary name in the same folder, then rename.
+"""Atomic file writes: write to a temporary name in the same folder, then rename. And whole-file reads.
 
 Temporary files and folders are created private (0600 / 0700) and given the modes the user's umask
 asks for when they take their final name, as files written directly would have.
@@ -48,21 +48,22 @@ def atomic_path(path: str | os.PathLike):
 _TEMPORARY = itertools.count()
 
 
-def _open_temporary(path: Path) -> tuple[int, str]:
+def _open_temporary(path: str) -> tuple[int, str]:
     """A new private (0600) file beside ``path``, named as ``tempfile`` would (".<stem>.<unique>.tmp<suffix>") but
-    without its random names: a batch writes thousands."""
-    folder = os.fspath(path.parent)
-    name = os.path.join(folder, f".{path.stem}.{os.getpid()}-{next(_TEMPORARY)}.tmp{path.suffix}")
+    without its random names: a batch writes thousands. Plain strings: this runs three times a labeled frame."""
+    folder, name = os.path.split(path)
+    stem, suffix = os.path.splitext(name)
+    temporary = os.path.join(folder, f".{stem}.{os.getpid()}-{next(_TEMPORARY)}.tmp{suffix}")
     try:
-        return os.open(name, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), name
+        return os.open(temporary, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600), temporary
     except FileNotFoundError:
-        path.parent.mkdir(parents=True, exist_ok=True)
+        os.makedirs(folder or ".", exist_ok=True)
         return _open_temporary(path)
     except FileExistsError:  # left by a killed process that had this pid
-        return tempfile.mkstemp(prefix=f".{path.stem}.", suffix=f".tmp{path.suffix}", dir=folder)
+        return tempfile.mkstemp(prefix=f".{stem}.", suffix=f".tmp{suffix}", dir=folder or None)
 
 
-def _publish(tmp: str | os.PathLike, path: Path, replace: bool) -> None:
+def _publish(tmp: str | os.PathLike, path: str | os.PathLike, replace: bool) -> None:
     """Give ``tmp`` the name ``path``: renamed over it (``replace``), else linked, so that a file another run
     made meanwhile is never replaced (CaalError)."""
     if replace:
@@ -75,7 +76,7 @@ def _publish(tmp: str | os.PathLike, path: Path, replace: bool) -> None:
 
         raise CaalError("was written by another run meanwhile; left as that run wrote it", path) from None
     except OSError:  # a file system without hard links: the check and the rename are not one step there
-        if path.exists():
+        if os.path.exists(path):
             from caal.errors import CaalError
 
             raise CaalError("was written by another run meanwhile; left as that run wrote it", path) from None
@@ -87,7 +88,7 @@ def _publish(tmp: str | os.PathLike, path: Path, replace: bool) -> None:
 def write_bytes_atomic(path: str | os.PathLike, data: bytes, replace: bool = True) -> None:
     """Write ``data`` to a temporary file beside ``path``, give it the umask's modes, rename it onto ``path``
     (with ``replace=False`` only if no file of that name exists by then, CaalError otherwise)."""
-    path = Path(path)
+    path = os.fspath(path)
     fd, tmp = _open_temporary(path)
     try:
         view = memoryview(data)
@@ -170,6 +171,21 @@ def staging_folder(out_dir: str | os.PathLike):
         raise
 
 
+def read_whole_file(path: str | os.PathLike) -> bytes:
+    """A file's bytes, read with one ``read`` where it can be (a quarter of ``Path.read_bytes``' time for the
+    small files a batch reads per frame). Raises what ``open`` raises (FileNotFoundError, IsADirectoryError, ...)."""
+    fd = os.open(path, os.O_RDONLY | getattr(os, "O_CLOEXEC", 0))
+    try:
+        want = os.fstat(fd).st_size + 1  # one more than its size: a short read is its end, even if it grew meanwhile
+        parts = [os.read(fd, want)]
+        while len(parts[-1]) == want:  # it grew, or states no size (/proc): on to its end
+            want = max(want, 1 << 16)
+            parts.append(os.read(fd, want))
+    finally:
+        os.close(fd)
+    return parts[0] if len(parts) == 1 else b"".join(parts)
+
+
 def read_json(path: str | os.PathLike, what: str = "file"):
     """Parse a JSON file; CaalError naming the file when it is missing or malformed."""
     import json
@@ -177,7 +193,7 @@ def read_json(path: str | os.PathLike, what: str = "file"):
     from caal.errors import CaalError
 
     try:
-        return json.loads(Path(path).read_text(encoding="utf-8"))
+        return json.loads(read_whole_file(path).decode("utf-8"))
     except FileNotFoundError as exc:
         raise CaalError(f"{what} not found", path) from exc
     except (OSError, UnicodeDecodeError, json.JSONDecodeError) as exc:

@@ -7,18 +7,32 @@ from pathlib import Path
 import numpy as np
 
 from caal.errors import CaalError
+from caal.io.atomic import read_whole_file
 from caal.io.boxes import Box3D
+
+
+#: calib file text -> its rows (a data set's frames mostly share one calibration: parsed once); a few kept
+_PARSED: dict[str, dict[str, np.ndarray]] = {}
+_PARSED_KEPT = 16
 
 
 def read_kitti_calib(path: str | Path) -> dict[str, np.ndarray]:
     """Parse ``KEY: v1 v2 ...`` rows by key; empty values (View-of-Delft's ``Tr_imu_to_velo:``) are kept empty."""
-    rows: dict[str, np.ndarray] = {}
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        text = read_whole_file(path).decode("utf-8")
     except FileNotFoundError as exc:
         raise CaalError("calibration file not found", path) from exc
     except (OSError, UnicodeDecodeError) as exc:
         raise CaalError(f"cannot read calibration: {exc}", path) from exc
+    if text not in _PARSED:
+        if len(_PARSED) >= _PARSED_KEPT:
+            _PARSED.clear()
+        _PARSED[text] = _parse_kitti_calib(text, path)
+    return {key: values.copy() for key, values in _PARSED[text].items()}  # the caller's to change
+
+
+def _parse_kitti_calib(text: str, path) -> dict[str, np.ndarray]:
+    rows: dict[str, np.ndarray] = {}
     for number, line in enumerate(text.splitlines(), start=1):
         if not line.strip():
             continue

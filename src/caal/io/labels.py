@@ -68,13 +68,13 @@ def sidecar(labels, masks) -> dict:
     count = len(masks.ids)
     index = np.asarray(labels.instance_index)
     labelled = index >= 0
-    per_stage = {stage: np.bincount(index[labelled & (labels.stage == stage)], minlength=count) for stage in (1, 2)}
-    totals = np.bincount(index[labelled], minlength=count)
+    per_stage = {stage: np.bincount(index[labelled & (labels.stage == stage)], minlength=count).tolist() for stage in (1, 2)}
+    totals = np.bincount(index[labelled], minlength=count).tolist()
+    # Python numbers from .tolist(), one call per array: the same ints and floats as int() and float() of each
     instances = [
-        {"id": int(instance_id), "label": label, "score": float(score), "points": int(points),
-         "points_coarse": int(coarse), "points_completed": int(completed)}
+        {"id": instance_id, "label": label, "score": score, "points": points, "points_coarse": coarse, "points_completed": completed}
         for instance_id, label, score, points, coarse, completed
-        in zip(masks.ids, masks.labels, masks.scores, totals, per_stage[1], per_stage[2])
+        in zip(np.asarray(masks.ids).tolist(), masks.labels, np.asarray(masks.scores, dtype=float).tolist(), totals, per_stage[1], per_stage[2])
     ]
     out = {
         "num_points": int(len(labels.stage)),

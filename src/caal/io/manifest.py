@@ -14,6 +14,7 @@ import hashlib
 import json
 import os
 from pathlib import Path
+from stat import S_ISDIR
 
 MANIFEST_NAME = ".caal_manifest.jsonl"
 #: leftovers of an interrupted atomic write (tempfile names: ".<stem>.<random>.tmp<suffix>")
@@ -28,14 +29,15 @@ def _resolved_folder(folder: str) -> str:
 def file_signature(path: str | os.PathLike) -> str:
     """``path:size:mtime_ns`` of a file (or of every file in a folder), ``path:missing`` when absent; the path
     resolved (its folder, once per folder), so a rerun may spell it differently."""
-    path = Path(path)
-    if path.is_dir():
-        return ";".join(file_signature(p) for p in sorted(path.rglob("*")) if p.is_file())
-    resolved = os.path.join(_resolved_folder(os.path.abspath(path.parent)), path.name)  # absolute first: the cache outlives a chdir
+    path = os.fspath(path)
+    folder, name = os.path.split(os.path.abspath(path))  # absolute first: the folder cache outlives a chdir
+    resolved = os.path.join(_resolved_folder(folder), name)
     try:
         stat = os.stat(resolved)
     except OSError:
         return f"{resolved}:missing"
+    if S_ISDIR(stat.st_mode):
+        return ";".join(file_signature(p) for p in sorted(Path(path).rglob("*")) if p.is_file())
     return f"{resolved}:{stat.st_size}:{stat.st_mtime_ns}"
 
 

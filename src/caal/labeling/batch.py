@@ -153,6 +153,7 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
     done, failed = [], {}
     stats, class_names = LabelingStatistics(), ClassNames(class_map)
     skipped_before = len(source.skipped)
+    out_prefix = os.fspath(out_dir)
     for frame_id, frame in source.read_frames(frame_ids):
         if _orphaned():
             os._exit(1)
@@ -161,16 +162,17 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
                 raise frame
             masks = read_frame_masks(masks_dir, frame.image_id, frame.image_size)
             labels = method.label(frame, masks, config, class_map)
-            write_label_file(Path(out_dir) / f"{frame_id}.label", labels.packed())
-            conf_path = Path(out_dir) / f"{frame_id}.conf"
+            stem = os.path.join(out_prefix, frame_id)  # strings, not Paths: three files a frame
+            write_label_file(stem + ".label", labels.packed())
             if labels.confidence is not None:
-                write_confidence_file(conf_path, labels.confidence)
+                write_confidence_file(stem + ".conf", labels.confidence)
             else:
-                conf_path.unlink(missing_ok=True)  # a method without confidence: an earlier run's must not stay beside these labels
+                with contextlib.suppress(FileNotFoundError):  # a method without confidence: an earlier run's must not stay beside these labels
+                    os.unlink(stem + ".conf")
             if context.get("boxes") is not None:
                 _write_boxes(Path(out_dir), frame, masks, labels, class_map, context["boxes"])
             statistics = sidecar(labels, masks)
-            write_text_atomic(Path(out_dir) / f"{frame_id}.json", json.dumps(statistics) + "\n")  # no indent: the C encoder
+            write_text_atomic(stem + ".json", json.dumps(statistics) + "\n")  # no indent: the C encoder
             if context.get("record_in_worker", True):  # only once the outputs are in place
                 context["manifest"].record(frame_id, context["fingerprints"][frame_id])
             stats.add(statistics, class_names)

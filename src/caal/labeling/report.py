@@ -10,6 +10,7 @@ run did not redo count as well (their sidecars are read back).
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 
 import cv2
@@ -59,7 +60,7 @@ class LabelingStatistics:
             row[0] += int(instance["points_coarse"])
             row[1] += int(instance["points_completed"])
             row[2] += 1
-            self.instance_sizes[int(np.searchsorted(INSTANCE_SIZE_EDGES, int(instance["points"]), side="right")) - 1] += 1
+            self.instance_sizes[bisect.bisect_right(INSTANCE_SIZE_EDGES, int(instance["points"])) - 1] += 1
 
     def merge(self, other: LabelingStatistics) -> None:
         for name in ("frames", "points", "in_view", "labeled", "removed", "confident", "doubtful", "with_confidence"):

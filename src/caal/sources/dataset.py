@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import os
+import sys
+import time
 from pathlib import Path
 from typing import Iterator
 
@@ -10,12 +13,41 @@ from caal.model import IMAGE_SUFFIXES, CameraImage, LabelingFrame, RigCalibratio
 from caal.sources.base import Source
 
 
+#: folder -> (its modification time, when it was listed, the names in it): :func:`_names_in`
+_LISTINGS: dict[str, tuple[int, int, frozenset[str]]] = {}
+#: a listing is trusted only once the folder has not changed for this long before it (file times are coarse)
+_QUIET_NS = 1_000_000_000
+
+
+def _names_in(folder: str) -> frozenset[str]:
+    """The names in ``folder`` (empty when it is missing): listed once, again whenever its modification time
+    changes or the last listing was taken too soon after a change to be sure it saw it."""
+    try:
+        changed = os.stat(folder).st_mtime_ns
+    except OSError:
+        return frozenset()
+    cached = _LISTINGS.get(folder)
+    if cached is None or cached[0] != changed or cached[1] - changed < _QUIET_NS:
+        listed = time.time_ns()
+        try:
+            names = frozenset(os.listdir(folder))
+        except OSError:
+            names = frozenset()
+        cached = _LISTINGS[folder] = (changed, listed, names)
+    return cached[2]
+
+
 def find_image(folder: Path, stem: str) -> CameraImage | None:
-    """The image ``folder/<stem>.jpg|png|jpeg`` (not decoded), or None."""
+    """The image ``folder/<stem>.jpg|png|jpeg`` (not decoded), or None. The folder is listed once (a frame
+    asks twice, and most folders hold every frame's image: a stat per frame, not three)."""
+    # file systems that ignore case (macOS, Windows) find "x.JPG" as "x.jpg": ask them, not the listing
+    names = _names_in(os.path.abspath(folder)) if os.sep not in stem and sys.platform.startswith("linux") else None
     for suffix in IMAGE_SUFFIXES:
-        path = folder / f"{stem}{suffix}"
-        if path.exists():
-            return CameraImage(stem, None, path=path)
+        name = f"{stem}{suffix}"
+        if names is None or name in names:
+            path = folder / name
+            if path.exists():  # a dangling link is no image
+                return CameraImage(stem, None, path=path)
     return None
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from caal.errors import CaalError
 from caal.geometry import invert_transform
+from caal.io.atomic import read_whole_file
 from caal.io.kitti import read_kitti_boxes, read_kitti_calib, require_matrix
 from caal.model import CameraModel, LabelingFrame, RadarScan, RigCalibration
 from caal.sources import SOURCES
@@ -28,7 +29,7 @@ _DETECTION_FRAMES = 3
 
 def read_bytes(path: Path) -> bytes:
     try:
-        return path.read_bytes()
+        return read_whole_file(path)
     except FileNotFoundError as exc:
         raise CaalError("point file not found", path) from exc
     except OSError as exc:
