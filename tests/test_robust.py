@@ -343,7 +343,8 @@ def test_warm_up_loads_every_kernel_of_both_methods_in_a_fresh_process():
         "print(' '.join(k.__name__ for k in KERNELS if k.signatures))\n"
     )
     loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
-    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_pairs", "_nearest", "_second_largest", "_centroids_within", "_highest_score"} <= loaded
+    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_pairs", "_nearest", "_second_largest", "_centroids_within", "_highest_score",
+            "_choose_clusters", "_group_medians"} <= loaded
 
 
 def test_second_largest_equals_numpys_partition():
@@ -389,3 +390,76 @@ def test_the_farthest_plausible_depth_of_a_mask_hand_computed():
     rows = np.array([[100, 199], [-1, -1], [0, 49], [10, 59]])
     np.testing.assert_allclose(_farthest_depths(rows, ["car", "car", "other", "pedestrian"], 1000.0, 2.0), [30.0, np.inf, np.inf, 2 * 1000 * 1.7 / 50])
     assert np.isinf(_farthest_depths(rows, ["car"] * 4, 1000.0, 0.0)).all()
+
+
+def test_group_medians_equal_numpys_median_per_group():
+    """Per group, the kernel's median equals ``np.median`` of the group's values (the two middle values' mean for
+    an even count) and, with ``lower``, the lower middle of the sorted values; empty groups give 0. Random groups of
+    1-9 values with ties (values rounded), some groups empty, 1-3 columns."""
+    from caal.labeling.groups import group_median, group_medians
+
+    rng = np.random.default_rng(11)
+    for trial in range(200):
+        count = int(rng.integers(1, 12))
+        groups = rng.integers(0, count, int(rng.integers(0, 60)))
+        values = np.round(rng.normal(0, 3, (len(groups), int(rng.integers(1, 4)))), 1)
+        for lower in (False, True):
+            got = group_medians(values, groups, count, lower)
+            for g in range(count):
+                mine = values[groups == g]
+                if len(mine) == 0:
+                    assert np.all(got[g] == 0), trial
+                    continue
+                want = np.sort(mine, axis=0)[(len(mine) - 1) // 2] if lower else np.median(mine, axis=0)
+                assert np.array_equal(got[g], want), (trial, g, lower)
+            assert np.array_equal(group_median(values[:, 0], groups, count, lower), got[:, 0])
+
+
+def _chosen_by_the_rules(cluster, instance, point, p, p_weighted, depth, farthest, min_support, support_fraction):
+    """The cluster each instance keeps, by the rules of ``choose_clusters``' docstring, one cluster at a time."""
+    keep = np.zeros(len(cluster), dtype=bool)
+    for j in range(len(farthest)):
+        names = sorted({c for c, i in zip(cluster.tolist(), instance.tolist()) if i == j})
+        facts = {}
+        for c in names:
+            members = cluster == c
+            mass, weight = float(np.sum(p[members])), float(np.sum(p_weighted[members]))
+            near = np.sort(depth[members])[(members.sum() - 1) // 2]
+            facts[c] = (mass >= min_support, mass >= min_support and near <= farthest[j], weight, near, int(point[members].min()))
+        any_fits = any(f[1] for f in facts.values())
+        eligible = {c: (f[1] if any_fits else f[0]) for c, f in facts.items()}
+        heaviest = max([facts[c][2] for c in names if eligible[c]], default=0.0)
+        strong = [c for c in names if eligible[c] and facts[c][2] >= support_fraction * heaviest]
+        if strong:
+            keep |= cluster == min(strong, key=lambda c: (facts[c][3], facts[c][4]))
+    return keep
+
+
+def test_choose_clusters_keeps_the_nearest_strong_cluster_of_each_instance():
+    """By hand: instance 0 has a near cluster too light to qualify (mass 0.2), a near one of weight 0.8 and a farther
+    one of weight 1.0 (the near one holds 80 % >= 30 %: it wins); instance 1's only clusters lie beyond its mask's
+    farthest depth, so support alone decides, and its nearest qualifying one wins. Then on 300 random cases the
+    kernel keeps exactly what the rules, applied one cluster at a time, keep."""
+    from caal.labeling.robust_kernels import choose_clusters, linked_components
+
+    # pairs: 0 (inst 0, light, 5 m), 1-2 (inst 0, 8 m), 3-4 (inst 0, 20 m), 5 (inst 1, 30 m), 6-7 (inst 1, 40 m)
+    cluster = np.array([0, 1, 1, 3, 3, 5, 6, 6])
+    instance = np.array([0, 0, 0, 0, 0, 1, 1, 1])
+    point = np.array([0, 1, 2, 3, 4, 5, 6, 7])
+    p = np.array([0.2, 0.9, 0.9, 1.0, 1.0, 0.5, 0.9, 0.9])
+    p_weighted = np.array([0.04, 0.4, 0.4, 0.5, 0.5, 0.25, 0.4, 0.4])
+    depth = np.array([5.0, 8.0, 8.0, 20.0, 20.0, 30.0, 40.0, 40.0])
+    farthest = np.array([25.0, 10.0])
+    kept = choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, 0.3, 0.3)
+    assert kept.tolist() == [False, True, True, False, False, True, False, False]
+    rng = np.random.default_rng(12)
+    for trial in range(300):
+        pairs = int(rng.integers(1, 200))
+        instance = np.sort(rng.integers(0, int(rng.integers(1, 6)), pairs))
+        point = rng.integers(0, 400, pairs)
+        xyz = np.column_stack([rng.uniform(0, 30, pairs), rng.uniform(-3, 3, pairs), np.round(rng.uniform(3, 60, pairs))])
+        cluster = linked_components(xyz, instance, float(rng.uniform(0.5, 4.0)))
+        p = np.round(rng.uniform(0.05, 1.0, pairs), 2)
+        farthest = rng.uniform(10, 70, instance.max() + 1)
+        args = (cluster, instance, point, p, p**4, xyz[:, 2], farthest, float(rng.uniform(0, 1.5)), float(rng.uniform(0, 1)))
+        assert np.array_equal(choose_clusters(*args), _chosen_by_the_rules(*args)), trial

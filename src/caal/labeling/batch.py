@@ -154,6 +154,10 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
     stats, class_names = LabelingStatistics(), ClassNames(class_map)
     skipped_before = len(source.skipped)
     out_prefix = os.fspath(out_dir)
+    fingerprints = context["fingerprints"]
+    unknown = [f for f in frame_ids if f not in fingerprints]
+    if unknown:  # before their frames are read: a file changed meanwhile leaves the old signature, and a rerun redoes the frame
+        fingerprints = fingerprints | frame_fingerprints(source, unknown, masks_dir, context["settings"])
     for frame_id, frame in source.read_frames(frame_ids):
         if _orphaned():
             os._exit(1)
@@ -174,7 +178,7 @@ def _label_chunk(context: dict, frame_ids: list[str]) -> tuple[list[str], dict[s
             statistics = sidecar(labels, masks)
             write_text_atomic(stem + ".json", json.dumps(statistics) + "\n")  # no indent: the C encoder
             if context.get("record_in_worker", True):  # only once the outputs are in place
-                context["manifest"].record(frame_id, context["fingerprints"][frame_id])
+                context["manifest"].record(frame_id, fingerprints[frame_id])
             stats.add(statistics, class_names)
             done.append(frame_id)
         except CaalError as exc:
@@ -241,16 +245,21 @@ def label_dataset(
     if (out_dir / "boxes").is_dir():
         remove_stale_temporaries(out_dir / "boxes")
     manifest = Manifest(out_dir, force)
-    fingerprints = frame_fingerprints(source, frame_ids, masks_dir, settings_fingerprint(method, config, class_map, *([boxes] if boxes is not None else [])))
-    suffixes = (".label", ".json") + ((".conf",) if LABELING_METHODS.get(method).writes_confidence else ())
-    suffixes += ("boxes/.txt", "boxes/.json") if boxes is not None else ()
-    todo = [f for f in frame_ids if not manifest.is_done(f, fingerprints[f], [out_dir / _output_name(f, suffix) for suffix in suffixes])]
-    report = BatchReport(resumed=len(frame_ids) - len(todo), total=len(frame_ids))
-    context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map,
-               "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo}, "boxes": boxes}
+    settings = settings_fingerprint(method, config, class_map, *([boxes] if boxes is not None else []))
     # Ray's workers may be on other hosts, whose appends to one file on a network file system can be lost:
     # the batch's process keeps the manifest there
-    context["record_in_worker"] = executor != "ray"
+    record_in_worker = executor != "ray"
+    # frames not on record cannot be done: local workers fingerprint those themselves, each chunk before it reads
+    # its frames (a fresh batch of 10^5 frames does not wait for 10^5 signatures before its first frame)
+    fingerprints = frame_fingerprints(source, [f for f in frame_ids if f in manifest.finished] if record_in_worker else frame_ids, masks_dir, settings)
+    suffixes = (".label", ".json") + ((".conf",) if LABELING_METHODS.get(method).writes_confidence else ())
+    suffixes += ("boxes/.txt", "boxes/.json") if boxes is not None else ()
+    todo = [f for f in frame_ids
+            if not (f in fingerprints and manifest.is_done(f, fingerprints[f], [out_dir / _output_name(f, suffix) for suffix in suffixes]))]
+    report = BatchReport(resumed=len(frame_ids) - len(todo), total=len(frame_ids))
+    context = {"source": source, "masks_dir": masks_dir, "out_dir": out_dir, "method": method, "config": config, "class_map": class_map,
+               "manifest": manifest, "fingerprints": {f: fingerprints[f] for f in todo if f in fingerprints}, "settings": settings,
+               "boxes": boxes, "record_in_worker": record_in_worker}
     if executor == "local" and len(todo) < _FEWEST_FRAMES_FOR_WORKERS:
         workers = 1  # a few frames: starting processes costs more than they save
     if executor == "local" and workers > 1:  # load the compiled kernels once; the forked workers inherit them
@@ -270,7 +279,8 @@ def label_dataset(
     if (report.done or report.resumed) and (not (out_dir / "classes.json").exists() or (out_dir / "classes.json").read_text(encoding="utf-8") != classes):
         write_text_atomic(out_dir / "classes.json", classes)  # once there are labels for it to describe
     if (report.done or report.resumed) and write_report:
-        resumed = [f for f in frame_ids if f not in context["fingerprints"]]
+        redone = set(todo)
+        resumed = [f for f in frame_ids if f not in redone]
         run = {"method": method, "preset": preset, "source": source.path, "masks": masks_dir, "seconds": time.perf_counter() - start,
                "done": len(report.done), "resumed": report.resumed, "total": report.total}
         write_labeling_report(source, masks_dir, out_dir, stats, run, report, frame_ids, resumed, class_map)

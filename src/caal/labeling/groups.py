@@ -1,4 +1,5 @@
-"""Statistics per group of points (per instance, per cluster) in a few numpy calls, not a loop over groups.
+"""Statistics per group of points (per instance, per cluster) in a few numpy calls (medians in a compiled pass),
+not a Python loop over groups.
 
 ``groups`` is an (N,) int array of group numbers 0..count-1; every function returns (count,) values, 0 for an
 empty group.
@@ -7,6 +8,8 @@ empty group.
 from __future__ import annotations
 
 import numpy as np
+
+from caal.jit import kernel
 
 
 def group_sizes(groups: np.ndarray, count: int) -> np.ndarray:
@@ -28,11 +31,40 @@ def group_std(values: np.ndarray, groups: np.ndarray, count: int, mean: np.ndarr
 def group_median(values: np.ndarray, groups: np.ndarray, count: int, lower: bool = False) -> np.ndarray:
     """Median per group as ``np.median`` gives it (the mean of the two middle values for an even size), or
     with ``lower`` the lower middle value."""
-    sizes = group_sizes(groups, count)
-    ordered = values[np.lexsort((values, groups))]
-    starts = np.cumsum(sizes) - sizes
-    present = sizes > 0
-    median = np.zeros(count)
-    low = ordered[(starts + (sizes - 1) // 2)[present]]
-    median[present] = low if lower else (low + ordered[(starts + sizes // 2)[present]]) / 2
+    return group_medians(np.asarray(values, dtype=np.float64).reshape(-1, 1), groups, count, lower)[:, 0]
+
+
+def group_medians(values: np.ndarray, groups: np.ndarray, count: int, lower: bool = False) -> np.ndarray:
+    """(count, D) :func:`group_median` of each column of ``values`` (K, D), in one compiled pass."""
+    values = np.ascontiguousarray(values, dtype=np.float64)
+    median = np.zeros((count, values.shape[1]))
+    if len(values):
+        _group_medians(values, np.ascontiguousarray(groups, dtype=np.int64), bool(lower), median)
     return median
+
+
+@kernel
+def _group_medians(values, groups, lower, median) -> None:
+    """``median[g, d]``: the middle of the sorted values[k, d] of the k in group g (the two middle ones'
+    mean, or with ``lower`` the lower one, for an even count); rows of empty groups left as they are."""
+    count = median.shape[0]
+    sizes = np.zeros(count + 1, dtype=np.int64)
+    for k in range(groups.size):
+        sizes[groups[k] + 1] += 1
+    starts = np.cumsum(sizes)  # group g's members are order[starts[g]:starts[g + 1]]
+    fill = starts[:-1].copy()
+    order = np.empty(groups.size, dtype=np.int64)
+    for k in range(groups.size):
+        order[fill[groups[k]]] = k
+        fill[groups[k]] += 1
+    part = np.empty(groups.size)
+    for d in range(values.shape[1]):
+        for g in range(count):
+            size = starts[g + 1] - starts[g]
+            if size == 0:
+                continue
+            for i in range(size):
+                part[i] = values[order[starts[g] + i], d]
+            ordered = np.sort(part[:size])
+            low = ordered[(size - 1) // 2]
+            median[g, d] = low if lower else (low + ordered[size // 2]) / 2

@@ -39,9 +39,9 @@ from caal.geometry import transform_points
 from caal.io.masks import InstanceMasks
 from caal.labeling.association import project_to_image
 from caal.labeling.classes import ClassMap, canonical_class
-from caal.labeling.groups import group_median
+from caal.labeling.groups import group_medians
 from caal.labeling.pipeline import STAGE_COARSE, STAGE_COMPLETED, STAGE_NONE, FrameLabels, check_mask_size
-from caal.labeling.robust_kernels import linked_components, nearest_distance, pairs_within, second_largest, soft_membership_kernel
+from caal.labeling.robust_kernels import choose_clusters, linked_components, nearest_distance, pairs_within, second_largest, soft_membership_kernel
 from caal.model import LabelingFrame
 
 #: class -> largest horizontal extent (m) of its returns about the object's centre, and its height (m)
@@ -129,7 +129,7 @@ def _instance_components(points: np.ndarray, candidate: np.ndarray, eps_m: float
     Returns (point, instance, cluster) per candidate pair, in point order; a cluster is numbered by its first
     pair's index (no cluster spans two instances).
     """
-    point, instance = np.nonzero(candidate)
+    point, instance = np.divmod(np.flatnonzero(candidate), candidate.shape[1])  # np.nonzero's pairs, in its order, 4x faster
     return point, instance, linked_components(np.ascontiguousarray(points[point]), instance, float(eps_m))
 
 
@@ -210,38 +210,16 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         candidate &= (pixels[:, 1, None] <= rows[None, :, 1] + settings.below_mask_sigmas * sigma_px[:, 1, None]) | (rows[None, :, 1] < 0)
     point, instance, cluster = _instance_components(points_cam, candidate, settings.cluster_eps_m)
     if len(point):
-        # per cluster: a cluster qualifies with enough membership in all (min_support); among those, its weight
-        # favours points well inside the mask (membership ** support_power)
-        clusters, group = np.unique(cluster, return_inverse=True)
-        clusters = len(clusters)
-        owner = np.zeros(clusters, dtype=np.int64)
-        owner[group] = instance
-        first = np.full(clusters, count)
-        np.minimum.at(first, group, point)  # tie-break: the cluster whose first point comes first
         p = prob[point, instance]
-        mass = np.bincount(group, weights=p, minlength=clusters)
-        weight = np.bincount(group, weights=p**settings.support_power, minlength=clusters)
-        near = group_median(depth[point], group, clusters, lower=True)
-        supported = mass >= settings.min_support
-        eligible = supported & (near <= farthest[owner])
-        # nothing of an instance fits the mask's size: keep its choice by support alone
-        fits = np.bincount(owner, weights=eligible, minlength=len(masks)) > 0
-        eligible = np.where(fits[owner], eligible, supported)
-        weight = np.where(eligible, weight, 0.0)
-        heaviest = np.zeros(len(masks))
-        np.maximum.at(heaviest, owner, weight)
-        # the nearest cluster holding a fair share of the weight: the surface the mask shows
-        strong = np.flatnonzero(eligible & (weight >= settings.support_fraction * heaviest[owner]))
-        order = strong[np.lexsort((first[strong], near[strong], owner[strong]))]
-        chosen = order[np.concatenate([[True], owner[order][1:] != owner[order][:-1]])] if len(order) else order
-        is_chosen = np.zeros(clusters, dtype=bool)
-        is_chosen[chosen] = True
-        member = is_chosen[group]
+        # per cluster: a cluster qualifies with enough membership in all (min_support); among those, its weight
+        # favours points well inside the mask (membership ** support_power; numpy's power, outside the kernel)
+        member = choose_clusters(cluster, instance, point, p, p**settings.support_power, depth[point], farthest,
+                                 settings.min_support, settings.support_fraction)
         point, instance = point[member], instance[member]
         if settings.core_membership > 0:
             point, instance = _attach_to_core(points_cam, prob, point, instance, settings)
         # each instance's centre and its members' horizontal distance from it
-        centre = np.column_stack([group_median(points_cam[point, axis], instance, len(masks)) for axis in range(3)])
+        centre = group_medians(points_cam[point], instance, len(masks))
         horizontal = np.hypot(points_cam[point, 0] - centre[instance, 0], points_cam[point, 2] - centre[instance, 2])
         extent, tall = (np.array([CLASS_EXTENT_M.get(name, CLASS_EXTENT_M["other"])[axis] for name in classes]) for axis in (0, 1))
         if settings.use_class_extent:
@@ -285,7 +263,7 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         if labelled.any() and asked.any():
             # an unlabeled point near a labeled object may be a missed part of it
             features[asked, 3] = nearest_distance(points_cam[asked], points_cam[labelled], 5.0) / 5.0
-        features[~labelled, 4] = (prob[~labelled] >= settings.min_membership).any(axis=1)
+        features[~labelled, 4] = (prob >= settings.min_membership).any(axis=1)[~labelled]  # no copy of prob's rows
     else:
         features[:, 3] = 1.0
     grown_points = np.zeros(count, dtype=bool)

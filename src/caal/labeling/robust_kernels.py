@@ -13,6 +13,7 @@ import numpy as np
 
 from caal.io.rle_kernels import _count_ends_up_to
 from caal.jit import kernel
+from caal.labeling.groups import _group_medians
 
 
 @kernel
@@ -348,3 +349,74 @@ def second_largest(values: np.ndarray, rows: np.ndarray) -> np.ndarray:
     out = np.empty(len(rows))
     _second_largest(values, np.ascontiguousarray(rows, dtype=np.int64), out)
     return out
+
+
+@kernel
+def _choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, min_support, support_fraction, member) -> None:
+    """:func:`choose_clusters` into ``member`` (K,) bool."""
+    pairs = cluster.size
+    rank = np.empty(pairs, dtype=np.int64)
+    clusters = 0
+    for k in range(pairs):  # a cluster is named by its first pair: numbered in that order, as np.unique would
+        if cluster[k] == k:
+            rank[k] = clusters
+            clusters += 1
+    group = np.empty(pairs, dtype=np.int64)
+    owner = np.zeros(clusters, dtype=np.int64)
+    first = np.full(clusters, np.iinfo(np.int64).max)
+    mass = np.zeros(clusters)
+    weight = np.zeros(clusters)
+    for k in range(pairs):  # sums in pair order, as np.bincount adds
+        g = rank[cluster[k]]
+        group[k] = g
+        owner[g] = instance[k]
+        first[g] = min(first[g], point[k])
+        mass[g] += p[k]
+        weight[g] += p_weighted[k]
+    near = np.zeros((clusters, 1))
+    _group_medians(depth.reshape(-1, 1), group, True, near)
+    masks = farthest.size
+    eligible = np.zeros(clusters, dtype=np.bool_)
+    fits = np.zeros(masks, dtype=np.bool_)
+    for g in range(clusters):
+        eligible[g] = mass[g] >= min_support and near[g, 0] <= farthest[owner[g]]
+        fits[owner[g]] |= eligible[g]
+    heaviest = np.zeros(masks)
+    for g in range(clusters):
+        if not fits[owner[g]]:  # nothing of the instance fits the mask's size: its choice by support alone
+            eligible[g] = mass[g] >= min_support
+        if not eligible[g]:
+            weight[g] = 0.0
+        heaviest[owner[g]] = max(heaviest[owner[g]], weight[g])
+    best = np.full(masks, -1, dtype=np.int64)
+    for g in range(clusters):  # per instance the nearest strong cluster, the first point breaking ties
+        if eligible[g] and weight[g] >= support_fraction * heaviest[owner[g]]:
+            b = best[owner[g]]
+            if b < 0 or near[g, 0] < near[b, 0] or (near[g, 0] == near[b, 0] and first[g] < first[b]):
+                best[owner[g]] = g
+    chosen = np.zeros(clusters, dtype=np.bool_)
+    for j in range(masks):
+        if best[j] >= 0:
+            chosen[best[j]] = True
+    for k in range(pairs):
+        member[k] = chosen[group[k]]
+
+
+def choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, min_support: float, support_fraction: float) -> np.ndarray:
+    """(K,) bool: the candidate pairs in the cluster each instance keeps (``caal.labeling.robust``, step 2).
+
+    cluster : (K,) int64 each pair's cluster, named by its first pair's index (:func:`linked_components`)
+    instance, point : (K,) int64 the pair's instance and point; p : (K,) its membership; p_weighted : (K,)
+    membership ** support_power; depth : (K,) the point's camera depth; farthest : (M,) each instance's farthest
+    plausible depth.
+
+    A cluster qualifies with mass (sum of p) >= ``min_support`` and its lower-median depth within ``farthest``
+    (by mass alone where none of the instance's clusters is that near); among those of an instance whose
+    weight (sum of p_weighted) is at least ``support_fraction`` of the heaviest, the nearest wins (ties: the
+    one with the first point)."""
+    member = np.zeros(len(cluster), dtype=bool)
+    if len(cluster):
+        as_int = [np.ascontiguousarray(a, dtype=np.int64) for a in (cluster, instance, point)]
+        as_float = [np.ascontiguousarray(a, dtype=np.float64) for a in (p, p_weighted, depth, farthest)]
+        _choose_clusters(*as_int, *as_float, float(min_support), float(support_fraction), member)
+    return member
