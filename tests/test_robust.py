@@ -415,6 +415,19 @@ def test_group_medians_equal_numpys_median_per_group():
             assert np.array_equal(group_median(values[:, 0], groups, count, lower), got[:, 0])
 
 
+def test_unique_indices_equal_numpys_unique():
+    """Counting gives ``np.unique(values, return_inverse=True)``: the same distinct values and places, on 200 random
+    sets of mask indices (empty ones, repeats, gaps)."""
+    from caal.labeling.groups import unique_indices
+
+    rng = np.random.default_rng(13)
+    for trial in range(200):
+        values = rng.integers(0, int(rng.integers(1, 40)), int(rng.integers(0, 100)))
+        distinct, place = unique_indices(values)
+        want_distinct, want_place = np.unique(values, return_inverse=True)
+        assert np.array_equal(distinct, want_distinct) and np.array_equal(place, want_place), trial
+
+
 def _chosen_by_the_rules(cluster, instance, point, p, p_weighted, depth, farthest, min_support, support_fraction):
     """The cluster each instance keeps, by the rules of ``choose_clusters``' docstring, one cluster at a time."""
     keep = np.zeros(len(cluster), dtype=bool)

@@ -69,6 +69,7 @@ class ClassMap:
         if OTHER not in self.classes:
             self.classes.append(OTHER)
         self._ids = {name: k for k, name in enumerate(self.classes, start=1)}
+        self._known: dict[str, int] = {}  # label -> id, as class_id has found it
         self.aliases = {normalise(k): normalise(v) for k, v in self.aliases.items()}
         unknown = sorted({v for v in self.aliases.values() if v not in self._ids})
         if unknown:
@@ -76,9 +77,12 @@ class ClassMap:
 
     def class_id(self, label: str) -> int:
         """The id of a segmenter label; unknown labels are ``other``."""
-        name = normalise(label)
-        name = self.aliases.get(name, name)
-        return self._ids.get(name, self._ids[OTHER])
+        known = self._known.get(label)
+        if known is None:  # a few dozen labels, asked for every mask of every frame
+            name = normalise(label)
+            name = self.aliases.get(name, name)
+            known = self._known[label] = self._ids.get(name, self._ids[OTHER])
+        return known
 
     def class_ids(self, labels: list[str]) -> np.ndarray:
         """(M,) uint16 ids of M labels."""

@@ -12,6 +12,16 @@ import numpy as np
 from caal.jit import kernel
 
 
+def unique_indices(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """``np.unique(values, return_inverse=True)`` of small non-negative integers (indices into a frame's masks),
+    by counting instead of sorting: the sorted distinct values (U,) and each value's place among them (K,)."""
+    values = np.asarray(values, dtype=np.int64).reshape(-1)
+    if len(values) == 0:
+        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+    present = np.bincount(values) > 0
+    return np.flatnonzero(present), (np.cumsum(present) - 1)[values]
+
+
 def group_sizes(groups: np.ndarray, count: int) -> np.ndarray:
     return np.bincount(groups, minlength=count)
 

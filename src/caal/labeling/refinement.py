@@ -7,7 +7,7 @@ import numpy as np
 
 from caal.config import OutlierFilterConfig, PointCompletionConfig
 from caal.jit import kernel
-from caal.labeling.groups import group_mean, group_median, group_sizes, group_std
+from caal.labeling.groups import group_mean, group_median, group_sizes, group_std, unique_indices
 
 
 def filter_outliers(
@@ -32,7 +32,7 @@ def filter_outliers(
     members = np.flatnonzero(instance >= 0)
     if len(members) == 0:
         return keep
-    clusters, group = np.unique(instance[members], return_inverse=True)
+    clusters, group = unique_indices(instance[members])
     count = len(clusters)
     ok = np.ones(len(members), dtype=bool)
     if config.use_depth:  # Eq. 22: depth close to the cluster median
@@ -73,12 +73,11 @@ def complete_points(
     (N,) cluster index after completion (unchanged where nothing was added)
     """
     out = instance.copy()
-    clusters = np.unique(instance[instance >= 0])
+    inside = np.flatnonzero(instance >= 0)
+    clusters, group = unique_indices(instance[inside])
     pool = np.flatnonzero(candidates & (instance < 0))
     if len(clusters) == 0 or len(pool) == 0:
         return out
-    inside = np.flatnonzero(instance >= 0)
-    group = np.searchsorted(clusters, instance[inside])
     count = len(clusters)
     centroids = np.column_stack([group_mean(xyz_radar_m[inside, k], group, count) for k in range(3)])  # mu_pos (M, 3)
     mean_v = group_mean(velocity_mps[inside], group, count)
