@@ -147,3 +147,26 @@ def test_lookup_one_agrees_with_lookup():
         every = instances.lookup(u, v)
         for j in range(3):
             np.testing.assert_array_equal(instances.lookup_one(j, u, v), every[:, j])
+
+
+def test_entries_other_writers_make_read_as_the_mask_they_hold(tmp_path):
+    """Entries not as pycocotools writes them (a numeric string or no score, a size of floats, uncompressed counts, an
+    id and score beside compressed ones) are read the careful way: the same 10 x 20 mask, with the score they say."""
+    mask = np.zeros((10, 20), np.uint8)
+    mask[2:5, 3:9] = 1
+    clean = one_entry()
+    runs = [int(n) for n in rle_string_to_counts(clean["segmentation"]["counts"])]
+    variants = [
+        ({"score": "0.25"}, 0.25),
+        ({"score": 1}, 1.0),
+        ({"segmentation": {"size": [10.0, 20.0], "counts": clean["segmentation"]["counts"]}}, 0.9),
+        ({"segmentation": {"size": [10, 20], "counts": runs}}, 0.9),
+    ]
+    for changes, score in variants:
+        loaded = read_masks_json(write(tmp_path, [one_entry(**changes), one_entry(id=2, label="person", score=0.5)]), (20, 10))
+        np.testing.assert_array_equal(loaded.decode(0), mask)
+        np.testing.assert_array_equal(loaded.decode(1), mask)
+        assert loaded.scores.tolist() == [score, 0.5] and loaded.labels == ["car", "person"] and loaded.ids.tolist() == [1, 2]
+    unscored = clean.copy()
+    del unscored["score"]
+    assert read_masks_json(write(tmp_path, [unscored]), (20, 10)).scores.tolist() == [1.0]

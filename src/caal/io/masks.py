@@ -22,6 +22,9 @@ _RLE_ERRORS = {RLE_BAD_CHAR: "character outside the RLE alphabet", RLE_TRUNCATED
 
 def _decode_strings(strings: list[str | bytes]) -> tuple[np.ndarray, np.ndarray, int, int]:
     """:func:`caal.io.rle_kernels.decode_rle_strings` of str or bytes strings (UnicodeEncodeError for non-ASCII)."""
+    if all(type(s) is str for s in strings):  # one encode: an ASCII string has as many bytes as characters
+        chars = np.array([len(s) for s in strings], dtype=np.int64)
+        return decode_rle_strings(np.frombuffer("".join(strings).encode("ascii"), dtype=np.uint8), chars)
     encoded = [s.encode("ascii") if isinstance(s, str) else bytes(s) for s in strings]
     chars = np.array([len(b) for b in encoded], dtype=np.int64)
     return decode_rle_strings(np.frombuffer(b"".join(encoded), dtype=np.uint8), chars)
@@ -210,10 +213,55 @@ def read_masks_json(path: str | Path, image_size: tuple[int, int] | None = None)
     return masks_from_entries(read_json(path, "masks file"), image_size, path)
 
 
+def _well_formed(entries, size: tuple[int, int] | None):
+    """``(ids, labels, scores, size, counts strings)`` of entries exactly as pycocotools and ``caal segment`` write
+    them (int ids, str labels, numeric scores, string counts, one size), in one loop; None for anything else, which
+    :func:`masks_from_entries` then reads the careful way (and names what is wrong)."""
+    if type(entries) is not list or not entries:
+        return None
+    ids, labels, scores, strings = [], [], [], []
+    try:
+        if size is None:
+            first = entries[0]["segmentation"]["size"]
+            if type(first) is not list or len(first) != 2 or type(first[0]) is not int or type(first[1]) is not int:
+                return None
+            size = (first[0], first[1])
+        if min(size) < 1:
+            return None
+        expected = [size[0], size[1]]
+        for entry in entries:
+            instance_id, label, score, segmentation = entry["id"], entry["label"], entry.get("score", 1.0), entry["segmentation"]
+            counts = segmentation["counts"]
+            if (type(instance_id) is not int or not 1 <= instance_id <= 65535 or type(label) is not str or type(counts) is not str
+                    or type(score) not in (float, int) or not 0.0 <= score <= 1.0 or segmentation["size"] != expected):
+                return None
+            ids.append(instance_id)
+            labels.append(label)
+            scores.append(float(score))
+            strings.append(counts)
+    except (KeyError, TypeError, IndexError, AttributeError):
+        return None
+    if len(set(ids)) != len(ids):
+        return None
+    return np.array(ids, dtype=np.int64), labels, np.array(scores, dtype=float), size, strings
+
+
 def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path: Path | None = None) -> InstanceMasks:
     """:class:`InstanceMasks` of a masks JSON list (already parsed); ``path`` names it in errors."""
-    ids, labels, scores = _validate_entries(entries, path)
     size = None if image_size is None else (int(image_size[1]), int(image_size[0]))
+    quick = _well_formed(entries, size)
+    if quick is not None:  # the common case, checked in one loop; the same masks as the careful way below
+        ids, labels, scores, size, runs_of = quick
+    else:
+        ids, labels, scores, size, runs_of = _careful_entries(entries, size, path)
+    if not runs_of:
+        return InstanceMasks(ids, labels, scores, size or (0, 0), [], None, path)
+    return _masks_of_counts(ids, labels, scores, size, runs_of, path)
+
+
+def _careful_entries(entries, size, path):
+    """:func:`masks_from_entries`' reading of any entries, with a CaalError naming what is wrong."""
+    ids, labels, scores = _validate_entries(entries, path)
     runs_of = []  # per instance: its counts, a string (decoded below, all at once) or a list
     for k, entry in enumerate(entries):
         segmentation = entry.get("segmentation")
@@ -231,8 +279,11 @@ def masks_from_entries(entries, image_size: tuple[int, int] | None = None, path:
         if not isinstance(counts, (list, str, bytes)):
             raise CaalError(f"instance {k}: invalid RLE counts (a string or a list of numbers, not {type(counts).__name__})", path)
         runs_of.append(counts)
-    if not runs_of:
-        return InstanceMasks(ids, labels, scores, size or (0, 0), [], None, path)
+    return ids, labels, scores, size, runs_of
+
+
+def _masks_of_counts(ids, labels, scores, size, runs_of, path) -> InstanceMasks:
+    """The masks of checked entries: ``runs_of`` holds each instance's counts (a compressed string or a list)."""
     strings = [k for k, counts in enumerate(runs_of) if not isinstance(counts, list)]
     try:
         decoded, sizes, error, at = _decode_strings([runs_of[k] for k in strings])
