@@ -261,14 +261,16 @@ def test_a_bad_conf_file_fails_its_frame_before_it_is_scored(tmp_path, capsys):
 def test_instance_components_link_only_within_an_instance_by_hand():
     """Points on a line 1 m apart, eps 1.5 m: instance 0 holds points 0, 1, 3, 4 (2 is not its candidate, so 0-1 and
     3-4 are two clusters of it), instance 1 holds 1, 2, 3 (one cluster: 1-2-3); a point of both instances is in one
-    cluster of each. Worked out by hand; the sparse-graph branch (many edges) gives the same clusters."""
-    from caal.labeling import robust
+    cluster of each. Worked out by hand; the candidate pairs come in np.nonzero's order."""
+    from caal.labeling.robust_kernels import candidate_pairs, linked_components
 
     points = np.column_stack([np.arange(5.0), np.zeros(5), np.zeros(5)])
-    candidate = np.zeros((5, 2), bool)
-    candidate[[0, 1, 3, 4], 0] = True
-    candidate[[1, 2, 3], 1] = True
-    point, instance, cluster = robust._instance_components(points, candidate, 1.5)
+    prob = np.zeros((5, 2))
+    prob[[0, 1, 3, 4], 0] = 0.8
+    prob[[1, 2, 3], 1] = 0.6
+    point, instance = candidate_pairs(prob, np.ones(5, bool), np.zeros(5, int), np.full(2, 10), None, 0.5)
+    assert list(zip(point.tolist(), instance.tolist())) == list(zip(*np.nonzero(prob >= 0.5)))
+    cluster = linked_components(points[point], instance, 1.5)
     groups = {}
     for p, j, c in zip(point.tolist(), instance.tolist(), cluster.tolist()):
         groups.setdefault(c, set()).add((p, j))
@@ -276,6 +278,21 @@ def test_instance_components_link_only_within_an_instance_by_hand():
     # each cluster is numbered by its smallest (point, instance) pair's index, in np.nonzero order
     assert all(c == min(k for k, (p, j) in enumerate(zip(point.tolist(), instance.tolist())) if (p, j) in members)
                for c, members in groups.items())
+
+
+def test_candidate_pairs_drop_invalid_weak_and_below_the_mask_points():
+    """By hand: point 0 is valid, strong, on mask 0's rows (kept for both masks); point 1 is not valid; point 2's
+    membership of mask 1 is too weak; point 3 lies 30 px below mask 0's bottom row 100 with a reach of 20 px (dropped
+    there) and below mask 1 whose bottom row is -1 (a mask of no pixels bounds nothing: kept)."""
+    from caal.labeling.robust_kernels import candidate_pairs
+
+    prob = np.array([[0.9, 0.9], [0.9, 0.9], [0.9, 0.1], [0.9, 0.9]])
+    valid = np.array([True, False, True, True])
+    rows = np.array([100, 50, 90, 130])
+    point, instance = candidate_pairs(prob, valid, rows, np.array([100, -1]), np.full(4, 20.0), 0.5)
+    assert list(zip(point.tolist(), instance.tolist())) == [(0, 0), (0, 1), (2, 0), (3, 1)]
+    point, instance = candidate_pairs(prob, valid, rows, np.array([100, -1]), None, 0.5)  # no reach: rows do not matter
+    assert list(zip(point.tolist(), instance.tolist())) == [(0, 0), (0, 1), (2, 0), (3, 0), (3, 1)]
 
 
 def test_linked_components_equal_scipys_on_random_clouds():
@@ -343,20 +360,35 @@ def test_warm_up_loads_every_kernel_of_both_methods_in_a_fresh_process():
         "print(' '.join(k.__name__ for k in KERNELS if k.signatures))\n"
     )
     loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
-    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_pairs", "_nearest", "_second_largest", "_centroids_within", "_highest_score",
-            "_choose_clusters", "_group_medians"} <= loaded
+    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_pairs", "_nearest", "_centroids_within", "_highest_score",
+            "_choose_clusters", "_group_medians", "_candidate_pairs", "_final_choice"} <= loaded
 
 
-def test_second_largest_equals_numpys_partition():
-    """The kernel's second largest per row equals ``np.partition``'s on random rows with repeated values (ties
-    count twice), zeros and negatives, for 2 to 40 columns."""
-    from caal.labeling.robust_kernels import second_largest
+def test_final_choice_equals_numpys_argmax_and_partition():
+    """Each point's instance is ``np.argmax`` of its claims where that claim is > 0 (the first of equal largest), its
+    membership, score and distance features those of that instance, its rival feature the second largest claim
+    (``np.partition``, repeats counted) over its own; an unlabeled point takes its likeliest mask's membership and
+    score (0 in no mask), distance 1 and whether any membership reaches the minimum. On random claims with ties,
+    zeros and 1 to 30 masks."""
+    from caal.labeling.robust_kernels import final_choice
 
     rng = np.random.default_rng(8)
-    for columns in (2, 3, 7, 40):
-        values = np.round(rng.normal(0, 1, (500, columns)), 1) * (rng.random((500, columns)) < 0.6)
-        rows = np.flatnonzero(rng.random(500) < 0.7)
-        assert np.array_equal(second_largest(values, rows), np.partition(values[rows], -2, axis=1)[:, -2])
+    for masks in (1, 2, 3, 7, 30):
+        claim = np.round(rng.uniform(0, 1, (400, masks)), 1) * (rng.random((400, masks)) < 0.4)
+        prob = np.round(rng.uniform(0, 1, (400, masks)), 1) * (rng.random((400, masks)) < 0.6)
+        distance, joined, scores = rng.uniform(0, 2, (400, masks)), rng.random((400, masks)) < 0.3, rng.uniform(0.2, 1, masks)
+        features = np.full((400, 6), -7.0)
+        final, grown = final_choice(claim, prob, distance, joined, scores, 0.5, features)
+        rank, best, likeliest = np.arange(400), np.argmax(claim, axis=1), np.argmax(prob, axis=1)
+        labelled = claim[rank, best] > 0
+        assert np.array_equal(final, np.where(labelled, best, -1)) and np.array_equal(grown, labelled & joined[rank, best])
+        assert np.array_equal(features[:, 0], np.where(labelled, prob[rank, best], prob[rank, likeliest]))
+        assert np.array_equal(features[:, 1], np.where(labelled, scores[best], np.where(prob[rank, likeliest] > 0, scores[likeliest], 0.0)))
+        assert np.array_equal(features[:, 3], np.where(labelled, distance[rank, best], 1.0))
+        second = np.partition(claim, -2, axis=1)[:, -2] if masks > 1 else np.zeros(400)
+        assert np.array_equal(features[labelled, 4], second[labelled] / claim[rank, best][labelled])
+        assert np.array_equal(features[~labelled, 4], (prob[~labelled] >= 0.5).any(axis=1).astype(float))
+        assert np.all(features[:, [2, 5]] == -7.0)  # left to the caller
 
 
 def test_kernels_work_where_numba_cannot_cache_them(tmp_path):

@@ -41,7 +41,7 @@ from caal.labeling.association import project_to_image
 from caal.labeling.classes import ClassMap, canonical_class
 from caal.labeling.groups import group_medians
 from caal.labeling.pipeline import STAGE_COARSE, STAGE_COMPLETED, STAGE_NONE, FrameLabels, check_mask_size
-from caal.labeling.robust_kernels import choose_clusters, linked_components, nearest_distance, pairs_within, second_largest, soft_membership_kernel
+from caal.labeling.robust_kernels import candidate_pairs, choose_clusters, final_choice, linked_components, nearest_distance, pairs_within, soft_membership_kernel
 from caal.model import LabelingFrame
 
 #: class -> largest horizontal extent (m) of its returns about the object's centre, and its height (m)
@@ -121,18 +121,6 @@ def pixel_sigma(rig, settings) -> np.ndarray:
     return np.clip(focal * np.sqrt(variance), settings.min_sigma_px, settings.max_sigma_px)
 
 
-def _instance_components(points: np.ndarray, candidate: np.ndarray, eps_m: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Each instance's candidates (``candidate`` (N, M) bool) split into 3D clusters: points (N, 3) linked within
-    ``eps_m`` (single linkage), among the candidates of the same instance only (one grid search over the
-    (point, instance) pairs, :func:`caal.labeling.robust_kernels.linked_components`).
-
-    Returns (point, instance, cluster) per candidate pair, in point order; a cluster is numbered by its first
-    pair's index (no cluster spans two instances).
-    """
-    point, instance = np.divmod(np.flatnonzero(candidate), candidate.shape[1])  # np.nonzero's pairs, in its order, 4x faster
-    return point, instance, linked_components(np.ascontiguousarray(points[point]), instance, float(eps_m))
-
-
 def _farthest_depths(rows: np.ndarray, classes: list[str], focal_y_px: float, factor: float) -> np.ndarray:
     """(M,) the farthest depth (m) at which each instance's mask (first and last row: ``rows`` (M, 2)) is plausible: ``factor`` times the depth at
     which the class's typical height spans the mask's rows. Occlusion and truncation only shorten a mask (the
@@ -204,11 +192,11 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
     rows = boxes[:, [1, 3]]  # first and last row of each mask
     farthest = _farthest_depths(rows, classes, float(frame.rig.camera.camera_matrix[1, 1]), settings.max_depth_factor)
     joined = np.zeros((count, len(masks)), dtype=bool)  # claims from growth, not from the mask
-    candidate = valid[:, None] & (prob >= settings.min_membership)  # min_membership > 0 (config rule)
-    if settings.below_mask_sigmas > 0:
-        # returns that project clearly below the mask's bottom edge are ground clutter or mirror images
-        candidate &= (pixels[:, 1, None] <= rows[None, :, 1] + settings.below_mask_sigmas * sigma_px[:, 1, None]) | (rows[None, :, 1] < 0)
-    point, instance, cluster = _instance_components(points_cam, candidate, settings.cluster_eps_m)
+    # the candidates: valid points of enough membership (min_membership > 0, a config rule), not clearly below the
+    # mask's bottom edge (returns there are ground clutter or mirror images)
+    below = settings.below_mask_sigmas * sigma_px[:, 1] if settings.below_mask_sigmas > 0 else None
+    point, instance = candidate_pairs(prob, valid, pixels[:, 1], rows[:, 1], below, settings.min_membership)
+    cluster = linked_components(np.ascontiguousarray(points_cam[point]), instance, float(settings.cluster_eps_m))
     if len(point):
         p = prob[point, instance]
         # per cluster: a cluster qualifies with enough membership in all (min_support); among those, its weight
@@ -239,35 +227,20 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
             claim[grown, to] = settings.grow_weight * score[to]
             joined[grown, to] = True
             distance[grown, to] = np.hypot(points_cam[grown, 0] - centre[to, 0], points_cam[grown, 2] - centre[to, 2]) / extent[to]
-    rank = np.arange(count)
-    if len(masks):
-        best = np.argmax(claim, axis=1)
-        final = np.where(claim[rank, best] > 0, best, -1)
-        likeliest = np.argmax(prob, axis=1)
-    else:
-        best = likeliest = np.zeros(count, dtype=np.int64)
-        final = np.full(count, -1, dtype=np.int64)
-    labelled = final >= 0
     features = np.zeros((count, len(FEATURES)))
     features[:, 5] = np.log(np.clip(depth, 1.0, 300.0))
     if len(masks):
-        features[:, 0] = np.where(labelled, prob[rank, best], prob[rank, likeliest])
-        features[:, 1] = np.where(labelled, masks.scores[best], np.where(prob[rank, likeliest] > 0, masks.scores[likeliest], 0.0))
+        final, grown_points = final_choice(claim, prob, distance, joined, masks.scores, settings.min_membership, features)
+        labelled = final >= 0
         sizes = np.bincount(final[labelled], minlength=len(masks))
         features[labelled, 2] = np.log1p(sizes[final[labelled]])
-        features[labelled, 3] = distance[rank, best][labelled]
-        second = second_largest(claim, np.flatnonzero(labelled)) if len(masks) > 1 else np.zeros(int(labelled.sum()))
-        features[labelled, 4] = second / claim[rank, best][labelled]
-        features[~labelled, 3] = 1.0
         asked = ~labelled & valid  # the confidence of a point outside the image does not use its features
         if labelled.any() and asked.any():
             # an unlabeled point near a labeled object may be a missed part of it
             features[asked, 3] = nearest_distance(points_cam[asked], points_cam[labelled], 5.0) / 5.0
-        features[~labelled, 4] = (prob >= settings.min_membership).any(axis=1)[~labelled]  # no copy of prob's rows
     else:
+        final, grown_points = np.full(count, -1, dtype=np.int64), np.zeros(count, dtype=bool)
         features[:, 3] = 1.0
-    grown_points = np.zeros(count, dtype=bool)
-    grown_points[labelled] = joined[np.flatnonzero(labelled), final[labelled]]
     return RobustAssignment(final, valid, features, grown_points)
 
 

@@ -332,26 +332,6 @@ def nearest_distance(query_xyz: np.ndarray, xyz: np.ndarray, cap_m: float) -> np
 
 
 @kernel
-def _second_largest(values, rows, out) -> None:
-    for r in range(rows.size):
-        first = second = -np.inf
-        for v in values[rows[r]]:
-            if v > first:
-                first, second = v, first
-            elif v > second:
-                second = v
-        out[r] = second
-
-
-def second_largest(values: np.ndarray, rows: np.ndarray) -> np.ndarray:
-    """(R,) the second largest of each of the rows ``rows`` (R,) of ``values`` (N, M >= 2), counting repeats (as
-    ``np.partition(values[rows], -2, axis=1)[:, -2]`` gives it)."""
-    out = np.empty(len(rows))
-    _second_largest(values, np.ascontiguousarray(rows, dtype=np.int64), out)
-    return out
-
-
-@kernel
 def _choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, min_support, support_fraction, member) -> None:
     """:func:`choose_clusters` into ``member`` (K,) bool."""
     pairs = cluster.size
@@ -420,3 +400,82 @@ def choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, mi
         as_float = [np.ascontiguousarray(a, dtype=np.float64) for a in (p, p_weighted, depth, farthest)]
         _choose_clusters(*as_int, *as_float, float(min_support), float(support_fraction), member)
     return member
+
+
+@kernel
+def _candidate_pairs(prob, valid, row_px, bottom_px, reach_px, min_membership, below, point, instance) -> int:
+    count = 0
+    for i in range(prob.shape[0]):
+        if not valid[i]:
+            continue
+        for j in range(prob.shape[1]):
+            if prob[i, j] >= min_membership and (not below or row_px[i] <= bottom_px[j] + reach_px[i] or bottom_px[j] < 0):
+                point[count], instance[count] = i, j
+                count += 1
+    return count
+
+
+def candidate_pairs(prob: np.ndarray, valid: np.ndarray, row_px: np.ndarray, bottom_px: np.ndarray, reach_px: np.ndarray | None,
+                    min_membership: float) -> tuple[np.ndarray, np.ndarray]:
+    """The (point, instance) pairs, in row-major order (as ``np.nonzero`` lists them), of a valid point whose
+    membership ``prob`` (N, M) is at least ``min_membership`` and, given ``reach_px`` (N,), whose row ``row_px``
+    (N,) is not more than ``reach_px`` below the mask's bottom row ``bottom_px`` (M,) (a mask of no pixels, bottom
+    row -1, bounds nothing): two (K,) int64 arrays."""
+    room = prob.size
+    point, instance = np.empty(room, dtype=np.int64), np.empty(room, dtype=np.int64)
+    below = reach_px is not None
+    reach = np.ascontiguousarray(reach_px if below else np.zeros(len(valid)), dtype=np.float64)
+    count = _candidate_pairs(np.ascontiguousarray(prob, dtype=np.float64), np.ascontiguousarray(valid, dtype=np.bool_),
+                             np.ascontiguousarray(row_px, dtype=np.int64), np.ascontiguousarray(bottom_px, dtype=np.int64), reach,
+                             float(min_membership), below, point, instance)
+    return point[:count], instance[:count]
+
+
+@kernel
+def _final_choice(claim, prob, distance, joined, scores, min_membership, final, features, grown) -> None:
+    masks = claim.shape[1]
+    for i in range(claim.shape[0]):
+        best, likeliest = 0, 0
+        for j in range(1, masks):  # the first of equal largest, as np.argmax
+            if claim[i, j] > claim[i, best]:
+                best = j
+            if prob[i, j] > prob[i, likeliest]:
+                likeliest = j
+        if claim[i, best] > 0:
+            final[i] = best
+            features[i, 0] = prob[i, best]
+            features[i, 1] = scores[best]
+            features[i, 3] = distance[i, best]
+            second = 0.0
+            if masks > 1:  # the second largest claim, repeats counted
+                first, second = -np.inf, -np.inf
+                for j in range(masks):
+                    if claim[i, j] > first:
+                        first, second = claim[i, j], first
+                    elif claim[i, j] > second:
+                        second = claim[i, j]
+            features[i, 4] = second / claim[i, best]
+            grown[i] = joined[i, best]
+        else:
+            final[i] = -1
+            features[i, 0] = prob[i, likeliest]
+            features[i, 1] = scores[likeliest] if prob[i, likeliest] > 0 else 0.0
+            features[i, 3] = 1.0
+            rival = False
+            for j in range(masks):
+                rival = rival or prob[i, j] >= min_membership
+            features[i, 4] = 1.0 if rival else 0.0
+
+
+def final_choice(claim: np.ndarray, prob: np.ndarray, distance: np.ndarray, joined: np.ndarray, scores: np.ndarray, min_membership: float,
+                 features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's instance (N,) int64: the largest claim (N, M >= 1) where it is > 0, else -1; and whether that
+    claim came from growth (``joined`` (N, M)), (N,) bool. Fills ``features`` (N, >= 5) columns 0, 1, 3, 4
+    (``caal.labeling.robust.FEATURES``): for a labeled point its membership ``prob``, its mask's score, its
+    ``distance`` and the second largest claim over its own; for an unlabeled one its likeliest mask's membership and
+    score (0 where it is in no mask), 1, and whether any membership reaches ``min_membership``."""
+    count = claim.shape[0]
+    final, grown = np.empty(count, dtype=np.int64), np.zeros(count, dtype=bool)
+    _final_choice(np.ascontiguousarray(claim), np.ascontiguousarray(prob), np.ascontiguousarray(distance), np.ascontiguousarray(joined),
+                  np.ascontiguousarray(scores, dtype=np.float64), float(min_membership), final, features, grown)
+    return final, grown
