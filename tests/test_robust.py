@@ -261,15 +261,14 @@ def test_a_bad_conf_file_fails_its_frame_before_it_is_scored(tmp_path, capsys):
 def test_instance_components_link_only_within_an_instance_by_hand():
     """Points on a line 1 m apart, eps 1.5 m: instance 0 holds points 0, 1, 3, 4 (2 is not its candidate, so 0-1 and
     3-4 are two clusters of it), instance 1 holds 1, 2, 3 (one cluster: 1-2-3); a point of both instances is in one
-    cluster of each. Worked out by hand; the candidate pairs come in np.nonzero's order."""
-    from caal.labeling.robust_kernels import candidate_pairs, linked_components
+    cluster of each. Worked out by hand; the pairs come in np.nonzero's order, as the memberships give them."""
+    from caal.labeling.robust_kernels import linked_components
 
     points = np.column_stack([np.arange(5.0), np.zeros(5), np.zeros(5)])
     prob = np.zeros((5, 2))
     prob[[0, 1, 3, 4], 0] = 0.8
     prob[[1, 2, 3], 1] = 0.6
-    point, instance = candidate_pairs(prob, np.ones(5, bool), np.zeros(5, int), np.full(2, 10), None, 0.5)
-    assert list(zip(point.tolist(), instance.tolist())) == list(zip(*np.nonzero(prob >= 0.5)))
+    point, instance = np.nonzero(prob)
     cluster = linked_components(points[point], instance, 1.5)
     groups = {}
     for p, j, c in zip(point.tolist(), instance.tolist(), cluster.tolist()):
@@ -280,19 +279,46 @@ def test_instance_components_link_only_within_an_instance_by_hand():
                for c, members in groups.items())
 
 
-def test_candidate_pairs_drop_invalid_weak_and_below_the_mask_points():
-    """By hand: point 0 is valid, strong, on mask 0's rows (kept for both masks); point 1 is not valid; point 2's
-    membership of mask 1 is too weak; point 3 lies 30 px below mask 0's bottom row 100 with a reach of 20 px (dropped
-    there) and below mask 1 whose bottom row is -1 (a mask of no pixels bounds nothing: kept)."""
+def test_membership_pairs_are_the_dense_memberships_nonzero_entries_in_row_major_order():
+    """The pairs the kernel writes are exactly the nonzero entries of the dense table, in np.nonzero's order, and
+    ``at`` reads any pair back (0 where there is none), on random masks and points (some invalid, some off the image)."""
+    from caal.io.masks import encode_masks_json, masks_from_entries
+    from caal.labeling.robust import membership_pairs
+
+    rng = np.random.default_rng(21)
+    width, height = 160, 90
+    for trial in range(20):
+        masks = []
+        for _ in range(int(rng.integers(1, 8))):
+            mask = np.zeros((height, width), np.uint8)
+            u, v = int(rng.integers(0, width)), int(rng.integers(0, height))
+            mask[max(v - 20, 0) : v + 20, max(u - 30, 0) : u + 30] = 1
+            masks.append(mask)
+        rle = masks_from_entries(encode_masks_json(masks, range(1, len(masks) + 1), ["car"] * len(masks), [0.5] * len(masks)), (width, height))
+        pixels = np.column_stack([rng.integers(-10, width + 10, 300), rng.integers(-10, height + 10, 300)])
+        valid = (pixels[:, 0] >= 0) & (pixels[:, 0] < width) & (pixels[:, 1] >= 0) & (pixels[:, 1] < height) & (rng.random(300) < 0.9)
+        pairs = membership_pairs(rle, pixels, valid, np.full(300, 4.0), (width, height))
+        dense = soft_membership(rle, pixels, valid, np.full(300, 4.0), (width, height))
+        point, mask = np.nonzero(dense)
+        assert np.array_equal(pairs.point, point) and np.array_equal(pairs.mask, mask) and np.array_equal(pairs.prob, dense[point, mask])
+        assert not np.any(dense[~valid])
+        ask_point, ask_mask = rng.integers(0, 300, 500), rng.integers(0, len(masks), 500)
+        assert np.array_equal(pairs.at(ask_point, ask_mask), dense[ask_point, ask_mask])
+
+
+def test_candidate_pairs_drop_weak_and_below_the_mask_points():
+    """By hand: point 0 is strong and on mask 0's rows (kept for both masks); point 2's membership of mask 1 is too
+    weak; point 3 lies 30 px below mask 0's bottom row 100 with a reach of 20 px (dropped there) and below mask 1
+    whose bottom row is -1 (a mask of no pixels bounds nothing: kept)."""
     from caal.labeling.robust_kernels import candidate_pairs
 
-    prob = np.array([[0.9, 0.9], [0.9, 0.9], [0.9, 0.1], [0.9, 0.9]])
-    valid = np.array([True, False, True, True])
+    point, mask = np.array([0, 0, 2, 2, 3, 3]), np.array([0, 1, 0, 1, 0, 1])
+    prob = np.array([0.9, 0.9, 0.9, 0.1, 0.9, 0.9])
     rows = np.array([100, 50, 90, 130])
-    point, instance = candidate_pairs(prob, valid, rows, np.array([100, -1]), np.full(4, 20.0), 0.5)
-    assert list(zip(point.tolist(), instance.tolist())) == [(0, 0), (0, 1), (2, 0), (3, 1)]
-    point, instance = candidate_pairs(prob, valid, rows, np.array([100, -1]), None, 0.5)  # no reach: rows do not matter
-    assert list(zip(point.tolist(), instance.tolist())) == [(0, 0), (0, 1), (2, 0), (3, 0), (3, 1)]
+    keep = candidate_pairs(point, mask, prob, rows, np.array([100, -1]), np.full(4, 20.0), 0.5)
+    assert keep.tolist() == [True, True, True, False, False, True]
+    keep = candidate_pairs(point, mask, prob, rows, np.array([100, -1]), None, 0.5)  # no reach: rows do not matter
+    assert keep.tolist() == [True, True, True, False, True, True]
 
 
 def test_linked_components_equal_scipys_on_random_clouds():
@@ -365,11 +391,13 @@ def test_warm_up_loads_every_kernel_of_both_methods_in_a_fresh_process():
 
 
 def test_final_choice_equals_numpys_argmax_and_partition():
-    """Each point's instance is ``np.argmax`` of its claims where that claim is > 0 (the first of equal largest), its
-    membership, score and distance features those of that instance, its rival feature the second largest claim
-    (``np.partition``, repeats counted) over its own; an unlabeled point takes its likeliest mask's membership and
-    score (0 in no mask), distance 1 and whether any membership reaches the minimum. On random claims with ties,
-    zeros and 1 to 30 masks."""
+    """Over the claims as an (N, M) table (0 where a pair has none): each point's instance is ``np.argmax`` of its
+    row where that claim is > 0 (the first of equal largest), its membership, score and distance features those of
+    that instance, its rival feature the row's second largest claim (``np.partition``, repeats counted) over its
+    own; an unlabeled point takes its likeliest mask's membership and score (0 in no mask), distance 1 and whether
+    any membership reaches the minimum. On random claims with ties, zeros and 1 to 30 masks, the claims given in a
+    shuffled order."""
+    from caal.labeling.robust import Membership
     from caal.labeling.robust_kernels import final_choice
 
     rng = np.random.default_rng(8)
@@ -377,8 +405,12 @@ def test_final_choice_equals_numpys_argmax_and_partition():
         claim = np.round(rng.uniform(0, 1, (400, masks)), 1) * (rng.random((400, masks)) < 0.4)
         prob = np.round(rng.uniform(0, 1, (400, masks)), 1) * (rng.random((400, masks)) < 0.6)
         distance, joined, scores = rng.uniform(0, 2, (400, masks)), rng.random((400, masks)) < 0.3, rng.uniform(0.2, 1, masks)
+        claimed = rng.permutation(np.flatnonzero((claim > 0) | (rng.random((400, masks)) < 0.05)))  # some zero claims listed too
+        point, mask = claimed // masks, claimed % masks
+        in_mask = np.flatnonzero(prob)
+        membership = Membership(in_mask // masks, in_mask % masks, prob.ravel()[in_mask], (400, masks))
         features = np.full((400, 6), -7.0)
-        final, grown = final_choice(claim, prob, distance, joined, scores, 0.5, features)
+        final, grown = final_choice(point, mask, claim[point, mask], distance[point, mask], joined[point, mask], membership, scores, 0.5, features)
         rank, best, likeliest = np.arange(400), np.argmax(claim, axis=1), np.argmax(prob, axis=1)
         labelled = claim[rank, best] > 0
         assert np.array_equal(final, np.where(labelled, best, -1)) and np.array_equal(grown, labelled & joined[rank, best])

@@ -56,7 +56,8 @@ def group_medians(values: np.ndarray, groups: np.ndarray, count: int, lower: boo
 @kernel
 def _group_medians(values, groups, lower, median) -> None:
     """``median[g, d]``: the middle of the sorted values[k, d] of the k in group g (the two middle ones'
-    mean, or with ``lower`` the lower one, for an even count); rows of empty groups left as they are."""
+    mean, or with ``lower`` the lower one, for an even count), found by selection; rows of empty groups left
+    as they are."""
     count = median.shape[0]
     sizes = np.zeros(count + 1, dtype=np.int64)
     for k in range(groups.size):
@@ -75,6 +76,10 @@ def _group_medians(values, groups, lower, median) -> None:
                 continue
             for i in range(size):
                 part[i] = values[order[starts[g] + i], d]
-            ordered = np.sort(part[:size])
-            low = ordered[(size - 1) // 2]
-            median[g, d] = low if lower else (low + ordered[size // 2]) / 2
+            middle = (size - 1) // 2
+            ordered = np.partition(part[:size], middle)  # the order statistics a sort would give, without the sort
+            low = ordered[middle]
+            if lower or size % 2 == 1:
+                median[g, d] = low
+            else:  # the upper middle value: the smallest of those above the lower one
+                median[g, d] = (low + ordered[middle + 1 : size].min()) / 2

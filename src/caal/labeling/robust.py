@@ -69,26 +69,72 @@ _SAMPLE_OFFSETS = np.vstack([np.zeros((1, 2)), _RING, 2.0 * _RING])
 _SAMPLE_WEIGHTS = np.concatenate([[_MASS[0]], np.full(len(_RING), _MASS[1] / len(_RING)), np.full(len(_RING), _MASS[2] / len(_RING))])
 
 
+@dataclass
+class Membership:
+    """A frame's soft memberships that are > 0, in row-major order (points ascending, masks ascending in each).
+
+    Attributes
+    ----------
+    point, mask : (K,) int64 the pair's point and mask
+    prob : (K,) float64 the probability that the point's true pixel lies in the mask (> 0)
+    shape : (N, M) points and masks
+    """
+
+    point: np.ndarray
+    mask: np.ndarray
+    prob: np.ndarray
+    shape: tuple[int, int]
+
+    def starts(self) -> np.ndarray:
+        """(N + 1,) point i's pairs are ``starts[i]:starts[i + 1]``."""
+        return np.concatenate([[0], np.cumsum(np.bincount(self.point, minlength=self.shape[0]))])
+
+    def dense(self) -> np.ndarray:
+        """(N, M) float: every pair's membership, 0 where none."""
+        prob = np.zeros(self.shape)
+        prob[self.point, self.mask] = self.prob
+        return prob
+
+    def at(self, point: np.ndarray, mask: np.ndarray) -> np.ndarray:
+        """(Q,) the membership of the pairs (``point``, ``mask``), 0 where there is none."""
+        wanted = np.asarray(point, dtype=np.int64) * self.shape[1] + np.asarray(mask, dtype=np.int64)
+        if len(self.prob) == 0:
+            return np.zeros(len(wanted))
+        keys = self.point * self.shape[1] + self.mask  # sorted: row-major
+        at = np.minimum(np.searchsorted(keys, wanted), len(keys) - 1)
+        return np.where(keys[at] == wanted, self.prob[at], 0.0)
+
+
 def soft_membership(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray, sigma_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
-    """(N, M) float: probability that point i's true pixel lies in mask j.
+    """(N, M) float: probability that point i's true pixel lies in mask j (:func:`membership_pairs`, dense)."""
+    return membership_pairs(masks, pixels, valid, sigma_px, size).dense()
+
+
+def membership_pairs(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray, sigma_px: np.ndarray, size: tuple[int, int]) -> Membership:
+    """The probability that point i's true pixel lies in mask j, for the pairs where it is > 0.
 
     The pixel's uncertainty is a Gaussian of ``sigma_px`` (N,) px, or (N, 2) px along the image's columns and
     rows. Its mass inside a mask is read from the mask at the pixel and at 8 points on each of the ellipses of
     1 and 2 sigma, each sample standing for its share of the Gaussian (:data:`_MASS`: 0.12, 0.58, 0.29).
     Samples that fall outside the image are left out and the rest renormalised: the camera cannot tell
     what lies beyond its border, so a point inside a mask that runs off the image is not penalised.
+    Only the valid points are looked at; no (N, M) table is made (10^5 points and 80 masks would be 64 MB).
     """
     width, height = size
     count = len(pixels)
+    shape = (count, len(masks))
     if len(masks) == 0 or not valid.any():
-        return np.zeros((count, len(masks)))
+        return Membership(np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), shape)
     sigma_px = np.ascontiguousarray(np.broadcast_to(np.asarray(sigma_px, dtype=float).reshape(count, -1), (count, 2)))
     if masks.id_map is not None:
-        return _soft_membership_id_map(masks, pixels, valid, sigma_px, size)
+        prob = _soft_membership_id_map(masks, pixels, valid, sigma_px, size)
+        flat = np.flatnonzero(prob > 0)
+        return Membership(flat // len(masks), flat % len(masks), prob.ravel()[flat], shape)
     flat, run_offsets = masks._flat_run_ends()
     table, start = masks._column_table()
-    return soft_membership_kernel(np.ascontiguousarray(pixels, dtype=np.int64), np.flatnonzero(valid), sigma_px, int(width), int(height),
-                                  _SAMPLE_OFFSETS, _SAMPLE_WEIGHTS, masks.bounding_boxes(), flat, run_offsets, table, start)
+    point, mask, prob = soft_membership_kernel(np.ascontiguousarray(pixels, dtype=np.int64), np.flatnonzero(valid), sigma_px, int(width), int(height),
+                                               _SAMPLE_OFFSETS, _SAMPLE_WEIGHTS, masks.bounding_boxes(), flat, run_offsets, table, start)
+    return Membership(point, mask, prob, shape)
 
 
 def _soft_membership_id_map(masks: InstanceMasks, pixels: np.ndarray, valid: np.ndarray, sigma_px: np.ndarray, size: tuple[int, int]) -> np.ndarray:
@@ -133,7 +179,7 @@ def _farthest_depths(rows: np.ndarray, classes: list[str], focal_y_px: float, fa
         return np.where(known, factor * focal_y_px * height / (rows[:, 1] - rows[:, 0] + 1), np.inf)
 
 
-def _attach_to_core(points_cam: np.ndarray, prob: np.ndarray, point: np.ndarray, instance: np.ndarray, settings) -> tuple[np.ndarray, np.ndarray]:
+def _attach_to_core(points_cam: np.ndarray, membership: Membership, point: np.ndarray, instance: np.ndarray, settings) -> tuple[np.ndarray, np.ndarray]:
     """``robust.core_membership`` (off by default): an instance's members off its mask (membership below the
     core's) stay only within ``attach_radius_m`` of a member on it (the cluster may have run into clutter)."""
     from scipy.spatial import cKDTree
@@ -141,7 +187,7 @@ def _attach_to_core(points_cam: np.ndarray, prob: np.ndarray, point: np.ndarray,
     keep = np.ones(len(point), dtype=bool)
     for j in np.unique(instance):
         mine = np.flatnonzero(instance == j)
-        core = prob[point[mine], j] >= settings.core_membership
+        core = membership.at(point[mine], np.full(len(mine), j)) >= settings.core_membership
         if core.any() and not core.all():
             gap, _ = cKDTree(points_cam[point[mine[core]]]).query(points_cam[point[mine]], distance_upper_bound=settings.attach_radius_m)
             keep[mine] = np.isfinite(gap)
@@ -181,31 +227,30 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
     pixels, depth, valid = project_to_image(xyz, frame.rig.T_cam_radar, frame.rig.camera, (width, height))
     sigma_px = np.tile(pixel_sigma(frame.rig, settings), (count, 1))  # (N, 2): columns, rows
     boxes = masks.bounding_boxes()
-    prob = soft_membership(masks, pixels, valid, sigma_px, (width, height))
+    membership = membership_pairs(masks, pixels, valid, sigma_px, (width, height))
     points_cam = transform_points(frame.rig.T_cam_radar, xyz)
     classes = [canonical_class(label) for label in masks.labels]
     # per instance: which candidates are the object, and how likely each is in it (prob x score; a mask of
-    # score 0 still labels, as in the paper's method, but loses every contested point)
+    # score 0 still labels, as in the paper's method, but loses every contested point); claims are kept per
+    # (point, instance) pair, never as an (N, M) table
     score = np.maximum(masks.scores, 1e-6)
-    claim = np.zeros((count, len(masks)))
-    distance = np.zeros((count, len(masks)))  # horizontal distance to the instance's centre / its extent
     rows = boxes[:, [1, 3]]  # first and last row of each mask
     farthest = _farthest_depths(rows, classes, float(frame.rig.camera.camera_matrix[1, 1]), settings.max_depth_factor)
-    joined = np.zeros((count, len(masks)), dtype=bool)  # claims from growth, not from the mask
     # the candidates: valid points of enough membership (min_membership > 0, a config rule), not clearly below the
-    # mask's bottom edge (returns there are ground clutter or mirror images)
+    # mask's bottom edge (returns there are ground clutter or mirror images); in row-major order
     below = settings.below_mask_sigmas * sigma_px[:, 1] if settings.below_mask_sigmas > 0 else None
-    point, instance = candidate_pairs(prob, valid, pixels[:, 1], rows[:, 1], below, settings.min_membership)
+    pick = candidate_pairs(membership.point, membership.mask, membership.prob, pixels[:, 1], rows[:, 1], below, settings.min_membership)
+    point, instance, p = membership.point[pick], membership.mask[pick], membership.prob[pick]
     cluster = linked_components(np.ascontiguousarray(points_cam[point]), instance, float(settings.cluster_eps_m))
+    claims = [np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0, bool)]  # point, instance, claim, distance, grown
     if len(point):
-        p = prob[point, instance]
         # per cluster: a cluster qualifies with enough membership in all (min_support); among those, its weight
         # favours points well inside the mask (membership ** support_power; numpy's power, outside the kernel)
         member = choose_clusters(cluster, instance, point, p, p**settings.support_power, depth[point], farthest,
                                  settings.min_support, settings.support_fraction)
-        point, instance = point[member], instance[member]
+        point, instance, p = point[member], instance[member], p[member]
         if settings.core_membership > 0:
-            point, instance = _attach_to_core(points_cam, prob, point, instance, settings)
+            point, instance = _attach_to_core(points_cam, membership, point, instance, settings)
         # each instance's centre and its members' horizontal distance from it
         centre = group_medians(points_cam[point], instance, len(masks))
         horizontal = np.hypot(points_cam[point, 0] - centre[instance, 0], points_cam[point, 2] - centre[instance, 2])
@@ -213,24 +258,27 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         if settings.use_class_extent:
             inside = (horizontal <= extent[instance]) & (np.abs(points_cam[point, 1] - centre[instance, 1]) <= tall[instance])
             point, instance, horizontal = point[inside], instance[inside], horizontal[inside]
-        claim[point, instance] = prob[point, instance] * score[instance]
-        distance[point, instance] = horizontal / extent[instance]
+        if settings.core_membership > 0 or settings.use_class_extent:
+            p = membership.at(point, instance)
+        claims = [point, instance, p * score[instance], horizontal / extent[instance], np.zeros(len(point), bool)]
         if settings.grow_radius_m > 0 and len(point):
             # an object's returns off a partial mask: points near its cluster in 3D, not below the mask, join weakly
             reach = np.flatnonzero(valid)
             near, member = pairs_within(points_cam[reach], points_cam[point], float(settings.grow_radius_m))
             grown, to = reach[near], instance[member]
-            keep = claim[grown, to] == 0
+            pair = grown * len(masks) + to
+            keep = ~np.isin(pair, point * len(masks) + instance)  # not claimed from the mask already
             if settings.below_mask_sigmas > 0:
                 keep &= pixels[grown, 1] <= rows[to, 1] + settings.below_mask_sigmas * sigma_px[grown, 1]
-            grown, to = grown[keep], to[keep]
-            claim[grown, to] = settings.grow_weight * score[to]
-            joined[grown, to] = True
-            distance[grown, to] = np.hypot(points_cam[grown, 0] - centre[to, 0], points_cam[grown, 2] - centre[to, 2]) / extent[to]
+            _, once = np.unique(pair[keep], return_index=True)  # a point near several members joins once
+            grown, to = grown[keep][once], to[keep][once]
+            distance = np.hypot(points_cam[grown, 0] - centre[to, 0], points_cam[grown, 2] - centre[to, 2]) / extent[to]
+            joined = [grown, to, settings.grow_weight * score[to], distance, np.ones(len(grown), bool)]
+            claims = [np.concatenate([a, b]) for a, b in zip(claims, joined)]
     features = np.zeros((count, len(FEATURES)))
     features[:, 5] = np.log(np.clip(depth, 1.0, 300.0))
     if len(masks):
-        final, grown_points = final_choice(claim, prob, distance, joined, masks.scores, settings.min_membership, features)
+        final, grown_points = final_choice(*claims, membership, masks.scores, settings.min_membership, features)
         labelled = final >= 0
         sizes = np.bincount(final[labelled], minlength=len(masks))
         features[labelled, 2] = np.log1p(sizes[final[labelled]])

@@ -17,12 +17,15 @@ from caal.labeling.groups import _group_medians
 
 
 @kernel
-def _soft_membership(prob, pixels, index, sigma_px, width, height, sample_offsets, sample_weights, boxes, flat, run_offsets, table, start, samples_u, samples_v):
-    """Fill ``prob`` (N, M) with the mass of point i's pixel Gaussian inside mask j (:func:`soft_membership_kernel`);
-    ``samples_u``, ``samples_v`` (S,) int64 are scratch space."""
+def _soft_membership(pixels, index, sigma_px, width, height, sample_offsets, sample_weights, boxes, flat, run_offsets, table, start, samples_u, samples_v,
+                     point, mask, prob) -> int:
+    """Write the (point i, mask j, mass) of every pair with mass > 0 (:func:`soft_membership_kernel`) into ``point``,
+    ``mask``, ``prob`` while they have room; returns how many there are. ``samples_u``, ``samples_v`` (S,) int64 are
+    scratch space."""
     masks = boxes.shape[0]
     samples = sample_weights.size
     area = height * width
+    count = 0
     for i in index:
         u_px, v_px = pixels[i, 0], pixels[i, 1]
         reach_u, reach_v = 2.0 * sigma_px[i, 0] + 1.0, 2.0 * sigma_px[i, 1] + 1.0
@@ -51,11 +54,18 @@ def _soft_membership(prob, pixels, index, sigma_px, width, height, sample_offset
                     position = _count_ends_up_to(flat, table[column], table[column + 1], j * area + u * height + v)
                     if (position - run_offsets[j]) & 1 == 1:
                         mass += sample_weights[s]
-            prob[i, j] = mass / seen
+            if mass > 0.0:
+                if count < point.size:
+                    point[count], mask[count], prob[count] = i, j, mass / seen
+                count += 1
+    return count
 
 
-def soft_membership_kernel(pixels, index, sigma_px, width, height, sample_offsets, sample_weights, boxes, flat, run_offsets, table, start) -> np.ndarray:
-    """(N, M) float64: the mass of point i's pixel Gaussian inside mask j (see ``robust.soft_membership``).
+def soft_membership_kernel(pixels, index, sigma_px, width, height, sample_offsets, sample_weights, boxes, flat, run_offsets, table, start
+                           ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Every (point i, mask j) pair whose mass of point i's pixel Gaussian inside mask j is > 0 (see
+    ``robust.soft_membership``), in row-major order (i, then j ascending): (K,) int64 points, (K,) int64 masks and
+    (K,) float64 masses.
 
     pixels : (N, 2) int64 the points' pixels (column, row); only the points ``index`` (V,) are computed
     sigma_px : (N, 2) float64 each point's pixel sigma along columns and rows
@@ -67,10 +77,15 @@ def soft_membership_kernel(pixels, index, sigma_px, width, height, sample_offset
     A (point, mask) pair is looked at when the point lies within 2 sigma + 1 px of the mask's box; samples
     outside the image count in neither the mass nor the total it is divided by.
     """
-    prob = np.zeros((len(pixels), len(boxes)))
     scratch = np.empty((2, len(sample_weights)), dtype=np.int64)
-    _soft_membership(prob, pixels, index, sigma_px, width, height, sample_offsets, sample_weights, boxes, flat, run_offsets, table, start, scratch[0], scratch[1])
-    return prob
+    room = 4 * len(index) + 16
+    while True:
+        point, mask, prob = np.empty(room, dtype=np.int64), np.empty(room, dtype=np.int64), np.empty(room)
+        count = _soft_membership(pixels, index, sigma_px, width, height, sample_offsets, sample_weights, boxes, flat, run_offsets, table, start,
+                                 scratch[0], scratch[1], point, mask, prob)
+        if count <= room:
+            return point[:count], mask[:count], prob[:count]
+        room = count
 
 
 #: cells per axis at most (plus padding), so that a cell's key (group, x, y, z) fits in an int64 for 65,535 groups
@@ -403,79 +418,76 @@ def choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, mi
 
 
 @kernel
-def _candidate_pairs(prob, valid, row_px, bottom_px, reach_px, min_membership, below, point, instance) -> int:
-    count = 0
-    for i in range(prob.shape[0]):
-        if not valid[i]:
-            continue
-        for j in range(prob.shape[1]):
-            if prob[i, j] >= min_membership and (not below or row_px[i] <= bottom_px[j] + reach_px[i] or bottom_px[j] < 0):
-                point[count], instance[count] = i, j
-                count += 1
-    return count
+def _candidate_pairs(point, mask, prob, row_px, bottom_px, reach_px, min_membership, below, keep) -> None:
+    for k in range(point.size):
+        i, j = point[k], mask[k]
+        keep[k] = prob[k] >= min_membership and (not below or row_px[i] <= bottom_px[j] + reach_px[i] or bottom_px[j] < 0)
 
 
-def candidate_pairs(prob: np.ndarray, valid: np.ndarray, row_px: np.ndarray, bottom_px: np.ndarray, reach_px: np.ndarray | None,
-                    min_membership: float) -> tuple[np.ndarray, np.ndarray]:
-    """The (point, instance) pairs, in row-major order (as ``np.nonzero`` lists them), of a valid point whose
-    membership ``prob`` (N, M) is at least ``min_membership`` and, given ``reach_px`` (N,), whose row ``row_px``
-    (N,) is not more than ``reach_px`` below the mask's bottom row ``bottom_px`` (M,) (a mask of no pixels, bottom
-    row -1, bounds nothing): two (K,) int64 arrays."""
-    room = prob.size
-    point, instance = np.empty(room, dtype=np.int64), np.empty(room, dtype=np.int64)
+def candidate_pairs(point: np.ndarray, mask: np.ndarray, prob: np.ndarray, row_px: np.ndarray, bottom_px: np.ndarray, reach_px: np.ndarray | None,
+                    min_membership: float) -> np.ndarray:
+    """(K,) bool: which of the (point, mask) pairs of membership ``prob`` (K,) are candidates: the membership is at
+    least ``min_membership`` and, given ``reach_px`` (N,), the point's row ``row_px`` (N,) is not more than
+    ``reach_px`` below the mask's bottom row ``bottom_px`` (M,) (a mask of no pixels, bottom row -1, bounds nothing)."""
+    keep = np.zeros(len(point), dtype=bool)
     below = reach_px is not None
-    reach = np.ascontiguousarray(reach_px if below else np.zeros(len(valid)), dtype=np.float64)
-    count = _candidate_pairs(np.ascontiguousarray(prob, dtype=np.float64), np.ascontiguousarray(valid, dtype=np.bool_),
-                             np.ascontiguousarray(row_px, dtype=np.int64), np.ascontiguousarray(bottom_px, dtype=np.int64), reach,
-                             float(min_membership), below, point, instance)
-    return point[:count], instance[:count]
+    reach = np.ascontiguousarray(reach_px if below else np.zeros(len(row_px)), dtype=np.float64)
+    _candidate_pairs(np.ascontiguousarray(point, dtype=np.int64), np.ascontiguousarray(mask, dtype=np.int64), np.ascontiguousarray(prob, dtype=np.float64),
+                     np.ascontiguousarray(row_px, dtype=np.int64), np.ascontiguousarray(bottom_px, dtype=np.int64), reach, float(min_membership), below, keep)
+    return keep
 
 
 @kernel
-def _final_choice(claim, prob, distance, joined, scores, min_membership, final, features, grown) -> None:
-    masks = claim.shape[1]
-    for i in range(claim.shape[0]):
-        best, likeliest = 0, 0
-        for j in range(1, masks):  # the first of equal largest, as np.argmax
-            if claim[i, j] > claim[i, best]:
-                best = j
-            if prob[i, j] > prob[i, likeliest]:
-                likeliest = j
-        if claim[i, best] > 0:
-            final[i] = best
-            features[i, 0] = prob[i, best]
-            features[i, 1] = scores[best]
-            features[i, 3] = distance[i, best]
-            second = 0.0
-            if masks > 1:  # the second largest claim, repeats counted
-                first, second = -np.inf, -np.inf
-                for j in range(masks):
-                    if claim[i, j] > first:
-                        first, second = claim[i, j], first
-                    elif claim[i, j] > second:
-                        second = claim[i, j]
-            features[i, 4] = second / claim[i, best]
-            grown[i] = joined[i, best]
+def _final_choice(claim_starts, claim_mask, claim, distance, joined, member_starts, member_mask, prob, scores, min_membership, final, features, grown) -> None:
+    for i in range(final.size):
+        best = -1
+        for e in range(claim_starts[i], claim_starts[i + 1]):  # the largest claim, the first mask of equal ones (np.argmax)
+            if claim[e] > 0.0 and (best < 0 or claim[e] > claim[best] or (claim[e] == claim[best] and claim_mask[e] < claim_mask[best])):
+                best = e
+        if best >= 0:
+            j = claim_mask[best]
+            final[i] = j
+            features[i, 0] = 0.0
+            for e in range(member_starts[i], member_starts[i + 1]):
+                if member_mask[e] == j:
+                    features[i, 0] = prob[e]
+            features[i, 1] = scores[j]
+            features[i, 3] = distance[best]
+            second = 0.0  # the second largest of the row's claims, repeats counted (a mask of no claim: 0)
+            for e in range(claim_starts[i], claim_starts[i + 1]):
+                if e != best:
+                    second = max(second, claim[e])
+            features[i, 4] = second / claim[best]
+            grown[i] = joined[best]
         else:
             final[i] = -1
-            features[i, 0] = prob[i, likeliest]
-            features[i, 1] = scores[likeliest] if prob[i, likeliest] > 0 else 0.0
-            features[i, 3] = 1.0
+            likeliest = -1
             rival = False
-            for j in range(masks):
-                rival = rival or prob[i, j] >= min_membership
+            for e in range(member_starts[i], member_starts[i + 1]):  # masks ascending: the first of equal largest
+                if likeliest < 0 or prob[e] > prob[likeliest]:
+                    likeliest = e
+                rival = rival or prob[e] >= min_membership
+            features[i, 0] = prob[likeliest] if likeliest >= 0 else 0.0
+            features[i, 1] = scores[member_mask[likeliest]] if likeliest >= 0 else 0.0
+            features[i, 3] = 1.0
             features[i, 4] = 1.0 if rival else 0.0
 
 
-def final_choice(claim: np.ndarray, prob: np.ndarray, distance: np.ndarray, joined: np.ndarray, scores: np.ndarray, min_membership: float,
-                 features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Each point's instance (N,) int64: the largest claim (N, M >= 1) where it is > 0, else -1; and whether that
-    claim came from growth (``joined`` (N, M)), (N,) bool. Fills ``features`` (N, >= 5) columns 0, 1, 3, 4
-    (``caal.labeling.robust.FEATURES``): for a labeled point its membership ``prob``, its mask's score, its
-    ``distance`` and the second largest claim over its own; for an unlabeled one its likeliest mask's membership and
-    score (0 where it is in no mask), 1, and whether any membership reaches ``min_membership``."""
-    count = claim.shape[0]
+def final_choice(claim_point: np.ndarray, claim_mask: np.ndarray, claim: np.ndarray, distance: np.ndarray, joined: np.ndarray, membership,
+                 scores: np.ndarray, min_membership: float, features: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Each point's instance (N,) int64: the mask of its largest claim (the pairs ``claim_point``, ``claim_mask``
+    (C,), each once, with ``claim`` (C,)) where that is > 0 (the first mask of equal largest), else -1; and whether
+    that claim came from growth (``joined`` (C,)), (N,) bool. Fills ``features`` (N, >= 5) columns 0, 1, 3, 4
+    (``caal.labeling.robust.FEATURES``): for a labeled point its membership (``membership``: a
+    :class:`caal.labeling.robust.Membership`), its mask's score, the claim's ``distance`` and the second largest
+    claim over its own; for an unlabeled one its likeliest mask's membership and score (0 where it is in no mask),
+    1, and whether any membership reaches ``min_membership``."""
+    count = membership.shape[0]
+    order = np.argsort(claim_point, kind="stable")
+    claim_starts = np.concatenate([[0], np.cumsum(np.bincount(claim_point, minlength=count))])
     final, grown = np.empty(count, dtype=np.int64), np.zeros(count, dtype=bool)
-    _final_choice(np.ascontiguousarray(claim), np.ascontiguousarray(prob), np.ascontiguousarray(distance), np.ascontiguousarray(joined),
+    as_float = [np.ascontiguousarray(a[order], dtype=np.float64) for a in (claim, distance)]
+    _final_choice(claim_starts, np.ascontiguousarray(claim_mask[order], dtype=np.int64), *as_float, np.ascontiguousarray(joined[order], dtype=np.bool_),
+                  membership.starts(), np.ascontiguousarray(membership.mask, dtype=np.int64), np.ascontiguousarray(membership.prob, dtype=np.float64),
                   np.ascontiguousarray(scores, dtype=np.float64), float(min_membership), final, features, grown)
     return final, grown
