@@ -366,6 +366,9 @@ def test_grid_neighbour_kernels_equal_scipys_k_d_tree():
         assert sorted(zip(q.tolist(), k.tolist())) == sorted(zip(found["i"].tolist(), found["j"].tolist())), trial
         gap, _ = cKDTree(points).query(query, distance_upper_bound=radius)
         assert np.array_equal(nearest_distance(query, points, radius), np.minimum(gap, radius)), trial
+    points, query = rng.uniform(-30, 30, (25_000, 3)), rng.uniform(-40, 40, (3000, 3))  # the k-d tree's branch
+    gap, _ = cKDTree(points).query(query, distance_upper_bound=2.0)
+    assert np.array_equal(nearest_distance(query, points, 2.0), np.minimum(gap, 2.0))
 
 
 def test_warm_up_loads_every_kernel_of_both_methods_in_a_fresh_process():

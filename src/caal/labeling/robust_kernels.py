@@ -332,7 +332,8 @@ def nearest_distance(query_xyz: np.ndarray, xyz: np.ndarray, cap_m: float) -> np
     if len(xyz) >= _TREE_NEAREST_POINTS:
         from scipy.spatial import cKDTree
 
-        gap, _ = cKDTree(xyz).query(query_xyz, distance_upper_bound=cap_m)
+        # median splits cost twice the build time of midpoint ones here; the distances are exact either way
+        gap, _ = cKDTree(xyz, balanced_tree=False, compact_nodes=False).query(query_xyz, distance_upper_bound=cap_m)
         return np.minimum(gap, float(cap_m))
     gap = np.full(len(query_xyz), float(cap_m))
     done = np.zeros(len(query_xyz), dtype=bool)
