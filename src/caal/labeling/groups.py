@@ -54,16 +54,43 @@ def group_medians(values: np.ndarray, groups: np.ndarray, count: int, lower: boo
 
 
 @kernel
+def _kth_smallest(part, size, k):
+    """The k-th smallest (0-based) of ``part[:size]``, which it reorders: Wirth's selection, plain loops (a numpy
+    function in a kernel costs seconds of compile time on a machine's first run)."""
+    low, high = 0, size - 1
+    while low < high:
+        pivot = part[k]
+        i, j = low, high
+        while i <= j:
+            while part[i] < pivot:
+                i += 1
+            while pivot < part[j]:
+                j -= 1
+            if i <= j:
+                part[i], part[j] = part[j], part[i]
+                i += 1
+                j -= 1
+        if j < k:
+            low = i
+        if k < i:
+            high = j
+    return part[k]
+
+
+@kernel
 def _group_medians(values, groups, lower, median) -> None:
     """``median[g, d]``: the middle of the sorted values[k, d] of the k in group g (the two middle ones'
     mean, or with ``lower`` the lower one, for an even count), found by selection; rows of empty groups left
     as they are."""
     count = median.shape[0]
-    sizes = np.zeros(count + 1, dtype=np.int64)
+    starts = np.zeros(count + 1, dtype=np.int64)  # group g's members are order[starts[g]:starts[g + 1]]
     for k in range(groups.size):
-        sizes[groups[k] + 1] += 1
-    starts = np.cumsum(sizes)  # group g's members are order[starts[g]:starts[g + 1]]
-    fill = starts[:-1].copy()
+        starts[groups[k] + 1] += 1
+    for g in range(count):
+        starts[g + 1] += starts[g]
+    fill = np.empty(count, dtype=np.int64)
+    for g in range(count):
+        fill[g] = starts[g]
     order = np.empty(groups.size, dtype=np.int64)
     for k in range(groups.size):
         order[fill[groups[k]]] = k
@@ -76,10 +103,5 @@ def _group_medians(values, groups, lower, median) -> None:
                 continue
             for i in range(size):
                 part[i] = values[order[starts[g] + i], d]
-            middle = (size - 1) // 2
-            ordered = np.partition(part[:size], middle)  # the order statistics a sort would give, without the sort
-            low = ordered[middle]
-            if lower or size % 2 == 1:
-                median[g, d] = low
-            else:  # the upper middle value: the smallest of those above the lower one
-                median[g, d] = (low + ordered[middle + 1 : size].min()) / 2
+            low = _kth_smallest(part, size, (size - 1) // 2)
+            median[g, d] = low if lower or size % 2 == 1 else (low + _kth_smallest(part, size, size // 2)) / 2

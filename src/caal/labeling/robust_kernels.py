@@ -347,9 +347,13 @@ def nearest_distance(query_xyz: np.ndarray, xyz: np.ndarray, cap_m: float) -> np
     return gap
 
 
+#: larger than any point's index (np.iinfo(np.int64).max: a numpy call in a kernel costs compile time)
+_NO_POINT = 9_223_372_036_854_775_807
+
+
 @kernel
 def _choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, min_support, support_fraction, member) -> None:
-    """:func:`choose_clusters` into ``member`` (K,) bool."""
+    """:func:`choose_clusters` into ``member`` (K,) bool (``depth`` (K, 1))."""
     pairs = cluster.size
     rank = np.empty(pairs, dtype=np.int64)
     clusters = 0
@@ -359,7 +363,9 @@ def _choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, m
             clusters += 1
     group = np.empty(pairs, dtype=np.int64)
     owner = np.zeros(clusters, dtype=np.int64)
-    first = np.full(clusters, np.iinfo(np.int64).max)
+    first = np.empty(clusters, dtype=np.int64)
+    for g in range(clusters):
+        first[g] = _NO_POINT
     mass = np.zeros(clusters)
     weight = np.zeros(clusters)
     for k in range(pairs):  # sums in pair order, as np.bincount adds
@@ -370,7 +376,7 @@ def _choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, m
         mass[g] += p[k]
         weight[g] += p_weighted[k]
     near = np.zeros((clusters, 1))
-    _group_medians(depth.reshape(-1, 1), group, True, near)
+    _group_medians(depth, group, True, near)
     masks = farthest.size
     eligible = np.zeros(clusters, dtype=np.bool_)
     fits = np.zeros(masks, dtype=np.bool_)
@@ -384,7 +390,9 @@ def _choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, m
         if not eligible[g]:
             weight[g] = 0.0
         heaviest[owner[g]] = max(heaviest[owner[g]], weight[g])
-    best = np.full(masks, -1, dtype=np.int64)
+    best = np.empty(masks, dtype=np.int64)
+    for j in range(masks):
+        best[j] = -1
     for g in range(clusters):  # per instance the nearest strong cluster, the first point breaking ties
         if eligible[g] and weight[g] >= support_fraction * heaviest[owner[g]]:
             b = best[owner[g]]
@@ -413,7 +421,7 @@ def choose_clusters(cluster, instance, point, p, p_weighted, depth, farthest, mi
     member = np.zeros(len(cluster), dtype=bool)
     if len(cluster):
         as_int = [np.ascontiguousarray(a, dtype=np.int64) for a in (cluster, instance, point)]
-        as_float = [np.ascontiguousarray(a, dtype=np.float64) for a in (p, p_weighted, depth, farthest)]
+        as_float = [np.ascontiguousarray(a, dtype=np.float64) for a in (p, p_weighted, np.reshape(depth, (-1, 1)), farthest)]
         _choose_clusters(*as_int, *as_float, float(min_support), float(support_fraction), member)
     return member
 
