@@ -1,5 +1,6 @@
 """Compiled kernels of the robust labeling method (:mod:`caal.labeling.robust`): soft membership of each point
-in each mask, the clusters of each instance's candidates, and neighbours in 3D. Each gives exactly what the
+in each mask (as pairs, never an (N, M) table), the candidate pairs, the clusters of each instance's candidates
+and the one each instance keeps, neighbours in 3D, and each point's final choice. Each gives exactly what the
 numpy or SciPy formulation it replaced gave (same sums in the same order, same distance tests), checked in
 ``tests/test_robust.py``.
 
