@@ -5,7 +5,8 @@ started again into a new folder and killed with SIGKILL once ``K`` label files e
 ``K``; each kill is followed by a rerun of the same command. Reported per kill point: the frames finished
 before the kill, the frames the rerun skipped ("resumed"), whether frames finished before the kill were
 left untouched (same modification times), whether every output equals the clean run's byte for byte
-(the hidden manifest aside), and the rerun's wall time against the clean run's.
+(the hidden manifest, the folder's marker ``.caal_output`` and ``report.md`` aside: those record the run itself,
+its time and how many frames it resumed), and the rerun's wall time against the clean run's.
 
     python benchmarks/resume.py [--frames 2000] [--workers 2]
 """
@@ -23,6 +24,7 @@ import time
 from pathlib import Path
 
 from caal.io.manifest import MANIFEST_NAME
+from caal.io.outputs import MARKER_NAME
 from caal.sim.labeling_scene import LabelingSceneSpec, simulate_labeling_dataset
 
 
@@ -30,8 +32,12 @@ def label_command(data: Path, out: Path, workers: int) -> list[str]:
     return [sys.executable, "-m", "caal", "label", str(data), "--masks", str(data / "masks"), "--out", str(out), "--quiet", "--workers", str(workers)]
 
 
+#: what records the run itself (its folder marker, its time and resumed count), not its labels: differs by design
+RUN_RECORDS = {MANIFEST_NAME, MARKER_NAME, "report.md"}
+
+
 def outputs(folder: Path) -> list[str]:
-    return sorted(p.name for p in folder.iterdir() if p.name != MANIFEST_NAME)
+    return sorted(p.name for p in folder.iterdir() if p.name not in RUN_RECORDS)
 
 
 def main() -> int:
@@ -49,7 +55,7 @@ def main() -> int:
         reference = outputs(tmp / "clean")
         print(f"{args.frames} simulated frames, caal label --workers {args.workers}; clean run {clean_s:.1f} s, {len(reference)} output files")
         print()
-        print("| killed after | finished at the kill | rerun: resumed | finished frames untouched | outputs identical to the clean run | stale temporaries left | rerun [s] | rerun / clean |")
+        print("| killed after | finished at the kill | rerun: resumed | finished frames untouched | outputs identical to the clean run (run records aside) | stale temporaries left | rerun [s] | rerun / clean |")
         print("|---|---|---|---|---|---|---|---|")
         for fraction in (0.1, 0.5, 0.9):
             out = tmp / f"killed_{fraction}"
