@@ -288,3 +288,56 @@ def test_tracks_need_time_stamps(tmp_path, capsys, flag):
     err = capsys.readouterr().err
     assert code == 2 and f"{flag} needs a recording or a bag" in err and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "labels").exists()
+
+
+def test_boundary_error_equals_the_whole_images_dilation_and_erosion():
+    """boundary_error works on the mask's box and a margin: the same pixels as cv2 on the whole image, for masks
+    inside the image and touching its edges, grown and shrunk."""
+    import cv2
+
+    from caal.sim.labeling_scene import boundary_error
+
+    draws = np.random.default_rng(11)
+    cases = 0
+    for _ in range(60):
+        mask = np.zeros((90, 130), np.uint8)
+        centre = (int(draws.integers(-10, 140)), int(draws.integers(-10, 100)))
+        cv2.ellipse(mask, centre, (int(draws.integers(3, 40)), int(draws.integers(3, 40))), float(draws.uniform(0, 180)), 0, 360, 1, -1)
+        area = int(draws.integers(400, 90000))  # the radius scales with sqrt(area): up to ~+-15 px here
+        seed = int(draws.integers(1 << 30))
+        radius = int(round(np.random.default_rng(seed).normal(0.0, 0.02) * np.sqrt(area)))
+        got = boundary_error(mask, area, np.random.default_rng(seed))
+        if radius:
+            kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(radius) + 1, 2 * abs(radius) + 1))
+            expected = cv2.dilate(mask, kernel) if radius > 0 else cv2.erode(mask, kernel)
+            cases += 1
+        else:
+            expected = mask
+        assert got.dtype == np.uint8 and got.shape == mask.shape
+        assert np.array_equal(got, expected), (centre, radius)
+    assert cases > 40
+
+
+def test_mask_picture_paints_each_masks_pixels_in_order():
+    """The labeling bag's picture: every mask's pixels (decoded the plain way) take its shade, a later mask over
+    an earlier one; the rest is sky and road."""
+    import cv2
+
+    from caal.io.masks import encode_masks_json, masks_from_entries
+    from caal.sim.bags import _mask_picture
+
+    size = (120, 80)
+    masks = []
+    for centre, axes in (((30, 40), (20, 15)), ((45, 45), (15, 25)), ((118, 79), (10, 10)), ((0, 0), (6, 9))):
+        m = np.zeros((80, 120), np.uint8)
+        cv2.ellipse(m, centre, axes, 0, 0, 360, 1, -1)
+        masks.append(m)
+    entries = encode_masks_json(masks, [1, 2, 3, 4], ["car"] * 4, [0.9] * 4)
+    picture = _mask_picture(entries, size)
+    expected = np.full((80, 120, 3), 150, np.uint8)
+    expected[:40] = (200, 180, 160)
+    decoded = masks_from_entries(entries, size)
+    for j in range(len(masks)):
+        expected[decoded.decode(j) > 0] = 60 + 15 * j
+    assert np.array_equal(picture, expected)
+    assert np.array_equal(_mask_picture([], size)[60, 10], [150, 150, 150])

@@ -248,3 +248,28 @@ def test_edge_scans_join_the_window_halfway_to_the_next_images_while_the_reflect
     obs = PoseObservation(PoseFrames("p", scans=list(core), found=True, edge_scans=far, edges_ns=(0, 1_000_000_000)))
     keep_still_edge_scans(obs, CalibrationConfig(), {"radar": 0.0})
     assert obs.edge_scans_kept == 0
+
+
+def test_images_rendered_in_threads_are_the_ones_rendered_in_order():
+    """Recording.events(workers=3) draws every random number in the same order as one thread: same pixels and
+    scans (with passers-by, autofocus blur and gain changes, which draw from two generators), JPEGs the same bytes."""
+    from caal.sim.calibration_session import SessionSpec
+    from caal.sim.recording import Recording, RecordingSpec, encode_jpeg
+    from caal.sim.rig import CameraSpec
+
+    spec = RecordingSpec(SessionSpec(num_poses=2, target=TargetSpec((7, 4), 0.06, (0.6, 0.42)), camera=CameraSpec(width_px=640, height_px=360)),
+                         hold_s=0.4, move_s=0.3, distractors=2, blur_sigma_px=(0.6, 1.4), noise_scale=(0.7, 1.4))
+    plain = list(Recording(7, spec).events())
+    threaded = list(Recording(7, spec).events(workers=3))
+    encoded = list(Recording(7, spec).events(workers=2, jpeg_quality=90))
+    assert [(e.kind, e.stamp_ns) for e in threaded] == [(e.kind, e.stamp_ns) for e in plain] == [(e.kind, e.stamp_ns) for e in encoded]
+    images = [k for k, e in enumerate(plain) if e.kind == "image"]
+    assert len(images) > 5 and len(images) < len(plain)
+    # each frame's noise comes from its own offset into the pool: frames differ from one another
+    assert any(np.any(plain[images[0]].image_bgr != plain[k].image_bgr) for k in images[1:])
+    for a, b, c in zip(plain, threaded, encoded):
+        if a.kind == "image":
+            assert np.array_equal(a.image_bgr, b.image_bgr)
+            assert c.image_bgr is None and c.jpeg == encode_jpeg(a.image_bgr, 90)
+        else:
+            assert np.array_equal(a.radar_frame, b.radar_frame) and np.array_equal(a.radar_sources, c.radar_sources)

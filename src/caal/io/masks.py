@@ -346,7 +346,7 @@ def encode_masks_json(masks: list[np.ndarray], ids, labels, scores) -> list[dict
 
     entries = []
     for mask, instance_id, label, score in zip(masks, ids, labels, scores):
-        rle = mask_utils.encode(np.asfortranarray(mask.astype(np.uint8)))
+        rle = mask_utils.encode(np.asfortranarray(mask, dtype=np.uint8))
         entries.append(
             {
                 "id": int(instance_id),

@@ -19,11 +19,13 @@ from __future__ import annotations
 
 import contextlib
 import json
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 
 import numpy as np
 import yaml
 
+from caal.cores import usable_cores
 from caal.errors import CaalError
 from caal.io.atomic import staging_folder
 from caal.io.camera_info import camera_info_text
@@ -76,7 +78,7 @@ def simulate_calibration_bag(bag: str | Path, out_dir: str | Path | None, seed: 
         if path.exists():
             raise CaalError("exists already; choose another bag path", path)
     recording = recording or Recording(seed, spec)
-    events = recording.events() if events is None else events
+    events = recording.events(workers=usable_cores(), jpeg_quality=jpeg_quality) if events is None else events
     camera = recording.rig.camera
     sources: dict[str, np.ndarray] = {}
     images = 0
@@ -120,10 +122,15 @@ def _mask_picture(entries: list[dict], size: tuple[int, int]) -> np.ndarray:
     image = np.full((height, width, 3), 150, np.uint8)
     image[: height // 2] = (200, 180, 160)
     if entries:
-        masks = masks_from_entries(entries, size)
-        for j, (u0, v0, u1, v1) in enumerate(masks.bounding_boxes()):
-            if u0 >= 0:  # only the mask's box is touched (a full-image boolean index per mask cost ~40 ms a frame)
-                image[v0 : v1 + 1, u0 : u1 + 1][masks.decode(j)[v0 : v1 + 1, u0 : u1 + 1] > 0] = 60 + 15 * (j % 6)
+        # each mask's pixels from its run ends (column-major; runs alternate 0, 1, ...: ones from ends[2k] to
+        # ends[2k + 1]): the work grows with the masks' area, not the image's
+        for j, ends in enumerate(masks_from_entries(entries, size).run_ends):
+            ends = np.asarray(ends, dtype=np.int64)
+            stops = ends[1::2]
+            starts = ends[0::2][: len(stops)]
+            lengths = stops - starts
+            flat = np.repeat(starts - (np.cumsum(lengths) - lengths), lengths) + np.arange(int(lengths.sum()))
+            image[flat % height, flat // height] = 60 + 15 * (j % 6)
     return image
 
 
@@ -167,17 +174,19 @@ def _write_labeled_scans(writer, staging: Path, scans, count: int, camera, T_cal
     (staging / "calibration" / "extrinsics.yaml").write_text(yaml.safe_dump({"T_cam_radar": T_calibrated.tolist(), "method": "simulated"}, default_flow_style=None))
     writer.camera_info(CAMERA_INFO_TOPIC, START_NS, camera)
     paired = {}
-    for index, (radar_stamp, columns, instance, class_index, masks) in enumerate(progress_bar(scans, total=count, desc="simulate", unit="frame", enabled=progress)):
+
+    def write(index: int, frame, jpeg_job) -> None:
+        radar_stamp, columns, instance, class_index, masks = frame
         unpaired = unpaired_every > 0 and index % unpaired_every == unpaired_every - 1
         offset = _DRIVE_UNPAIRED_OFFSET_NS if unpaired else int(picture_rng.integers(-_DRIVE_IMAGE_OFFSET_NS, _DRIVE_IMAGE_OFFSET_NS))
         image_stamp = radar_stamp + offset
         paired[radar_stamp] = image_stamp
         columns = columns.astype(np.float64)
         scan = RadarScan.from_cartesian(str(radar_stamp), radar_stamp, columns[:, :3], velocity_mps=columns[:, 4], strength=columns[:, 3], strength_kind="rcs_dbsm")
-        jpeg = encode_jpeg(_mask_picture(masks, image_size), jpeg_quality)
+        jpeg = jpeg_job.result()
         # messages in the order they arrive
-        for stamp, write in sorted([(radar_stamp, "radar"), (image_stamp, "image")]):
-            if write == "radar":
+        for _, kind in sorted([(radar_stamp, "radar"), (image_stamp, "image")]):
+            if kind == "radar":
                 writer.scan(RADAR_TOPIC, scan, preset)
             else:
                 writer.image(IMAGE_TOPIC, image_stamp, jpeg=jpeg)
@@ -185,6 +194,17 @@ def _write_labeled_scans(writer, staging: Path, scans, count: int, camera, T_cal
         (staging / "images" / f"{image_stamp}.jpg").write_bytes(jpeg)
         (staging / "masks" / f"{image_stamp}.json").write_text(json.dumps(masks))
         pack_labels(class_index, instance).astype("<u4").tofile(staging / "truth" / f"{radar_stamp}.label")
+
+    # a frame's picture is drawn and encoded in a thread while the next frame is simulated
+    with ThreadPoolExecutor(max_workers=1) as pool:
+        previous = None
+        for index, frame in enumerate(progress_bar(scans, total=count, desc="simulate", unit="frame", enabled=progress)):
+            job = pool.submit(lambda masks=frame[4]: encode_jpeg(_mask_picture(masks, image_size), jpeg_quality))
+            if previous is not None:
+                write(*previous)
+            previous = (index, frame, job)
+        if previous is not None:
+            write(*previous)
     classes = {"0": "unlabeled"} | {str(i + 1): name for i, name in enumerate(CLASS_NAMES)}
     (staging / "truth" / "classes.json").write_text(json.dumps(classes, indent=2) + "\n")
     return paired

@@ -221,13 +221,14 @@ class SceneRenderer:
         self.noise_pool = rng.standard_normal((height + margin, width + margin, 3), dtype=np.float32)
 
     def render_video_frame(self, placement: TargetPlacement | None, target: TargetSpec, rng: np.random.Generator, exposure: float, light: float,
-                           blur_sigma: float | None = None, noise_scale: float = 1.0, overlay=None) -> np.ndarray:
+                           blur_sigma: float | None = None, noise_scale: float = 1.0, overlay=None, noise_offset=None) -> np.ndarray:
         """One 8-bit BGR frame (H, W, 3) of a video (after :meth:`prepare_video`); ``placement`` None: no target.
 
         ``blur_sigma``: one of the prepared blur levels (default: the video's); ``noise_scale`` multiplies
         the noise; ``overlay(frame, board_mask)`` draws on the gamma-encoded float frame before the noise
         (moving people or cars; ``board_mask`` (H, W) bool, or None without a target, is where the board
-        covers them).
+        covers them). ``noise_offset``: the (row, column) offset into the noise pool, already drawn from
+        ``rng`` (then ``rng`` is not used: frames can be rendered in other threads); None draws it.
         """
         sigma = self.video_blur_sigma if blur_sigma is None else float(blur_sigma)
         height, width = self.background.shape[:2]
@@ -252,7 +253,7 @@ class SceneRenderer:
                 board_mask = board_mask.astype(bool)
         if overlay is not None:
             overlay(frame, board_mask)
-        dv, du = rng.integers(0, self.video_margin, 2)
+        dv, du = rng.integers(0, self.video_margin, 2) if noise_offset is None else noise_offset
         noise = self.noise_pool[dv : dv + height, du : du + width]
         frame = cv2.add(frame, cv2.multiply(noise, self.video_sigma * noise_scale if noise_scale != 1.0 else self.video_sigma))
         return cv2.convertScaleAbs(cv2.max(frame, 0.0))

@@ -258,8 +258,8 @@ def _drive_masks(objects: list[SceneObject], missing: set, T_cam_radar, camera: 
     for obj in objects:
         if obj.instance_id in missing:
             continue
-        mask = (id_map == obj.instance_id).astype(np.uint8)
-        area = int(mask.sum())
+        mask = (id_map == obj.instance_id).view(np.uint8)
+        area = int(np.count_nonzero(mask))
         if area < 80:
             continue
         mask = boundary_error(mask, area, rng)
@@ -272,9 +272,9 @@ def _drive_masks(objects: list[SceneObject], missing: set, T_cam_radar, camera: 
             left, right = mask.copy(), mask.copy()
             left[:, cut:] = 0
             right[:, : cut + gap] = 0
-            pieces = [p for p in (left, right) if p.sum() >= 20]
+            pieces = [p for p in (left, right) if np.count_nonzero(p) >= 20]
         for piece in pieces:
-            if piece.sum() >= 20:
+            if np.count_nonzero(piece) >= 20:
                 masks.append(piece)
                 labels.append(label)
                 owners.append(obj.instance_id)

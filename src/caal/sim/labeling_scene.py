@@ -250,12 +250,12 @@ def _render_masks(objects, T_cam_radar, camera_matrix, spec: LabelingSceneSpec, 
     masks, ids, labels, scores = [], [], [], []
     next_id = 1
     for obj in objects:
-        mask = (id_map == obj.instance_id).astype(np.uint8)
-        area = int(mask.sum())
+        mask = (id_map == obj.instance_id).view(np.uint8)
+        area = int(np.count_nonzero(mask))
         if area < 80 or rng.uniform() < spec.missed_instance_probability * (1 + 200.0 / max(area, 1) ** 0.5):
             continue
         mask = boundary_error(mask, area, rng)
-        if mask.sum() < 20:
+        if np.count_nonzero(mask) < 20:
             continue
         masks.append(mask)
         ids.append(next_id)
@@ -284,12 +284,23 @@ def false_instance(image_size: tuple[int, int], rng: np.random.Generator) -> tup
 
 
 def boundary_error(mask: np.ndarray, area: int, rng: np.random.Generator) -> np.ndarray:
-    """``mask`` (H, W) uint8 dilated or eroded by about 2 % of the object's size (its ``area`` px), as a segmenter's edges are."""
+    """``mask`` (H, W) uint8 (C order) dilated or eroded by about 2 % of the object's size (its ``area`` px), as a
+    segmenter's edges are. A changed mask is a new array in Fortran order (as COCO RLE encodes)."""
     radius = int(round(rng.normal(0.0, 0.02) * np.sqrt(area)))
-    if radius:
-        kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(radius) + 1, 2 * abs(radius) + 1))
-        mask = cv2.dilate(mask, kernel) if radius > 0 else cv2.erode(mask, kernel)
-    return mask
+    if not radius:
+        return mask
+    kernel = cv2.getStructuringElement(cv2.MORPH_ELLIPSE, (2 * abs(radius) + 1, 2 * abs(radius) + 1))
+    # only the mask's box and a margin wider than the kernel can change: the kernel never reaches past the
+    # crop from a set pixel, so the crop's result is the whole image's
+    mask = np.ascontiguousarray(mask)
+    x, y, w, h = cv2.boundingRect(mask)
+    out = np.zeros(mask.shape, np.uint8, order="F")
+    if w and h:
+        margin = abs(radius) + 1
+        y0, y1, x0, x1 = max(y - margin, 0), min(y + h + margin, mask.shape[0]), max(x - margin, 0), min(x + w + margin, mask.shape[1])
+        crop = np.ascontiguousarray(mask[y0:y1, x0:x1])
+        out[y0:y1, x0:x1] = cv2.dilate(crop, kernel) if radius > 0 else cv2.erode(crop, kernel)
+    return out
 
 
 def _kitti_label_rows(objects: list[SceneObject], T_cam_radar: np.ndarray) -> str:

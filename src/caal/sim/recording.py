@@ -11,6 +11,8 @@ the background, behind the board).
 
 from __future__ import annotations
 
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass, field
 from typing import Iterator
 
@@ -188,8 +190,35 @@ class Recording:
                     events.append((kind, START_NS + t_ns - clock_ns, t_ns / 1e9))
         return sorted(events, key=lambda e: e[1])
 
-    def events(self) -> Iterator[RecordingEvent]:
-        """Every image and radar scan, in stamp order (rendered on the fly: memory stays flat)."""
+    def events(self, workers: int = 1, jpeg_quality: int | None = None) -> Iterator[RecordingEvent]:
+        """Every image and radar scan, in stamp order (rendered on the fly: memory stays flat).
+
+        ``workers`` > 1 renders the images in that many threads, a few ahead of the one yielded (OpenCV and
+        numpy release the GIL); every random draw is made here, in the same order, so the events are the
+        same. ``jpeg_quality``: images come JPEG-encoded (``jpeg``, no ``image_bgr``), encoded in those threads.
+        """
+        if workers <= 1:
+            for item in self._event_stream(jpeg_quality):
+                yield item() if callable(item) else item
+            return
+        pending: deque = deque()
+        with ThreadPoolExecutor(max_workers=workers) as pool:
+            try:
+                for item in self._event_stream(jpeg_quality):
+                    pending.append(pool.submit(item) if callable(item) else item)
+                    while pending and (not isinstance(pending[0], Future) or len(pending) > 2 * workers):
+                        head = pending.popleft()
+                        yield head.result() if isinstance(head, Future) else head
+                while pending:
+                    head = pending.popleft()
+                    yield head.result() if isinstance(head, Future) else head
+            finally:  # a consumer that stops early does not wait for frames nobody will read
+                for job in pending:
+                    if isinstance(job, Future):
+                        job.cancel()
+
+    def _event_stream(self, jpeg_quality: int | None):
+        """:meth:`events` in order: radar events, and for images a call that renders one (its draws made already)."""
         session = self.spec.session
         rng = self.rng
         # focus, noise and passers-by draw from their own generator: the scene's draws stay as without them
@@ -212,8 +241,16 @@ class Recording:
                     for walker in walkers:
                         walker.paint(frame, t_s, board_mask)
 
-                image = self.renderer.render_video_frame(placement, self.target, rng, exposure, light, blur, noise, overlay if walkers else None)
-                yield RecordingEvent("image", stamp, image_bgr=image)
+                noise_offset = tuple(rng.integers(0, self.renderer.video_margin, 2))
+
+                def render(stamp=stamp, placement=placement, exposure=exposure, blur=blur, noise=noise, overlay=overlay, noise_offset=noise_offset):
+                    image = self.renderer.render_video_frame(placement, self.target, None, exposure, light, blur, noise, overlay if walkers else None,
+                                                             noise_offset)
+                    if jpeg_quality is None:
+                        return RecordingEvent("image", stamp, image_bgr=image)
+                    return RecordingEvent("image", stamp, jpeg=encode_jpeg(image, jpeg_quality))
+
+                yield render
             else:
                 velocity = None if still else self.path.apex_velocity_radar(t_s)
                 frame, sources = simulate_radar_frame(self.rig, placement, self.scene, session.scene, rng, velocity)
