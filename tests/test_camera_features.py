@@ -198,3 +198,31 @@ def test_saddle_refinement_finds_a_rendered_corner(angle_deg, skew_deg):
     assert np.max(np.linalg.norm(refined - truth, axis=1)) < 0.03, refined - truth
     # large squares keep the detector's places (real photos: the detector already matches OpenCV's recipe)
     assert np.array_equal(refine_saddle(gray, starts, 40.0), starts)
+
+
+def test_square_means_equal_the_whole_images_blur_sampled():
+    """square_means blurs only around its samples: the values equal blurring the whole image and sampling it,
+    for grids inside the image, across its edges and beyond them (samples off the image read its edge)."""
+    from caal.calibration.camera_features import _corner_spacing_px, square_means
+
+    draws = np.random.default_rng(3)
+    gray = cv2.GaussianBlur(draws.integers(0, 256, (240, 320)).astype(np.uint8), (0, 0), 1.5)
+    off_image = 0
+    for _ in range(400):
+        pattern = (int(draws.integers(3, 9)), int(draws.integers(3, 7)))
+        spacing, angle = draws.uniform(2.0, 30.0), draws.uniform(0, np.pi)
+        along = np.array([np.cos(angle), np.sin(angle)]) * spacing
+        across = np.array([-np.sin(angle), np.cos(angle)]) * spacing * draws.uniform(0.6, 1.2)
+        origin = draws.uniform([-60, -60], [380, 300])
+        corners = np.array([origin + i * along + j * across for j in range(pattern[1]) for i in range(pattern[0])])
+        # the reference: the grid extended by one square each side, the whole image blurred, then sampled
+        cols, rows = pattern
+        grid = corners.reshape(rows, cols, 2)
+        grid = np.concatenate([2 * grid[:, :1] - grid[:, 1:2], grid, 2 * grid[:, -1:] - grid[:, -2:-1]], axis=1)
+        grid = np.concatenate([2 * grid[:1] - grid[1:2], grid, 2 * grid[-1:] - grid[-2:-1]], axis=0)
+        centres = ((grid[:-1, :-1] + grid[1:, :-1] + grid[:-1, 1:] + grid[1:, 1:]) / 4).reshape(1, -1, 2).astype(np.float32)
+        smooth = cv2.GaussianBlur(gray, (0, 0), max(_corner_spacing_px(corners, pattern) / 6.0, 0.5)).astype(np.float32)
+        expected = cv2.remap(smooth, centres[..., 0], centres[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+        off_image += bool(np.any(centres < 0) or np.any(centres[..., 0] > 319) or np.any(centres[..., 1] > 239))
+        assert np.array_equal(square_means(gray, corners, pattern).ravel(), expected.ravel())
+    assert off_image > 100

@@ -178,24 +178,41 @@ def _find_in_crop(
     return None, "", 0.0
 
 
-def looks_like_checkerboard(gray: np.ndarray, corners_px: np.ndarray, pattern: tuple[int, int], min_contrast: float = 4.0) -> bool:
-    """Reject grids of corners that are not a printed checkerboard (window facades, paving).
-
-    The corner grid is extended by one row/column on each side (linear extrapolation, so lens
-    distortion does not matter), and the image is sampled at the centre of each of the
-    (cols+1) x (rows+1) squares. A checkerboard alternates: the two colour classes must separate by
-    ``min_contrast`` pooled standard deviations, and every square must sit on its own class's side of
-    the midpoint.
-    """
+def square_means(gray: np.ndarray, corners_px: np.ndarray, pattern: tuple[int, int]) -> np.ndarray:
+    """(rows + 1, cols + 1) float32: ``gray`` (H, W) uint8 blurred at a sixth of the corner spacing and sampled
+    (bilinear, edges replicated) at the centre of each square of the corner grid ``corners_px`` (N, 2) extended
+    by one row and column on each side (linear extrapolation: lens distortion does not matter)."""
     cols, rows = pattern
     grid = corners_px.reshape(rows, cols, 2)
     grid = np.concatenate([2 * grid[:, :1] - grid[:, 1:2], grid, 2 * grid[:, -1:] - grid[:, -2:-1]], axis=1)
     grid = np.concatenate([2 * grid[:1] - grid[1:2], grid, 2 * grid[-1:] - grid[-2:-1]], axis=0)
     centres = (grid[:-1, :-1] + grid[1:, :-1] + grid[:-1, 1:] + grid[1:, 1:]) / 4  # (rows + 1, cols + 1, 2)
     sigma = max(_corner_spacing_px(corners_px, pattern) / 6.0, 0.5)
-    smooth = cv2.GaussianBlur(gray, (0, 0), sigma).astype(np.float32)
     map_xy = centres.reshape(1, -1, 2).astype(np.float32)
-    means = cv2.remap(smooth, map_xy[..., 0], map_xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(rows + 1, cols + 1)
+    # blurred around the samples only, as the whole image would be there: a margin past the kernel's reach
+    # (round(3 sigma) for 8-bit images) and the bilinear neighbour around the pixels read (a sample off the image
+    # reads its edge). float32 minus the crop's integer corner is exact (a multiple of the coordinate's last bit,
+    # and smaller), so remap samples the same points
+    margin = int(np.ceil(4.0 * sigma)) + 2
+    height, width = gray.shape[:2]
+    read = np.clip(map_xy.reshape(-1, 2), 0, (width - 1, height - 1))
+    (x0, y0) = np.maximum(np.floor(read.min(axis=0)).astype(np.int64) - margin, 0)
+    (x1, y1) = np.minimum(np.ceil(read.max(axis=0)).astype(np.int64) + margin + 1, (width, height))
+    smooth = cv2.GaussianBlur(gray[y0:y1, x0:x1], (0, 0), sigma).astype(np.float32)
+    map_xy = map_xy - np.array([x0, y0], np.float32)
+    return cv2.remap(smooth, map_xy[..., 0], map_xy[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE).reshape(rows + 1, cols + 1)
+
+
+def looks_like_checkerboard(gray: np.ndarray, corners_px: np.ndarray, pattern: tuple[int, int], min_contrast: float = 4.0) -> bool:
+    """Reject grids of corners that are not a printed checkerboard (window facades, paving).
+
+    The image is sampled at the centre of each of the (cols+1) x (rows+1) squares of the corner grid extended
+    by one row/column on each side (:func:`square_means`). A checkerboard alternates: the two colour classes
+    must separate by ``min_contrast`` pooled standard deviations, and every square must sit on its own
+    class's side of the midpoint.
+    """
+    cols, rows = pattern
+    means = square_means(gray, corners_px, pattern)
     parity = (np.add.outer(np.arange(rows + 1), np.arange(cols + 1)) % 2).astype(bool)
     first, second = means[parity], means[~parity]
     spread = np.sqrt((first.var() * first.size + second.var() * second.size) / means.size) + 1.0
@@ -360,9 +377,10 @@ def detect_chessboard(
         return None
 
     if hint is not None and hint.corners_px is not None:
-        found = in_crop(_tracked_box(hint.corners_px, hint.spacing_px, gray.shape), False, "tracked")
-        if found is not None:
-            return found
+        box = _tracked_box(hint.corners_px, hint.spacing_px, gray.shape)
+        if box[2] - box[0] > 2 * _CROP_MARGIN_PX and box[3] - box[1] > 2 * _CROP_MARGIN_PX:  # not (almost) off the image
+            if (found := in_crop(box, False, "tracked")) is not None:
+                return found
     coarse_first = bool(config.coarse_scale) and (hint is None or hint.spacing_px * config.coarse_scale >= _COARSE_MIN_SPACING_PX)
     if coarse_first and (found := whole(config.coarse_scale)) is not None:
         return found
@@ -452,16 +470,33 @@ class BoardSearch:
         self._charuco = charuco_detector(self.target) if self.target is not None else None
         self._last: ChessboardDetection | None = None
         self._same_pose = False
+        self._centres: list[tuple[int, np.ndarray]] = []  # (stamp ns, centre px) of the last two stamped detections
 
     def new_pose(self) -> None:
         self._same_pose = False
+        self._centres = []
 
-    def detect(self, gray: np.ndarray) -> ChessboardDetection:
+    def start_from(self, detection: ChessboardDetection) -> None:
+        """Look for the board where ``detection`` (an earlier image's, the board still since) has it."""
+        self._last, self._same_pose, self._centres = detection, True, []
+
+    def detect(self, gray: np.ndarray, stamp_ns: int | None = None) -> ChessboardDetection:
         """:func:`detect_chessboard` with the hint of the last detection (or :func:`detect_charuco`); raises
-        FeatureNotFound like them."""
+        FeatureNotFound like them.
+
+        With ``stamp_ns`` (the image's time) for this and the last two detections, the board is looked for
+        where its centre's velocity between those two puts it now (a board carried between poses moves
+        more than the tracked crop's margin from one image to the next).
+        """
         if self._charuco is not None:
             return detect_charuco(gray, self.target, self._charuco)
         hint = None if self._last is None else BoardHint.of(self._last, self.pattern, self._same_pose)
+        if hint is not None and hint.corners_px is not None and stamp_ns is not None and len(self._centres) == 2:
+            (t0, c0), (t1, c1) = self._centres
+            if t1 > t0 and stamp_ns > t1:
+                hint = BoardHint(hint.corners_px + (c1 - c0) * ((stamp_ns - t1) / (t1 - t0)), hint.spacing_px)
         detection = detect_chessboard(gray, self.pattern, self.config, hint)
         self._last, self._same_pose = detection, True
+        if stamp_ns is not None:
+            self._centres = (self._centres + [(int(stamp_ns), detection.center_px)])[-2:]
         return detection

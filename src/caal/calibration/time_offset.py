@@ -73,14 +73,17 @@ def _segments(stamps_s: np.ndarray, max_gap_s: float) -> list[np.ndarray]:
 
 
 def camera_tracks(
-    source, session, T_cam_radar: np.ndarray, moves_ns: list[tuple[int, int]], camera_config: CameraFeatureConfig, config: TimeOffsetConfig, t0_ns: int
+    source, session, T_cam_radar: np.ndarray, moves_ns: list[tuple[int, int]], camera_config: CameraFeatureConfig, config: TimeOffsetConfig, t0_ns: int,
+    starts: list | None = None,
 ) -> tuple[list[_Track], int]:
     """Apex tracks (radar frame, against camera time in s since ``t0_ns``) around each move, and how many
     images gave a sample.
 
     Every image of a move is used and every :data:`_STILL_IMAGE_STEP`-th of the still stretches around it
     (``hold_margin_s`` + ``max_offset_s`` on each side, where the board does not move). Moves are tracked
-    in parallel threads.
+    in parallel threads, each image's search starting where the board's velocity over the two before puts
+    it; ``starts``: per move, the board's detection in the still window before it (or None), where the first
+    image's search starts.
     """
     camera, target = session.camera, session.target
     grid = target.corner_grid_board_m()
@@ -88,16 +91,18 @@ def camera_tracks(
     image_stamps = np.asarray(source.image_stamps(), dtype=np.int64)
     margin_ns = int(round((config.hold_margin_s + config.max_offset_s) * 1e9))
 
-    def track(move: tuple[int, int]) -> tuple[list[_Track], int]:
+    def track(move: tuple[int, int], start=None) -> tuple[list[_Track], int]:
         start_ns, end_ns = move
         around = image_stamps[(image_stamps >= start_ns - margin_ns) & (image_stamps <= end_ns + margin_ns)]
         moving = (around >= start_ns) & (around <= end_ns)
         keep = moving | (np.arange(len(around)) % _STILL_IMAGE_STEP == 0)
         search = BoardSearch(target.inner_corners, camera_config, target)
+        if start is not None:
+            search.start_from(start)
         times, apexes = [], []
         for image in source.images([int(s) for s in around[keep]]):
             try:
-                detection = search.detect(image.gray())
+                detection = search.detect(image.gray(), image.stamp_ns)
             except (FeatureNotFound, CaalError):
                 continue  # not found, or undecodable: one sample fewer
             points = grid if detection.corner_ids is None else grid[detection.corner_ids]
@@ -109,7 +114,7 @@ def camera_tracks(
         return [_Track(CubicSpline(times[run], apexes[run], axis=0), float(times[run[0]]), float(times[run[-1]])) for run in runs], len(times)
 
     with ThreadPoolExecutor(max_workers=max(1, min(usable_cores(), len(moves_ns)))) as pool:
-        results = list(pool.map(track, moves_ns))
+        results = list(pool.map(track, moves_ns, starts if starts is not None else [None] * len(moves_ns)))
     return [t for tracks, _ in results for t in tracks], sum(n for _, n in results)
 
 
@@ -135,17 +140,21 @@ def estimate_time_offset(source, session, result, config) -> tuple[TimeOffset | 
     """
     settings = config.time_offset
     poses = [p for p in session.poses if p.found and p.start_ns is not None]
-    moves = [(a.end_ns, b.start_ns) for a, b in zip(poses, poses[1:]) if b.start_ns > a.end_ns]
-    if len(moves) < settings.min_moves:
-        return None, f"the recording has {len(moves)} moves between still windows (at least {settings.min_moves} needed)"
-    if len(moves) > settings.max_moves:
-        moves = [moves[k] for k in np.unique(np.linspace(0, len(moves) - 1, settings.max_moves).round().astype(int))]
+    pairs = [(a, b) for a, b in zip(poses, poses[1:]) if b.start_ns > a.end_ns]
+    if len(pairs) < settings.min_moves:
+        return None, f"the recording has {len(pairs)} moves between still windows (at least {settings.min_moves} needed)"
+    if len(pairs) > settings.max_moves:
+        pairs = [pairs[k] for k in np.unique(np.linspace(0, len(pairs) - 1, settings.max_moves).round().astype(int))]
+    moves = [(a.end_ns, b.start_ns) for a, b in pairs]
+    # each move's search starts from the board's last detection in the still window before it
+    last_seen = {id(obs.pose): obs.board_detections[-1] if obs.board_detections else obs.chessboard for obs in result.observations}
     # scans from a little before each move to a little after it (the still ends pin the bias); images
     # further out by the search range, so that the track covers every scan at any offset tried
     hold_ns, search_ns = int(round(settings.hold_margin_s * 1e9)), int(round(settings.max_offset_s * 1e9))
     t0_ns = moves[0][0] - hold_ns - search_ns
     # the board poses under the camera model the extrinsic holds for (refined intrinsics, when they were)
-    tracks, images_used = camera_tracks(source, replace(session, camera=result.camera), result.T_cam_radar, moves, config.camera, settings, t0_ns)
+    tracks, images_used = camera_tracks(source, replace(session, camera=result.camera), result.T_cam_radar, moves, config.camera, settings, t0_ns,
+                                        [last_seen.get(id(a)) for a, _ in pairs])
     if not tracks:
         return None, "the board was not found in the images between the still windows"
     scan_stamps = np.asarray(source.scan_stamps(), dtype=np.int64)
