@@ -543,3 +543,22 @@ def test_choose_clusters_keeps_the_nearest_strong_cluster_of_each_instance():
         farthest = rng.uniform(10, 70, instance.max() + 1)
         args = (cluster, instance, point, p, p**4, xyz[:, 2], farthest, float(rng.uniform(0, 1.5)), float(rng.uniform(0, 1)))
         assert np.array_equal(choose_clusters(*args), _chosen_by_the_rules(*args)), trial
+
+
+def test_warm_module_compiles_every_methods_kernels_into_the_cache(tmp_path):
+    """``python -m caal.labeling.warm`` (what caal demo starts while it calibrates) labels the tiny frame with every
+    labeling method: each kernel that compiled has its index in numba's cache folder afterwards, and the robust and
+    paper methods' kernels are among them."""
+    import os
+    import subprocess
+    import sys
+
+    code = ("import runpy\nrunpy.run_module('caal.labeling.warm', run_name='__main__')\n"
+            "from caal.jit import KERNELS\nprint(' '.join(k.py_func.__name__ for k in KERNELS if k.signatures))\n")
+    env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    compiled = done.stdout.split()
+    assert {"_choose_clusters", "_link", "_soft_membership", "_lookup_all", "_decode"} <= set(compiled)  # robust, paper's lookups, RLE
+    indexed = {p.name.split(".")[-3].rsplit("-", 1)[0] for p in (tmp_path / "cache").rglob("*.nbi")}
+    assert set(compiled) <= indexed, set(compiled) - indexed

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
 from pathlib import Path
 
 import cv2
@@ -46,10 +48,6 @@ DEMO_CAMERA = CameraSpec(width_px=1280, height_px=720, horizontal_fov_rad=float(
 
 
 def _demo(out: Path, args) -> int:
-    from caal.calibration.outputs import write_calibration_outputs
-    from caal.calibration.pipeline import calibrate_session
-    from caal.geometry import rotation_angle_deg
-    from caal.sim.bags import simulate_calibration_bag, truth_paths
     from caal.sim.recording import RecordingSpec
 
     bag, result_dir = out / "recording.mcap", out / "calibration"
@@ -59,6 +57,32 @@ def _demo(out: Path, args) -> int:
     camera = f"{DEMO_CAMERA.frame_rate_hz:g} Hz {DEMO_CAMERA.width_px}x{DEMO_CAMERA.height_px} camera ({np.degrees(DEMO_CAMERA.horizontal_fov_rad):.0f} deg)"
     print(f"[1/4] simulating a continuous recording (seed {args.seed}): {args.poses} poses, the target held {args.hold_s} s at each "
           f"and carried between them; {camera}, 15 Hz radar -> {bag} (ROS 2 mcap)")
+    compiling = _compile_labeling_kernels()
+    try:
+        _calibrate_and_label(out, args, spec, bag, result_dir, compiling)
+    finally:
+        if compiling is not None and compiling.poll() is None:
+            compiling.kill()
+    return 0
+
+
+def _compile_labeling_kernels() -> subprocess.Popen | None:
+    """Start compiling the labeling kernels into numba's cache in another process (``python -m
+    caal.labeling.warm``): on a machine's first run that takes ~10 s, which the simulation and calibration
+    cover; with the cache in place it only loads them. None where no process can be started."""
+    try:
+        return subprocess.Popen([sys.executable, "-m", "caal.labeling.warm"], stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                stderr=subprocess.DEVNULL)
+    except OSError:
+        return None
+
+
+def _calibrate_and_label(out: Path, args, spec, bag: Path, result_dir: Path, compiling: subprocess.Popen | None) -> None:
+    from caal.calibration.outputs import write_calibration_outputs
+    from caal.calibration.pipeline import calibrate_session
+    from caal.geometry import rotation_angle_deg
+    from caal.sim.bags import simulate_calibration_bag, truth_paths
+
     simulate_calibration_bag(bag, None, args.seed, spec, "ars548", progress=not args.quiet, jpeg_quality=80)
     print(f"[2/4] calibrating from the bag (no poses.csv: the still windows are found from the images) -> {result_dir}")
     result = calibrate_session(bag, progress=not args.quiet)
@@ -70,8 +94,16 @@ def _demo(out: Path, args) -> int:
     print("[3/4] calibration against the simulator's truth:")
     print(f"  rotation error    {rotation_error:.3f} deg")
     print(f"  translation error {translation_error * 100:.2f} cm")
+    if compiling is not None:
+        try:  # the kernels from the cache, not compiled a second time here
+            compiling.wait(timeout=_COMPILE_WAIT_S)
+        except subprocess.TimeoutExpired:
+            compiling.kill()
     _demo_labeling(out, args, T_true, result.T_cam_radar)
-    return 0
+
+
+#: how long the labeling step waits for the kernels' compilation before compiling what it needs itself, s
+_COMPILE_WAIT_S = 120
 
 
 def _demo_labeling(out: Path, args, T_true, T_estimated) -> None:

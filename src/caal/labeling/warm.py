@@ -1,5 +1,8 @@
 """A tiny frame labeled once before a batch forks its workers, so that every worker inherits the compiled
-kernels (:mod:`caal.jit`) instead of loading them itself (numba's first call in a process costs ~0.5 s)."""
+kernels (:mod:`caal.jit`) instead of loading them itself (numba's first call in a process costs ~0.5 s).
+
+``python -m caal.labeling.warm`` labels it with every labeling method: a machine's first run compiles the kernels
+into numba's cache (~10 s), which ``caal demo`` has done in another process while it simulates and calibrates."""
 
 from __future__ import annotations
 
@@ -37,3 +40,17 @@ def warm_up(method, config, class_map) -> None:
         method.label(frame, masks, config, class_map)
     except CaalError:
         pass
+
+
+def warm_every_method() -> None:
+    """:func:`warm_up` with every registered labeling method at its default settings."""
+    from caal.labeling.classes import ClassMap
+    from caal.labeling.methods import LABELING_METHODS
+
+    for name in LABELING_METHODS.names():
+        method = LABELING_METHODS.get(name)()
+        warm_up(method, method.config(), ClassMap())
+
+
+if __name__ == "__main__":
+    warm_every_method()
