@@ -545,20 +545,21 @@ def test_choose_clusters_keeps_the_nearest_strong_cluster_of_each_instance():
         assert np.array_equal(choose_clusters(*args), _chosen_by_the_rules(*args)), trial
 
 
-def test_warm_module_compiles_every_methods_kernels_into_the_cache(tmp_path):
+def test_warm_module_leaves_every_methods_kernels_in_the_cache(tmp_path):
     """``python -m caal.labeling.warm`` (what caal demo starts while it calibrates) labels the tiny frame with every
-    labeling method: each kernel that compiled has its index in numba's cache folder afterwards, and the robust and
-    paper methods' kernels are among them."""
+    labeling method, compiling into an empty numba cache: a process after it loads every kernel that labeling
+    compiles from the cache (numba's own count of cache hits and misses), robust's and paper's among them."""
     import os
     import subprocess
     import sys
 
-    code = ("import runpy\nrunpy.run_module('caal.labeling.warm', run_name='__main__')\n"
-            "from caal.jit import KERNELS\nprint(' '.join(k.py_func.__name__ for k in KERNELS if k.signatures))\n")
     env = dict(os.environ, NUMBA_CACHE_DIR=str(tmp_path / "cache"))
-    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
-    assert done.returncode == 0, done.stderr[-2000:]
-    compiled = done.stdout.split()
-    assert {"_choose_clusters", "_link", "_soft_membership", "_lookup_all", "_decode"} <= set(compiled)  # robust, paper's lookups, RLE
-    indexed = {p.name.split(".")[-3].rsplit("-", 1)[0] for p in (tmp_path / "cache").rglob("*.nbi")}
-    assert set(compiled) <= indexed, set(compiled) - indexed
+    first = subprocess.run([sys.executable, "-m", "caal.labeling.warm"], capture_output=True, text=True, env=env, timeout=600)
+    assert first.returncode == 0, first.stderr[-2000:]
+    code = ("from caal.labeling.warm import warm_every_method\nwarm_every_method()\nfrom caal.jit import KERNELS\n"
+            "for k in KERNELS:\n    if k.signatures:\n        print(k.py_func.__name__, sum(k.stats.cache_hits.values()), sum(k.stats.cache_misses.values()))\n")
+    second = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=600)
+    assert second.returncode == 0, second.stderr[-2000:]
+    counts = {name: (int(hits), int(misses)) for name, hits, misses in (line.split() for line in second.stdout.splitlines())}
+    assert {"_choose_clusters", "_link", "_soft_membership", "_lookup_all", "_decode"} <= set(counts)  # robust, paper's lookups, RLE
+    assert all(hits >= 1 and misses == 0 for hits, misses in counts.values()), counts
