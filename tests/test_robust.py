@@ -345,13 +345,15 @@ def test_linked_components_equal_scipys_on_random_clouds():
 
 
 def test_grid_neighbour_kernels_equal_scipys_k_d_tree():
-    """``pairs_within`` gives the pairs SciPy's k-d tree finds closer than the radius, and ``nearest_distance`` its
-    nearest-neighbour distances capped at the bound (bit for bit), on 300 random query and point sets of different
-    spreads and sizes (a third dense enough for the two-level search; queries outside the points' grid included;
-    every fourth set on integer coordinates: ties)."""
+    """``grown_pairs`` gives what SciPy's k-d tree's pairs closer than the radius give after the formulation it
+    replaced (each query point with each near member's instance; numpy's ``isin`` drops the members' own pairs, the
+    below-the-mask test the low ones, ``unique`` the repeats), and ``nearest_distance`` the tree's nearest-neighbour
+    distances capped at the bound (bit for bit), on 300 random query and point sets of different spreads and sizes
+    (a third dense enough for the two-level search; queries outside the points' grid included; every fourth set on
+    integer coordinates: ties; queries that are members too, points in two instances)."""
     from scipy.spatial import cKDTree
 
-    from caal.labeling.robust_kernels import nearest_distance, pairs_within
+    from caal.labeling.robust_kernels import grown_pairs, nearest_distance
 
     rng = np.random.default_rng(5)
     for trial in range(300):
@@ -362,8 +364,21 @@ def test_grid_neighbour_kernels_equal_scipys_k_d_tree():
             query, points = np.round(query), np.round(points)
         found = cKDTree(query).sparse_distance_matrix(cKDTree(points), radius, output_type="ndarray")
         found = found[found["v"] < radius]
-        q, k = pairs_within(query, points, radius)
-        assert sorted(zip(q.tolist(), k.tolist())) == sorted(zip(found["i"].tolist(), found["j"].tolist())), trial
+        masks, universe = int(rng.integers(1, 12)), len(query) + len(points)
+        query_point = rng.permutation(universe)[: len(query)]
+        member_point = rng.integers(0, universe, len(points))
+        member_point[: len(points) // 3] = rng.choice(query_point, len(points) // 3)  # queries that are members already
+        member_instance = rng.integers(0, masks, len(points))
+        row_px, bottom_px = rng.uniform(0, 100, universe), rng.integers(-1, 100, masks).astype(float)
+        reach_px = rng.uniform(0, 20, universe) if trial % 2 else None
+        point, instance = query_point[found["i"]], member_instance[found["j"]]
+        pair = point * masks + instance
+        keep = ~np.isin(pair, member_point * masks + member_instance)
+        if reach_px is not None:
+            keep &= row_px[point] <= bottom_px[instance] + reach_px[point]
+        expected = np.unique(pair[keep])
+        got_point, got_instance = grown_pairs(query, query_point, points, member_point, member_instance, masks, radius, row_px, bottom_px, reach_px)
+        assert np.array_equal(got_point * masks + got_instance, expected), trial
         gap, _ = cKDTree(points).query(query, distance_upper_bound=radius)
         assert np.array_equal(nearest_distance(query, points, radius), np.minimum(gap, radius)), trial
     points, query = rng.uniform(-30, 30, (25_000, 3)), rng.uniform(-40, 40, (3000, 3))  # the k-d tree's branch
@@ -389,7 +404,7 @@ def test_warm_up_loads_every_kernel_of_both_methods_in_a_fresh_process():
         "print(' '.join(k.__name__ for k in KERNELS if k.signatures))\n"
     )
     loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
-    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_pairs", "_nearest", "_centroids_within", "_highest_score",
+    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_grown", "_nearest", "_centroids_within", "_highest_score",
             "_choose_clusters", "_group_medians", "_candidate_pairs", "_final_choice"} <= loaded
 
 

@@ -41,7 +41,7 @@ from caal.labeling.association import project_to_image
 from caal.labeling.classes import ClassMap, canonical_class
 from caal.labeling.groups import group_medians
 from caal.labeling.pipeline import STAGE_COARSE, STAGE_COMPLETED, STAGE_NONE, FrameLabels, check_mask_size
-from caal.labeling.robust_kernels import candidate_pairs, choose_clusters, final_choice, linked_components, nearest_distance, pairs_within, soft_membership_kernel
+from caal.labeling.robust_kernels import candidate_pairs, choose_clusters, final_choice, grown_pairs, linked_components, nearest_distance, soft_membership_kernel
 from caal.model import LabelingFrame
 
 #: class -> largest horizontal extent (m) of its returns about the object's centre, and its height (m)
@@ -263,15 +263,10 @@ def assign_robust(frame: LabelingFrame, masks: InstanceMasks, config: LabelingCo
         claims = [point, instance, p * score[instance], horizontal / extent[instance], np.zeros(len(point), bool)]
         if settings.grow_radius_m > 0 and len(point):
             # an object's returns off a partial mask: points near its cluster in 3D, not below the mask, join weakly
+            # (each (point, instance) once, not claimed from the mask already, not below it)
             reach = np.flatnonzero(valid)
-            near, member = pairs_within(points_cam[reach], points_cam[point], float(settings.grow_radius_m))
-            grown, to = reach[near], instance[member]
-            pair = grown * len(masks) + to
-            keep = ~np.isin(pair, point * len(masks) + instance)  # not claimed from the mask already
-            if settings.below_mask_sigmas > 0:
-                keep &= pixels[grown, 1] <= rows[to, 1] + settings.below_mask_sigmas * sigma_px[grown, 1]
-            _, once = np.unique(pair[keep], return_index=True)  # a point near several members joins once
-            grown, to = grown[keep][once], to[keep][once]
+            grown, to = grown_pairs(points_cam[reach], reach, points_cam[point], point, instance, len(masks), float(settings.grow_radius_m),
+                                    pixels[:, 1], rows[:, 1], below)
             distance = np.hypot(points_cam[grown, 0] - centre[to, 0], points_cam[grown, 2] - centre[to, 2]) / extent[to]
             joined = [grown, to, settings.grow_weight * score[to], distance, np.ones(len(grown), bool)]
             claims = [np.concatenate([a, b]) for a, b in zip(claims, joined)]

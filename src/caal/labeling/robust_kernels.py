@@ -264,38 +264,69 @@ def linked_components(xyz: np.ndarray, group: np.ndarray, eps_m: float) -> np.nd
 
 
 @kernel
-def _pairs(query_xyz, query_order, query_keys, xyz, order, keys, shift, radius_m, found_q, found_k, low, high) -> int:
-    """Write the pairs (q, k) less than ``radius_m`` apart into ``found_q``, ``found_k`` while they have room;
-    returns how many there are (more than their size: call again with more room)."""
+def _grown(query_xyz, query_order, query_keys, xyz, order, keys, shift, radius_m, query_point, member_instance, claim_start, claim_instance,
+           row_px, reach_px, bottom_px, below, stamp, found_point, found_instance, low, high) -> int:
+    """:func:`grown_pairs` into ``found_point``, ``found_instance`` while they have room; returns how many there are.
+
+    ``stamp`` (M,) starts at -1: per query, the instances its point already has (claimed) or was found near are
+    marked with the query's index, so each (point, instance) is tested and written once."""
     count = 0
     for q in query_order:
+        point = query_point[q]
+        for c in range(claim_start[point], claim_start[point + 1]):
+            stamp[claim_instance[c]] = q
         _advance(query_keys[q], keys, shift, 1, low, high)
         for d in range(shift.size):
             for p in range(low[d], high[d]):
                 k = order[p]
+                j = member_instance[k]
+                if stamp[j] == q:
+                    continue
                 ex, ey, ez = query_xyz[q, 0] - xyz[k, 0], query_xyz[q, 1] - xyz[k, 1], query_xyz[q, 2] - xyz[k, 2]
                 if np.sqrt(ex * ex + ey * ey + ez * ez) < radius_m:
-                    if count < found_q.size:
-                        found_q[count], found_k[count] = q, k
-                    count += 1
+                    stamp[j] = q  # the same for every member of instance j: decided once
+                    if not below or row_px[point] <= bottom_px[j] + reach_px[point]:
+                        if count < found_point.size:
+                            found_point[count], found_instance[count] = point, j
+                        count += 1
     return count
 
 
-def pairs_within(query_xyz: np.ndarray, xyz: np.ndarray, radius_m: float) -> tuple[np.ndarray, np.ndarray]:
-    """Every pair (q, k) of a query point (Q, 3) and a point (K, 3) less than ``radius_m`` apart (Euclidean
-    distance < radius): two (P,) int64 arrays, in no particular order."""
+def grown_pairs(query_xyz: np.ndarray, query_point: np.ndarray, xyz: np.ndarray, member_point: np.ndarray, member_instance: np.ndarray,
+                masks: int, radius_m: float, row_px: np.ndarray, bottom_px: np.ndarray, reach_px: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The (point, instance) pairs that growing adds (``caal.labeling.robust``, step 4), sorted by point then
+    instance: a query point (Q, 3), point ``query_point`` (Q,) int64 of the scan, lies less than ``radius_m`` from
+    a member (K, 3) of instance ``member_instance`` (K,) int64 (of ``masks`` instances), the pair is not a member
+    pair already (members' ``member_point`` (K,) with their instances), and, with ``reach_px`` (N,), its row
+    ``row_px`` (N,) is not more than that below the instance's last row ``bottom_px`` (M,).
+
+    What every (query, member) pair within the radius gave after numpy's ``isin`` and ``unique``, without making
+    those pairs: most of them are a member's own instance."""
+    none = np.zeros(0, np.int64)
     if len(xyz) == 0 or len(query_xyz) == 0:
-        return np.zeros(0, np.int64), np.zeros(0, np.int64)
+        return none, none
+    points = int(max(query_point.max(), member_point.max())) + 1
+    claim_order = np.argsort(member_point, kind="stable")
+    claim_start = np.zeros(points + 1, np.int64)
+    np.cumsum(np.bincount(member_point, minlength=points), out=claim_start[1:])
+    claim_instance = np.ascontiguousarray(member_instance[claim_order], dtype=np.int64)
     grid = _Grid(xyz, np.zeros(len(xyz), dtype=np.int64), radius_m)
     query_keys, query_order = grid.keys_of(query_xyz)
-    room = 4 * (len(query_xyz) + len(xyz))
+    below = reach_px is not None
+    reach = np.ascontiguousarray(reach_px if below else np.zeros(len(row_px)), dtype=np.float64)
+    args = (query_xyz, query_order, query_keys, xyz, grid.order, grid.keys, grid.shift, float(radius_m), np.ascontiguousarray(query_point, dtype=np.int64),
+            np.ascontiguousarray(member_instance, dtype=np.int64), claim_start, claim_instance, np.ascontiguousarray(row_px, dtype=np.float64), reach,
+            np.ascontiguousarray(bottom_px, dtype=np.float64), below)
+    room = len(query_xyz) + len(xyz)
     while True:
         found = np.empty((2, room), dtype=np.int64)
-        count = _pairs(query_xyz, query_order, query_keys, xyz, grid.order, grid.keys, grid.shift, float(radius_m), found[0], found[1],
-                       np.zeros(len(grid.shift), np.int64), np.zeros(len(grid.shift), np.int64))
+        count = _grown(*args, np.full(masks, -1, np.int64), found[0], found[1], np.zeros(len(grid.shift), np.int64), np.zeros(len(grid.shift), np.int64))
         if count <= room:
-            return found[0, :count], found[1, :count]
+            break
         room = count
+    grown_point, instance = found[0, :count], found[1, :count]
+    order = np.argsort(grown_point * masks + instance)
+    return grown_point[order], instance[order]
 
 
 @kernel
