@@ -344,6 +344,22 @@ def test_linked_components_equal_scipys_on_random_clouds():
         assert np.array_equal(linked_components(xyz, group, eps), smallest[component]), trial
 
 
+def test_radix_order_equals_numpys_stable_argsort():
+    """The grids' radix sort orders a subset of points by their keys as numpy's stable argsort does: keys of one to
+    four 16-bit passes (the largest key at a pass's edge included), ties, a single point."""
+    from caal.labeling.robust_kernels import _radix_order
+
+    rng = np.random.default_rng(8)
+    for top in (0, 1, 2**16 - 1, 2**16, 2**31 + 5, 2**47, 2**62):
+        for size in (1, 50, 5000):
+            keys = rng.integers(0, top + 1, 2 * size, dtype=np.int64)
+            keys[rng.integers(0, 2 * size)] = top
+            order = np.sort(rng.choice(2 * size, size, replace=False)).astype(np.int64)
+            expected = order[np.argsort(keys[order], kind="stable")]
+            _radix_order(keys, order, np.empty_like(order), np.empty(1 << 16, np.int64))
+            assert np.array_equal(order, expected), (top, size)
+
+
 def test_grid_neighbour_kernels_equal_scipys_k_d_tree():
     """``grown_pairs`` gives what SciPy's k-d tree's pairs closer than the radius give after the formulation it
     replaced (each query point with each near member's instance; numpy's ``isin`` drops the members' own pairs, the

@@ -119,6 +119,43 @@ def _bounds(xyz, low, high) -> None:
             high[axis] = max(high[axis], xyz[k, axis])
 
 
+#: bits per pass of :func:`_radix_order`, and the points from which it sorts a grid's cells
+_RADIX_BITS = 16
+_RADIX_SORT_POINTS = 4096
+
+
+@kernel
+def _radix_order(keys, order, scratch, counts) -> None:
+    """Sort ``order`` (K,) in place by ``keys[order]`` (non-negative int64), stable: LSD radix sort, 16 bits a
+    pass, as many passes as the largest key needs. ``scratch`` (K,) and ``counts`` (2^16,) are work space."""
+    size = order.size
+    top = 0
+    for i in range(size):
+        top = max(top, keys[order[i]])
+    source, target = order, scratch
+    shift, passes = 0, 0
+    while passes == 0 or (shift < 63 and (top >> shift) > 0):  # (a shift by 64 bits is undefined)
+        for b in range(counts.size):
+            counts[b] = 0
+        for i in range(size):
+            counts[(keys[source[i]] >> shift) & (counts.size - 1)] += 1
+        total = 0
+        for b in range(counts.size):
+            count = counts[b]
+            counts[b] = total
+            total += count
+        for i in range(size):
+            digit = (keys[source[i]] >> shift) & (counts.size - 1)
+            target[counts[digit]] = source[i]
+            counts[digit] += 1
+        source, target = target, source
+        shift += _RADIX_BITS
+        passes += 1
+    if passes % 2:  # the sorted order is in scratch
+        for i in range(size):
+            order[i] = scratch[i]
+
+
 class _Grid:
     """A uniform grid over points (K, 3, K >= 1), one per ``group`` (K,), of cells ``cell_m`` wide (wider where
     the points span more than :data:`_MAX_CELLS` of them): ``order`` the points sorted by cell, ``keys`` their
@@ -152,7 +189,12 @@ class _Grid:
         group = np.zeros(len(xyz), dtype=np.int64) if group is None else group
         _cell_keys(xyz, group, self.low, self.cell, self.sizes, self.reach, keys, inside)
         order = np.flatnonzero(inside)
-        return keys, order[np.argsort(keys[order])]  # the order within a cell does not change any result
+        # the order within a cell does not change any result; from a few thousand points a radix sort is 3-5x
+        # quicker than numpy's argsort of int64
+        if len(order) < _RADIX_SORT_POINTS:
+            return keys, order[np.argsort(keys[order])]
+        _radix_order(keys, order, np.empty_like(order), np.empty(1 << _RADIX_BITS, np.int64))
+        return keys, order
 
 
 @kernel
