@@ -420,7 +420,7 @@ def test_warm_up_loads_every_kernel_of_both_methods_in_a_fresh_process():
         "print(' '.join(k.__name__ for k in KERNELS if k.signatures))\n"
     )
     loaded = set(subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True).stdout.split())
-    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_grown", "_nearest", "_centroids_within", "_highest_score",
+    assert {"_decode", "_ends", "_boxes", "_columns", "_lookup_all", "_soft_membership", "_cell_keys", "_bounds", "_link", "_grown", "_radix_order", "_nearest", "_centroids_within", "_highest_score",
             "_choose_clusters", "_group_medians", "_candidate_pairs", "_final_choice"} <= loaded
 
 

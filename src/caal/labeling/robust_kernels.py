@@ -156,6 +156,12 @@ def _radix_order(keys, order, scratch, counts) -> None:
             order[i] = scratch[i]
 
 
+def warm_radix_order() -> None:
+    """Load (or compile) :func:`_radix_order`, which the tiny warm-up frame is too small to reach."""
+    order = np.arange(2, dtype=np.int64)
+    _radix_order(np.array([1, 0], dtype=np.int64), order, np.empty_like(order), np.empty(1 << _RADIX_BITS, np.int64))
+
+
 class _Grid:
     """A uniform grid over points (K, 3, K >= 1), one per ``group`` (K,), of cells ``cell_m`` wide (wider where
     the points span more than :data:`_MAX_CELLS` of them): ``order`` the points sorted by cell, ``keys`` their

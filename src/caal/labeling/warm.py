@@ -33,13 +33,17 @@ def tiny_frame() -> tuple[LabelingFrame, InstanceMasks]:
 
 
 def warm_up(method, config, class_map) -> None:
-    """Label :func:`tiny_frame` with ``method`` (a :class:`caal.labeling.methods.LabelingMethod`). A setting that
-    the tiny frame does not suit only leaves the kernels to the workers: the batch's own frames decide."""
+    """Label :func:`tiny_frame` with ``method`` (a :class:`caal.labeling.methods.LabelingMethod`), and load the
+    grids' radix sort, which only scans of thousands of points reach. A setting that the tiny frame does not suit
+    only leaves the kernels to the workers: the batch's own frames decide."""
+    from caal.labeling.robust_kernels import warm_radix_order
+
     frame, masks = tiny_frame()
     try:
         method.label(frame, masks, config, class_map)
     except CaalError:
         pass
+    warm_radix_order()  # the grids' sort of large scans
 
 
 def warm_every_method() -> None:
