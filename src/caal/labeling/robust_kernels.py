@@ -195,8 +195,8 @@ class _Grid:
         group = np.zeros(len(xyz), dtype=np.int64) if group is None else group
         _cell_keys(xyz, group, self.low, self.cell, self.sizes, self.reach, keys, inside)
         order = np.flatnonzero(inside)
-        # the order within a cell does not change any result; from a few thousand points a radix sort is 3-5x
-        # quicker than numpy's argsort of int64
+        # the order within a cell does not change any result; from a few thousand points a radix sort is about
+        # twice as quick as numpy's argsort of int64 (2.3 against 4.2 ms for 10^5 points of 40-bit keys)
         if len(order) < _RADIX_SORT_POINTS:
             return keys, order[np.argsort(keys[order])]
         _radix_order(keys, order, np.empty_like(order), np.empty(1 << _RADIX_BITS, np.int64))
