@@ -94,7 +94,7 @@ def test_dbscan_hand_case_core_border_and_noise():
 
 
 def test_dbscan_labels_equal_scikit_learns_on_random_clouds():
-    """The same labels as scikit-learn's DBSCAN (the reference implementation) on 500 random clouds, coincident
+    """The same labels as scikit-learn's DBSCAN (the reference implementation) on 500 random clouds of both sizes, coincident
     points included (coordinates rounded to a grid; eps off the grid: a distance of exactly eps rounds differently in
     the two neighbour searches)."""
     sklearn_cluster = pytest.importorskip("sklearn.cluster", reason="scikit-learn (the test extra) is the reference")
@@ -102,7 +102,8 @@ def test_dbscan_labels_equal_scikit_learns_on_random_clouds():
 
     rng = np.random.default_rng(7)
     for trial in range(500):
-        n, dims = int(rng.integers(1, 60)), int(rng.integers(1, 4))
+        # mostly calibration-sized clouds (numpy's pairs), every 25th past 256 points (SciPy's k-d tree)
+        n, dims = int(rng.integers(1, 60) if trial % 25 else rng.integers(400, 1200)), int(rng.integers(1, 4))
         points = rng.uniform(0, rng.uniform(0.5, 5), (n, dims))
         if trial % 3 == 0:
             points = np.round(points, 1)

@@ -1,7 +1,8 @@
-"""How many cores this process may use (for thread and process pools)."""
+"""How many cores this process may use (for thread and process pools), and OpenCV's own threads while a pool calls it."""
 
 from __future__ import annotations
 
+import contextlib
 import math
 import os
 from pathlib import Path
@@ -17,3 +18,21 @@ def usable_cores() -> int:
     except (OSError, ValueError):
         pass
     return cores
+
+
+@contextlib.contextmanager
+def opencv_threads_per_caller(callers: int):
+    """While ``callers`` threads call OpenCV at once (> 1), each of its calls runs on one thread: a pool of as
+    many threads as cores already keeps them busy, and OpenCV's own threads on top only contend (~5-10 % of a
+    calibration's board search measured on 2 cores). OpenCV's thread count is process-wide; restored after."""
+    if callers <= 1:
+        yield
+        return
+    import cv2
+
+    before = cv2.getNumThreads()
+    cv2.setNumThreads(1)
+    try:
+        yield
+    finally:
+        cv2.setNumThreads(before)

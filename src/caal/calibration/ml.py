@@ -140,7 +140,8 @@ def board_pose(corners_px: np.ndarray, grid_board_m: np.ndarray, camera_matrix, 
     rvec, tvec = cv2.solvePnPRefineLM(grid_board_m, corners_px, camera_matrix, dist_coeffs, rvec, tvec)
     if not (np.all(np.isfinite(rvec)) and np.all(np.isfinite(tvec))):
         raise CaalError("planar PnP gave no finite board pose (the corners lie on a line?)")
-    return make_transform(rvec.ravel(), tvec.ravel())
+    # OpenCV's own Rodrigues for OpenCV's rvec: SciPy's rotations (geometry.rvec_to_matrix) would make a pose thread wait for SciPy's import
+    return make_transform(cv2.Rodrigues(rvec)[0], tvec.ravel())
 
 
 def apex_in_camera(T_cam_board: np.ndarray, offset_m: float) -> np.ndarray:

@@ -21,7 +21,7 @@ from caal.calibration.result import CalibrationResult
 from caal.calibration.still_regions import board_finder, find_still_windows
 from caal.calibration.windows import FoundWindow, choose_images, settling_edges, spread, trim_edges
 from caal.config import CalibrationConfig
-from caal.cores import usable_cores
+from caal.cores import opencv_threads_per_caller, usable_cores
 from caal.errors import CaalError
 from caal.io.target import TargetSpec
 from caal.model import PoseWindow
@@ -236,9 +236,11 @@ def extract_features(method, session: CalibrationSession, config: CalibrationCon
                 bar.update()
             return observations, run_timings
 
-        pool = ThreadPoolExecutor(max_workers=max(1, min(usable_cores(), len(runs))))
+        threads = max(1, min(usable_cores(), len(runs)))
+        pool = ThreadPoolExecutor(max_workers=threads)
         try:
-            results = list(pool.map(extract_run, runs))
+            with opencv_threads_per_caller(threads):
+                results = list(pool.map(extract_run, runs))
         finally:  # an error (or Ctrl-C) does not wait for the runs that have not started
             pool.shutdown(wait=True, cancel_futures=True)
     for _, run_timings in results:
