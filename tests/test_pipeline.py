@@ -97,3 +97,29 @@ def test_coarse_association_takes_the_first_highest_score_mask_as_argmax_does():
         expected = np.where(np.isfinite(candidate[np.arange(400), best]), best, -1)
         assert np.array_equal(coarse_association(membership, scores, valid), expected)
     assert np.array_equal(coarse_association(np.zeros((3, 0), bool), np.zeros(0), np.ones(3, bool)), [-1, -1, -1])
+
+
+def test_opencv_runs_each_call_on_one_thread_while_the_pose_threads_search(small_session, monkeypatch):
+    # two pose threads on two cores: OpenCV's own threads on top would only contend; its count is restored after
+    import cv2
+
+    import caal.calibration.pipeline as pipeline
+    from caal.calibration.camera_features import BoardSearch
+    from caal.cores import opencv_threads_per_caller
+
+    seen, detect = [], BoardSearch.detect
+    monkeypatch.setattr(BoardSearch, "detect", lambda self, *args, **kwargs: seen.append(cv2.getNumThreads()) or detect(self, *args, **kwargs))
+    monkeypatch.setattr(pipeline, "usable_cores", lambda: 2)
+    original = cv2.getNumThreads()
+    cv2.setNumThreads(3)  # a count to restore that is not 1
+    before = cv2.getNumThreads()
+    try:
+        calibrate_session(small_session, progress=False)
+        assert seen and set(seen) == {1} and cv2.getNumThreads() == before
+        with opencv_threads_per_caller(1):  # one caller: OpenCV keeps its threads
+            assert cv2.getNumThreads() == before
+        with pytest.raises(KeyError), opencv_threads_per_caller(2):
+            raise KeyError
+        assert cv2.getNumThreads() == before
+    finally:
+        cv2.setNumThreads(original)

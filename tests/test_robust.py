@@ -460,7 +460,8 @@ def test_final_choice_equals_numpys_argmax_and_partition():
 def test_kernels_work_where_numba_cannot_cache_them(tmp_path):
     """A read-only installation and home leave numba no cache folder (it then refuses ``cache=True`` at import):
     caal compiles its kernels without a cache and labels, with one warning naming NUMBA_CACHE_DIR. Simulated with
-    numba's own switch for its cache locators, set to one that never finds a folder."""
+    numba's own switch for its cache locators, set to one that never finds a folder. The paper method's kernels (11,
+    nested ones among them) show it in half the compile time of the robust method's 20; caal.jit treats all alike."""
     import os
     import subprocess
     import sys
@@ -470,7 +471,7 @@ def test_kernels_work_where_numba_cannot_cache_them(tmp_path):
             "from caal.labeling.warm import tiny_frame, warm_up\n"
             "from caal.labeling.methods import LABELING_METHODS\n"
             "from caal.labeling.classes import ClassMap\n"
-            "method = LABELING_METHODS.get('robust')()\n"
+            "method = LABELING_METHODS.get('paper')()\n"
             "frame, masks = tiny_frame()\n"
             "print(int((method.label(frame, masks, method.config(), ClassMap()).instance_id > 0).sum()))\n")
     env = dict(os.environ, NUMBA_CACHE_LOCATOR_CLASSES="nowhere.NoLocator", PYTHONPATH=os.pathsep.join([str(tmp_path), *sys.path]))

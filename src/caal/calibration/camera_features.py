@@ -321,8 +321,7 @@ def detect_chessboard(
     0. with a ``hint`` of the same pose: the crop around the earlier corners (the board has not moved):
        ~10-20 ms instead of the ~0.2 s of a search over a textured street scene;
     1. the whole image at ``config.coarse_scale`` (a quarter: ~25-150 ms finds a board that fills the
-       view), skipped when the hint's board, or without a hint every saddle cluster of step 2, is too small to
-       be found at that scale (~90 ms saved on a board a few metres away);
+       view), skipped when the hint's board is too small to be found at that scale;
     2. crops around the densest clusters of X-junctions (:func:`saddle_candidates`), at a few
        upsampling factors (the one that makes squares ~12 px first): a small A4 board several metres away costs tens of
        milliseconds instead of the seconds a full-resolution search can take;
@@ -382,20 +381,10 @@ def detect_chessboard(
         if box[2] - box[0] > 2 * _CROP_MARGIN_PX and box[3] - box[1] > 2 * _CROP_MARGIN_PX:  # not (almost) off the image
             if (found := in_crop(box, False, "tracked")) is not None:
                 return found
-    boxes = None
-    if hint is None and config.coarse_scale:
-        # no earlier board to say how large it is: the saddles' spacing does (a board that fills the view leaves too
-        # few saddles per window to be a candidate); when every candidate is too small for the coarse scale, the
-        # crops go first and the coarse pass, which would fail on them, after
-        boxes = saddle_candidates(gray)
-        largest = max((box[4] for box in boxes), default=None)
-        coarse_first = largest is None or largest * config.coarse_scale >= _COARSE_MIN_SPACING_PX
-    else:
-        coarse_first = bool(config.coarse_scale) and (hint is None or hint.spacing_px * config.coarse_scale >= _COARSE_MIN_SPACING_PX)
+    coarse_first = bool(config.coarse_scale) and (hint is None or hint.spacing_px * config.coarse_scale >= _COARSE_MIN_SPACING_PX)
     if coarse_first and (found := whole(config.coarse_scale)) is not None:
         return found
-    if boxes is None:
-        boxes = saddle_candidates(gray)
+    boxes = saddle_candidates(gray)
     for box in boxes:
         if (found := in_crop(box, False, "roi")) is not None:
             return found
