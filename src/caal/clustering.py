@@ -20,8 +20,8 @@ _DENSE_POINTS = 256
 
 
 def _dense_pairs(points: np.ndarray, eps: float) -> np.ndarray:
-    """(K, 2) int64 the pairs i < j of ``points`` (N, D) within ``eps`` (inclusive), row-major, as
-    ``cKDTree.query_pairs`` finds them (squared distances against eps squared)."""
+    """(K, 2) int64 the pairs i < j of ``points`` (N, D) within ``eps`` (inclusive), row-major: the pairs
+    ``cKDTree.query_pairs`` finds (it too compares squared distances with eps squared), in another order."""
     gap = points[:, None, :] - points[None, :, :]
     within = np.einsum("ijk,ijk->ij", gap, gap) <= eps * eps
     return np.argwhere(np.triu(within, 1))
