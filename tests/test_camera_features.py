@@ -74,6 +74,28 @@ def test_small_boards_against_a_bright_sky_are_found_and_tracked(sky_session):
     assert detectors[1::2] == ["sb-tracked"] * 8, detectors
 
 
+def test_a_still_boards_next_image_is_refitted_where_the_last_one_had_it(sky_session):
+    # the images of one static pose: corners refitted to each image's saddles, as close to the rendered truth as a
+    # full search finds them; a board that moved (another pose) is refused and searched for
+    from caal.calibration.camera_features import refit_still_board
+
+    session = read_session(sky_session)
+    truth = yaml.safe_load((sky_session / "truth.yaml").read_text())
+    pattern = session.target.inner_corners
+    refitted, searched, firsts = [], [], []
+    for pose, pose_truth in zip(session.poses, truth["poses"]):
+        search = BoardSearch(pattern)
+        firsts.append(search.detect(pose.images[0].gray(), still=True))  # no earlier image: a full search
+        second = search.detect(pose.images[1].gray(), still=True)
+        assert second.detector == "saddle-still" and firsts[-1].detector != "saddle-still"
+        expected = true_corners(session, pose_truth)
+        refitted.append(corner_rms_px(second, expected))
+        searched.append(corner_rms_px(detect_chessboard(pose.images[1].gray(), pattern), expected))
+    assert max(refitted) < 0.5 and np.median(refitted) <= np.median(searched) + 0.02, (refitted, searched)
+    for k in range(len(session.poses) - 1):
+        assert refit_still_board(session.poses[k + 1].images[0].gray(), firsts[k], pattern) is None
+
+
 def test_a_hint_from_elsewhere_does_not_stop_the_search(small_session):
     # a board that moved (or a wrong hint) costs time, never the detection
     session = read_session(small_session)

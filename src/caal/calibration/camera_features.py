@@ -62,7 +62,8 @@ class ChessboardDetection:
     center_px : (2,) float, ``c_center`` of Eq. 2 (mean of the corners)
     scale : image scale the board was found at
     detector : ``"sb"`` (findChessboardCornersSB) or ``"classic"`` (findChessboardCorners + cornerSubPix),
-        with ``-roi`` when found in a crop and ``-tracked`` when found where an earlier image put it
+        with ``-roi`` when found in a crop and ``-tracked`` when found where an earlier image put it; or
+        ``"saddle-still"``: refitted where the same still pose's previous image had it (:func:`refit_still_board`)
     upsampling : the crop's upsampling factor when found in a crop, else None
     corner_ids : (N,) int, which of the board's inner corners (row-major) these are when only some were
         seen (ChArUco); None when all are, in order
@@ -239,9 +240,15 @@ def refine_saddle(gray: np.ndarray, corners_px: np.ndarray, spacing_px: float) -
     gray : (H, W) uint8 image; corners_px : (N, 2) float pixel coordinates (pixel centres at integers)
     spacing_px : the grid's corner spacing, px
     """
+    return _fit_saddles(gray, corners_px, spacing_px)[0]
+
+
+def _fit_saddles(gray: np.ndarray, corners_px: np.ndarray, spacing_px: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`refine_saddle`'s corners (N, 2) and (N,) bool whether each one's last round found a saddle within
+    half a spacing of where it started (all False for a grid spaced wider than ``_SADDLE_FIT_MAX_SPACING_PX``)."""
     spacing = float(spacing_px)
     if spacing > _SADDLE_FIT_MAX_SPACING_PX:
-        return np.asarray(corners_px, dtype=np.float64)
+        return np.asarray(corners_px, dtype=np.float64), np.zeros(len(corners_px), dtype=bool)
     radius = max(_SADDLE_FIT_RADIUS * spacing, 1.5)
     half = int(np.ceil(radius))
     dv, du = (a.ravel() for a in np.mgrid[-half : half + 1, -half : half + 1])
@@ -268,7 +275,26 @@ def refine_saddle(gray: np.ndarray, corners_px: np.ndarray, spacing_px: float) -
         moved = out + np.column_stack([(b * e - 2.0 * c * d) / safe, (b * d - 2.0 * a * e) / safe])
         ok = saddle & (np.linalg.norm(moved - start, axis=1) <= 0.5 * spacing)
         out = np.where(ok[:, None], moved, out)
-    return out + (x0, y0)
+    return out + (x0, y0), ok
+
+
+#: a board still since the last image moves its corners by at most this share of a square between images
+_STILL_SHIFT_SPACINGS = 0.25
+
+
+def refit_still_board(gray: np.ndarray, previous: ChessboardDetection, pattern: tuple[int, int]) -> ChessboardDetection | None:
+    """The corners of a board that has not moved since ``previous`` (an earlier image of the same still pose),
+    fitted to this image's saddles from where ``previous`` had them (:func:`refine_saddle`, ~1 ms instead of a
+    findChessboardCornersSB search of the crop, ~20 ms): each corner measured on this image, as the search would
+    refine it. None when that does not hold: a grid too widely spaced for the saddle fit, a corner without a
+    saddle, one that moved more than a quarter of a square, or a grid :func:`looks_like_checkerboard` rejects."""
+    spacing = _corner_spacing_px(previous.corners_px, pattern)
+    corners, settled = _fit_saddles(gray, previous.corners_px, spacing)
+    if not settled.all() or np.linalg.norm(corners - previous.corners_px, axis=1).max() > _STILL_SHIFT_SPACINGS * spacing:
+        return None
+    if not looks_like_checkerboard(gray, corners, pattern):
+        return None
+    return ChessboardDetection(corners, corners.mean(axis=0), 1.0, "saddle-still")
 
 
 def _refine(gray: np.ndarray, corners: np.ndarray, pattern, config: CameraFeatureConfig) -> np.ndarray:
@@ -480,16 +506,22 @@ class BoardSearch:
         """Look for the board where ``detection`` (an earlier image's, the board still since) has it."""
         self._last, self._same_pose, self._centres = detection, True, []
 
-    def detect(self, gray: np.ndarray, stamp_ns: int | None = None) -> ChessboardDetection:
+    def detect(self, gray: np.ndarray, stamp_ns: int | None = None, still: bool = False) -> ChessboardDetection:
         """:func:`detect_chessboard` with the hint of the last detection (or :func:`detect_charuco`); raises
         FeatureNotFound like them.
 
         With ``stamp_ns`` (the image's time) for this and the last two detections, the board is looked for
         where its centre's velocity between those two puts it now (a board carried between poses moves
-        more than the tracked crop's margin from one image to the next).
+        more than the tracked crop's margin from one image to the next). ``still``: the caller knows the board
+        has not moved since the last detection of this pose (the images of one static pose), so its corners
+        are first refitted where they were (:func:`refit_still_board`; saddle refinement on).
         """
         if self._charuco is not None:
             return detect_charuco(gray, self.target, self._charuco)
+        if still and self._same_pose and self._last is not None and self.config.saddle_refinement:
+            if (refitted := refit_still_board(gray, self._last, self.pattern)) is not None:
+                self._last = refitted
+                return refitted
         hint = None if self._last is None else BoardHint.of(self._last, self.pattern, self._same_pose)
         if hint is not None and hint.corners_px is not None and stamp_ns is not None and len(self._centres) == 2:
             (t0, c0), (t1, c1) = self._centres

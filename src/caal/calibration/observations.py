@@ -267,7 +267,7 @@ def extract_all_frames(
             continue
         start = time.perf_counter()
         try:
-            detection = search.detect(gray)
+            detection = search.detect(gray, still=True)  # a pose's images are of one static board
             obs.board_detections.append(detection)
             detected.append(image)
             if obs.chessboard is None:
