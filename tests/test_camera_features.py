@@ -96,6 +96,35 @@ def test_a_still_boards_next_image_is_refitted_where_the_last_one_had_it(sky_ses
         assert refit_still_board(session.poses[k + 1].images[0].gray(), firsts[k], pattern) is None
 
 
+def test_the_radar_range_says_how_large_the_board_looks_and_spares_the_quarter_scale_pass(small_session, monkeypatch):
+    # focal length x square size / the reflector's range: within a third of the spacing the search measures; a
+    # search told to expect a small board skips the quarter-scale pass (it would fail there) and still finds it
+    import caal.calibration.camera_features as features
+    from caal.calibration.observations import expected_spacing_px
+    from caal.config import CalibrationConfig
+
+    session = read_session(small_session)
+    pattern = session.target.inner_corners
+    ratios = []
+    for pose in session.poses:
+        expected = expected_spacing_px(pose, session, CalibrationConfig())
+        if expected is not None:
+            grid = detect_chessboard(pose.images[0].gray(), pattern).corners_px.reshape(pattern[1], pattern[0], 2)
+            steps = np.concatenate([np.linalg.norm(np.diff(grid, axis=axis), axis=2).ravel() for axis in (0, 1)])
+            ratios.append(expected / np.median(steps))
+    assert len(ratios) >= 0.8 * len(session.poses) and 2 / 3 < min(ratios) and max(ratios) < 4 / 3, ratios
+    searched, find = [], features._find_at_scale
+    monkeypatch.setattr(features, "_find_at_scale", lambda image, *args, **kwargs: searched.append(image.shape) or find(image, *args, **kwargs))
+    gray = session.poses[0].images[0].gray()
+    quarter = (gray.shape[0] // 4, gray.shape[1] // 4)
+    for spacing, quarter_first in ((None, True), (9.0, False)):
+        searched.clear()
+        search = BoardSearch(pattern)
+        search.expect_spacing(spacing)
+        search.detect(gray)
+        assert (searched[0] == quarter) is quarter_first, searched
+
+
 def test_a_hint_from_elsewhere_does_not_stop_the_search(small_session):
     # a board that moved (or a wrong hint) costs time, never the detection
     session = read_session(small_session)

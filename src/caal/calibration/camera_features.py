@@ -311,7 +311,8 @@ class BoardHint:
     ----------
     corners_px : (N, 2) float, the corners in the earlier image when the board has not moved since
         (same static pose), else None
-    spacing_px : the earlier image's corner spacing, px (the board's size changes little between poses)
+    spacing_px : the earlier image's corner spacing, px (the board's size changes little between poses), or the
+        spacing expected before any image was found (:meth:`BoardSearch.expect_spacing`)
     """
 
     corners_px: np.ndarray | None
@@ -496,11 +497,22 @@ class BoardSearch:
         self._charuco = charuco_detector(self.target) if self.target is not None else None
         self._last: ChessboardDetection | None = None
         self._same_pose = False
+        self._expected_spacing_px: float | None = None
         self._centres: list[tuple[int, np.ndarray]] = []  # (stamp ns, centre px) of the last two stamped detections
 
     def new_pose(self) -> None:
         self._same_pose = False
         self._centres = []
+
+    @property
+    def has_found(self) -> bool:
+        """Whether this search has found the board yet (it then knows how large it looks)."""
+        return self._last is not None
+
+    def expect_spacing(self, spacing_px: float | None) -> None:
+        """Until it first finds the board, search as for one of ``spacing_px`` corner spacing (e.g. what the radar's
+        range to the reflector implies); None: no expectation."""
+        self._expected_spacing_px = spacing_px
 
     def start_from(self, detection: ChessboardDetection) -> None:
         """Look for the board where ``detection`` (an earlier image's, the board still since) has it."""
@@ -522,7 +534,10 @@ class BoardSearch:
             if (refitted := refit_still_board(gray, self._last, self.pattern)) is not None:
                 self._last = refitted
                 return refitted
-        hint = None if self._last is None else BoardHint.of(self._last, self.pattern, self._same_pose)
+        if self._last is not None:
+            hint = BoardHint.of(self._last, self.pattern, self._same_pose)
+        else:
+            hint = None if self._expected_spacing_px is None else BoardHint(None, self._expected_spacing_px)
         if hint is not None and hint.corners_px is not None and stamp_ns is not None and len(self._centres) == 2:
             (t0, c0), (t1, c1) = self._centres
             if t1 > t0 and stamp_ns > t1:

@@ -140,10 +140,27 @@ def _nearest_scan(pose: PoseFrames, stamp_ns: int) -> RadarScan:
     return pose.scans[int(np.argmin(offsets))]
 
 
-def _board_search(search: BoardSearch | None, session: CalibrationSession, config: CalibrationConfig) -> BoardSearch:
+def _board_search(search: BoardSearch | None, session: CalibrationSession, config: CalibrationConfig, pose: PoseFrames) -> BoardSearch:
     search = search or BoardSearch(session.target.inner_corners, config.camera, session.target)
     search.new_pose()
+    if not search.has_found:  # a thread's first pose: how large the board looks follows from the radar's range to it
+        search.expect_spacing(expected_spacing_px(pose, session, config))
     return search
+
+
+def expected_spacing_px(pose: PoseFrames, session: CalibrationSession, config: CalibrationConfig) -> float | None:
+    """The corner spacing (px) of a board facing the camera at the range of the reflector in the pose's first
+    radar scan: the focal length times the square size over the range. It tells the board search whether the
+    quarter-scale pass can find the board (~90 ms saved on each small board it would fail on). None without a
+    reflector there."""
+    if not pose.scans or session.camera is None:
+        return None
+    try:
+        reflector = extract_reflector(pose.scans[0].calibration_columns(), config.radar)
+    except FeatureNotFound:
+        return None
+    range_m = float(np.linalg.norm(reflector.point_radar_m))
+    return float(session.camera.camera_matrix[0, 0]) * session.target.square_size_m / max(range_m, 0.1)
 
 
 def extract_first_frames(
@@ -169,7 +186,7 @@ def extract_first_frames(
     try:
         start = time.perf_counter()
         obs.boards_searched = 1
-        obs.chessboard = _board_search(search, session, config).detect(gray)
+        obs.chessboard = _board_search(search, session, config, pose).detect(gray)
         obs.boards_found = 1
         obs.board_crop = crop_around_board(gray, obs.chessboard.corners_px)
         timings["corners"] += time.perf_counter() - start
@@ -255,7 +272,7 @@ def extract_all_frames(
     if pose.problem and not pose.images:
         obs.reason = pose.problem
         return obs
-    search = _board_search(search, session, config)
+    search = _board_search(search, session, config, pose)
     # the board is searched for even when this radar has no scan: another radar of the rig may
     detected = []
     for image in pose.images:
