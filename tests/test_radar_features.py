@@ -110,3 +110,19 @@ def test_dbscan_labels_equal_scikit_learns_on_random_clouds():
         eps, min_samples = float(rng.uniform(0.1, 1)), int(rng.integers(1, 6))
         expected = sklearn_cluster.DBSCAN(eps=eps, min_samples=min_samples).fit_predict(points)
         assert np.array_equal(dbscan_labels(points, eps, min_samples), expected), (trial, eps, min_samples)
+
+
+def test_dense_pairs_are_the_kd_trees_even_at_exactly_eps():
+    # coordinates on a 0.1 grid and eps on it: pairs at exactly eps are decided by the rounding of the summed squares,
+    # which numpy's table must do as SciPy's k-d tree does (axis by axis)
+    from scipy.spatial import cKDTree
+
+    from caal.clustering import _dense_pairs
+
+    rng = np.random.default_rng(11)
+    for _ in range(300):
+        n, dims = int(rng.integers(2, 120)), int(rng.integers(1, 4))
+        points = np.round(rng.uniform(0, 2, (n, dims)), 1)
+        eps = float(rng.choice([0.1, 0.2, 0.3, 0.5]))
+        expected = {tuple(pair) for pair in cKDTree(points).query_pairs(eps, output_type="ndarray").tolist()}
+        assert {tuple(pair) for pair in _dense_pairs(points, eps).tolist()} == expected, (n, dims, eps)

@@ -23,8 +23,10 @@ def _dense_pairs(points: np.ndarray, eps: float) -> np.ndarray:
     """(K, 2) int64 the pairs i < j of ``points`` (N, D) within ``eps`` (inclusive), row-major: the pairs
     ``cKDTree.query_pairs`` finds (it too compares squared distances with eps squared), in another order."""
     gap = points[:, None, :] - points[None, :, :]
-    within = np.einsum("ijk,ijk->ij", gap, gap) <= eps * eps
-    return np.argwhere(np.triu(within, 1))
+    squared = gap[..., 0] ** 2
+    for axis in range(1, points.shape[1]):  # summed axis by axis, in the k-d tree's order: the same sums at ties
+        squared += gap[..., axis] ** 2
+    return np.argwhere(np.triu(squared <= eps * eps, 1))
 
 
 def _dense_components(pairs: np.ndarray, count: int) -> np.ndarray:

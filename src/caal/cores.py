@@ -24,7 +24,8 @@ def usable_cores() -> int:
 def opencv_threads_per_caller(callers: int):
     """While ``callers`` threads call OpenCV at once (> 1), each of its calls runs on one thread: a pool of as
     many threads as cores already keeps them busy, and OpenCV's own threads on top only contend (~5-10 % of a
-    calibration's board search measured on 2 cores). OpenCV's thread count is process-wide; restored after."""
+    calibration's board search measured on 2 cores). OpenCV's thread count is process-wide; restored after (two
+    such blocks at once in one process, e.g. two calibrations in threads, would restore each other's)."""
     if callers <= 1:
         yield
         return

@@ -143,7 +143,7 @@ def _nearest_scan(pose: PoseFrames, stamp_ns: int) -> RadarScan:
 def _board_search(search: BoardSearch | None, session: CalibrationSession, config: CalibrationConfig, pose: PoseFrames) -> BoardSearch:
     search = search or BoardSearch(session.target.inner_corners, config.camera, session.target)
     search.new_pose()
-    if not search.has_found:  # a thread's first pose: how large the board looks follows from the radar's range to it
+    if not search.has_found and not session.target.is_charuco:  # a run's first poses: the radar's range says how large the board looks
         search.expect_spacing(expected_spacing_px(pose, session, config))
     return search
 

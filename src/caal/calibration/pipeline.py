@@ -237,12 +237,12 @@ def extract_features(method, session: CalibrationSession, config: CalibrationCon
             return observations, run_timings
 
         threads = max(1, min(usable_cores(), len(runs)))
-        pool = ThreadPoolExecutor(max_workers=threads)
-        try:
-            with opencv_threads_per_caller(threads):
+        with opencv_threads_per_caller(threads):  # until the runs in flight have ended, an error's too
+            pool = ThreadPoolExecutor(max_workers=threads)
+            try:
                 results = list(pool.map(extract_run, runs))
-        finally:  # an error (or Ctrl-C) does not wait for the runs that have not started
-            pool.shutdown(wait=True, cancel_futures=True)
+            finally:  # an error (or Ctrl-C) does not wait for the runs that have not started
+                pool.shutdown(wait=True, cancel_futures=True)
     for _, run_timings in results:
         for stage, seconds in run_timings.items():
             timings[stage] += seconds
