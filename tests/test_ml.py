@@ -1,12 +1,13 @@
 """The maximum-likelihood calibration (method "ml"): exact recovery, apex offset, outliers, uncertainty."""
 
 import shutil
+from dataclasses import replace
 
 import numpy as np
 import pytest
 import yaml
 
-from caal.calibration.ml import FusedPose, estimate_noise, kabsch, observability, reassociate_frames, solve_ml
+from caal.calibration.ml import FusedPose, estimate_noise, kabsch, leave_one_out_px, observability, reassociate_frames, solve_ml
 from caal.calibration.pipeline import calibrate_session
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
@@ -47,6 +48,58 @@ def test_kabsch_exact():
     a = rng.normal(size=(10, 3))
     b = transform_points(T_TRUE, a)
     np.testing.assert_allclose(kabsch(a, b), T_TRUE, atol=1e-12)
+
+
+def test_kabsch_fits_each_of_many_stacked_point_sets_exactly():
+    rng = np.random.default_rng(3)
+    truths = np.stack([make_transform(rvec_to_matrix(rng.normal(size=3)), rng.normal(size=3)) for _ in range(200)])
+    points = rng.normal(size=(200, 3, 3))  # 3 points each, as a RANSAC sample
+    moved = np.einsum("sij,snj->sni", truths[:, :3, :3], points) + truths[:, None, :3, 3]
+    np.testing.assert_allclose(kabsch(points, moved), truths, atol=1e-9)
+    # a mirrored set has no rotation that fits it: the fit stays a rotation (det +1), never a reflection
+    mirrored = moved * np.array([1.0, 1.0, -1.0])
+    assert np.allclose(np.linalg.det(kabsch(points, mirrored)[:, :3, :3]), 1.0)
+
+
+def test_leave_one_out_error_is_the_held_out_pose_seen_through_the_other_poses_fit():
+    rng = np.random.default_rng(4)
+    target = TargetSpec(reflector_offset_m=0.05)
+    poses = synthetic_poses(target, 0.05, rng)
+    # pose 3's radar reads 0.3 deg too far left in every frame: the fit without it is the truth
+    shifted = poses[3].radar_spherical + [0.0, np.radians(0.3), 0.0]
+    poses[3] = FusedPose(poses[3].corners_px, 2, shifted, np.repeat(shifted[None], 3, axis=0), poses[3].T_cam_board)
+    solution = solve_ml(poses, CAMERA, target, config_known_noise())
+    assert solution.inliers.all()
+    # the board poses are held fixed in the refits: the true ones make the fit without pose 3 the truth
+    solution = replace(solution, T_cam_board=[p.T_cam_board for p in poses])
+    loo = leave_one_out_px(solution.poses, solution, CAMERA, target)
+    # by hand: the shifted radar point through the true extrinsic against the board's apex, in pixels
+    point_radar = np.array([shifted[0] * np.cos(shifted[2]) * np.cos(shifted[1]), shifted[0] * np.cos(shifted[2]) * np.sin(shifted[1]), shifted[0] * np.sin(shifted[2])])
+    apex_cam = transform_points(poses[3].T_cam_board, np.array([[0, 0, 0.05]]))
+    expected = np.linalg.norm(project_points(transform_points(T_TRUE, point_radar[None]), CAMERA.camera_matrix, CAMERA.dist_coeffs)
+                              - project_points(apex_cam, CAMERA.camera_matrix, CAMERA.dist_coeffs))
+    assert expected > 3.0
+    assert abs(loo[3] - expected) < 1e-3
+    # every other pose's refit keeps the shifted pose, so its error is that pose's pull, far below pose 3's own
+    assert np.all(loo[np.arange(len(poses)) != 3] < expected / 3)
+
+
+def test_leave_one_out_jacobian_matches_central_differences():
+    from caal.calibration.ml import _spherical_jacobian, spherical_difference
+
+    rng = np.random.default_rng(5)
+    for _ in range(20):
+        R0 = rvec_to_matrix(rng.normal(size=3))
+        apex = rng.normal(size=(6, 3)) + [0.0, 0.0, 4.0]
+        sigma = rng.uniform(0.01, 0.1, (6, 3))
+        x = np.concatenate([rng.normal(size=3) * 0.2, rng.normal(size=3) * 0.3])
+
+        def whitened(x):
+            return (spherical_difference(cartesian_to_spherical((apex - x[3:]) @ (rvec_to_matrix(x[:3]) @ R0)), np.zeros((6, 3))) / sigma).ravel()
+
+        step = 1e-6
+        numeric = np.stack([(whitened(x + step * e) - whitened(x - step * e)) / (2 * step) for e in np.eye(6)], axis=1)
+        np.testing.assert_allclose(_spherical_jacobian(x, R0, apex, sigma), numeric, rtol=1e-5, atol=1e-5 * np.abs(numeric).max())
 
 
 def test_exact_recovery_with_apex_offset():

@@ -149,12 +149,19 @@ def apex_in_camera(T_cam_board: np.ndarray, offset_m: float) -> np.ndarray:
 
 
 def kabsch(points_a: np.ndarray, points_b: np.ndarray) -> np.ndarray:
-    """T_b_a (4, 4) minimising sum ||T_b_a a - b||^2 (Kabsch/Umeyama without scale)."""
-    mean_a, mean_b = points_a.mean(axis=0), points_b.mean(axis=0)
-    u, _, vt = np.linalg.svd((points_a - mean_a).T @ (points_b - mean_b))
-    d = np.sign(np.linalg.det(vt.T @ u.T))
-    rotation = vt.T @ np.diag([1.0, 1.0, d]) @ u.T
-    return make_transform(rotation, mean_b - rotation @ mean_a)
+    """T_b_a (..., 4, 4) minimising sum ||T_b_a a - b||^2 (Kabsch/Umeyama without scale) for point sets
+    (..., N, 3): one fit per leading index."""
+    mean_a, mean_b = points_a.mean(axis=-2, keepdims=True), points_b.mean(axis=-2, keepdims=True)
+    u, _, vt = np.linalg.svd(np.swapaxes(points_a - mean_a, -1, -2) @ (points_b - mean_b))
+    v, u_t = np.swapaxes(vt, -1, -2), np.swapaxes(u, -1, -2)
+    flip = np.ones(u.shape[:-2] + (3,))
+    flip[..., 2] = np.sign(np.linalg.det(v @ u_t))
+    rotation = (v * flip[..., None, :]) @ u_t  # v diag(1, 1, d) u^T: no reflection
+    transform = np.zeros(u.shape[:-2] + (4, 4))
+    transform[..., :3, :3] = rotation
+    transform[..., :3, 3] = mean_b[..., 0, :] - (rotation @ mean_a[..., 0, :, None])[..., 0]
+    transform[..., 3, 3] = 1.0
+    return transform
 
 
 #: frame pairs within this many (pair) sigmas of zero give the noise estimate
@@ -374,27 +381,32 @@ def _radar_point(pose: FusedPose) -> np.ndarray:
 
 
 def ransac_poses(poses: list[FusedPose], offset_m: float, sigma_spherical: np.ndarray, config: CalibrationConfig, rng) -> np.ndarray:
-    """Inlier mask (K,) from 3-pose Kabsch hypotheses scored by whitened radar residuals."""
+    """Inlier mask (K,) from 3-pose Kabsch hypotheses scored by whitened radar residuals.
+
+    The best hypothesis has the most inliers, then the least truncated squared residual, then was drawn
+    first. All hypotheses are scored at once (the samples are drawn one by one, as a loop would).
+    """
     radar = np.array([_radar_point(p) for p in poses])
     camera = np.array([apex_in_camera(p.T_cam_board, offset_m) for p in poses])
     # a camera apex is ~2-3 cm uncertain in depth; fold that into the radar range sigma for screening
     sigma = np.array([np.hypot(sigma_spherical[0], _CAMERA_APEX_DEPTH_SIGMA_M), sigma_spherical[1], sigma_spherical[2]])
     count = len(poses)
-    best, best_score = np.ones(count, dtype=bool), (-1, np.inf)
-    for _ in range(config.robust.ransac_iterations):
-        sample = rng.choice(count, 3, replace=False)
-        spread = np.linalg.svd(radar[sample] - radar[sample].mean(axis=0), compute_uv=False)
-        if spread[1] < _MIN_SAMPLE_SPREAD_M:
-            continue
-        T_cam_radar = kabsch(radar[sample], camera[sample])
-        predicted = cartesian_to_spherical(transform_points(np.linalg.inv(T_cam_radar), camera))
-        whitened = np.abs(predicted - cartesian_to_spherical(radar)) / sigma
-        worst = whitened.max(axis=1)
-        inliers = worst < config.robust.inlier_sigmas
-        score = (int(inliers.sum()), float(np.sum(np.minimum(worst, config.robust.inlier_sigmas) ** 2)))
-        if score[0] > best_score[0] or (score[0] == best_score[0] and score[1] < best_score[1]):
-            best, best_score = inliers, score
-    return best
+    samples = np.array([rng.choice(count, 3, replace=False) for _ in range(config.robust.ransac_iterations)])  # (S, 3)
+    picked = radar[samples]  # (S, 3, 3)
+    spread = np.linalg.svd(picked - picked.mean(axis=1, keepdims=True), compute_uv=False)
+    usable = spread[:, 1] >= _MIN_SAMPLE_SPREAD_M  # a sample on a line fixes no rotation about it
+    if not usable.any():
+        return np.ones(count, dtype=bool)
+    T_cam_radar = kabsch(picked[usable], camera[samples[usable]])  # (H, 4, 4)
+    T_radar_cam = np.linalg.inv(T_cam_radar)
+    camera_in_radar = camera @ np.swapaxes(T_radar_cam[:, :3, :3], 1, 2) + T_radar_cam[:, None, :3, 3]  # (H, K, 3)
+    predicted = cartesian_to_spherical(camera_in_radar).reshape(len(T_cam_radar), count, 3)
+    worst = (np.abs(predicted - cartesian_to_spherical(radar)) / sigma).max(axis=2)  # (H, K)
+    inliers = worst < config.robust.inlier_sigmas
+    counts = inliers.sum(axis=1)
+    costs = np.sum(np.minimum(worst, config.robust.inlier_sigmas) ** 2, axis=1)
+    most = np.flatnonzero(counts == counts.max())
+    return inliers[most[np.argmin(costs[most])]]  # argmin: the first drawn among equal costs
 
 
 def corner_sigma_px(poses: list[FusedPose], grid: np.ndarray, camera, config: CalibrationConfig) -> float:
@@ -534,6 +546,29 @@ def observability(covariance: np.ndarray, apex_cam_m: np.ndarray) -> dict:
     }
 
 
+def _spherical_jacobian(x: np.ndarray, R0: np.ndarray, apex_cam_m: np.ndarray, sigma: np.ndarray) -> np.ndarray:
+    """(3K, 6) derivatives of the whitened spherical residuals of ``q_k = R^T (apex_k - t)``, ``R = Rod(x[:3]) R0``,
+    ``t = x[3:]``, by x; rows per point range, azimuth, elevation, each over its ``sigma`` (K, 3)."""
+    rotation, d_rotation = cv2.Rodrigues(np.asarray(x[:3], dtype=np.float64).reshape(3, 1))  # d_rotation[j]: dRod/dx_j, row-major
+    R = rotation @ R0
+    offset = apex_cam_m - x[3:]  # (K, 3)
+    q = offset @ R  # (K, 3) the apexes in the radar frame
+    dq = np.empty((len(q), 3, 6))
+    for j in range(3):  # dq/dx_j = R0^T (dRod/dx_j)^T (apex - t)
+        dq[:, :, j] = offset @ (d_rotation[j].reshape(3, 3) @ R0)
+    dq[:, :, 3:] = -R.T
+    x_, y_, z_ = q.T
+    horizontal2 = x_**2 + y_**2
+    range2 = horizontal2 + z_**2
+    r, horizontal = np.sqrt(range2), np.sqrt(horizontal2)
+    d_spherical = np.zeros((len(q), 3, 3))  # d(range, azimuth, elevation) / dq
+    d_spherical[:, 0] = q / r[:, None]
+    d_spherical[:, 1, 0], d_spherical[:, 1, 1] = -y_ / horizontal2, x_ / horizontal2
+    d_spherical[:, 2, 0], d_spherical[:, 2, 1] = -x_ * z_ / (range2 * horizontal), -y_ * z_ / (range2 * horizontal)
+    d_spherical[:, 2, 2] = horizontal / range2
+    return ((d_spherical @ dq) / sigma[:, :, None]).reshape(-1, 6)
+
+
 def leave_one_out_px(poses: list[FusedPose], solution: MLSolution, camera, target) -> np.ndarray:
     """Held-out reprojection error (K,) px of each inlier pose: T refitted without it (board poses fixed)."""
     from scipy.optimize import least_squares
@@ -549,12 +584,15 @@ def leave_one_out_px(poses: list[FusedPose], solution: MLSolution, camera, targe
         keep = np.arange(len(index)) != held
 
         def residual(x):
-            R = rvec_to_matrix(x[:3]) @ R0
+            R = _rodrigues(x[:3]) @ R0
             predicted = cartesian_to_spherical((apex[keep] - x[3:]) @ R)
             return (spherical_difference(predicted, radar_sph[keep]) / sigma[keep]).ravel()
 
-        fit = least_squares(residual, np.concatenate([np.zeros(3), t0]), method="lm")
-        T = make_transform(rvec_to_matrix(fit.x[:3]) @ R0, fit.x[3:])
+        def jacobian(x):
+            return _spherical_jacobian(x, R0, apex[keep], sigma[keep])
+
+        fit = least_squares(residual, np.concatenate([np.zeros(3), t0]), jac=jacobian, method="lm")
+        T = make_transform(_rodrigues(fit.x[:3]) @ R0, fit.x[3:])
         point = spherical_to_cartesian(*radar_sph[held])
         projected = cv2.projectPoints(transform_points(T, point[None]), np.zeros(3), np.zeros(3), camera.camera_matrix, camera.dist_coeffs)[0].reshape(2)
         observed = cv2.projectPoints(apex[held][None], np.zeros(3), np.zeros(3), camera.camera_matrix, camera.dist_coeffs)[0].reshape(2)
