@@ -30,7 +30,7 @@ from threadpoolctl import threadpool_limits
 
 from caal.config import CalibrationConfig
 from caal.errors import CaalError
-from caal.geometry import cartesian_to_spherical, make_transform, matrix_to_rvec, rvec_to_matrix, spherical_to_cartesian, transform_points, wrap_angle
+from caal.geometry import cartesian_to_spherical, make_transform, matrix_to_rvec, spherical_to_cartesian, transform_points, wrap_angle
 
 #: median absolute deviation -> standard deviation of a normal distribution
 MAD_TO_SIGMA = 1.4826
