@@ -46,7 +46,7 @@ _MIN_SAMPLE_SPREAD_M = 0.05
 _REASSOCIATION_WINDOW_SIGMAS = 8.0
 #: re-associate, re-estimate the noise, re-screen and refit this many times
 _REASSOCIATION_PASSES = 2
-#: trust-region function evaluations per fit
+#: residual evaluations per joint fit
 _MAX_FUNCTION_EVALUATIONS = 100
 #: central-difference step of the numerical radar Jacobian (rad, m, log scale)
 _JACOBIAN_STEP = 1e-6
@@ -431,7 +431,7 @@ def solve_ml(
     ``rng`` draws the RANSAC samples; without one a generator seeded with :data:`DEFAULT_SEED`, so that
     reruns on the same data give the same result.
     """
-    from scipy.optimize import least_squares  # here: a command imports scipy while its images decode (caal.preload)
+    from caal.calibration.lm import robust_lm  # here: a command imports scipy while its images decode (caal.preload)
 
     count = len(poses)
     if count < config.solver.min_poses:
@@ -460,10 +460,9 @@ def solve_ml(
         chosen = [p for p, s in zip(poses, selected) if s]
         problem = _Problem(chosen, grid, offset, camera, T_start[:3, :3], sigma_spherical, sigma_corner)
         x0 = np.concatenate([np.zeros(3), T_start[:3, 3], [log_scale]] + [np.concatenate([matrix_to_rvec(b[:3, :3]), b[:3, 3]]) for b, s in zip(boards_start, selected) if s])
-        # one BLAS thread: the ~1500 x 150 SVDs of the trust-region steps run 2-3x slower threaded
+        # one BLAS thread: the ~1400 x 150 normal equations run slower threaded
         with threadpool_limits(1):
-            fit = least_squares(problem.residuals, x0, jac=problem.jacobian, method="trf", loss=loss,
-                                f_scale=config.robust.huber_sigmas, x_scale="jac", max_nfev=_MAX_FUNCTION_EVALUATIONS)
+            fit = robust_lm(problem.residuals, problem.jacobian, x0, loss=loss, f_scale=config.robust.huber_sigmas, max_nfev=_MAX_FUNCTION_EVALUATIONS)
         return problem, fit
 
     def screen(T_cam_radar, selected, fitted_boards, boards_before, log_scale, sigma):
