@@ -206,6 +206,38 @@ def test_the_calibration_pipeline_imports_scipy_only_in_the_background():
     assert {"scipy.optimize", "scipy.spatial", "scipy.sparse.csgraph"} <= loaded
 
 
+def _own_process(setup: str, argv: list[str]) -> subprocess.CompletedProcess:
+    """caal's own process (``main()`` reading sys.argv, as the console script runs it) after ``setup``."""
+    script = f"import sys\n{setup}\nfrom caal.cli import main\nsys.argv = {['caal'] + argv!r}\nsys.exit(main())\n"
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+
+
+def test_the_own_process_ends_with_the_commands_code_its_output_and_its_exit_handlers(tmp_path):
+    marker = tmp_path / "atexit"
+    setup = f"import atexit\natexit.register(lambda: open({str(marker)!r}, 'w').write('ran'))"
+    done = _own_process(setup, ["--help"])
+    # all of it, as a normal exit prints it (argv given: no early end)
+    normal = subprocess.run([sys.executable, "-c", "from caal.cli import main\nmain(['--help'])"], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout == normal.stdout and "target" in done.stdout
+    assert marker.read_text() == "ran"  # a coverage tool's or Rerun's handler still runs
+    marker.unlink()
+    bad = _own_process(setup, ["calibrate", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o")])
+    assert bad.returncode == 2 and bad.stderr.strip() == f"caal: error: {tmp_path / 'nowhere'}: not found"
+    assert marker.read_text() == "ran"
+    usage = _own_process("", ["calibrate"])
+    assert usage.returncode == 2 and "required" in usage.stderr
+
+
+def test_the_own_process_waits_for_a_thread_still_running(tmp_path):
+    """A thread that is not a daemon is waited for, as Python's own exit would."""
+    marker = tmp_path / "thread"
+    setup = ("import threading, time\n"
+             f"threading.Thread(target=lambda: (time.sleep(0.5), open({str(marker)!r}, 'w').write('done'))).start()")
+    done = _own_process(setup, ["--version"])
+    assert done.returncode == 0 and done.stdout.startswith("caal ")
+    assert marker.read_text() == "done"
+
+
 def test_every_command_has_a_module_with_its_arguments(capsys):
     """The full parser (no command named) builds every command; each one's --help works and names its own flags."""
     from caal.cli import COMMANDS, build_parser

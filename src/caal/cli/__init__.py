@@ -67,10 +67,53 @@ def _command_in(argv: list[str]) -> str:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Run one command; user errors become one line and an exit code, a bug keeps its traceback."""
-    if argv is None:  # the command line of caal's own process (the console script, python -m caal)
-        keep_freed_memory()
-    argv = sys.argv[1:] if argv is None else list(argv)
+    """Run one command; user errors become one line and an exit code, a bug keeps its traceback.
+
+    Without ``argv`` this is caal's own process (the console script, ``python -m caal``): it reads
+    ``sys.argv`` and ends the process itself when the command is done (:func:`_end_process`).
+    """
+    if argv is not None:
+        return _run(list(argv))
+    keep_freed_memory()
+    try:
+        code = _run(sys.argv[1:])
+    except SystemExit as exc:  # argparse's --help, --version and usage errors
+        if not (exc.code is None or isinstance(exc.code, int)):
+            raise
+        code = exc.code or 0
+    _end_process(code)
+    return code  # only where the normal exit is needed (see _end_process)
+
+
+def _end_process(code: int) -> None:
+    """End caal's own process with ``code`` without Python's teardown of every module, when that is safe.
+
+    The teardown frees the ~900 modules a command loads (numpy, SciPy, OpenCV), ~65 ms that nobody waits for.
+    What the normal exit does that matters still happens: the atexit handlers run (a coverage tool's, Rerun's
+    flush, multiprocessing's), then stdout and stderr are flushed. It returns, for the normal exit, when a
+    thread that is not a daemon still runs (the normal exit waits for it) or the interpreter has no
+    ``atexit._run_exitfuncs``.
+    """
+    import atexit
+    import os
+    import threading
+
+    if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
+        return
+    run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
+    if run_exit_handlers is None:
+        return
+    run_exit_handlers()
+    for stream in (sys.stdout, sys.stderr):
+        try:
+            stream.flush()
+        except (OSError, ValueError):  # a reader that left, a closed stream: nothing more reaches it
+            pass
+    os._exit(code)
+
+
+def _run(argv: list[str]) -> int:
+    """Parse ``argv`` and run its command (see :func:`main`)."""
     args = build_parser(_command_in(argv)).parse_args(argv)
     try:
         code = int(args.func(args) or 0)
