@@ -207,19 +207,26 @@ def test_the_calibration_pipeline_imports_scipy_only_in_the_background():
 
 
 def _own_process(setup: str, argv: list[str]) -> subprocess.CompletedProcess:
-    """caal's own process (``main()`` reading sys.argv, as the console script runs it) after ``setup``."""
+    """caal's own process (``main()`` reading sys.argv, as the console script runs it) after ``setup``; stdout
+    block-buffered, as on a pipe (PYTHONUNBUFFERED unset), so that an unflushed line would be lost."""
+    import os
+
     script = f"import sys\n{setup}\nfrom caal.cli import main\nsys.argv = {['caal'] + argv!r}\nsys.exit(main())\n"
-    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    environment = {k: v for k, v in os.environ.items() if k != "PYTHONUNBUFFERED"}
+    return subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120, env=environment)
 
 
 def test_the_own_process_ends_with_the_commands_code_its_output_and_its_exit_handlers(tmp_path):
-    marker = tmp_path / "atexit"
-    setup = f"import atexit\natexit.register(lambda: open({str(marker)!r}, 'w').write('ran'))"
+    marker, teardown = tmp_path / "atexit", tmp_path / "teardown"
+    setup = (f"import atexit\natexit.register(lambda: open({str(marker)!r}, 'w').write('ran'))\n"
+             f"class Teardown:\n    def __del__(self):\n        open({str(teardown)!r}, 'w').write('torn down')\n"
+             "kept = Teardown()")
     done = _own_process(setup, ["--help"])
     # all of it, as a normal exit prints it (argv given: no early end)
     normal = subprocess.run([sys.executable, "-c", "from caal.cli import main\nmain(['--help'])"], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and done.stdout == normal.stdout and "target" in done.stdout
     assert marker.read_text() == "ran"  # a coverage tool's or Rerun's handler still runs
+    assert not teardown.exists()  # the modules were not torn down: that is the time saved
     marker.unlink()
     bad = _own_process(setup, ["calibrate", str(tmp_path / "nowhere"), "--out", str(tmp_path / "o")])
     assert bad.returncode == 2 and bad.stderr.strip() == f"caal: error: {tmp_path / 'nowhere'}: not found"
@@ -228,14 +235,17 @@ def test_the_own_process_ends_with_the_commands_code_its_output_and_its_exit_han
     assert usage.returncode == 2 and "required" in usage.stderr
 
 
-def test_the_own_process_waits_for_a_thread_still_running(tmp_path):
-    """A thread that is not a daemon is waited for, as Python's own exit would."""
+def test_the_own_process_waits_for_a_thread_still_running_and_for_a_profiler(tmp_path):
+    """A thread that is not a daemon is waited for, and a profiler gets its report, as with Python's own exit."""
     marker = tmp_path / "thread"
     setup = ("import threading, time\n"
              f"threading.Thread(target=lambda: (time.sleep(0.5), open({str(marker)!r}, 'w').write('done'))).start()")
     done = _own_process(setup, ["--version"])
     assert done.returncode == 0 and done.stdout.startswith("caal ")
     assert marker.read_text() == "done"
+    profile = tmp_path / "profile.out"
+    profiled = subprocess.run([sys.executable, "-m", "cProfile", "-o", str(profile), "-m", "caal", "--version"], capture_output=True, text=True, timeout=120)
+    assert profiled.returncode == 0 and profile.stat().st_size > 0
 
 
 def test_every_command_has_a_module_with_its_arguments(capsys):

@@ -1,5 +1,6 @@
 """The Levenberg-Marquardt solver of the joint calibration fits, against known minima and SciPy's least_squares."""
 
+import cv2
 import numpy as np
 import pytest
 from scipy.optimize import least_squares
@@ -71,6 +72,53 @@ def test_huber_resists_outliers_that_pull_plain_least_squares_off():
     assert np.median(errors["huber"]) < np.median(errors["linear"]) / 2
 
 
+def camera_pose_problem(rng):
+    """Residuals (px / 0.5 px) of 60 points at 3-6 m projected by a pinhole camera at pose (rvec, tvec), a fifth of
+    them moved by up to 80 px; returns (fun, jac, truth)."""
+    camera = np.array([[800.0, 0, 640], [0, 800.0, 360], [0, 0, 1]])
+    points = rng.uniform([-1, -1, 3], [1, 1, 6], (60, 3))
+    truth = np.concatenate([rng.normal(size=3) * 0.2, rng.normal(size=3) * 0.2])
+    seen = cv2.projectPoints(points, truth[:3], truth[3:], camera, np.zeros(5))[0].reshape(-1, 2) + rng.normal(0, 0.5, (60, 2))
+    moved = rng.uniform(size=60) < 0.2
+    seen[moved] += rng.uniform(-80, 80, (int(moved.sum()), 2))
+
+    def fun(x):
+        return ((cv2.projectPoints(points, x[:3].copy(), x[3:].copy(), camera, np.zeros(5))[0].reshape(-1, 2) - seen) / 0.5).ravel()
+
+    def jac(x):
+        return cv2.projectPoints(points, x[:3].copy(), x[3:].copy(), camera, np.zeros(5))[1][:, :6] / 0.5
+
+    return fun, jac, truth
+
+
+def test_far_starts_with_outliers_reach_the_minimum_and_say_so():
+    """Starts up to ~0.2 rad and ~0.4 m off, most residuals beyond Huber's f_scale at first: the fit neither runs
+    off to a plateau far away nor claims a minimum it has not reached."""
+    # seed 8: without the trust radius 2 of its 40 fits run off to a plateau far away; seed 16: without the
+    # column scale's floor one stops short
+    rng = np.random.default_rng(8)
+    for trial in range(80):
+        if trial == 40:
+            rng = np.random.default_rng(16)
+        fun, jac, truth = camera_pose_problem(rng)
+        start = truth + rng.normal(size=6) * [0.05, 0.05, 0.05, 0.1, 0.1, 0.1] * (1 + trial % 4)
+        ours = robust_lm(fun, jac, start, loss="huber", f_scale=2.0)
+        minimum = least_squares(fun, start, jac=jac, method="trf", loss="huber", f_scale=2.0, x_scale="jac", ftol=1e-15, xtol=1e-15, gtol=1e-15, max_nfev=2000)
+        assert ours.converged
+        assert ours.cost - minimum.cost <= 1e-8 * minimum.cost
+        np.testing.assert_allclose(ours.x, minimum.x, atol=1e-6)
+
+
+def test_a_fit_that_cannot_lower_the_cost_says_it_did_not_converge():
+    rng = np.random.default_rng(5)
+    fun, jac, truth = camera_pose_problem(rng)
+    start = truth + 0.05
+    fit = robust_lm(fun, lambda x: -jac(x), start, loss="huber", f_scale=2.0)  # every step points uphill
+    assert not fit.converged
+    assert fit.cost <= robust_cost(fun(start), "huber", 2.0)
+    np.testing.assert_array_equal(fit.x, start)
+
+
 def test_the_cost_is_scipys_definition():
     r = np.array([0.5, -1.0, 3.0, -7.0])
     assert robust_cost(r, "linear", 2.0) == pytest.approx(0.5 * np.sum(r**2))
@@ -85,6 +133,8 @@ def test_running_out_of_evaluations_is_reported():
     assert not fit.converged and fit.nfev <= 2
 
 
-def test_an_unknown_loss_is_refused():
+def test_an_unknown_loss_or_a_scale_that_is_not_positive_is_refused():
     with pytest.raises(ValueError, match="loss"):
         robust_lm(lambda x: x, lambda x: np.eye(2), np.zeros(2), loss="cauchy")
+    with pytest.raises(ValueError, match="f_scale"):
+        robust_lm(lambda x: x, lambda x: np.eye(2), np.zeros(2), loss="huber", f_scale=0.0)

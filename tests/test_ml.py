@@ -112,6 +112,26 @@ def test_exact_recovery_with_apex_offset():
     assert abs(solution.extra["board_scale"] - 1.0) < 1e-6
 
 
+def test_a_joint_fit_that_does_not_converge_falls_back_to_scipys_solver(monkeypatch):
+    import caal.calibration.lm as lm
+
+    calls = []
+
+    def stalls(fun, jac, x0, **kwargs):  # as if every fit stalled at its start
+        calls.append(len(x0))
+        return lm.LMResult(np.array(x0, dtype=float), fun(x0), 0.0, 1, 0, False)
+
+    rng = np.random.default_rng(1)
+    target = TargetSpec(reflector_offset_m=0.05)
+    poses = noisy_frames(synthetic_poses(target, 0.05, rng), rng)  # noisy radar: the Kabsch start is not the minimum
+    expected = solve_ml(poses, CAMERA, target, config_known_noise())
+    monkeypatch.setattr(lm, "robust_lm", stalls)
+    solution = solve_ml(poses, CAMERA, target, config_known_noise())
+    assert len(calls) == 3  # the first fit and the two after re-association
+    assert rotation_angle_deg(solution.T_cam_radar[:3, :3], expected.T_cam_radar[:3, :3]) < 1e-5
+    np.testing.assert_allclose(solution.T_cam_radar[:3, 3], expected.T_cam_radar[:3, 3], atol=1e-6)
+
+
 def test_ignoring_the_offset_biases_the_result():
     rng = np.random.default_rng(1)
     poses = synthetic_poses(TargetSpec(reflector_offset_m=0.05), 0.05, rng)

@@ -90,9 +90,10 @@ def _end_process(code: int) -> None:
 
     The teardown frees the ~900 modules a command loads (numpy, SciPy, OpenCV), ~65 ms that nobody waits for.
     What the normal exit does that matters still happens: the atexit handlers run (a coverage tool's, Rerun's
-    flush, multiprocessing's), then stdout and stderr are flushed. It returns, for the normal exit, when a
-    thread that is not a daemon still runs (the normal exit waits for it) or the interpreter has no
-    ``atexit._run_exitfuncs``.
+    flush, multiprocessing's), then Python's and C's output buffers are flushed. It returns, for the normal exit,
+    when a thread that is not a daemon still runs (the normal exit waits for it), when a profiler, a tracer
+    (a debugger, coverage in trace mode) or ``python -i`` waits for the process's end, or when the interpreter
+    has no ``atexit._run_exitfuncs``.
     """
     import atexit
     import os
@@ -100,15 +101,24 @@ def _end_process(code: int) -> None:
 
     if any(t.is_alive() and not t.daemon for t in threading.enumerate() if t is not threading.main_thread()):
         return
+    if sys.getprofile() is not None or sys.gettrace() is not None or sys.flags.inspect:
+        return
     run_exit_handlers = getattr(atexit, "_run_exitfuncs", None)
     if run_exit_handlers is None:
         return
     run_exit_handlers()
-    for stream in (sys.stdout, sys.stderr):
+    for stream in (sys.stdout, sys.stderr, sys.__stdout__, sys.__stderr__):
         try:
-            stream.flush()
+            if stream is not None:  # None: started with the stream closed
+                stream.flush()
         except (OSError, ValueError):  # a reader that left, a closed stream: nothing more reaches it
             pass
+    try:  # what C code printed through stdio (OpenCV's and libjpeg's messages)
+        import ctypes
+
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError):
+        pass
     os._exit(code)
 
 
