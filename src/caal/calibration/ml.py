@@ -463,7 +463,7 @@ def solve_ml(
         # one BLAS thread: the ~1400 x 150 normal equations run slower threaded
         with threadpool_limits(1):
             fit = robust_lm(problem.residuals, problem.jacobian, x0, loss=loss, f_scale=config.robust.huber_sigmas, max_nfev=_MAX_FUNCTION_EVALUATIONS)
-            if not fit.converged:  # stalled or out of evaluations (not seen in the benchmarks): SciPy's trust-region solver
+            if not fit.converged:  # stalled or out of evaluations (every fit converged on the timing sessions): SciPy's trust-region solver
                 from scipy.optimize import least_squares
 
                 fit = least_squares(problem.residuals, x0, jac=problem.jacobian, method="trf", loss=loss,
